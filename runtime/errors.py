@@ -1,0 +1,33 @@
+"""Project errors a user can cause: each names the thing at fault and the fix, and the CLI prints it without a traceback."""
+
+from __future__ import annotations
+
+
+class Dynam3DError(Exception):
+    """Root of the runtime's user-facing errors (bad file, missing model, no camera, wrong shape)."""
+
+    user_facing = True  # the CLI prints these as one line and exits non-zero
+
+
+class ConfigError(Dynam3DError):
+    """A configuration value is invalid; the message says which field and what to set it to."""
+
+
+class FrameError(Dynam3DError):
+    """A frame could not be read or is unusable (truncated image, wrong size, no valid depth)."""
+
+
+class FrameTimeout(FrameError):
+    """No fresh frame arrived within the timeout; raised instead of returning a stale frame."""
+
+
+class EndOfStream(FrameError):
+    """A recording has no more frames. Not a fault: iteration over a source ends on it."""
+
+
+class PoseError(Dynam3DError):
+    """A frame's pose cannot be known (stamp outside the pose history, pose file shorter than the frames)."""
+
+
+class RecordingError(Dynam3DError):
+    """A recording file is missing, not of the expected format, or damaged."""

@@ -1,0 +1,62 @@
+"""The import rules of architecture.md, checked by importing every module of a room in a fresh interpreter."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from tests.conftest import REPO
+
+# room -> modules that must never appear in sys.modules after importing every module of the room
+FORBIDDEN = {
+    "runtime": ["torch", "transformers", "models", "export"],
+    "firmware_bridge": ["torch", "transformers", "models", "export", "runtime"],
+    "models": ["runtime", "firmware_bridge"],
+    "export": ["runtime"],
+    "sim": ["torch", "transformers", "models", "export", "runtime.memory", "runtime.policy", "runtime.perception"],
+}
+
+PROBE = r"""
+import importlib, json, pkgutil, sys
+room = sys.argv[1]
+pkg = importlib.import_module(room)
+failed = {}
+for info in pkgutil.walk_packages(pkg.__path__, prefix=room + "."):
+    try:
+        importlib.import_module(info.name)
+    except ImportError as exc:
+        failed[info.name] = repr(exc)
+print(json.dumps({"modules": sorted(sys.modules), "failed": failed}))
+"""
+
+
+def _import_room(room: str) -> dict:
+    out = subprocess.run(
+        [sys.executable, "-c", PROBE, room], cwd=REPO, capture_output=True, text=True, timeout=300, check=False
+    )
+    assert out.returncode == 0, f"importing {room} failed:\n{out.stderr[-3000:]}"
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("room", sorted(FORBIDDEN))
+def test_room_never_loads_forbidden_modules(room: str) -> None:
+    result = _import_room(room)
+    assert not result["failed"], f"modules of {room} failed to import: {result['failed']}"
+    loaded = set(result["modules"])
+    leaks = [m for m in FORBIDDEN[room] if m in loaded or any(x.startswith(m + ".") for x in loaded)]
+    assert not leaks, f"{room} loaded {leaks}; see the import rules in architecture.md"
+
+
+def test_probe_detects_a_leak(tmp_path) -> None:
+    """The probe itself must be able to fail: a package that imports json shows json in sys.modules."""
+    pkg = tmp_path / "leaky"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "child.py").write_text("import json  # noqa\n")
+    out = subprocess.run(
+        [sys.executable, "-c", PROBE, "leaky"], cwd=tmp_path, capture_output=True, text=True, timeout=60, check=True
+    )
+    assert "leaky.child" in json.loads(out.stdout)["modules"]
