@@ -1,0 +1,66 @@
+"""Compat profiles: named sets of explicit flags that decide which model inputs the runtime produces.
+
+A model is only correct with the inputs it was trained on (dynam3d-reference.md §11). `reference` reproduces what the
+public training code feeds its models; `paper` is the method as the paper describes it. Memory-corrupting bookkeeping
+bugs of the public code (patch id != row, zone id reuse; reference §4.4, §5) are reproduced by neither.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+from runtime.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class CompatProfile:
+    """Every behaviour the two profiles disagree on, one flag each (README's profile table lists them with sources)."""
+
+    name: str
+    depth24_from_first_row: bool  # §11 row 1: 24x24 depth grid built from image row 0 (POL:339)
+    clip_ln_post: bool  # §11 row 6: memory CLIP features with ln_post before proj (VLN) or without (pre-training)
+    fastsam_bgr: bool  # §11 row 9: FastSAM sees the channel-swapped image (numpy treated as BGR)
+    drop_camera_height: bool  # §11 row 11: world z relative to the camera, camera height dropped
+    snap_zone_centres: bool  # §11 row 4: an updated existing zone's centre is the mean of cell centres
+    reencode_on_partial_cull: bool  # §11 row 12: re-encode and re-centre an instance that lost some points
+    norm_of_world_position: bool  # §11 row 3: 4th/7th encoder input is ||p_world|| (kept in both: weights need it)
+    num_merge_proposals: int = 2  # §11 row 8: K nearest instances asked to the discriminator
+
+    def fingerprint(self) -> dict:
+        """Flags as a plain dict, stored in saved memories and build manifests so mismatches are refused."""
+        return asdict(self)
+
+
+PROFILES: dict[str, CompatProfile] = {
+    "reference": CompatProfile(
+        name="reference",
+        depth24_from_first_row=True,
+        clip_ln_post=True,
+        fastsam_bgr=True,
+        drop_camera_height=True,
+        snap_zone_centres=True,
+        reencode_on_partial_cull=False,
+        norm_of_world_position=True,
+    ),
+    "paper": CompatProfile(
+        name="paper",
+        depth24_from_first_row=False,
+        clip_ln_post=True,
+        fastsam_bgr=False,
+        drop_camera_height=False,
+        snap_zone_centres=False,
+        reencode_on_partial_cull=True,
+        norm_of_world_position=True,
+    ),
+}
+
+
+def get_profile(name: str) -> CompatProfile:
+    """Look a profile up by name, with an error that lists the valid names."""
+    try:
+        return PROFILES[name]
+    except KeyError:
+        raise ConfigError(f"unknown compat profile {name!r}; choose one of {sorted(PROFILES)}") from None
+
+
+PROFILE_FLAGS = [f.name for f in fields(CompatProfile) if f.name != "name"]
