@@ -1,4 +1,4 @@
-"""Project errors a user can cause: each names the thing at fault and the fix, and the CLI prints it without a traceback."""
+"""Project errors a user can cause: each names the thing at fault and the fix; the CLI prints them as one line."""
 
 from __future__ import annotations
 

@@ -1,0 +1,1 @@
+"""The runtime loop: frames in, perception, memory, policy, safety gate, motion out, every stage timed."""
