@@ -1,0 +1,177 @@
+"""`RobotConfig`: camera, extrinsic, base link and loop limits of one robot, read from TOML and validated.
+
+Every field has a default that matches a D435i on an AgileX Scout Mini, so a robot file only states what differs.
+Validation happens in `__post_init__`, before the camera opens or the base is enabled, and names the field to fix.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+from runtime.errors import ConfigError
+
+ROBOTS_DIR = Path(__file__).parent / "robots"
+
+
+def _check_positive(section: str, obj: object, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not (isinstance(value, int | float) and value > 0):
+            raise ConfigError(f"[{section}] {name} must be a number > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """RealSense streams; depth is aligned to colour, so the colour resolution is the frame resolution."""
+
+    serial: str = ""  # empty: the first camera found
+    color_width: int = 640
+    color_height: int = 480
+    depth_width: int = 848
+    depth_height: int = 480
+    fps: int = 30
+    frame_timeout_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        _check_positive("camera", self, "color_width", "color_height", "depth_width", "depth_height", "fps",
+                        "frame_timeout_s")
+
+
+@dataclass(frozen=True)
+class ExtrinsicConfig:
+    """`T_base_cam` as translation (m) and roll/pitch/yaw (rad) of the camera's body frame (x fwd, y left, z up)."""
+
+    xyz_m: tuple[float, float, float] = (0.1, 0.0, 1.25)
+    rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if len(self.xyz_m) != 3 or len(self.rpy_rad) != 3:
+            raise ConfigError("[extrinsic] xyz_m and rpy_rad need 3 numbers each")
+        if not all(math.isfinite(v) for v in (*self.xyz_m, *self.rpy_rad)):
+            raise ConfigError("[extrinsic] xyz_m and rpy_rad must be finite")
+
+    def T_base_cam(self) -> np.ndarray:
+        """Base <- camera optical frame (x right, y down, z forward)."""
+        r, p, y = self.rpy_rad
+        cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+        R_base_body = np.array(
+            [
+                [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                [-sp, cp * sr, cp * cr],
+            ]
+        )
+        R_body_optical = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+        T = np.eye(4)
+        T[:3, :3] = R_base_body @ R_body_optical
+        T[:3, 3] = self.xyz_m
+        return T
+
+
+@dataclass(frozen=True)
+class BaseConfig:
+    """Which wire the base speaks and its motion limits (the bridge clips to these and reports the clip)."""
+
+    backend: str = "agilex"  # agilex (CAN) | kobuki (serial)
+    interface: str = "socketcan"  # python-can interface for CAN backends: socketcan | slcan | virtual
+    channel: str = "can0"  # CAN channel or serial device
+    max_linear_mps: float = 0.5
+    max_angular_radps: float = 1.0
+    max_linear_accel_mps2: float = 0.5
+    max_angular_accel_radps2: float = 1.5
+    command_timeout_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.backend not in ("agilex", "kobuki"):
+            raise ConfigError(f"[base] backend must be 'agilex' or 'kobuki', got {self.backend!r}")
+        if self.interface not in ("socketcan", "slcan", "virtual", "serial"):
+            raise ConfigError(f"[base] interface must be socketcan, slcan, virtual or serial, got {self.interface!r}")
+        _check_positive("base", self, "max_linear_mps", "max_angular_radps", "max_linear_accel_mps2",
+                        "max_angular_accel_radps2", "command_timeout_s")
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Corridor gate geometry (metres); see runtime/loop/safety_gate.py."""
+
+    robot_width_m: float = 0.6
+    robot_height_m: float = 1.4
+    stop_distance_m: float = 0.25
+    floor_clearance_m: float = 0.05
+
+    def __post_init__(self) -> None:
+        _check_positive("safety", self, "robot_width_m", "robot_height_m", "stop_distance_m")
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Episode limits and watchdogs."""
+
+    max_steps: int = 50
+    llm_stall_s: float = 60.0
+    profile: str = "reference"
+
+    def __post_init__(self) -> None:
+        _check_positive("loop", self, "max_steps", "llm_stall_s")
+        if self.profile not in ("reference", "paper"):
+            raise ConfigError(f"[loop] profile must be 'reference' or 'paper', got {self.profile!r}")
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """Everything the loop needs to know about one robot."""
+
+    name: str = "robot"
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    extrinsic: ExtrinsicConfig = field(default_factory=ExtrinsicConfig)
+    base: BaseConfig = field(default_factory=BaseConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+
+
+_SECTIONS = {"camera": CameraConfig, "extrinsic": ExtrinsicConfig, "base": BaseConfig, "safety": SafetyConfig,
+             "loop": LoopConfig}
+
+
+def robot_config_from_dict(data: dict, where: str = "robot config") -> RobotConfig:
+    """Build a `RobotConfig` from parsed TOML; unknown sections or keys are errors (typos must not pass silently)."""
+    unknown = set(data) - set(_SECTIONS) - {"name"}
+    if unknown:
+        raise ConfigError(f"{where}: unknown section(s) {sorted(unknown)}; known: {sorted(_SECTIONS)}")
+    kwargs: dict = {"name": str(data.get("name", "robot"))}
+    for section, cls in _SECTIONS.items():
+        values = dict(data.get(section, {}))
+        known = {f.name for f in fields(cls)}
+        bad = set(values) - known
+        if bad:
+            raise ConfigError(f"{where}: [{section}] has unknown key(s) {sorted(bad)}; known: {sorted(known)}")
+        for key in ("xyz_m", "rpy_rad"):
+            if key in values:
+                values[key] = tuple(float(v) for v in values[key])
+        try:
+            kwargs[section] = cls(**values)
+        except TypeError as exc:
+            raise ConfigError(f"{where}: [{section}] {exc}") from None
+        except ConfigError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+    return RobotConfig(**kwargs)
+
+
+def load_robot_config(path: str | Path) -> RobotConfig:
+    """Read a robot TOML file; a bare name (e.g. `sim`) refers to a file shipped in runtime/config/robots/."""
+    p = Path(path)
+    if not p.suffix and not p.exists():
+        p = ROBOTS_DIR / f"{path}.toml"
+    if not p.exists():
+        shipped = sorted(x.stem for x in ROBOTS_DIR.glob("*.toml"))
+        raise ConfigError(f"robot config {path} not found; give a TOML path or one of {shipped}")
+    try:
+        data = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"robot config {p}: not valid TOML ({exc})") from None
+    return robot_config_from_dict(data, where=str(p))

@@ -1,0 +1,52 @@
+"""Robot TOML files: shipped ones load, typos and bad values are refused naming the field."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from runtime.config.robot import ExtrinsicConfig, load_robot_config
+from runtime.errors import ConfigError
+
+
+@pytest.mark.parametrize("name", ["sim", "scout_mini_d435i"])
+def test_shipped_configs_load(name: str) -> None:
+    cfg = load_robot_config(name)
+    assert cfg.base.backend == "agilex"
+
+
+def test_default_extrinsic_looks_forward_from_the_mast() -> None:
+    T = ExtrinsicConfig(xyz_m=(0.1, 0.0, 1.25)).T_base_cam()
+    # a point 2 m along the optical axis is 2 m ahead of the camera in the base frame, at camera height
+    p = T @ np.array([0.0, 0.0, 2.0, 1.0])
+    np.testing.assert_allclose(p[:3], [2.1, 0.0, 1.25], atol=1e-12)
+    # image right (optical +x) is base right (-y); image down (optical +y) is base down (-z)
+    np.testing.assert_allclose(T[:3, :3] @ [1, 0, 0], [0, -1, 0], atol=1e-12)
+    np.testing.assert_allclose(T[:3, :3] @ [0, 1, 0], [0, 0, -1], atol=1e-12)
+
+
+def test_yaw_of_the_camera_turns_its_axis_left() -> None:
+    T = ExtrinsicConfig(xyz_m=(0, 0, 1), rpy_rad=(0, 0, np.pi / 2)).T_base_cam()
+    np.testing.assert_allclose(T[:3, :3] @ [0, 0, 1], [0, 1, 0], atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("[base]\nbackend = 'roomba'\n", "backend"),
+        ("[base]\nmax_linear_mps = -1\n", "max_linear_mps"),
+        ("[camera]\nfsp = 30\n", "fsp"),
+        ("[cameras]\nfps = 30\n", "cameras"),
+        ("[loop\n", "not valid TOML"),
+    ],
+)
+def test_bad_files_are_refused(tmp_path, text: str, match: str) -> None:
+    p = tmp_path / "robot.toml"
+    p.write_text(text)
+    with pytest.raises(ConfigError, match=match):
+        load_robot_config(p)
+
+
+def test_missing_file_lists_shipped_configs(tmp_path) -> None:
+    with pytest.raises(ConfigError, match="sim"):
+        load_robot_config(tmp_path / "nope.toml")
