@@ -165,9 +165,9 @@ def robot_config_from_dict(data: dict, where: str = "robot config") -> RobotConf
 def load_robot_config(path: str | Path) -> RobotConfig:
     """Read a robot TOML file; a bare name (e.g. `sim`) refers to a file shipped in runtime/config/robots/."""
     p = Path(path)
-    if not p.suffix and not p.exists():
+    if not p.suffix and not p.is_file():
         p = ROBOTS_DIR / f"{path}.toml"
-    if not p.exists():
+    if not p.is_file():
         shipped = sorted(x.stem for x in ROBOTS_DIR.glob("*.toml"))
         raise ConfigError(f"robot config {path} not found; give a TOML path or one of {shipped}")
     try:
