@@ -1,0 +1,57 @@
+"""SIGINT / SIGTERM turn into a stop request the loop polls between stages, so the base is stopped and the run
+folder and memory are saved before the process exits (exit code 0: a requested stop is a clean stop)."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+from types import FrameType
+
+log = logging.getLogger(__name__)
+
+
+class StopRequest:
+    """Installs handlers for SIGINT and SIGTERM while active; `requested` is set by the first signal.
+
+    A second signal while shutting down restores the default handler's behaviour (KeyboardInterrupt for SIGINT),
+    so a hung shutdown can still be broken by pressing Ctrl-C twice.
+    """
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.signal_name: str | None = None
+        self._previous: dict[int, object] = {}
+
+    @property
+    def requested(self) -> bool:
+        return self.event.is_set()
+
+    def request(self, reason: str) -> None:
+        """Ask the loop to stop (also used by faults that end the episode)."""
+        if not self.event.is_set():
+            self.signal_name = reason
+            self.event.set()
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        name = signal.Signals(signum).name
+        if self.event.is_set():
+            log.warning("%s again: aborting the shutdown", name)
+            signal.signal(signum, signal.SIG_DFL)
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            signal.raise_signal(signum)
+            return
+        log.warning("%s received: stopping the base and saving the run", name)
+        self.request(name)
+
+    def __enter__(self) -> StopRequest:
+        if threading.current_thread() is threading.main_thread():
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                self._previous[signum] = signal.signal(signum, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+        self._previous.clear()
