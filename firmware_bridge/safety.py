@@ -1,0 +1,93 @@
+"""The one safety layer every backend goes through: command limits, velocity clamps, the latch, the deadman and the
+feedback checks (staleness, e-stop, RC override, bumper, hazards, base error codes)."""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+
+from firmware_bridge.errors import BridgeConfigError
+from firmware_bridge.profiles import BaseProfile
+from firmware_bridge.types import Feedback, Reason
+
+log = logging.getLogger(__name__)
+
+
+class SafetyLayer:
+    """Limits and latched stop for one base. Thread-safe: the caller's thread and the control loop both use it."""
+
+    def __init__(self, profile: BaseProfile) -> None:
+        self.profile = profile
+        self._lock = threading.Lock()
+        self._latched: str | None = None
+        self._latch_detail = ""
+        self.clip_count = 0
+        self.clamp_count = 0
+
+    # --- limits -------------------------------------------------------------------------------------------------
+    def clip_request(self, kind: str, amount: float) -> tuple[float, bool]:
+        """Clip a forward distance (m) or turn angle (rad) to the per-command limit; return (commanded, clipped)."""
+        if not isinstance(amount, (int, float)) or not math.isfinite(amount):
+            raise BridgeConfigError(f"{kind}: amount must be a finite number, got {amount!r}")
+        limit = self.profile.max_distance_m if kind == "forward" else self.profile.max_angle_rad
+        if abs(amount) <= limit:
+            return float(amount), False
+        clipped = math.copysign(limit, amount)
+        with self._lock:
+            self.clip_count += 1
+        log.warning("%s %.4f clipped to %.4f (profile %s limit)", kind, amount, clipped, self.profile.name)
+        return clipped, True
+
+    def clamp_velocity(self, linear_mps: float, angular_radps: float) -> tuple[float, float]:
+        """The last line before the wire: clamp to the profile's speed limits; non-finite values become zero."""
+        v = linear_mps if math.isfinite(linear_mps) else 0.0
+        w = angular_radps if math.isfinite(angular_radps) else 0.0
+        vc = max(-self.profile.max_linear_mps, min(self.profile.max_linear_mps, v))
+        wc = max(-self.profile.max_angular_radps, min(self.profile.max_angular_radps, w))
+        if vc != linear_mps or wc != angular_radps:
+            with self._lock:
+                self.clamp_count += 1
+        return vc, wc
+
+    # --- latched stop -------------------------------------------------------------------------------------------
+    @property
+    def latched(self) -> str | None:
+        return self._latched
+
+    @property
+    def latch_detail(self) -> str:
+        return self._latch_detail
+
+    def latch(self, reason: str, detail: str = "") -> None:
+        """Latch a stop; the first reason stays until `release()` (never auto-resume)."""
+        with self._lock:
+            if self._latched is None:
+                self._latched = reason
+                self._latch_detail = detail
+                log.warning("motion latched: %s %s", reason, detail)
+
+    def release(self) -> None:
+        with self._lock:
+            self._latched = None
+            self._latch_detail = ""
+
+    # --- feedback checks ----------------------------------------------------------------------------------------
+    def check_feedback(self, fb: Feedback | None, now_s: float) -> tuple[str, str] | None:
+        """The reason to abort now, with a detail string, or None when the feedback allows motion."""
+        if fb is None:
+            return Reason.FEEDBACK_STALE, "no feedback received yet"
+        age = now_s - fb.stamp_s
+        if age > self.profile.feedback_stale_s:
+            return Reason.FEEDBACK_STALE, f"newest feedback is {age * 1000:.0f} ms old"
+        if fb.estop:
+            return Reason.ESTOP, "the base reports an e-stop"
+        if fb.rc_override:
+            return Reason.RC_OVERRIDE, f"the base left command mode (mode {fb.mode})"
+        if fb.bumper:
+            return Reason.BUMPER, "bumper pressed"
+        if fb.hazard:
+            return Reason.HAZARD, "cliff or wheel drop"
+        if fb.error_code & self.profile.error_mask:
+            return Reason.BASE_ERROR, f"base error code 0x{fb.error_code:04x}"
+        return None
