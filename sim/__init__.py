@@ -1,1 +1,1 @@
-"""A pybullet world for closed-loop tests and the demo: renders RGB, metric depth and instance masks from a base pose."""
+"""A pybullet world for closed-loop tests and the demo: RGB, metric depth and instance masks from a base pose."""
