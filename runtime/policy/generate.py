@@ -1,0 +1,82 @@
+"""Greedy generation over `OrtDecoder`: unconstrained (reference parity) or constrained by the action trie.
+
+Constrained decoding (onnx-export.md §9): at a trie node with several children the next token is the argmax of the
+logits restricted to those children; at a node with one child the token is appended without a model call; the
+pending tokens are fed in one multi-token call when the next choice needs logits; when the path to the end token is
+fully determined, generation stops without further calls. The result is always an action string of the grammar.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from runtime.policy.decoder import OrtDecoder
+from runtime.policy.grammar import TokenTrie
+
+
+@dataclass
+class Generation:
+    """Token ids produced (end token included if produced), call counts and times of one generation."""
+
+    token_ids: list[int]
+    prefill_ms: float
+    decode_ms: float
+    decode_calls: int  # decoder calls after the prefill
+    forced_tokens: int = 0  # tokens appended from the trie without a decision
+    decode_call_ms: list[float] = field(default_factory=list)
+    prompt_logits: np.ndarray | None = None  # logits of the last prompt position (parity tests)
+
+
+def _embed(table: np.ndarray, ids: list[int], dtype) -> np.ndarray:
+    return np.asarray(table[np.asarray(ids, dtype=np.int64)], dtype=dtype)
+
+
+def greedy(decoder: OrtDecoder, embed_table: np.ndarray, prompt_embeds: np.ndarray, max_new_tokens: int,
+           stop_ids: set[int], keep_prompt_logits: bool = False) -> Generation:
+    """Unconstrained greedy decoding (the reference's `generate(do_sample=False)`): stop at a stop id or the cap."""
+    t0 = time.perf_counter()
+    logits = decoder.prefill(prompt_embeds)[-1]
+    prefill_ms = (time.perf_counter() - t0) * 1e3
+    first = logits.copy() if keep_prompt_logits else None
+    out: list[int] = []
+    t1 = time.perf_counter()
+    while True:
+        tok = int(np.argmax(logits))
+        out.append(tok)
+        if tok in stop_ids or len(out) >= max_new_tokens:
+            break
+        logits = decoder.step(_embed(embed_table, [tok], decoder.embed_dtype))[-1]
+    decode_ms = (time.perf_counter() - t1) * 1e3
+    return Generation(out, prefill_ms, decode_ms, decoder.calls - 1, 0, decoder.call_ms[1:], first)
+
+
+def constrained(decoder: OrtDecoder, embed_table: np.ndarray, prompt_embeds: np.ndarray, trie: TokenTrie,
+                keep_prompt_logits: bool = False) -> Generation:
+    """Greedy decoding restricted to the trie, with fast-forward of forced tokens and early stop."""
+    t0 = time.perf_counter()
+    logits = decoder.prefill(prompt_embeds)[-1]
+    prefill_ms = (time.perf_counter() - t0) * 1e3
+    first = logits.copy() if keep_prompt_logits else None
+    t1 = time.perf_counter()
+    node = trie.root
+    out: list[int] = []
+    pending: list[int] = []
+    forced = 0
+    while not node.is_leaf:
+        if len(node.children) == 1:
+            tok = next(iter(node.children))
+            forced += 1
+        else:
+            if pending:  # the logits for this choice need every token appended since the last call
+                logits = decoder.step(_embed(embed_table, pending, decoder.embed_dtype))[-1]
+                pending = []
+            allowed = np.fromiter(node.children, dtype=np.int64)
+            tok = int(allowed[int(np.argmax(logits[allowed]))])
+        out.append(tok)
+        pending.append(tok)
+        node = node.children[tok]
+    decode_ms = (time.perf_counter() - t1) * 1e3
+    return Generation(out, prefill_ms, decode_ms, decoder.calls - 1, forced, decoder.call_ms[1:], first)
