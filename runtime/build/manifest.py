@@ -1,0 +1,167 @@
+"""Load a build folder (`build/NAME/manifest.json` + artifacts); refuse it unless every file is what the manifest says.
+
+The export stage writes the manifest; the runtime trusts nothing else. `load_build` checks each artifact's sha256 (and
+of its external-data files) and, for ONNX files, the input/output signature read from the file itself, so a swapped,
+truncated or hand-edited model is refused with an error naming the file. No torch, no onnx: only the standard library.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from runtime.build.onnx_header import OnnxHeaderError, read_signature
+from runtime.errors import Dynam3DError
+
+MANIFEST_NAME = "manifest.json"
+FORMAT_VERSION = 1
+DECODER_KEYS = ("num_layers", "num_kv_heads", "head_dim", "hidden_size", "vocab_size", "max_context", "eos_token_ids",
+                "kv_layout")
+
+
+class BuildError(Dynam3DError):
+    """A build folder is missing, incomplete, or its files do not match its manifest."""
+
+
+def sha256_file(path: Path, chunk_bytes: int = 1 << 22) -> str:
+    """Hex sha256 of a file, read in chunks."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while chunk := fh.read(chunk_bytes):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _sig_mismatch(expected: list[dict], actual: list[dict]) -> str | None:
+    """Describe the first difference between two signatures, or None if they agree."""
+    exp = [(e["name"], e["dtype"], list(e["shape"]) if e.get("shape") is not None else None) for e in expected]
+    act = [(a["name"], a["dtype"], list(a["shape"]) if a.get("shape") is not None else None) for a in actual]
+    if [e[0] for e in exp] != [a[0] for a in act]:
+        return f"names {[e[0] for e in exp]} in the manifest, {[a[0] for a in act]} in the file"
+    for e, a in zip(exp, act):
+        if e != a:
+            return f"{e[0]}: manifest says {e[1]} {e[2]}, file has {a[1]} {a[2]}"
+    return None
+
+
+@dataclass
+class Build:
+    """A verified build: paths and metadata of its artifacts plus the LLM decoder's shape facts."""
+
+    root: Path
+    manifest: dict
+    artifacts: dict[str, dict] = field(default_factory=dict)
+
+    @property
+    def preset(self) -> str:
+        return self.manifest["preset"]
+
+    @property
+    def profile(self) -> str:
+        return self.manifest["profile"]
+
+    @property
+    def feature_dim(self) -> int:
+        return int(self.manifest["feature_dim"])
+
+    @property
+    def hidden_size(self) -> int:
+        return int(self.manifest["hidden_size"])
+
+    @property
+    def quant(self) -> str:
+        return self.manifest.get("quant", "fp32")
+
+    @property
+    def decoder(self) -> dict:
+        return self.manifest["decoder"]
+
+    def has(self, name: str) -> bool:
+        """True when the build holds an artifact of that name (fastsam is optional)."""
+        return name in self.artifacts
+
+    def artifact(self, name: str) -> dict:
+        """The manifest entry of one artifact (path, sha256, inputs, outputs, metadata, parity)."""
+        try:
+            return self.artifacts[name]
+        except KeyError:
+            raise BuildError(
+                f"build {self.root} has no artifact {name!r} (it has {sorted(self.artifacts)}); "
+                f"re-export it with `dynam3d export`"
+            ) from None
+
+    def path(self, name: str) -> Path:
+        """Absolute path of an artifact's main file."""
+        return self.root / self.artifact(name)["path"]
+
+
+def _check_artifact(root: Path, name: str, entry: dict) -> None:
+    for key in ("path", "sha256"):
+        if key not in entry:
+            raise BuildError(f"{root / MANIFEST_NAME}: artifact {name!r} has no {key!r}; the manifest is damaged")
+    files = [(entry["path"], entry["sha256"])] + [(d["path"], d["sha256"]) for d in entry.get("external_data", [])]
+    for rel, digest in files:
+        p = root / rel
+        if not p.is_file():
+            raise BuildError(f"{p}: listed in the manifest for {name!r} but missing; re-export the build")
+        got = sha256_file(p)
+        if got != digest:
+            raise BuildError(
+                f"{p}: sha256 {got[:16]}... does not match the manifest ({digest[:16]}...); the file was changed "
+                f"after export: re-export the build or restore the file"
+            )
+    if entry["path"].endswith(".onnx"):
+        try:
+            sig = read_signature(root / entry["path"])
+        except OnnxHeaderError as exc:
+            raise BuildError(f"{root / entry['path']}: not a readable ONNX model ({exc})") from exc
+        for side in ("inputs", "outputs"):
+            why = _sig_mismatch(entry.get(side, []), sig[side])
+            if why:
+                raise BuildError(f"{root / entry['path']}: {side} do not match the manifest: {why}")
+
+
+def load_build(root: Path, verify: bool = True) -> Build:
+    """Read `root/manifest.json`; with `verify`, check every artifact's hashes and ONNX signatures (else BuildError)."""
+    root = Path(root)
+    mpath = root / MANIFEST_NAME
+    if not root.is_dir():
+        raise BuildError(f"build folder {root} does not exist; create it with `dynam3d export --out {root}`")
+    if not mpath.is_file():
+        raise BuildError(f"{root} has no {MANIFEST_NAME}: not a build, or an export that did not finish; re-export it")
+    try:
+        manifest = json.loads(mpath.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise BuildError(f"{mpath}: not valid JSON ({exc}); re-export the build") from exc
+    if not isinstance(manifest, dict) or manifest.get("format_version") != FORMAT_VERSION:
+        raise BuildError(
+            f"{mpath}: format_version {manifest.get('format_version') if isinstance(manifest, dict) else None!r}, "
+            f"this runtime reads {FORMAT_VERSION}; re-export the build with this version"
+        )
+    for key in ("preset", "profile", "feature_dim", "hidden_size", "decoder", "artifacts"):
+        if key not in manifest:
+            raise BuildError(f"{mpath}: missing {key!r}; the manifest is incomplete, re-export the build")
+    missing = [k for k in DECODER_KEYS if k not in manifest["decoder"]]
+    if missing:
+        raise BuildError(f"{mpath}: decoder section lacks {missing}; re-export the build")
+    artifacts = manifest["artifacts"]
+    if verify:
+        for name, entry in artifacts.items():
+            _check_artifact(root, name, entry)
+    return Build(root=root.resolve(), manifest=manifest, artifacts=dict(artifacts))
+
+
+def verify_build(root: Path) -> list[tuple[str, str]]:
+    """Check every artifact and return (name, "ok" | reason) per artifact instead of stopping at the first fault."""
+    root = Path(root)
+    build = load_build(root, verify=False)
+    results = []
+    for name, entry in build.artifacts.items():
+        try:
+            _check_artifact(root, name, entry)
+            results.append((name, "ok"))
+        except BuildError as exc:
+            results.append((name, str(exc)))
+    return results
