@@ -1,0 +1,37 @@
+"""Arguments shared by `dynam3d run`, `profile` and `demo`, so the three commands read the same way."""
+
+from __future__ import annotations
+
+import argparse
+
+DEFAULT_INSTRUCTION = (
+    "Walk through the doorway into the next room, go past the table and stop next to the red box."
+)
+
+
+def add_loop_arguments(parser: argparse.ArgumentParser, build_required: bool = True) -> None:
+    """Build, robot, source, memory, profile and output options of the navigation loop."""
+    parser.add_argument("--build", required=build_required, default=None if build_required else "build/demo",
+                        help="model build folder written by `dynam3d export` (verified against its manifest at start)")
+    parser.add_argument("--robot", default=None,
+                        help="robot TOML (camera, T_base_cam, base link, limits); a bare name picks a shipped file "
+                             "(sim, scout_mini_d435i). Default: sim for --source sim, else required")
+    parser.add_argument("--source", default="realsense",
+                        help="realsense (live D435i), sim (closed loop in the simulated world), or a recording: "
+                             ".mcap file, TUM folder, .bag/.db3 file")
+    parser.add_argument("--scenario", default="static", choices=("static", "dynamic"),
+                        help="sim world scenario (with --source sim)")
+    parser.add_argument("--seed", type=int, default=0, help="sim world layout seed (with --source sim)")
+    parser.add_argument("--instruction", default=DEFAULT_INSTRUCTION, help="the navigation instruction")
+    parser.add_argument("--max-steps", type=int, default=None, help="episode step limit (default: robot config, 50)")
+    parser.add_argument("--memory", default=None, help="start from a saved memory (.d3m, see `dynam3d explore`)")
+    parser.add_argument("--keep-memory", action="store_true",
+                        help="keep the memory across episodes of one scene: save it back to --memory at the end")
+    parser.add_argument("--profile", dest="compat_profile", default=None, choices=("reference", "paper"),
+                        help="compat profile (default: the build's)")
+    parser.add_argument("--providers", default="cpu",
+                        help="onnxruntime providers in order of preference, comma separated: cpu, cuda, tensorrt")
+    parser.add_argument("--dry-run", action="store_true", help="decide every step but never move the base")
+    parser.add_argument("--runs-dir", default="runs", help="where the run folder is created")
+    parser.add_argument("--no-record", action="store_true", help="do not write recording.mcap into the run folder")
+    parser.add_argument("--viz", action="store_true", help="live view with rerun (needs the rerun-sdk package)")

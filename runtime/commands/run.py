@@ -1,0 +1,26 @@
+"""`dynam3d run`: navigate with a build on a robot (live D435i), on a recording, or closed loop in the sim."""
+
+from __future__ import annotations
+
+import argparse
+
+from runtime.commands.loop_args import add_loop_arguments
+
+HELP = "navigate: live D435i, a recording or the sim, base over CAN or serial"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.epilog = (
+        "examples:\n"
+        "  dynam3d run --build build/demo --robot scout_mini_d435i --instruction 'go to the kitchen'\n"
+        "  dynam3d run --build build/demo --source sim --scenario dynamic\n"
+        "  dynam3d run --build build/demo --source tests/data/static --dry-run"
+    )
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    add_loop_arguments(parser)
+
+
+def main(args: argparse.Namespace) -> int:
+    from runtime.loop.app import run_from_args
+
+    return run_from_args(args, mode="run")
