@@ -70,6 +70,8 @@ class TokenTrie:
         for text, ids in sequences.items():
             node = self.root
             for tok in ids:
+                if node.text is not None:
+                    raise ConfigError(f"action {node.text!r} tokenises to a prefix of {text!r}; the trie is ambiguous")
                 node = node.children.setdefault(tok, TrieNode())
             if node.children:
                 raise ConfigError(f"action {text!r} tokenises to a prefix of another action; the trie is ambiguous")
