@@ -1,0 +1,150 @@
+"""`VoxelIndex`: a hash of coarse voxel cells -> slots, so culling touches only points that can lie in the view.
+
+A point lives in the bucket of `floor(p / voxel_m)`. For a frame, the voxels whose bounding sphere meets the culling
+frustum (side planes, near 0, far Delta) are enumerated inside the frustum's bounding box and only their points are
+projected: the cost grows with the points near the view, not with the size of the map. Buckets are kept exact
+(removal filters the touched buckets right away), so a slot appears at most once.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_BITS = 21
+_OFF = 1 << (_BITS - 1)
+_MASK = (1 << _BITS) - 1
+
+
+def voxel_codes(ijk: np.ndarray) -> np.ndarray:
+    """Pack integer voxel coordinates [N,3] into int64 keys (range +-2^20 voxels per axis)."""
+    ijk = ijk.astype(np.int64) + _OFF
+    return (ijk[:, 0] << (2 * _BITS)) | (ijk[:, 1] << _BITS) | ijk[:, 2]
+
+
+def decode_voxel_codes(codes: np.ndarray) -> np.ndarray:
+    codes = np.asarray(codes, dtype=np.int64)
+    return np.stack([(codes >> (2 * _BITS)) & _MASK, (codes >> _BITS) & _MASK, codes & _MASK], axis=1) - _OFF
+
+
+class _Bucket:
+    __slots__ = ("slots", "n")
+
+    def __init__(self) -> None:
+        self.slots = np.zeros(16, dtype=np.int64)
+        self.n = 0
+
+    def extend(self, new: np.ndarray) -> None:
+        need = self.n + new.size
+        if need > self.slots.size:
+            grown = np.zeros(max(need, 2 * self.slots.size), dtype=np.int64)
+            grown[: self.n] = self.slots[: self.n]
+            self.slots = grown
+        self.slots[self.n : need] = new
+        self.n = need
+
+    def view(self) -> np.ndarray:
+        return self.slots[: self.n]
+
+    def keep(self, mask: np.ndarray) -> None:
+        kept = self.slots[: self.n][mask]
+        self.slots[: kept.size] = kept
+        self.n = kept.size
+
+
+class VoxelIndex:
+    """Voxel hash over the store's slots."""
+
+    def __init__(self, voxel_m: float = 1.0) -> None:
+        self.voxel_m = float(voxel_m)
+        self.buckets: dict[int, _Bucket] = {}
+
+    def codes_of(self, positions: np.ndarray) -> np.ndarray:
+        return voxel_codes(np.floor(positions / self.voxel_m))
+
+    def insert(self, slots: np.ndarray, codes: np.ndarray) -> None:
+        """Add slots under their voxel codes."""
+        if slots.size == 0:
+            return
+        order = np.argsort(codes, kind="stable")
+        sc, ss = codes[order], slots[order]
+        cuts = np.flatnonzero(np.diff(sc)) + 1
+        starts = np.concatenate([[0], cuts])
+        ends = np.concatenate([cuts, [sc.size]])
+        buckets = self.buckets
+        for a, b in zip(starts.tolist(), ends.tolist()):
+            code = int(sc[a])
+            bucket = buckets.get(code)
+            if bucket is None:
+                bucket = buckets[code] = _Bucket()
+            bucket.extend(ss[a:b])
+
+    def remove_dead(self, codes: np.ndarray, alive: np.ndarray) -> None:
+        """Filter the buckets `codes` down to the slots still alive (call right after releasing slots)."""
+        for code in np.unique(codes).tolist():
+            bucket = self.buckets.get(code)
+            if bucket is None:
+                continue
+            bucket.keep(alive[bucket.view()])
+            if bucket.n == 0:
+                del self.buckets[code]
+
+    def frustum_voxels(
+        self, T_mem_cam: np.ndarray, K: np.ndarray, width: int, height: int, far_m: float
+    ) -> np.ndarray:
+        """Codes of the voxels whose bounding sphere meets the frustum {0 < z < far, inside the image}."""
+        corners_px = np.array([[-0.5, -0.5], [width - 0.5, -0.5], [-0.5, height - 0.5], [width - 0.5, height - 0.5]])
+        xn = (corners_px[:, 0] - K[0, 2]) / K[0, 0]
+        yn = (corners_px[:, 1] - K[1, 2]) / K[1, 1]
+        far_cam = np.stack([xn * far_m, yn * far_m, np.full(4, far_m)], axis=1)
+        pts_cam = np.vstack([np.zeros((1, 3)), far_cam])
+        R, t = T_mem_cam[:3, :3], T_mem_cam[:3, 3]
+        pts = pts_cam @ R.T + t
+        v = self.voxel_m
+        lo = np.floor(pts.min(axis=0) / v).astype(np.int64)
+        hi = np.floor(pts.max(axis=0) / v).astype(np.int64)
+        axes = [np.arange(lo[i], hi[i] + 1) for i in range(3)]
+        ijk = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        centres_cam = ((ijk + 0.5) * v - t) @ R  # world -> camera
+        radius = 0.5 * np.sqrt(3.0) * v
+        # inward plane normals in the camera frame: near (z > 0), far (z < far), and the four side planes
+        x0, x1 = xn[0], xn[1]
+        y0, y1 = yn[0], yn[2]
+        normals = np.array(
+            [[0, 0, 1], [0, 0, -1], [1, 0, -x0], [-1, 0, x1], [0, 1, -y0], [0, -1, y1]], dtype=np.float64
+        )
+        offsets = np.array([0.0, far_m, 0, 0, 0, 0])
+        norms = np.linalg.norm(normals, axis=1)
+        dist = (centres_cam @ normals.T + offsets) / norms
+        keep = np.all(dist > -radius, axis=1)
+        return voxel_codes(ijk[keep])
+
+    def gather(self, codes: np.ndarray) -> np.ndarray:
+        """All slots of the given voxels."""
+        buckets = self.buckets
+        views = [b.view() for c in codes.tolist() if (b := buckets.get(c)) is not None]
+        return np.concatenate(views) if views else np.zeros(0, dtype=np.int64)
+
+    def n_entries(self) -> int:
+        return sum(b.n for b in self.buckets.values())
+
+    def nbytes(self) -> int:
+        return sum(b.slots.nbytes for b in self.buckets.values())
+
+    # persistence: the bucket content order matters only for speed, but keep it for bit-exact replays
+    def state(self) -> dict[str, np.ndarray]:
+        codes = np.array(list(self.buckets.keys()), dtype=np.int64)
+        sizes = np.array([b.n for b in self.buckets.values()], dtype=np.int64)
+        flat = np.concatenate([b.view() for b in self.buckets.values()]) if self.buckets else np.zeros(0, np.int64)
+        return {"index.codes": codes, "index.sizes": sizes, "index.slots": flat,
+                "index.voxel_m": np.array([self.voxel_m])}
+
+    @classmethod
+    def from_state(cls, st: dict[str, np.ndarray]) -> VoxelIndex:
+        self = cls(float(st["index.voxel_m"][0]))
+        offs = np.cumsum(np.concatenate([[0], st["index.sizes"]])).astype(np.int64)
+        flat = st["index.slots"].astype(np.int64)
+        for i, code in enumerate(st["index.codes"].tolist()):
+            b = _Bucket()
+            b.extend(flat[offs[i] : offs[i + 1]])
+            self.buckets[int(code)] = b
+        return self

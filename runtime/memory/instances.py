@@ -1,0 +1,92 @@
+"""Instance layer rules (reference §4.2-§4.4): encode point sets, propose the K nearest instances, decide merges."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from runtime.memory.layers import RowTable
+from runtime.memory.networks import MemoryNetworks
+from runtime.memory.store import PatchStore
+
+
+def _subsample(slots: np.ndarray, cap: int | None) -> np.ndarray:
+    if cap is None or slots.size <= cap:
+        return slots
+    return slots[np.linspace(0, slots.size - 1, cap).round().astype(np.int64)]
+
+
+def centre_of(store: PatchStore, slots: np.ndarray) -> np.ndarray:
+    """Mean position of a point set (float64 accumulation, float32 result)."""
+    return store.positions[slots].astype(np.float64).mean(axis=0).astype(np.float32)
+
+
+def encode_point_sets(
+    networks: MemoryNetworks,
+    store: PatchStore,
+    sets: list[np.ndarray],
+    centres: np.ndarray,
+    norm_of_world_position: bool,
+    cap: int | None = None,
+) -> np.ndarray:
+    """One batched instance-encoder call for several point sets, padded with a mask (reference §4.2).
+
+    Per point e_i = [p_i - c (3), ||p_i|| (or ||p_i - c||), sin theta_i, cos theta_i, s_i].
+    """
+    if not sets:
+        return np.zeros((0, store.feature_dim), np.float32)
+    sets = [_subsample(s, cap) for s in sets]
+    n_max = max(s.size for s in sets)
+    b = len(sets)
+    feats = np.zeros((b, n_max, store.feature_dim), np.float32)
+    pos = np.zeros((b, n_max, 7), np.float32)
+    mask = np.zeros((b, n_max), bool)
+    for i, s in enumerate(sets):
+        n = s.size
+        p = store.positions[s]
+        rel = p - centres[i]
+        feats[i, :n] = store.features[s]
+        pos[i, :n, :3] = rel
+        pos[i, :n, 3] = np.linalg.norm(p if norm_of_world_position else rel, axis=1)
+        th = store.theta[s]
+        pos[i, :n, 4] = np.sin(th)
+        pos[i, :n, 5] = np.cos(th)
+        pos[i, :n, 6] = store.scale[s]
+        mask[i, :n] = True
+    out = np.asarray(networks.encode_instances(feats, pos, mask), dtype=np.float32)
+    if out.shape != (b, store.feature_dim):
+        raise ValueError(f"instance encoder returned {out.shape}, expected {(b, store.feature_dim)}")
+    return out
+
+
+def decide_merges(
+    networks: MemoryNetworks,
+    instances: RowTable,
+    new_features: np.ndarray,
+    new_centres: np.ndarray,
+    k: int,
+) -> np.ndarray:
+    """Target instance row per new 2D instance (-1 = create), from the K nearest instances and one batched call.
+
+    Merge into the nearest proposal the discriminator calls "same" (logit1 > logit0); state from before this frame.
+    """
+    g = new_features.shape[0]
+    targets = np.full(g, -1, np.int64)
+    rows = np.flatnonzero(instances.alive)
+    if g == 0 or rows.size == 0:
+        return targets
+    k_eff = min(k, rows.size)
+    tree = cKDTree(instances.positions[rows].astype(np.float64))
+    _, nn = tree.query(new_centres.astype(np.float64), k=k_eff)
+    nn = rows[np.asarray(nn).reshape(g, k_eff)]
+    old = instances.features[nn.reshape(-1)]
+    new = np.repeat(new_features, k_eff, axis=0)
+    delta = (np.repeat(new_centres, k_eff, axis=0) - instances.positions[nn.reshape(-1)]).astype(np.float32)
+    logits = np.asarray(networks.discriminate(old, new, delta), dtype=np.float32)
+    if logits.shape != (g * k_eff, 2):
+        raise ValueError(f"merge discriminator returned {logits.shape}, expected {(g * k_eff, 2)}")
+    same = (logits[:, 1] > logits[:, 0]).reshape(g, k_eff)
+    has = same.any(axis=1)
+    first = same.argmax(axis=1)
+    targets[has] = nn[np.flatnonzero(has), first[has]]
+    return targets

@@ -1,0 +1,40 @@
+"""`MemoryNetworks`: the three learned parts of the memory behind one small batched interface (contracts.md).
+
+Implemented by ORT sessions of a build (`onnx_networks.py`) and, in tests, by the torch modules of `models/`.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+@runtime_checkable
+class MemoryNetworks(Protocol):
+    """Batched calls in, numpy float32 arrays out. Masks are bool with True = real token, padding False."""
+
+    feature_dim: int
+
+    def encode_instances(self, features: np.ndarray, pos_features: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """features [B,N,D], pos_features [B,N,7], mask [B,N] -> embedding [B,D]."""
+        ...
+
+    def encode_zones(self, features: np.ndarray, pos_features: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """features [B,N,D], pos_features [B,N,4], mask [B,N] -> embedding [B,D]."""
+        ...
+
+    def discriminate(self, old_features: np.ndarray, new_features: np.ndarray, delta: np.ndarray) -> np.ndarray:
+        """old_features [P,D], new_features [P,D], delta [P,3] (new centre - old centre) -> logits [P,2]."""
+        ...
+
+
+def network_fingerprint(networks: MemoryNetworks) -> str:
+    """A string naming the networks' weights, saved with a memory so a map is never reused with other weights.
+
+    Implementations may define `fingerprint` (a string, e.g. the artifacts' sha256); otherwise the class name is used.
+    """
+    fp = getattr(networks, "fingerprint", None)
+    if callable(fp):
+        fp = fp()
+    return str(fp) if fp else f"unfingerprinted:{type(networks).__name__}"

@@ -1,0 +1,52 @@
+"""Zone layer rules (reference §5): 2 m cubic cells whose feature is the zone encoder over member instances."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from runtime.memory.index import decode_voxel_codes, voxel_codes
+from runtime.memory.layers import RowTable
+from runtime.memory.networks import MemoryNetworks
+
+
+def cell_codes(positions: np.ndarray, zone_m: float) -> np.ndarray:
+    """Zone cell key of positions: floor(p / zone_m) per axis, packed."""
+    return voxel_codes(np.floor(np.asarray(positions, np.float64) / zone_m))
+
+
+def cell_centres(codes: np.ndarray, zone_m: float) -> np.ndarray:
+    """Centre of zone cells (floor(p/2)*2 + 1 for 2 m cells)."""
+    return ((decode_voxel_codes(codes) + 0.5) * zone_m).astype(np.float32)
+
+
+def encode_zones(
+    networks: MemoryNetworks,
+    instances: RowTable,
+    member_sets: list[np.ndarray],
+    member_positions: list[np.ndarray],
+    centres: np.ndarray,
+    norm_of_world_position: bool,
+) -> np.ndarray:
+    """One batched zone-encoder call: tokens a_j + MLP([p_j - z, ||p_j||]) per member instance j.
+
+    `member_positions` are the p_j fed to the encoder (the members' centres, or their cell centres where the
+    `reference` profile snaps an existing zone, §11 row 4).
+    """
+    if not member_sets:
+        return np.zeros((0, instances.feature_dim), np.float32)
+    n_max = max(m.size for m in member_sets)
+    b = len(member_sets)
+    feats = np.zeros((b, n_max, instances.feature_dim), np.float32)
+    pos = np.zeros((b, n_max, 4), np.float32)
+    mask = np.zeros((b, n_max), bool)
+    for i, m in enumerate(member_sets):
+        p = member_positions[i]
+        rel = p - centres[i]
+        feats[i, : m.size] = instances.features[m]
+        pos[i, : m.size, :3] = rel
+        pos[i, : m.size, 3] = np.linalg.norm(p if norm_of_world_position else rel, axis=1)
+        mask[i, : m.size] = True
+    out = np.asarray(networks.encode_zones(feats, pos, mask), dtype=np.float32)
+    if out.shape != (b, instances.feature_dim):
+        raise ValueError(f"zone encoder returned {out.shape}, expected {(b, instances.feature_dim)}")
+    return out
