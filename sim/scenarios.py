@@ -21,6 +21,7 @@ from sim.world import SimObject, SimWorld
 
 STEP_M = 0.3  # default translation per frame
 STEP_RAD = math.radians(20.0)  # default rotation per frame
+MAX_TURN_PER_FRAME_RAD = math.radians(100.0)  # even when resampled short, a spin shows distinct views
 MAX_SPEED_MPS = 0.5  # the frame rate is chosen so no step exceeds these speeds
 MAX_TURN_RPS = 0.8
 MAX_RATE_HZ = 30.0
@@ -92,8 +93,7 @@ class _Keys:
         self.turn_to(math.atan2(y_t - y, x_t - x))
 
     def spin(self) -> None:
-        for _ in range(4):
-            self.turn_by(math.pi / 2)
+        self.turn_by(2 * math.pi)  # one keyframe: unwrapped yaw interpolates through the full circle
 
     def drive_to(self, x_t: float, y_t: float) -> None:
         x, y, _ = self.here
@@ -106,19 +106,19 @@ class _Keys:
         self.names[name] = len(self.keys) - 1
 
 
-def _allocate_steps(costs: np.ndarray, num_frames: int | None, name: str) -> np.ndarray:
-    """Frames per keyframe segment: ceil(cost) by default, or `num_frames - 1` split by cost (>= 1 each)."""
+def _allocate_steps(costs: np.ndarray, min_steps: np.ndarray, num_frames: int | None, name: str) -> np.ndarray:
+    """Frames per keyframe segment: ceil(cost) by default, or `num_frames - 1` split by cost (>= `min_steps` each)."""
     if num_frames is None:
-        return np.maximum(1, np.ceil(costs - 1e-9)).astype(int)
+        return np.maximum(min_steps, np.ceil(costs - 1e-9)).astype(int)
     total = num_frames - 1
-    if total < len(costs):
-        raise ConfigError(f"sim scenario {name!r} needs num_frames >= {len(costs) + 1} (one per keyframe)")
+    if total < min_steps.sum():
+        raise ConfigError(f"sim scenario {name!r} needs num_frames >= {int(min_steps.sum()) + 1} (its keyframes)")
     ideal = costs / costs.sum() * total
-    steps = np.maximum(1, np.floor(ideal)).astype(int)
+    steps = np.maximum(min_steps, np.floor(ideal)).astype(int)
     while steps.sum() < total:
         steps[int(np.argmax(ideal - steps))] += 1
     while steps.sum() > total:
-        over = np.where(steps > 1, steps - ideal, -np.inf)
+        over = np.where(steps > min_steps, steps - ideal, -np.inf)
         steps[int(np.argmax(over))] -= 1
     return steps
 
@@ -132,7 +132,8 @@ def _sample(
     dist = np.hypot(seg[:, 0], seg[:, 1])
     turn = np.abs(seg[:, 2])
     costs = np.maximum(dist / STEP_M, turn / STEP_RAD)
-    steps = _allocate_steps(costs, num_frames, name)
+    min_steps = np.maximum(1, np.ceil(turn / MAX_TURN_PER_FRAME_RAD - 1e-9)).astype(int)
+    steps = _allocate_steps(costs, min_steps, num_frames, name)
     poses: list[tuple[float, float, float]] = [tuple(k[0])]
     key_frame = [0]
     for i, n in enumerate(steps):
