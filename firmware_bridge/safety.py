@@ -65,7 +65,8 @@ class SafetyLayer:
             if self._latched is None:
                 self._latched = reason
                 self._latch_detail = detail
-                log.warning("motion latched: %s %s", reason, detail)
+                level = logging.INFO if reason == "stopped" else logging.WARNING
+                log.log(level, "motion latched: %s %s", reason, detail)
 
     def release(self) -> None:
         with self._lock:

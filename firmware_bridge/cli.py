@@ -1,0 +1,133 @@
+"""`dynam3d base`: bring-up of a real base. `status` prints mode, e-stop, battery, errors and link health;
+`forward METRES`, `turn DEGREES` run one closed-loop motion; `stop` sends zero and latches. `--dry-run` prints the
+frames that would go on the wire without opening it; `--sim` runs against the simulated firmware in this process."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+from contextlib import ExitStack
+
+from firmware_bridge.errors import BridgeConfigError
+from firmware_bridge.factory import BACKENDS, DEFAULT_PROFILE, open_base
+from firmware_bridge.motion import nominal_duration_s
+from firmware_bridge.profiles import PROFILES, get_base_profile
+
+HELP = "bring-up of a real base: status, forward, turn, stop (with --dry-run)"
+ACTIONS = ("status", "forward", "turn", "stop")
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("action", choices=ACTIONS, help="status | forward METRES | turn DEGREES (ccw +) | stop")
+    parser.add_argument("amount", nargs="?", type=float, default=None, help="metres for forward, degrees for turn")
+    parser.add_argument("--backend", choices=BACKENDS, default="agilex", help="wire protocol (default agilex)")
+    parser.add_argument("--channel", default=None, help="CAN channel (can0, an SLCAN tty) or serial port")
+    parser.add_argument(
+        "--interface", choices=("socketcan", "virtual", "slcan"), default=None,
+        help="python-can interface for agilex (default socketcan)",
+    )  # fmt: skip
+    parser.add_argument("--profile", choices=sorted(PROFILES), default=None, help="limits profile of the base")
+    parser.add_argument("--dry-run", action="store_true", help="print the frames that would be sent; open nothing")
+    parser.add_argument("--sim", action="store_true", help="run against the simulated firmware in this process")
+    parser.add_argument("--json", action="store_true", help="print the result as one JSON line")
+
+
+def _amount(args: argparse.Namespace) -> float:
+    if args.action in ("forward", "turn"):
+        if args.amount is None or not math.isfinite(args.amount):
+            unit = "metres" if args.action == "forward" else "degrees"
+            example = f"`base {args.action} 0.5`"
+            raise BridgeConfigError(f"`base {args.action}` needs a finite amount in {unit}, e.g. {example}")
+        return args.amount if args.action == "forward" else math.radians(args.amount)
+    if args.amount is not None:
+        raise BridgeConfigError(f"`base {args.action}` takes no amount")
+    return 0.0
+
+
+def _dry_run(args: argparse.Namespace, amount: float) -> dict:
+    profile = get_base_profile(args.profile or DEFAULT_PROFILE[args.backend])
+    frames: list[dict] = []
+    out: dict = {"dry_run": True, "backend": args.backend, "action": args.action, "profile": profile.name}
+    v = w = 0.0
+    if args.action in ("forward", "turn"):
+        from firmware_bridge.safety import SafetyLayer
+
+        commanded, clipped = SafetyLayer(profile).clip_request(args.action, amount)
+        vmax, amax = (
+            (profile.max_linear_mps, profile.max_linear_accel_mps2)
+            if args.action == "forward"
+            else (profile.max_angular_radps, profile.max_angular_accel_radps2)
+        )
+        out.update(requested=amount, commanded=commanded, clipped=clipped,
+                   nominal_duration_s=nominal_duration_s(commanded, vmax, amax), peak_speed=vmax)  # fmt: skip
+        peak = math.copysign(vmax, commanded)
+        v, w = (peak, 0.0) if args.action == "forward" else (0.0, peak)
+    if args.backend == "agilex":
+        from firmware_bridge.agilex import codec
+
+        frames.append({"id": "0x421", "data": bytes(codec.control_mode_config(codec.MODE_CAN).data).hex()})
+        if args.action != "status":
+            msg = codec.motion_command(v, w)
+            frames.append({"id": "0x111", "data": bytes(msg.data).hex(), "every_s": profile.control_period_s,
+                           "note": "cruise command" if args.action != "stop" else "zero"})  # fmt: skip
+    else:
+        from firmware_bridge.kobuki import protocol as kp
+
+        if args.action != "status":
+            frames.append({"packet": kp.packet(kp.base_control(*kp.velocity_to_speed_radius(v, w))).hex()})
+    out["frames"] = frames
+    return out
+
+
+def main(args: argparse.Namespace) -> int:
+    amount = _amount(args)
+    if args.dry_run:
+        result = _dry_run(args, amount)
+        print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
+        return 0
+    channel, interface = args.channel, args.interface
+    with ExitStack() as stack:
+        if args.sim:
+            if args.backend == "agilex":
+                from firmware_bridge.sim.agilex import AgilexSimFirmware
+
+                sim = stack.enter_context(AgilexSimFirmware(channel="dynam3d-cli-sim", interface="virtual"))
+                channel, interface = sim.channel, "virtual"
+            else:
+                from firmware_bridge.sim.kobuki import KobukiSimFirmware
+
+                channel = stack.enter_context(KobukiSimFirmware()).port
+        if channel is None:
+            raise BridgeConfigError("--channel is required (for example can0, /dev/ttyACM0 or /dev/ttyUSB0), or --sim")
+        base = stack.enter_context(open_base(args.backend, channel=channel, interface=interface, profile=args.profile))
+        if args.action == "status":
+            import time
+
+            time.sleep(3 * base.profile.control_period_s + 0.1)  # let feedback arrive
+            status = base.status().as_dict()
+            print(json.dumps(status, default=str) if args.json else "\n".join(f"{k}: {v}" for k, v in status.items()))
+            return 0 if status["link"]["up"] else 1
+        if args.action == "stop":
+            base.stop()
+            print(json.dumps({"stopped": True}) if args.json else "stopped (latched until reset)")
+            return 0
+        result = base.forward(amount) if args.action == "forward" else base.turn(amount)
+        d = result.as_dict()
+        print(json.dumps(d) if args.json else "\n".join(f"{k}: {v}" for k, v in d.items()))
+        return 0 if result.ok else 1
+    return 1
+
+
+if __name__ == "__main__":  # `python -m firmware_bridge.cli forward 0.5 ...` without the runtime installed
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    p = argparse.ArgumentParser(prog="dynam3d base", description=HELP)
+    add_arguments(p)
+    try:
+        sys.exit(main(p.parse_args()))
+    except BridgeConfigError as exc:
+        print(f"dynam3d base: error: {exc}", file=sys.stderr)
+        sys.exit(2)
