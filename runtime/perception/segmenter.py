@@ -1,0 +1,256 @@
+"""Weight-free, class-agnostic segments from colour and depth, for robots and tests without FastSAM weights.
+
+The image is reduced to a working size (320x240 for VGA), then neighbouring pixels are *cut* apart where the depth
+jumps (relative to the depth, so far surfaces are not shattered), where surface normals from the depth turn sharply,
+or where the CIELAB colour changes by more than a threshold. Pixels with a cut to their right or lower neighbour
+form a one-pixel boundary; OpenCV's 4-connected components of the rest are the segments. Boundary pixels and
+regions smaller than `min_area_frac` of the image join the nearest segment (`distanceTransformWithLabels`), and the
+label image is scaled back to full resolution. Runs in a few ms per VGA frame on one core.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from runtime.errors import ConfigError, FrameError
+from runtime.perception.geometry import CropGeometry
+
+
+@dataclass(frozen=True)
+class SegmenterConfig:
+    """Thresholds of the weight-free segmenter (defaults tuned on the sim scenes, see bench/perception.py)."""
+
+    work_width: int = 320  # working resolution (px); height follows the aspect ratio
+    depth_abs_m: float = 0.03  # a depth step larger than depth_abs_m + depth_rel * depth is a cut
+    depth_rel: float = 0.04
+    normal_deg: float = 35.0  # normals turning by more than this between neighbours is a cut (0 disables)
+    color_delta: float = 9.0  # CIELAB distance (OpenCV 8-bit Lab units) between neighbours that is a cut
+    min_area_frac: float = 0.002  # regions smaller than this share of the image join their nearest neighbour
+    merge: bool = True  # join faces of one object (convex edge, no depth step, similar chroma)
+    merge_chroma: float = 12.0  # max distance of mean CIELAB (a, b) between regions that may join
+    convex_min: float = 0.02  # (n1 - n2) . (c1 - c2) / |c1 - c2| above this is a convex edge
+    max_jump_frac: float = 0.3  # regions whose shared boundary is more than this share depth steps stay apart
+    min_edge_px: int = 4  # shared boundary (working px) needed before two regions may join
+
+    def __post_init__(self) -> None:
+        if not 16 <= self.work_width <= 4096:
+            raise ConfigError(f"segmenter work_width={self.work_width} must be in [16, 4096] px (320 for VGA)")
+        if self.depth_abs_m < 0 or self.depth_rel < 0:
+            raise ConfigError("segmenter depth_abs_m and depth_rel must be >= 0 (e.g. 0.03 m and 0.04)")
+        if not 0 <= self.normal_deg <= 180:
+            raise ConfigError(f"segmenter normal_deg={self.normal_deg} must be in [0, 180] (0 disables normals)")
+        if self.color_delta <= 0:
+            raise ConfigError(f"segmenter color_delta={self.color_delta} must be > 0 (e.g. 9)")
+        if not 0 <= self.min_area_frac < 0.5:
+            raise ConfigError(f"segmenter min_area_frac={self.min_area_frac} must be in [0, 0.5) (e.g. 0.002)")
+
+
+def _points_normals(depth: np.ndarray, K: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Camera-frame point planes (x, y, z) and unit normal planes facing the camera (central differences, 0 where
+    depth is 0). Kept as separate contiguous planes: per-plane arithmetic is several times faster than [h,w,3]."""
+    h, w = depth.shape
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    u = ((np.arange(w, dtype=np.float32) - np.float32(cx)) / np.float32(fx))[None, :]
+    v = ((np.arange(h, dtype=np.float32) - np.float32(cy)) / np.float32(fy))[:, None]
+    x, y, z = u * depth, v * depth, depth
+    du = [np.zeros_like(depth) for _ in range(3)]
+    dv = [np.zeros_like(depth) for _ in range(3)]
+    for i, c in enumerate((x, y, z)):
+        du[i][:, 1:-1] = c[:, 2:] - c[:, :-2]
+        dv[i][1:-1] = c[2:] - c[:-2]
+    n0 = dv[1] * du[2] - dv[2] * du[1]
+    n1 = dv[2] * du[0] - dv[0] * du[2]
+    n2 = dv[0] * du[1] - dv[1] * du[0]
+    norm = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    facing = n0 * x + n1 * y + n2 * z
+    scale = np.where((norm > 1e-12) & (depth > 0), np.where(facing > 0, -1.0, 1.0) / np.maximum(norm, 1e-12), 0.0)
+    scale = scale.astype(np.float32)
+    return [x, y, z], [n0 * scale, n1 * scale, n2 * scale]
+
+
+def _dense(labels: np.ndarray) -> np.ndarray:
+    """Renumber non-negative int labels to 0..K-1 keeping their order (a lookup table, no sort)."""
+    present = np.bincount(labels.ravel()) > 0
+    lut = (np.cumsum(present) - 1).astype(np.int32)
+    return lut[labels]
+
+
+def _default_K(width: int, height: int) -> np.ndarray:
+    """A D435-like pinhole (horizontal FOV ~69 deg) for callers without intrinsics."""
+    f = 0.72 * width
+    return np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1]], np.float64)
+
+
+def _merge_regions(
+    cc: np.ndarray,
+    pts: list[np.ndarray],
+    normals: list[np.ndarray],
+    lab: list[np.ndarray],
+    jump_x: np.ndarray,
+    jump_y: np.ndarray,
+    cfg: SegmenterConfig,
+) -> np.ndarray:
+    """Join adjacent regions that meet without a depth step, at a convex (or flat) edge, with similar chroma: the
+    faces of one object (a box's lit top and shaded side), never a wall and the floor (a concave edge)."""
+    k = int(cc.max()) + 1
+    if k < 2:
+        return cc
+    flat = cc.ravel()
+    valid = (pts[2] > 0).ravel()
+    cnt = np.bincount(flat, minlength=k).astype(np.float64)
+    vcnt = np.bincount(flat, weights=valid, minlength=k)
+    cen = np.stack([np.bincount(flat, weights=pts[i].ravel(), minlength=k) for i in range(3)], 1)
+    cen /= np.maximum(vcnt, 1)[:, None]
+    nrm = np.stack([np.bincount(flat, weights=normals[i].ravel(), minlength=k) for i in range(3)], 1)
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-9)
+    ab = np.stack([np.bincount(flat, weights=lab[i].ravel(), minlength=k) for i in (1, 2)], 1)
+    ab /= np.maximum(cnt, 1)[:, None]
+
+    a = np.concatenate([cc[:, :-1].ravel(), cc[:-1].ravel()])
+    b = np.concatenate([cc[:, 1:].ravel(), cc[1:].ravel()])
+    j = np.concatenate([jump_x.ravel(), jump_y.ravel()])
+    diff = a != b
+    lo, hi, j = np.minimum(a, b)[diff], np.maximum(a, b)[diff], j[diff]
+    key = lo.astype(np.int64) * k + hi
+    length = np.bincount(key, minlength=k * k)
+    jumps = np.bincount(key, weights=j, minlength=k * k)
+    parent = np.arange(k)
+
+    def find(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    cos_flat = np.cos(np.deg2rad(10.0))
+    for kk in np.flatnonzero(length >= cfg.min_edge_px):
+        r1, r2 = divmod(int(kk), k)
+        if jumps[kk] > cfg.max_jump_frac * length[kk]:
+            continue
+        if vcnt[r1] < 0.5 * cnt[r1] or vcnt[r2] < 0.5 * cnt[r2]:
+            continue
+        if np.linalg.norm(ab[r1] - ab[r2]) > cfg.merge_chroma:
+            continue
+        if float(nrm[r1] @ nrm[r2]) < cos_flat:
+            v = cen[r1] - cen[r2]
+            conv = float((nrm[r1] - nrm[r2]) @ v) / max(float(np.linalg.norm(v)), 1e-6)
+            if conv < cfg.convex_min:
+                continue
+        parent[find(r1)] = find(r2)
+    roots = np.array([find(i) for i in range(k)])
+    return roots[cc]
+
+
+def segment_image(
+    rgb: np.ndarray, depth_m: np.ndarray, config: SegmenterConfig | None = None, K: np.ndarray | None = None
+) -> np.ndarray:
+    """Full-resolution int32 label image (0..K-1, every pixel labelled) from RGB uint8, metric depth and intrinsics
+    `K` of the full-resolution image (a D435-like guess when None)."""
+    cfg = config or SegmenterConfig()
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise FrameError(f"segmenter needs RGB uint8 HxWx3, got {rgb.dtype} {rgb.shape}")
+    if depth_m.shape != rgb.shape[:2]:
+        raise FrameError(f"segmenter: depth {depth_m.shape} does not match colour {rgb.shape[:2]}")
+    H, W = depth_m.shape
+    ww = min(cfg.work_width, W)
+    wh = max(1, int(round(H * ww / W)))
+    if (ww, wh) != (W, H):
+        small = cv2.resize(rgb, (ww, wh), interpolation=cv2.INTER_AREA)
+        d = cv2.resize(depth_m.astype(np.float32), (ww, wh), interpolation=cv2.INTER_NEAREST)
+    else:
+        small, d = rgb, depth_m.astype(np.float32)
+    lab = [c.astype(np.float32) for c in cv2.split(cv2.cvtColor(small, cv2.COLOR_RGB2LAB))]
+    valid = d > 0
+    Kw = np.array(K if K is not None else _default_K(W, H), np.float64).copy()
+    Kw[0] *= ww / W
+    Kw[1] *= wh / H
+    pts, n = _points_normals(d, Kw)
+
+    col_x = sum(np.square(c[:, 1:] - c[:, :-1]) for c in lab)
+    col_y = sum(np.square(c[1:] - c[:-1]) for c in lab)
+    cut_x = col_x > cfg.color_delta**2
+    cut_y = col_y > cfg.color_delta**2
+    near_x = np.minimum(d[:, 1:], d[:, :-1])
+    near_y = np.minimum(d[1:], d[:-1])
+    jump_x = np.abs(d[:, 1:] - d[:, :-1]) > cfg.depth_abs_m + cfg.depth_rel * near_x
+    jump_y = np.abs(d[1:] - d[:-1]) > cfg.depth_abs_m + cfg.depth_rel * near_y
+    jump_x |= valid[:, 1:] != valid[:, :-1]
+    jump_y |= valid[1:] != valid[:-1]
+    cut_x |= jump_x
+    cut_y |= jump_y
+    if cfg.normal_deg > 0:
+        cos_t = np.float32(np.cos(np.deg2rad(cfg.normal_deg)))
+        cut_x |= sum(c[:, 1:] * c[:, :-1] for c in n) < cos_t
+        cut_y |= sum(c[1:] * c[:-1] for c in n) < cos_t
+
+    boundary = np.zeros((wh, ww), bool)
+    boundary[:, :-1] |= cut_x
+    boundary[:-1] |= cut_y
+    n_cc, cc, stats, _ = cv2.connectedComponentsWithStats((~boundary).astype(np.uint8), connectivity=4)
+    min_area = max(1, int(cfg.min_area_frac * ww * wh))
+    small_ids = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < min_area)
+    is_small = np.zeros(n_cc, bool)
+    is_small[small_ids] = True
+    unlabeled = boundary | is_small[cc]
+    if unlabeled.all():
+        return np.zeros((H, W), np.int32)
+    if unlabeled.any():
+        _, nearest = cv2.distanceTransformWithLabels(
+            unlabeled.astype(np.uint8), cv2.DIST_L2, 3, labelType=cv2.DIST_LABEL_PIXEL
+        )
+        seeds = cc[~unlabeled]  # DIST_LABEL_PIXEL numbers the zero pixels 1.. in raster order
+        cc = seeds[nearest - 1]
+    if cfg.merge:
+        cc = _merge_regions(_dense(cc), pts, n, lab, jump_x, jump_y, cfg)
+    labels = _dense(cc)
+    if (ww, wh) != (W, H):
+        labels = cv2.resize(labels, (W, H), interpolation=cv2.INTER_NEAREST)
+    return labels
+
+
+def labels_to_cells(labels: np.ndarray, geometry: CropGeometry) -> np.ndarray:
+    """[grid, grid] int32 segment map: each cell takes the label under its centre, renumbered 0..K-1 ascending."""
+    if labels.shape != (geometry.height, geometry.width):
+        raise FrameError(f"label image {labels.shape} does not match the crop geometry {geometry.height}x{geometry.width}")
+    u, v = geometry.cell_pixels_full()
+    _, renum = np.unique(labels[v, u], return_inverse=True)
+    return renum.reshape(geometry.grid, geometry.grid).astype(np.int32)
+
+
+class DepthColorSegmenter:
+    """Callable segmenter: (rgb, depth_m) -> full-resolution labels; `cells()` gives the 24x24 map for the memory."""
+
+    name = "depth_color"
+
+    def __init__(self, config: SegmenterConfig | None = None) -> None:
+        self.config = config or SegmenterConfig()
+
+    def __call__(self, rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray | None = None) -> np.ndarray:
+        return segment_image(rgb, depth_m, self.config, K)
+
+    def cells(
+        self, rgb: np.ndarray, depth_m: np.ndarray, geometry: CropGeometry, K: np.ndarray | None = None
+    ) -> np.ndarray:
+        return labels_to_cells(self(rgb, depth_m, K), geometry)
+
+
+def best_match_iou(labels: np.ndarray, gt: np.ndarray, min_area_frac: float = 0.02) -> dict[int, float]:
+    """For every ground-truth instance id > 0 covering more than `min_area_frac` of the image: its best IoU with any
+    predicted segment. The benchmark's and the test's quality measure."""
+    gt = gt.astype(np.int64)
+    pred = labels.astype(np.int64)
+    n_pred = int(pred.max()) + 1
+    n_gt = int(gt.max()) + 1
+    joint = np.bincount((gt * n_pred + pred).ravel(), minlength=n_gt * n_pred).reshape(n_gt, n_pred)
+    area_gt = joint.sum(1)
+    area_pred = joint.sum(0)
+    out: dict[int, float] = {}
+    for g in range(1, n_gt):
+        if area_gt[g] <= min_area_frac * gt.size:
+            continue
+        inter = joint[g]
+        out[g] = float((inter / (area_gt[g] + area_pred - inter)).max())
+    return out
