@@ -1,4 +1,4 @@
-"""The weight-free segmenter on a scene built by hand and on the sim's ground-truth masks (lower floor than the bench)."""
+"""The weight-free segmenter on a hand-built scene and on the sim's ground-truth masks (lower floor than the bench)."""
 
 from __future__ import annotations
 

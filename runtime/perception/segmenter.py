@@ -214,7 +214,8 @@ def segment_image(
 def labels_to_cells(labels: np.ndarray, geometry: CropGeometry) -> np.ndarray:
     """[grid, grid] int32 segment map: each cell takes the label under its centre, renumbered 0..K-1 ascending."""
     if labels.shape != (geometry.height, geometry.width):
-        raise FrameError(f"label image {labels.shape} does not match the crop geometry {geometry.height}x{geometry.width}")
+        want = (geometry.height, geometry.width)
+        raise FrameError(f"label image {labels.shape} does not match the crop geometry {want}")
     u, v = geometry.cell_pixels_full()
     _, renum = np.unique(labels[v, u], return_inverse=True)
     return renum.reshape(geometry.grid, geometry.grid).astype(np.int32)
