@@ -151,7 +151,7 @@ def static(world: SimWorld, num_frames: int | None = None) -> Scenario:
     """A walk through both rooms along the doorway's line, with a full look-around in each room."""
     y = world.layout.door_y_m
     x_door = world.layout.door_x_m
-    keys = _Keys(1.0, y, 0.0)
+    keys = _Keys(*world.start_pose)
     keys.mark("start")
     keys.spin()
     keys.mark("room_a_seen")

@@ -1,13 +1,15 @@
 """`SimFrameSource`: the sim as a `FrameSource`, driven by a scripted scenario or by an external base pose.
 
 Frames carry `T_world_cam`, the ground-truth `instance_mask`, `depth_scale_m = 0.001` (depth is quantised to 1 mm),
-a sim-time `stamp_s`, and `extras` with `T_world_base`, `T_base_cam`, `base_pose` and the world edits applied just
-before the frame. A scenario ends with `EndOfStream`; a pose-driven source runs until `num_frames` (or forever).
+a sim-time `stamp_s`, and `extras` with `T_world_base`, `T_base_cam`, `base_pose` (world), `odom_pose` (what a
+pose provider returned, when it has an origin) and the world edits applied just before the frame (`edits`).
+A scenario ends with `EndOfStream`; a pose-driven source runs until `num_frames` (or forever).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -48,6 +50,7 @@ class SimFrameSource(FrameSource):
         self.num_frames: int | None = len(self.scenario)
         self._pose_fn: PoseFn | None = None
         self._clock_fn: Callable[[], float] | None = None
+        self._origin: tuple[float, ...] | None = None
         self._index = 0
         self._closed = False
 
@@ -60,9 +63,12 @@ class SimFrameSource(FrameSource):
         fps: float = 30.0,
         clock_fn: Callable[[], float] | None = None,
         num_frames: int | None = None,
+        origin_pose: tuple[float, float, float] | None = None,
     ) -> SimFrameSource:
         """A source that renders `world` at `pose_fn()` -> (x_m, y_m, yaw_rad) on every read.
 
+        `origin_pose` is where the pose_fn frame's origin lies in the world (a simulated firmware starts its odometry
+        at (0, 0, 0); pass `world.start_pose` to start it in room A); None means pose_fn gives world poses.
         Stamps come from `clock_fn()` (sim time of the base) when given, else index / `fps`. The world is not closed
         by this source (its owner shares it with the base simulation).
         """
@@ -79,6 +85,7 @@ class SimFrameSource(FrameSource):
         self.num_frames = num_frames
         self._pose_fn = pose_fn
         self._clock_fn = clock_fn
+        self._origin = None if origin_pose is None else tuple(float(v) for v in origin_pose)
         self._index = 0
         self._closed = False
         return self
@@ -121,6 +128,7 @@ class SimFrameSource(FrameSource):
             raise EndOfStream(f"{self.name}: all {self.num_frames} frames read")
         step = self._index
         edits = []
+        odom_pose = None
         if self.scenario is not None:
             for edit in self.scenario.edits_at(step):
                 edit.apply(self.world)
@@ -133,6 +141,11 @@ class SimFrameSource(FrameSource):
             pose = tuple(float(v) for v in self._pose_fn())
             if len(pose) != 3 or not np.all(np.isfinite(pose)):
                 raise ConfigError(f"{self.name}: pose_fn must return finite (x_m, y_m, yaw_rad), got {pose}")
+            if self._origin is not None:
+                odom_pose = pose
+                ox, oy, oyaw = self._origin
+                c, s = math.cos(oyaw), math.sin(oyaw)
+                pose = (ox + c * pose[0] - s * pose[1], oy + s * pose[0] + c * pose[1], oyaw + pose[2])
             stamp_s = float(self._clock_fn()) if self._clock_fn is not None else step / self.fps
         self.world.set_base_pose(*pose)
         T_world_base = self.world.T_world_base
@@ -154,6 +167,7 @@ class SimFrameSource(FrameSource):
                 "T_base_cam": self.world.T_base_cam.copy(),
                 "base_pose": pose,
                 "edits": edits,
+                "odom_pose": odom_pose,
             },
         )
 

@@ -101,7 +101,7 @@ class SimWorld:
             self._create_body(part, np.zeros(3))
         for spec in self.layout.objects:
             self._add(spec)
-        self.set_base_pose(1.0, self.layout.door_y_m, 0.0)
+        self.set_base_pose(*self.start_pose)
         log.debug("sim world seed=%d: %d objects, door at y=%.2f", self.seed, len(self._placed), self.layout.door_y_m)
 
     # -- construction -------------------------------------------------------------------------------------------
@@ -239,6 +239,11 @@ class SimWorld:
         return False
 
     # -- pose and rendering -------------------------------------------------------------------------------------
+    @property
+    def start_pose(self) -> tuple[float, float, float]:
+        """A free pose in room A on the doorway's line, facing the doorway: where the scenarios and a base begin."""
+        return 1.0, float(self.layout.door_y_m), 0.0
+
     def set_base_pose(self, x_m: float, y_m: float, yaw_rad: float) -> None:
         """Place the robot base (REP 103: x forward, z up) at (x, y) heading `yaw_rad` about world z."""
         self._base_pose = (float(x_m), float(y_m), float(yaw_rad))
@@ -286,8 +291,8 @@ class SimWorld:
         lut = np.zeros(max(self._body_instance, default=0) + 2, dtype=np.uint16)
         for body, oid in self._body_instance.items():
             lut[body + 1] = oid
-        body = np.where((seg >= -1) & (seg < lut.size - 1), seg, -1) & 0xFFFFFF
-        body = np.where(seg < 0, -1, body)
+        body = np.where(seg >= 0, seg & 0xFFFFFF, -1)  # low 24 bits: body id (-1: nothing drawn)
+        body = np.where(body < lut.size - 1, body, -1)  # bodies past the table are structure
         mask = lut[body + 1]
         return rgb, depth_m, mask
 

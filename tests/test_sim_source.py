@@ -86,3 +86,17 @@ def test_pose_provider_drives_the_camera() -> None:
 def test_unknown_scenario_is_a_clear_error() -> None:
     with pytest.raises(ConfigError, match="choose one of"):
         SimFrameSource("maze", width=64, height=48)
+
+
+def test_pose_provider_with_an_odometry_origin_starts_at_the_world_start_pose() -> None:
+    with SimWorld(seed=0, width=64, height=48) as world:
+        x0, y0, yaw0 = world.start_pose
+        assert not world.collides(x0, y0, 0.3)
+        origin = (x0, y0, 0.5)
+        odom = iter([(0.0, 0.0, 0.0), (1.0, 0.0, 0.25)])
+        src = SimFrameSource.from_pose_provider(world, lambda: next(odom), origin_pose=origin, num_frames=2)
+        first, second = list(src)
+    assert first.extras["base_pose"] == pytest.approx(origin)
+    assert first.extras["odom_pose"] == (0.0, 0.0, 0.0)
+    # one metre forward in odometry is one metre along the origin's heading in the world
+    assert second.extras["base_pose"] == pytest.approx((x0 + np.cos(0.5), y0 + np.sin(0.5), 0.75))
