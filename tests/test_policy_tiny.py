@@ -1,0 +1,151 @@
+"""The policy over the tiny build's real ONNX sessions: ORT KV-cache generation vs PyTorch `generate`, constrained
+decoding, caps, stall watchdog and per-step stats (issue 6)."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from runtime.build.manifest import load_build
+from runtime.build.sessions import SessionFactory
+from runtime.errors import ConfigError
+from runtime.policy.actions import is_grammatical
+from runtime.policy.generate import greedy
+from runtime.policy.policy import Policy, PolicyConfig, PolicyInput, StepStats
+
+LOGIT_TOL = 1e-3  # the export refuses a decoder over 1e-2; fp32 ORT vs torch on a ~600-token prompt
+
+
+def random_input(rng: np.random.Generator, feature_dim: int, n_inst: int, n_zone: int) -> PolicyInput:
+    words = ["go", "to", "the", "kitchen", "turn", "left", "past", "sofa", "stop", "at", "door", "red", "chair"]
+    return PolicyInput(
+        instruction=" ".join(rng.choice(words, size=int(rng.integers(3, 25)))),
+        pixel_values=rng.normal(size=(1, 3, 336, 336)).astype(np.float32),
+        patch_pos=np.concatenate([rng.uniform(-3, 3, (576, 3)), np.sin(rng.uniform(-1, 1, (576, 1))),
+                                  np.cos(rng.uniform(-1, 1, (576, 1))), rng.uniform(0, 1, (576, 1))], 1),
+        instance_features=rng.normal(size=(n_inst, feature_dim)).astype(np.float32),
+        instance_positions=rng.uniform(-5, 5, (n_inst, 3)).astype(np.float32),
+        zone_features=rng.normal(size=(n_zone, feature_dim)).astype(np.float32),
+        zone_positions=rng.uniform(-20, 20, (n_zone, 3)).astype(np.float32),
+    )
+
+
+@pytest.fixture(scope="module")
+def build(tiny_build):
+    return load_build(tiny_build)
+
+
+@pytest.fixture(scope="module")
+def sessions(build):
+    return SessionFactory(build)
+
+
+@pytest.fixture(scope="module")
+def torch_llm(build):
+    """The tiny build's decoder rebuilt in PyTorch from its preset and seed; checked against the exported table."""
+    from export.presets import PRESETS
+    from models.llm import random_llama
+
+    s = PRESETS["tiny"].llm
+    dec = build.decoder
+    model = random_llama(s.hidden, s.layers, s.heads, s.kv_heads, s.intermediate, dec["vocab_size"], s.max_context,
+                         s.rope_theta)
+    table = np.load(build.path("embed_tokens"))
+    ours = model.get_input_embeddings().weight.detach().numpy()
+    assert np.array_equal(ours, table), "the tiny preset's decoder cannot be rebuilt: its seed or layout changed"
+    return model
+
+
+def test_ort_generation_matches_torch_generate(build, sessions, torch_llm) -> None:
+    import torch
+
+    policy = Policy(build, sessions, PolicyConfig(constrained=False))
+    rng = np.random.default_rng(1)
+    worst = 0.0
+    for k in range(20):
+        inp = random_input(rng, build.feature_dim, int(rng.integers(0, 12)), int(rng.integers(0, 5)))
+        _, embeds = policy.build_embeds(inp, StepStats())
+        gen = greedy(policy.decoder, policy.embed_table, embeds, 20, policy.stop_ids, keep_prompt_logits=True)
+        with torch.no_grad():
+            out = torch_llm.generate(inputs_embeds=torch.from_numpy(embeds)[None],
+                                     attention_mask=torch.ones(1, len(embeds), dtype=torch.long), max_new_tokens=20,
+                                     do_sample=False, eos_token_id=sorted(policy.stop_ids), pad_token_id=0,
+                                     output_logits=True, return_dict_in_generate=True)
+        assert gen.token_ids == out.sequences[0].tolist(), f"prompt {k}: ORT and torch greedy tokens differ"
+        worst = max(worst, float(np.abs(out.logits[0][0].numpy() - gen.prompt_logits).max()))
+        assert gen.decode_calls == len(gen.token_ids) - 1
+    assert worst < LOGIT_TOL, f"prefill logits differ from torch by {worst:.3g}"
+
+
+def test_constrained_steps_parse_and_count_calls(build, sessions) -> None:
+    policy = Policy(build, sessions, PolicyConfig(constrained=True))
+    rng = np.random.default_rng(2)
+    for _ in range(6):
+        step = policy.step(random_input(rng, build.feature_dim, 7, 3))
+        assert is_grammatical(step.text), step.text
+        assert step.stats.grammatical
+        # one decoder call per branching point on the path, the first of them answered by the prefill
+        assert step.stats.decode_calls == policy.trie.branching_points(step.text) - 1
+        assert step.stats.decode_calls <= policy.trie.max_branching_points() - 1
+        assert step.stats.forced_tokens > 0
+        assert (step.stats.instance_tokens, step.stats.zone_tokens) == (7, 3)
+        assert step.stats.prompt_tokens > 576 + 10
+        assert step.stats.prefill_ms > 0 and step.stats.total_ms >= step.stats.prefill_ms
+    assert policy.history.entries[-1] == step.text + "\n"
+    assert policy.step_index == 6
+
+
+def test_step_limit_stops_episode(build, sessions) -> None:
+    policy = Policy(build, sessions, PolicyConfig(step_limit=2))
+    rng = np.random.default_rng(3)
+    policy.step(random_input(rng, build.feature_dim, 1, 1))
+    last = policy.step(random_input(rng, build.feature_dim, 1, 1))
+    assert last.action.stop
+    policy.reset()
+    assert policy.step_index == 0 and policy.history.entries == ["none\n"] * 4
+
+
+def test_overflowing_prompt_is_capped(build, sessions) -> None:
+    """3000 instances + 3000 zones cannot fit the tiny decoder's 2048-token context: capped, nearest first."""
+    policy = Policy(build, sessions, PolicyConfig(max_instance_tokens=5000, max_zone_tokens=5000))
+    rng = np.random.default_rng(4)
+    step = policy.step(random_input(rng, build.feature_dim, 3000, 3000))
+    ctx = build.decoder["max_context"]
+    assert step.stats.prompt_tokens + policy.config.max_new_tokens <= ctx
+    assert step.stats.instance_cut > 0 and step.stats.zone_cut == 3000
+    assert is_grammatical(step.text)
+
+
+def test_stall_watchdog_reports_and_calls_back(build, sessions) -> None:
+    fired = threading.Event()
+    seen: list[float] = []
+
+    def hold_base(elapsed_s: float) -> None:
+        seen.append(elapsed_s)
+        fired.set()
+
+    policy = Policy(build, sessions, PolicyConfig(stall_bound_s=1e-4), on_stall=hold_base)
+    step = policy.step(random_input(np.random.default_rng(5), build.feature_dim, 2, 2))
+    assert fired.is_set() and step.stats.stalled and policy.stalled
+    assert seen[0] >= 1e-4
+    relaxed = Policy(build, sessions, PolicyConfig(stall_bound_s=60.0))
+    assert not relaxed.step(random_input(np.random.default_rng(6), build.feature_dim, 2, 2)).stats.stalled
+
+
+def test_bad_inputs_are_clear_errors(build, sessions) -> None:
+    policy = Policy(build, sessions)
+    rng = np.random.default_rng(7)
+    inp = random_input(rng, build.feature_dim, 2, 0)
+    inp.patch_pos = inp.patch_pos[:100]
+    with pytest.raises(ConfigError, match="576 rows"):
+        policy.step(inp)
+    inp = random_input(rng, build.feature_dim, 2, 0)
+    inp.instance_features = inp.instance_features[:, :5]
+    with pytest.raises(ConfigError, match="instance_head features"):
+        policy.step(inp)
+    with pytest.raises(ConfigError, match="max_new_tokens"):
+        Policy(build, sessions, PolicyConfig(max_new_tokens=5))
+    with pytest.raises(ConfigError, match="stall_bound_s"):
+        PolicyConfig(stall_bound_s=0)
