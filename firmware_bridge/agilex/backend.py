@@ -127,7 +127,9 @@ class AgilexV2Base(MotionBase):
         now = time.monotonic()
         if msg.is_error_frame:
             self.health.bad_frames += 1
-            log.warning("agilex: CAN error frame 0x%08x", msg.arbitration_id)
+            if self.health.bad_frames in (1, 10, 100, 1000, 10000):  # logged, but never a flood
+                log.warning("agilex: CAN error frame 0x%08x (%d bad frames so far)", msg.arbitration_id,
+                            self.health.bad_frames)  # fmt: skip
             return
         if msg.arbitration_id not in codec.FEEDBACK_IDS or msg.is_extended_id or msg.is_remote_frame:
             self.health.unknown_frames += 1

@@ -1,0 +1,44 @@
+"""`dynam3d base` bring-up command: dry-run prints the real frames without opening anything; --sim runs a motion."""
+
+from __future__ import annotations
+
+import json
+import struct
+import subprocess
+import sys
+
+from tests.conftest import REPO
+
+
+def _base(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "runtime.cli", "base", *args], cwd=REPO, capture_output=True, text=True, timeout=60
+    )
+
+
+def test_dry_run_prints_frames_and_clipping_without_a_link() -> None:
+    out = _base("forward", "5", "--backend", "agilex", "--channel", "can-does-not-exist", "--dry-run", "--json")
+    assert out.returncode == 0, out.stderr
+    d = json.loads(out.stdout)
+    assert d["dry_run"] and d["clipped"] and d["commanded"] == 2.0  # scout_mini: 2 m per command
+    frames = {f["id"]: f["data"] for f in d["frames"]}
+    assert frames["0x421"] == struct.pack(">B7x", 1).hex()
+    assert frames["0x111"] == struct.pack(">hhhh", 800, 0, 0, 0).hex()  # cruise at the profile's 0.8 m/s
+
+
+def test_sim_forward_and_status() -> None:
+    out = _base("forward", "0.2", "--sim", "--profile", "test", "--json")
+    assert out.returncode == 0, out.stderr
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert r["ok"] and abs(r["achieved"] - 0.2) <= 0.005
+    out = _base("status", "--sim", "--backend", "kobuki", "--json")
+    assert out.returncode == 0, out.stderr
+    s = json.loads(out.stdout.strip().splitlines()[-1])
+    assert s["link"]["up"] and s["battery_v"] > 10 and s["latched"] is None
+
+
+def test_bad_invocations_fail_with_one_line_errors() -> None:
+    out = _base("forward", "--sim")
+    assert out.returncode != 0 and "needs a finite amount" in out.stderr and "Traceback" not in out.stderr
+    out = _base("status", "--interface", "slcan", "--channel", "/dev/does-not-exist")
+    assert out.returncode != 0 and "cannot open CAN slcan channel" in out.stderr and "Traceback" not in out.stderr
