@@ -67,6 +67,26 @@ class Scenario:
     def edits_at(self, step: int) -> list[WorldEdit]:
         return [e for e in self.edits if e.step == step]
 
+    @property
+    def stamps_s(self) -> np.ndarray:
+        """Sim time of each frame: step / rate_hz."""
+        return np.arange(len(self.poses)) / self.rate_hz
+
+    def pose_at(self, t_s: float) -> tuple[float, float, float]:
+        """Base pose at sim time `t_s`, linear between frames (shortest yaw): an odometry stream at any rate.
+
+        Raises `ConfigError` outside [0, last stamp]: a pose is never guessed beyond the trajectory.
+        """
+        last = (len(self.poses) - 1) / self.rate_hz
+        if not 0.0 <= t_s <= last + 1e-9:
+            raise ConfigError(f"sim scenario {self.name!r}: t_s={t_s:.3f} lies outside its poses [0, {last:.3f}] s")
+        f = min(t_s * self.rate_hz, len(self.poses) - 1.0)
+        i = min(int(math.floor(f)), len(self.poses) - 2)
+        a = f - i
+        (x0, y0, w0), (x1, y1, w1) = self.poses[i], self.poses[i + 1]
+        yaw = w0 + a * math.remainder(w1 - w0, 2 * math.pi)
+        return x0 + a * (x1 - x0), y0 + a * (y1 - y0), math.remainder(yaw, 2 * math.pi)
+
 
 class _Keys:
     """Keyframe builder with unwrapped yaw: `turn_to` turns in place the short way, `drive_to` turns then drives."""

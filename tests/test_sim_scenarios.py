@@ -99,3 +99,17 @@ def test_dynamic_scenario_removes_and_moves_objects_while_the_robot_is_away(seed
     new_look = frames[marks["look_moved_to_after"]]
     assert _pixels_near(new_look, moved, m_to, sizes[moved]) > 50
     assert _pixels_near(new_look, moved, m_from, sizes[moved]) == 0
+
+
+def test_pose_at_interpolates_between_frames_and_refuses_outside(world: SimWorld) -> None:
+    sc = build_scenario("static", world, num_frames=20)
+    stamps = sc.stamps_s
+    assert len(stamps) == 20 and stamps[0] == 0.0
+    for i in (0, 7, 19):
+        assert sc.pose_at(stamps[i]) == pytest.approx(sc.poses[i])
+    mid = sc.pose_at((stamps[3] + stamps[4]) / 2)
+    assert mid[:2] == pytest.approx(tuple((np.asarray(sc.poses[3][:2]) + sc.poses[4][:2]) / 2))
+    with pytest.raises(ConfigError, match="outside its poses"):
+        sc.pose_at(stamps[-1] + 0.5)
+    with pytest.raises(ConfigError, match="outside its poses"):
+        sc.pose_at(-0.1)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -144,6 +145,34 @@ def test_deprojected_pixels_land_on_the_objects(world: SimWorld) -> None:
         assert front[:, 2].max() == pytest.approx(1.1, abs=0.02)
     finally:
         world.remove_object(bid)
+
+
+def test_floor_pixels_deproject_onto_the_floor_plane(world: SimWorld) -> None:
+    """The camera height and downward pitch of T_base_cam put floor pixels on z = 0 in the world."""
+    world.set_base_pose(*world.start_pose)
+    T = world.T_world_cam
+    _, depth, mask = world.render(T)
+    h = world.height
+    vs, us = np.nonzero((mask[h - h // 6 :] == 0) & (depth[h - h // 6 :] > 0))
+    vs = vs + h - h // 6
+    pts = deproject(world.K, T, us, vs, depth[vs, us])
+    assert len(pts) > 0.8 * (h // 6) * world.width
+    np.testing.assert_allclose(pts[:, 2], 0.0, atol=0.005)
+    # the bottom row's centre is where the pitched ray meets the floor: h / tan(pitch + half the vertical fov)
+    angle = 0.25 + np.arctan((h - 1 - world.K[1, 2]) / world.K[1, 1])
+    ahead = np.hypot(*(pts[np.argmin(np.abs(us - world.K[0, 2]) + np.abs(vs - (h - 1)))][:2] - world.start_pose[:2]))
+    assert ahead == pytest.approx(1.25 / np.tan(angle), abs=0.01)
+
+
+def test_a_world_without_objects_renders_background_only() -> None:
+    empty = replace(make_layout(5), objects=())
+    with SimWorld(seed=5, width=64, height=48, layout=empty) as w:
+        assert w.objects == []
+        _, depth, mask = w.render()
+        assert not mask.any() and depth.max() > 0
+        bid = w.add_box((3.0, w.layout.door_y_m))
+        _, _, mask = w.render()
+        assert bid == 1 and (mask == 1).any()
 
 
 def test_depth_is_quantised_zero_beyond_range_and_structure_is_background() -> None:
