@@ -154,9 +154,10 @@ class TorchNetworks:
 
 
 def room_boxes() -> list[Box]:
-    """A 6 x 6 m room (walls ids 1-4) with four separated objects (ids 11-14)."""
+    """A 6 x 6 m room (walls ids 1-4, floor id 9) with four separated objects (ids 11-14)."""
     t = 0.1
     return [
+        Box(9, (-3, -3, -t), (3, 3, 0)),
         Box(1, (-3, -3, 0), (3, -3 + t, 2.5)),
         Box(2, (-3, 3 - t, 0), (3, 3, 2.5)),
         Box(3, (-3, -3, 0), (-3 + t, 3, 2.5)),
