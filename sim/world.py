@@ -266,6 +266,8 @@ class SimWorld:
         Returns rgb uint8 HxWx3, depth_m float32 HxW (z-depth, 1 mm steps, 0 = nothing within range) and
         instance_mask uint16 HxW (object ids, 0 = structure or nothing).
         """
+        if self._cid is None:
+            raise ConfigError("this SimWorld is closed; create a new one to render")
         T = self.T_world_cam if T_world_cam is None else np.asarray(T_world_cam, dtype=np.float64)
         if T.shape != (4, 4):
             raise ConfigError(f"render needs a 4x4 T_world_cam, got shape {T.shape}")

@@ -232,6 +232,9 @@ def test_bad_arguments_give_clear_errors() -> None:
             w.add_box((1.0,))
         with pytest.raises(ConfigError, match="4x4"):
             w.render(np.eye(3))
+    w.close()
+    with pytest.raises(ConfigError, match="closed"):
+        w.render()
 
 
 def test_collides_with_walls_and_objects_not_the_corridor(world: SimWorld) -> None:
