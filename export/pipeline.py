@@ -186,6 +186,10 @@ def export_build(preset: str, out: Path, quant: str = "fp32", force: bool = Fals
     for k, v in sources.items():
         if v is not None and not v.exists():
             raise ExportError(f"--{k.replace('_', '-')} {v} does not exist")
+    if sources.get("fastsam_onnx"):
+        from export.fastsam import check_fastsam
+
+        check_fastsam(sources["fastsam_onnx"])  # fail before the long part of the export
     out = Path(out)
     if out.exists() and not force:
         raise ExportError(f"{out} already exists; pass --force to replace it, or choose another --out")

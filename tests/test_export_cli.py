@@ -1,0 +1,63 @@
+"""`dynam3d export` refuses bad requests up front and never leaves a half-written build that looks complete."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+import export.pipeline as pipeline
+from export.errors import ExportError
+from runtime.cli import main as cli_main
+
+
+def test_existing_output_is_refused_without_force(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "b"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    assert cli_main(["export", "--preset", "tiny", "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "already exists" in err and "--force" in err
+    assert (out / "keep.txt").read_text() == "mine"
+
+
+def test_bad_arguments_are_clear_errors(tmp_path: Path) -> None:
+    with pytest.raises(ExportError, match="unknown --quant 'int3'"):
+        pipeline.export_build("tiny", tmp_path / "x", quant="int3")
+    with pytest.raises(ExportError, match="unknown preset 'huge'"):
+        pipeline.export_build("huge", tmp_path / "x")
+    with pytest.raises(ExportError, match="does not exist"):
+        pipeline.export_build("tiny", tmp_path / "x", dynam3d_ckpt=tmp_path / "missing.pth")
+    with pytest.raises(ExportError, match="needs real checkpoints.*--random-init"):
+        pipeline.export_build("paper", tmp_path / "x")
+    bad = tmp_path / "fastsam.onnx"
+    bad.write_bytes(b"\x00garbage")
+    with pytest.raises(ExportError, match="fastsam"):
+        pipeline.export_build("tiny", tmp_path / "x", fastsam_onnx=bad)
+    assert not (tmp_path / "x").exists()
+
+
+def test_failure_halfway_leaves_no_build(tmp_path: Path, monkeypatch) -> None:
+    real_specs = pipeline._artifact_specs
+
+    def two_then_fail(m, preset, rng):
+        specs = real_specs(m, preset, rng)[2:4]  # instance encoder exports fine, then the next one blows up
+        specs[1] = dict(specs[1], module=None)
+        return specs
+
+    monkeypatch.setattr(pipeline, "_artifact_specs", two_then_fail)
+    out = tmp_path / "half"
+    with pytest.raises(AttributeError):
+        pipeline.export_build("tiny", out)
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []  # the temporary folder is gone too
+
+
+def test_failure_with_force_keeps_the_previous_build(tmp_path: Path, monkeypatch) -> None:
+    out = tmp_path / "prev"
+    out.mkdir()
+    (out / "manifest.json").write_text("{}")
+    monkeypatch.setattr(pipeline, "_artifact_specs", lambda m, p, r: [dict(name="broken", module=None)])
+    with pytest.raises(KeyError):
+        pipeline.export_build("tiny", out, force=True)
+    assert (out / "manifest.json").read_text() == "{}"
