@@ -13,6 +13,7 @@ from runtime.errors import ConfigError
 def test_shipped_configs_load(name: str) -> None:
     cfg = load_robot_config(name)
     assert cfg.base.backend == "agilex"
+    assert cfg.base.base_profile().max_linear_mps > 0
 
 
 def test_default_extrinsic_looks_forward_from_the_mast() -> None:
@@ -34,7 +35,9 @@ def test_yaw_of_the_camera_turns_its_axis_left() -> None:
     ("text", "match"),
     [
         ("[base]\nbackend = 'roomba'\n", "backend"),
-        ("[base]\nmax_linear_mps = -1\n", "max_linear_mps"),
+        ("[base]\nlimits = { max_linear_mps = -1 }\n", "max_linear_mps"),
+        ("[base]\nlimits = { top_speed = 1 }\n", "top_speed"),
+        ("[base]\nprofile = 'tank'\n", "tank"),
         ("[camera]\nfsp = 30\n", "fsp"),
         ("[cameras]\nfps = 30\n", "cameras"),
         ("[loop\n", "not valid TOML"),
@@ -50,3 +53,9 @@ def test_bad_files_are_refused(tmp_path, text: str, match: str) -> None:
 def test_missing_file_lists_shipped_configs(tmp_path) -> None:
     with pytest.raises(ConfigError, match="sim"):
         load_robot_config(tmp_path / "nope.toml")
+
+
+def test_limits_override_the_bridge_profile() -> None:
+    cfg = load_robot_config("scout_mini_d435i")
+    assert cfg.base.base_profile().max_linear_mps == 0.4
+    assert load_robot_config("sim").base.base_profile().max_linear_mps != 0.4

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from firmware_bridge.errors import BridgeError
+from firmware_bridge.profiles import BaseProfile, get_base_profile
 from runtime.errors import ConfigError
 
 ROBOTS_DIR = Path(__file__).parent / "robots"
@@ -75,24 +77,33 @@ class ExtrinsicConfig:
 
 @dataclass(frozen=True)
 class BaseConfig:
-    """Which wire the base speaks and its motion limits (the bridge clips to these and reports the clip)."""
+    """Which wire the base speaks and which bridge profile (limits, timing) applies; `limits` overrides its fields.
+
+    Limits live in one place, `firmware_bridge.profiles`: the bridge clips to them and reports every clip.
+    """
 
     backend: str = "agilex"  # agilex (CAN) | kobuki (serial)
-    interface: str = "socketcan"  # python-can interface for CAN backends: socketcan | slcan | virtual
+    interface: str = "socketcan"  # python-can interface for CAN backends: socketcan | slcan | virtual; serial: kobuki
     channel: str = "can0"  # CAN channel or serial device
-    max_linear_mps: float = 0.5
-    max_angular_radps: float = 1.0
-    max_linear_accel_mps2: float = 0.5
-    max_angular_accel_radps2: float = 1.5
-    command_timeout_s: float = 0.5
+    profile: str = "scout_mini"  # a firmware_bridge base profile: scout_mini, scout2, tracer, kobuki, test
+    limits: dict = field(default_factory=dict)  # e.g. {max_linear_mps = 0.4}
 
     def __post_init__(self) -> None:
         if self.backend not in ("agilex", "kobuki"):
             raise ConfigError(f"[base] backend must be 'agilex' or 'kobuki', got {self.backend!r}")
         if self.interface not in ("socketcan", "slcan", "virtual", "serial"):
             raise ConfigError(f"[base] interface must be socketcan, slcan, virtual or serial, got {self.interface!r}")
-        _check_positive("base", self, "max_linear_mps", "max_angular_radps", "max_linear_accel_mps2",
-                        "max_angular_accel_radps2", "command_timeout_s")
+        self.base_profile()  # validates the name and the overrides now, before anything moves
+
+    def base_profile(self) -> BaseProfile:
+        """The bridge profile with this robot's overrides applied."""
+        try:
+            profile = get_base_profile(self.profile)
+            return profile.with_(**self.limits) if self.limits else profile
+        except BridgeError as exc:
+            raise ConfigError(f"[base] {exc}") from None
+        except TypeError as exc:
+            raise ConfigError(f"[base] limits: {exc}") from None
 
 
 @dataclass(frozen=True)
