@@ -127,6 +127,12 @@ class ActionHistory:
         if self.length:
             self._items.append(text + "\n")
 
+    def load(self, entries: list[str]) -> None:
+        """Replace the entries (each already ending in "\\n"), e.g. to resume an episode from a run folder."""
+        if len(entries) != self.length:
+            raise ConfigError(f"history needs {self.length} entries, got {len(entries)}")
+        self._items = deque(entries, maxlen=self.length or None)
+
     def reset(self) -> None:
         self._items = deque([HISTORY_PAD] * self.length, maxlen=self.length or None)
 

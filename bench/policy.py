@@ -1,0 +1,174 @@
+"""Policy benchmark: per-step prefill/decode cost at fp32/int8/int4 for the tiny and demo builds, constrained vs
+unconstrained decoding over the same prompts, and parse rates. Writes bench/results/policy.json.
+
+The baseline measured in the same run is unconstrained greedy decoding (the reference's `generate`) on the same 50
+prompts: `constrained_speedup` = unconstrained total / constrained total. Parse rates use the strict grammar
+(`is_grammatical`): the reference's lenient parser turns most garbage into STOP, which would hide failures.
+Builds are exported once into build/test-cache/<preset>-<quant> and reused while they verify.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from runtime.build.manifest import BuildError, load_build
+from runtime.build.sessions import SessionFactory
+from runtime.policy.actions import is_grammatical
+from runtime.policy.policy import Policy, PolicyInput, StepStats
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "bench" / "results" / "policy.json"
+CACHE = REPO / "build" / "test-cache"
+WORDS = ["go", "to", "the", "kitchen", "turn", "left", "right", "walk", "past", "sofa", "stop", "at", "door", "red",
+         "chair", "table", "hallway", "exit", "bedroom", "stairs", "wait", "near", "window", "and", "then"]
+
+
+def get_build(preset: str, quant: str):
+    out = CACHE / f"{preset}-{quant}"
+    if out.exists():
+        try:
+            return load_build(out)
+        except BuildError:
+            pass
+    from export.pipeline import export_build
+
+    export_build(preset=preset, quant=quant, out=out, force=True)
+    return load_build(out)
+
+
+def random_input(rng: np.random.Generator, feature_dim: int) -> PolicyInput:
+    """A random step: random image tensor and cell geometry, 0-30 instances within 5 m, 0-10 zones."""
+    ni, nz = int(rng.integers(0, 31)), int(rng.integers(0, 11))
+    return PolicyInput(
+        instruction=" ".join(rng.choice(WORDS, size=int(rng.integers(5, 40)))),
+        pixel_values=rng.normal(size=(1, 3, 336, 336)).astype(np.float32),
+        patch_pos=np.concatenate([rng.uniform(-3, 3, (576, 3)), np.sin(rng.uniform(-1, 1, (576, 1))),
+                                  np.cos(rng.uniform(-1, 1, (576, 1))), rng.uniform(0, 1, (576, 1))], 1),
+        instance_features=rng.normal(size=(ni, feature_dim)).astype(np.float32),
+        instance_positions=rng.uniform(-3.5, 3.5, (ni, 3)).astype(np.float32),
+        zone_features=rng.normal(size=(nz, feature_dim)).astype(np.float32),
+        zone_positions=rng.uniform(-30, 30, (nz, 3)).astype(np.float32),
+    )
+
+
+def _p50(values: list[float]) -> float:
+    return round(statistics.median(values), 3) if values else float("nan")
+
+
+def measure(policy: Policy, inputs: list[tuple[PolicyInput, list[str]]], constrained: bool) -> dict:
+    """Decode every prompt (same embeddings for both modes); per-step stats and the grammatical fraction."""
+    rows = []
+    for inp, history in inputs:
+        policy.history.load(history)
+        stats = StepStats()
+        t0 = time.perf_counter()
+        _, embeds = policy.build_embeds(inp, stats)
+        gen = policy.generate(embeds, constrained_mode=constrained)
+        text = policy.decode_text(gen.token_ids)
+        total = (time.perf_counter() - t0) * 1e3
+        rows.append({"prefill_ms": gen.prefill_ms, "decode_calls": gen.decode_calls, "decode_ms": gen.decode_ms,
+                     "total_ms": total, "tokens_ms": stats.tokens_ms, "prompt_tokens": stats.prompt_tokens,
+                     "new_tokens": len(gen.token_ids), "grammatical": is_grammatical(text), "text": text})
+    return {
+        "n": len(rows),
+        "prefill_ms_p50": _p50([r["prefill_ms"] for r in rows]),
+        "decode_ms_p50": _p50([r["decode_ms"] for r in rows]),
+        "total_ms_p50": _p50([r["total_ms"] for r in rows]),
+        "total_ms_sum": round(sum(r["total_ms"] for r in rows), 1),
+        "tokens_ms_p50": _p50([r["tokens_ms"] for r in rows]),
+        "decode_calls_p50": _p50([r["decode_calls"] for r in rows]),
+        "decode_calls_max": max(r["decode_calls"] for r in rows),
+        "decode_ms_per_call_p50": _p50([r["decode_ms"] / r["decode_calls"] for r in rows if r["decode_calls"]]),
+        "new_tokens_p50": _p50([r["new_tokens"] for r in rows]),
+        "tokens_in_prompt_p50": _p50([r["prompt_tokens"] for r in rows]),
+        "parse_rate": sum(r["grammatical"] for r in rows) / len(rows),
+        "examples": sorted({r["text"] for r in rows})[:8],
+    }
+
+
+def make_inputs(rng: np.random.Generator, feature_dim: int, n: int) -> list[tuple[PolicyInput, list[str]]]:
+    hist_pool = ["none\n", "stop.\n", "turn left 2 steps, move 3 steps.\n", "turn right 1 steps, move 4 steps.\n",
+                 "turn left 0 steps, move 6 steps.\n"]
+    return [(random_input(rng, feature_dim), [str(h) for h in rng.choice(hist_pool, 4)]) for _ in range(n)]
+
+
+def bench_build(preset: str, quant: str, n_prompts: int, n_parse: int, seed: int) -> dict:
+    t0 = time.perf_counter()
+    build = get_build(preset, quant)
+    sessions = SessionFactory(build)
+    policy = Policy(build, sessions)
+    setup_s = time.perf_counter() - t0
+    rng = np.random.default_rng(seed)
+    inputs = make_inputs(rng, build.feature_dim, n_prompts)
+    cons = measure(policy, inputs, constrained=True)
+    unc = measure(policy, inputs, constrained=False)
+    out = {
+        "preset": preset, "quant": quant, "setup_s": round(setup_s, 1),
+        "max_context": build.decoder["max_context"], "hidden_size": build.hidden_size,
+        "trie_max_branching_points": policy.trie.max_branching_points(),
+        "trie_max_decode_calls": policy.trie.max_branching_points() - 1,
+        "trie_strings": len(policy.trie.sequences),
+        "constrained": cons, "unconstrained": unc,
+        "constrained_speedup": round(unc["total_ms_sum"] / cons["total_ms_sum"], 3),
+        "decode_speedup": round(unc["decode_ms_p50"] / max(cons["decode_ms_p50"], 1e-9), 3),
+    }
+    if n_parse:
+        extra = make_inputs(np.random.default_rng(seed + 1), build.feature_dim, max(0, n_parse - n_prompts))
+        pc = measure(policy, inputs + extra, constrained=True)
+        pu = measure(policy, inputs + extra, constrained=False)
+        out["parse"] = {"n": pc["n"], "constrained_parse_rate": pc["parse_rate"],
+                        "unconstrained_parse_rate": pu["parse_rate"], "unconstrained_examples": pu["examples"]}
+    return out
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--presets", nargs="+", default=["tiny", "demo"])
+    ap.add_argument("--quants", nargs="+", default=["fp32", "int8", "int4"])
+    ap.add_argument("--prompts", type=int, default=50, help="prompts for the constrained-vs-unconstrained timing")
+    ap.add_argument("--parse-inputs", type=int, default=200, help="random inputs for the demo fp32 parse rates")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    args = ap.parse_args(argv)
+    t0 = time.monotonic()
+    runs = []
+    for preset in args.presets:
+        for quant in args.quants:
+            n_parse = args.parse_inputs if (preset == "demo" and quant == "fp32") else 0
+            print(f"policy bench: {preset} {quant} ...", flush=True)
+            runs.append(bench_build(preset, quant, args.prompts, n_parse, args.seed))
+    parse = next((r["parse"] for r in runs if "parse" in r), {})
+    result = {
+        "benchmark": "policy",
+        "machine": {"platform": platform.platform(), "processor": platform.processor()},
+        "runs": runs,
+        "constrained_parse_rate": parse.get("constrained_parse_rate"),
+        "unconstrained_parse_rate": parse.get("unconstrained_parse_rate"),
+        "tokens_in_prompt_p50": next((r["constrained"]["tokens_in_prompt_p50"] for r in runs
+                                      if r["preset"] == "demo"), runs[0]["constrained"]["tokens_in_prompt_p50"]),
+        "seconds": round(time.monotonic() - t0, 1),
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2))
+    for r in runs:
+        c, u = r["constrained"], r["unconstrained"]
+        print(f"{r['preset']:5s} {r['quant']:5s} prefill {c['prefill_ms_p50']:8.1f} ms  decode calls "
+              f"{c['decode_calls_p50']:.0f}/{u['decode_calls_p50']:.0f} (constrained/unconstrained)  total "
+              f"{c['total_ms_p50']:8.1f}/{u['total_ms_p50']:8.1f} ms  speedup {r['constrained_speedup']:.2f}x  "
+              f"prompt {c['tokens_in_prompt_p50']:.0f} tok")
+    if parse:
+        print(f"parse rate over {parse['n']} demo inputs: constrained {parse['constrained_parse_rate']:.3f}, "
+              f"unconstrained {parse['unconstrained_parse_rate']:.3f}")
+    print(f"wrote {args.out}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
