@@ -1,0 +1,76 @@
+"""`dynam3d explore <recording> --save map.d3m`: build a memory from a scan recording (paper Table 3, pre-exploration).
+
+Frames come from `runtime.frames.open_recording` (TUM folder or MCAP), features and segments from the build's
+perception stage, the three memory networks from the build's ONNX sessions. The map is saved atomically at the end
+(and every `--save-every` frames), so `dynam3d run --memory map.d3m` can start from it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+from runtime.errors import Dynam3DError
+
+HELP = "build a 3D memory from a scan recording and save it (.d3m)"
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("recording", type=Path, help="a TUM RGB-D folder or an MCAP recording with poses")
+    parser.add_argument("--save", type=Path, required=True, help="where to write the memory (.d3m)")
+    parser.add_argument("--build", type=Path, default=Path("build/demo"), help="build folder (default %(default)s)")
+    parser.add_argument("--profile", default=None, help="compat profile (default: the build's)")
+    parser.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
+    parser.add_argument("--stride", type=int, default=1, help="use every N-th frame (default 1)")
+    parser.add_argument("--save-every", type=int, default=0, help="also save every N frames (0 = only at the end)")
+    parser.add_argument("--max-points", type=int, default=None, help="capacity of the map (oldest points evicted)")
+
+
+def main(args: argparse.Namespace) -> int:
+    from runtime.build.manifest import load_build
+    from runtime.build.sessions import SessionFactory
+    from runtime.memory import Memory, MemoryConfig
+    from runtime.memory.onnx_networks import OnnxMemoryNetworks
+    from runtime.perception.stage import Perception
+    from runtime.profiles import get_profile
+
+    try:
+        from runtime.frames import open_recording  # provided by the frames room
+    except ImportError:
+        raise Dynam3DError(
+            "this version has no recording readers (runtime.frames.open_recording); record or export a TUM folder "
+            "with a newer version"
+        ) from None
+    if args.stride < 1:
+        raise Dynam3DError(f"--stride must be >= 1, got {args.stride}")
+    build = load_build(args.build)
+    profile = get_profile(args.profile or build.profile)
+    sessions = SessionFactory(build)
+    nets = OnnxMemoryNetworks.from_build(build, sessions)
+    mem = Memory(nets, profile, MemoryConfig(feature_dim=build.feature_dim, max_points=args.max_points))
+    used = 0
+    with open_recording(args.recording) as source, Perception(sessions, profile) as perception:
+        for i, frame in enumerate(source):
+            if i % args.stride:
+                continue
+            if frame.T_world_cam is None:
+                log.warning("frame %d has no pose; skipped", frame.index)
+                continue
+            result = perception(frame)
+            stats = mem.update(frame, result.patch_features, result.segments)
+            used += 1
+            log.info("frame %d: +%d points, -%d culled, %d instances", frame.index, stats.inserted, stats.culled,
+                     len(mem.instances))
+            if args.save_every and used % args.save_every == 0:
+                mem.save(args.save)
+            if args.max_frames and used >= args.max_frames:
+                break
+    if used == 0:
+        raise Dynam3DError(f"{args.recording}: no posed frames; nothing to explore")
+    mem.save(args.save)
+    s = mem.summary()
+    print(f"saved {args.save}: {s['frames']} frames, {s['points']} points, {s['instances']} instances, "
+          f"{s['zones']} zones")
+    return 0
