@@ -1,0 +1,31 @@
+"""`OnnxMemoryNetworks` on the tiny build's real ORT sessions drives the memory end to end."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from runtime.build.manifest import load_build
+from runtime.memory import Memory, MemoryConfig
+from runtime.memory.onnx_networks import OnnxMemoryNetworks
+from tests.test_memory_support import cell_labels, make_frame, pose_looking, room_boxes
+
+
+def test_onnx_networks_shapes_and_memory_updates(tiny_build):
+    build = load_build(tiny_build)
+    nets = OnnxMemoryNetworks.from_build(build)
+    d = nets.feature_dim
+    rng = np.random.default_rng(0)
+    mask = np.array([[True, True, False], [True, False, False]])
+    emb = nets.encode_instances(rng.standard_normal((2, 3, d)), rng.standard_normal((2, 3, 7)), mask)
+    assert emb.shape == (2, d) and np.isfinite(emb).all()
+    assert nets.discriminate(emb, emb[::-1], np.zeros((2, 3))).shape == (2, 2)
+    assert nets.fingerprint().startswith("sha256:")
+    mem = Memory(nets, build.profile, MemoryConfig(feature_dim=d, max_points_per_encoding=64))
+    for i in range(3):
+        frame = make_frame(room_boxes(), pose_looking(0, 0, 1.0, yaw=0.6 * i + math.pi / 4, pitch_down=0.3), i)
+        mem.update(frame, rng.standard_normal((576, d)).astype(np.float16), cell_labels(frame))
+    assert len(mem.instances) >= 1 and len(mem.zones) >= 1
+    out = mem.readout()
+    assert out.instance_features.shape[1] == d
