@@ -10,7 +10,6 @@ sim, recordings or a base on a virtual CAN bus.
 from __future__ import annotations
 
 import logging
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -166,19 +165,19 @@ class Navigator:
         """Decide and act on one frame."""
         t0 = time.perf_counter()
         timer = self.timer
+        start = timer.now_s()
         perceived = self.perception(frame)
-        for name, ms in perceived.timings_ms.items():
-            timer.add(name, 0.0, ms / 1e3)
+        _add_parts(timer, start, perceived.timings_ms, "")
+        start = timer.now_s()
         stats = self.memory.update(frame, perceived.patch_features, perceived.segments)
-        for name, ms in stats.stage_ms.items():
-            timer.add(f"memory_{name}", 0.0, ms / 1e3)
+        _add_parts(timer, start, stats.stage_ms, "memory_")
         with timer.stage("readout"):
             readout = self.memory.readout(frame)
             policy_input = self._policy_input(perceived, readout)
+        start = timer.now_s()
         decided = self.policy.step(policy_input)
         ps = decided.stats
-        for name in ("tokens_ms", "prefill_ms", "decode_ms"):
-            timer.add(name.removesuffix("_ms"), 0.0, getattr(ps, name) / 1e3)
+        _add_parts(timer, start, {"tokens": ps.tokens_ms, "prefill": ps.prefill_ms, "decode": ps.decode_ms}, "")
         action = decided.action
         record = StepRecord(
             step=index,
@@ -253,6 +252,9 @@ class Navigator:
                     self.recorder.write_json("/dynam3d/step", frame.stamp_s, vars(record))
                 if self.on_step is not None:
                     self.on_step(record)
+                if self.stop.requested:  # a signal during the step wins over what the step decided
+                    result.ended_by = f"signal:{self.stop.signal_name}"
+                    break
                 if record.is_stop:
                     result.ended_by = "stop"
                     break
@@ -270,6 +272,12 @@ class Navigator:
         return result
 
 
-def yaw_of(T: np.ndarray) -> float:
-    """Heading (rad, CCW about z) of a pose's x axis."""
-    return math.atan2(T[1, 0], T[0, 0])
+def _add_parts(timer: StageTimer, start_s: float, parts_ms: dict[str, float], prefix: str) -> None:
+    """Record a stage's own sub-timings as consecutive spans from `start_s` ("total" overlaps its parts: skipped)."""
+    t = start_s
+    for name, ms in parts_ms.items():
+        if name == "total" or ms <= 0:
+            continue
+        timer.add(prefix + name, t, ms / 1e3)
+        t += ms / 1e3
+

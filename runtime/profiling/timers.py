@@ -48,6 +48,10 @@ class StageTimer:
             t1 = time.perf_counter()
             self.add(name, t0 - self._origin, t1 - t0)
 
+    def now_s(self) -> float:
+        """Seconds since the timer's origin, the time base of `add`'s `start_s`."""
+        return time.perf_counter() - self._origin
+
     def add(self, name: str, start_s: float, duration_s: float) -> None:
         """Record a span measured elsewhere (for example inside a worker thread)."""
         span = Span(self.step, name, start_s, duration_s, threading.get_ident())

@@ -1,0 +1,264 @@
+"""Assembles a `Navigator` from command-line arguments: build, robot, source, base, memory; runs it; writes the run.
+
+Everything a user can get wrong is checked before the base is enabled: the build's hashes and signatures, its compat
+profile against the one asked for, the robot file, the memory file's fingerprint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from runtime.build.manifest import load_build
+from runtime.build.sessions import SessionFactory
+from runtime.config.robot import RobotConfig, load_robot_config
+from runtime.errors import ConfigError
+from runtime.frames import Frame, FrameSource
+from runtime.loop.navigator import EpisodeResult, Navigator, StepRecord
+from runtime.loop.run_folder import RunFolder, atomic_write_json
+from runtime.loop.safety_gate import GateConfig, ObstacleGate
+from runtime.loop.shutdown import StopRequest
+from runtime.profiles import CompatProfile, get_profile
+from runtime.profiling import StageTimer
+
+log = logging.getLogger(__name__)
+
+MOVE_STEP_M = 0.25  # the policy's forward unit; the gate rounds shortened motions down to whole steps
+
+
+def T_from_xy_yaw(x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
+    """Planar pose (z up) as a 4x4 transform."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:2, 3] = [x_m, y_m]
+    return T
+
+
+@dataclass
+class Models:
+    """The loaded stages of a build: one ORT session factory shared by perception, memory and policy."""
+
+    sessions: SessionFactory
+    memory: Any
+    perception: Any
+    policy: Any
+
+
+def load_models(build: Any, profile: CompatProfile, providers: str = "cpu", max_steps: int = 50,
+                llm_stall_s: float | None = None, memory_path: str | None = None,
+                keep_memory: bool = False) -> Models:
+    """Sessions, memory (optionally loaded from `memory_path`), perception and policy of a verified build."""
+    from runtime.memory.memory import Memory
+    from runtime.memory.onnx_networks import OnnxMemoryNetworks
+    from runtime.perception.stage import Perception
+    from runtime.policy.policy import Policy, PolicyConfig
+
+    sessions = SessionFactory(build, providers=[p.strip() for p in providers.split(",") if p.strip()])
+    t0 = time.perf_counter()
+    memory = Memory(OnnxMemoryNetworks.from_build(build, sessions), profile)
+    if memory_path and Path(memory_path).exists():
+        memory.load(memory_path)
+        log.info("memory loaded from %s: %s", memory_path, memory.summary())
+    elif memory_path and not keep_memory:
+        raise ConfigError(f"memory file {memory_path} not found; build one with `dynam3d explore` or add --keep-memory")
+    perception = Perception(sessions, profile)
+    policy = Policy(build, sessions, PolicyConfig(step_limit=max_steps, stall_bound_s=llm_stall_s))
+    log.info("models ready in %.1f s (providers: %s)", time.perf_counter() - t0, sessions.provider("decoder"))
+    return Models(sessions, memory, perception, policy)
+
+
+class Session(contextlib.ExitStack):
+    """Owns everything opened for one run (sim world, firmware, base, source) and closes it in reverse order."""
+
+
+def _open_sim(args: argparse.Namespace, robot: RobotConfig, stack: Session) -> tuple[FrameSource, object, object]:
+    """Closed loop: sim world + AgilexSimFirmware on a virtual CAN bus + the real AgileX backend over it."""
+    from firmware_bridge.factory import open_base
+    from firmware_bridge.sim.agilex import AgilexSimFirmware
+    from sim.source import SimFrameSource
+    from sim.world import SimWorld
+
+    world = stack.enter_context(SimWorld(seed=args.seed, width=robot.camera.color_width,
+                                         height=robot.camera.color_height))
+    channel = f"dynam3d-sim-{os.getpid()}"
+    firmware = AgilexSimFirmware(channel=channel, interface="virtual").start()
+    stack.callback(firmware.stop)
+    base = None
+    if not args.dry_run:
+        base = stack.enter_context(open_base("agilex", channel=firmware.host_channel, interface="virtual",
+                                             profile=robot.base.base_profile()))
+    origin = world.start_pose
+    T_world_odom = T_from_xy_yaw(*origin)
+
+    def true_pose() -> tuple[float, float, float]:
+        return firmware.true_pose()
+
+    source = SimFrameSource.from_pose_provider(world, true_pose, origin_pose=origin, clock_fn=time.monotonic)
+    stack.callback(source.close)
+
+    def odometry_pose(frame: Frame) -> Frame:
+        """The memory is built from the base's odometry, as on the robot, not from the sim's true pose."""
+        if base is None:
+            return frame
+        x, y, yaw, _ = base.pose()
+        T_world_base = T_world_odom @ T_from_xy_yaw(x, y, yaw)
+        frame.T_world_cam = T_world_base @ world.T_base_cam
+        frame.extras["T_world_base"] = T_world_base
+        return frame
+
+    return source, base, (odometry_pose, world.T_base_cam)
+
+
+def _open_recording(path: str) -> FrameSource:
+    """A recording as a frame source: MCAP file, TUM folder, RealSense .bag/.db3."""
+    from runtime.frames.open import open_recording
+
+    return open_recording(path)
+
+
+def _open_live(robot: RobotConfig, args: argparse.Namespace, stack: Session) -> tuple[FrameSource, object]:
+    from runtime.frames.realsense import RealSenseCamera
+
+    source = stack.enter_context(RealSenseCamera(
+        serial=robot.camera.serial, width=robot.camera.color_width, height=robot.camera.color_height,
+        depth_width=robot.camera.depth_width, depth_height=robot.camera.depth_height, fps=robot.camera.fps,
+    ))
+    base = None
+    if not args.dry_run:
+        from firmware_bridge.factory import open_base
+
+        base = stack.enter_context(open_base(robot.base.backend, channel=robot.base.channel,
+                                             interface=robot.base.interface, profile=robot.base.base_profile()))
+    return source, base
+
+
+def _live_pose_join(base: object, T_base_cam: np.ndarray):
+    """Stop-and-go: the base is at rest when a frame is read, so its latest odometry is the frame's pose."""
+
+    def join(frame: Frame) -> Frame:
+        x, y, yaw, stamp = base.pose()
+        T_world_base = T_from_xy_yaw(x, y, yaw)
+        frame.T_world_cam = T_world_base @ T_base_cam
+        frame.extras["T_world_base"] = T_world_base
+        return frame
+
+    return join
+
+
+def _print_step(record: StepRecord) -> None:
+    print(record.line(), flush=True)
+
+
+def run_from_args(args: argparse.Namespace, mode: str) -> int:
+    """`dynam3d run|profile|demo`: build everything, run one episode, write the run folder, print the profile."""
+    build_dir = Path(args.build)
+    if not (build_dir / "manifest.json").exists():
+        hint = "make build-demo" if mode == "demo" else "dynam3d export --preset demo --out build/demo"
+        raise ConfigError(f"no build at {build_dir} (manifest.json missing); create it with `{hint}`")
+    build = load_build(build_dir)
+    profile_name = args.compat_profile or build.profile
+    if profile_name != build.profile:
+        raise ConfigError(
+            f"build {build_dir} was exported for the '{build.profile}' profile, not '{profile_name}': its networks "
+            f"expect that profile's inputs; re-export with --profile {profile_name} or drop --profile"
+        )
+    profile = get_profile(profile_name)
+    sim = args.source == "sim"
+    if args.robot is None and not sim and args.source == "realsense":
+        raise ConfigError("live runs need --robot ROBOT.toml (camera, T_base_cam, base link); see runtime/config/")
+    robot = load_robot_config(args.robot or "sim")
+    max_steps = args.max_steps or robot.loop.max_steps
+
+    models = load_models(build, profile, args.providers, max_steps, robot.loop.llm_stall_s, args.memory,
+                         args.keep_memory)
+    memory, perception, policy = models.memory, models.perception, models.policy
+
+    run = RunFolder(args.runs_dir, name=mode)
+    timer = StageTimer()
+    stop = StopRequest()
+    with Session() as stack:
+        pose_of = None
+        T_base_cam = robot.extrinsic.T_base_cam()
+        if sim:
+            source, base, (pose_of, T_base_cam) = _open_sim(args, robot, stack)
+        elif args.source == "realsense":
+            source, base = _open_live(robot, args, stack)
+            if base is None:
+                raise ConfigError("a live --dry-run has no odometry to place frames; drop --dry-run or replay a file")
+            pose_of = _live_pose_join(base, T_base_cam)
+        else:
+            source = stack.enter_context(_open_recording(args.source))
+            base = None
+        recorder = None
+        if not args.no_record:
+            from runtime.frames.mcap_io import McapWriter
+
+            recorder = stack.enter_context(McapWriter(run.recording))
+        gate = ObstacleGate(T_base_cam, GateConfig(robot_width_m=robot.safety.robot_width_m,
+                                                   robot_height_m=robot.safety.robot_height_m,
+                                                   stop_distance_m=robot.safety.stop_distance_m,
+                                                   floor_clearance_m=robot.safety.floor_clearance_m), MOVE_STEP_M)
+        navigator = Navigator(
+            source, perception, memory, policy, gate, args.instruction, base=base, timer=timer, stop=stop,
+            pose_of=pose_of, recorder=_FrameRecorder(recorder) if recorder else None,
+            dry_run=args.dry_run or base is None, frame_timeout_s=robot.camera.frame_timeout_s,
+            on_step=_print_step,
+        )
+        print(f"episode: {args.instruction!r} on {build.preset} build ({profile.name} profile), "
+              f"source {args.source}, up to {max_steps} steps -> {run.path}", flush=True)
+        result = navigator.run(max_steps)
+    return _finish(result, run, timer, memory, args, mode)
+
+
+class _FrameRecorder:
+    """Adapts the MCAP writer to the navigator's `write_json` calls."""
+
+    def __init__(self, writer: object) -> None:
+        self.writer = writer
+
+    def write_json(self, topic: str, stamp_s: float, payload: dict) -> None:
+        self.writer.write_json(topic, stamp_s, json.loads(json.dumps(payload, default=_plain)))
+
+
+def _plain(obj: object) -> object:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return str(obj)
+
+
+def _finish(result: EpisodeResult, run: RunFolder, timer: StageTimer, memory: object, args: argparse.Namespace,
+            mode: str) -> int:
+    """Save memory, profile, trace, chart and summary; print the profile table; return the exit code."""
+    memory.save(run.memory)
+    if args.keep_memory and args.memory:
+        memory.save(args.memory)
+        log.info("memory kept in %s", args.memory)
+    skip = 1 if len(result.steps) > 1 else 0  # the first step pays session and cache warm-up
+    summary = timer.summary(skip_steps=skip)
+    atomic_write_json(run.profile_json, {"skip_steps": skip, "stages": summary})
+    timer.write_chrome_trace(run.trace_json)
+    timer.write_png(run.chart_png)
+    atomic_write_json(run.summary_json, {
+        "mode": mode, "instruction": args.instruction, "ended_by": result.ended_by, "steps": len(result.steps),
+        "frame_timeouts": result.frame_timeouts, "stalls": result.stalls,
+        "actions": [s.action for s in result.steps], "memory": memory.summary(),
+    })
+    print(f"\nepisode ended by {result.ended_by} after {len(result.steps)} steps; run folder {run.path}")
+    print(f"per-stage latency (ms, first {skip} step excluded):")
+    print(timer.format_table(skip_steps=skip))
+    sys.stdout.flush()
+    return result.exit_code
