@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from firmware_bridge.errors import BridgeError
 from runtime.build.manifest import load_build
 from runtime.build.sessions import SessionFactory
 from runtime.config.robot import RobotConfig, load_robot_config
@@ -108,17 +109,8 @@ def _open_sim(args: argparse.Namespace, robot: RobotConfig, stack: Session) -> t
     source = SimFrameSource.from_pose_provider(world, true_pose, origin_pose=origin, clock_fn=time.monotonic)
     stack.callback(source.close)
 
-    def odometry_pose(frame: Frame) -> Frame:
-        """The memory is built from the base's odometry, as on the robot, not from the sim's true pose."""
-        if base is None:
-            return frame
-        x, y, yaw, _ = base.pose()
-        T_world_base = T_world_odom @ T_from_xy_yaw(x, y, yaw)
-        frame.T_world_cam = T_world_base @ world.T_base_cam
-        frame.extras["T_world_base"] = T_world_base
-        return frame
-
-    return source, base, (odometry_pose, world.T_base_cam)
+    pose_of = odometry_pose_join(base, world.T_base_cam, T_world_odom) if base is not None else None
+    return source, base, (pose_of, world.T_base_cam)
 
 
 def _open_recording(path: str) -> FrameSource:
@@ -144,12 +136,24 @@ def _open_live(robot: RobotConfig, args: argparse.Namespace, stack: Session) -> 
     return source, base
 
 
-def _live_pose_join(base: object, T_base_cam: np.ndarray):
-    """Stop-and-go: the base is at rest when a frame is read, so its latest odometry is the frame's pose."""
+def odometry_pose_join(base: Any, T_base_cam: np.ndarray, T_world_odom: np.ndarray | None = None,
+                       wait_s: float = 1.0):
+    """Pose join for stop-and-go: the base is at rest when a frame is read, so its latest odometry is the frame's
+    pose. `T_world_odom` places the odometry origin in the world (identity on a robot). Waits up to `wait_s` for
+    the first odometry message after start-up."""
+    T_world_odom = np.eye(4) if T_world_odom is None else T_world_odom
 
     def join(frame: Frame) -> Frame:
-        x, y, yaw, stamp = base.pose()
-        T_world_base = T_from_xy_yaw(x, y, yaw)
+        deadline = time.monotonic() + wait_s
+        while True:
+            try:
+                x, y, yaw, _ = base.pose()
+                break
+            except BridgeError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.02)
+        T_world_base = T_world_odom @ T_from_xy_yaw(x, y, yaw)
         frame.T_world_cam = T_world_base @ T_base_cam
         frame.extras["T_world_base"] = T_world_base
         return frame
@@ -197,7 +201,7 @@ def run_from_args(args: argparse.Namespace, mode: str) -> int:
             source, base = _open_live(robot, args, stack)
             if base is None:
                 raise ConfigError("a live --dry-run has no odometry to place frames; drop --dry-run or replay a file")
-            pose_of = _live_pose_join(base, T_base_cam)
+            pose_of = odometry_pose_join(base, T_base_cam)
         else:
             source = stack.enter_context(_open_recording(args.source))
             base = None

@@ -15,6 +15,8 @@ import numpy as np
 from runtime.errors import ConfigError
 from runtime.frames import Frame
 
+ROUNDING_SLACK_M = 0.005
+
 
 @dataclass(frozen=True)
 class GateConfig:
@@ -105,8 +107,8 @@ class ObstacleGate:
         if nearest is None:
             return GateDecision(distance_m, distance_m, None, "")
         allowed = max(0.0, nearest - self.config.stop_distance_m)
-        if self.step_m > 0:
-            allowed = np.floor(allowed / self.step_m + 1e-9) * self.step_m
+        if self.step_m > 0:  # whole steps; 5 mm of slack (the bridge's distance tolerance) absorbs depth quantisation
+            allowed = np.floor((allowed + ROUNDING_SLACK_M) / self.step_m) * self.step_m
         allowed = float(min(allowed, distance_m))
         if allowed >= distance_m:
             return GateDecision(distance_m, distance_m, nearest, "")
