@@ -83,6 +83,17 @@ class OrtDecoder:
         self.calls += 1
         return outs[0].numpy()[0]  # [S, V]
 
+    def snapshot(self) -> tuple[list | None, int]:
+        """The cache state after the last call (ORT values are never written to again, so this is cheap and safe)."""
+        return (None if self._past is None else list(self._past), self.past_len)
+
+    def restore(self, state: tuple[list | None, int]) -> None:
+        """Continue from a `snapshot()`: e.g. several prompts that share a prefix are prefilled once."""
+        past, self.past_len = state
+        self._past = None if past is None else list(past)
+        self.calls = 0
+        self.call_ms = []
+
     def prefill(self, embeds: np.ndarray) -> np.ndarray:
         """Run the whole prompt `[L,H]` from an empty cache; returns the logits of every position `[L,V]`."""
         self.reset()

@@ -30,15 +30,24 @@ class Generation:
     prompt_logits: np.ndarray | None = None  # logits of the last prompt position (parity tests)
 
 
+def _prefill(decoder: OrtDecoder, prompt_embeds: np.ndarray, prefix: tuple | None) -> np.ndarray:
+    """Logits of the last prompt position; with `prefix` (a snapshot after the first P positions), only the rest
+    of the prompt is run. The call that produces the prompt's logits counts as the prefill."""
+    if prefix is None:
+        return decoder.prefill(prompt_embeds)[-1]
+    decoder.restore(prefix)
+    return decoder.step(prompt_embeds[decoder.past_len:])[-1]
+
+
 def _embed(table: np.ndarray, ids: list[int], dtype) -> np.ndarray:
     return np.asarray(table[np.asarray(ids, dtype=np.int64)], dtype=dtype)
 
 
 def greedy(decoder: OrtDecoder, embed_table: np.ndarray, prompt_embeds: np.ndarray, max_new_tokens: int,
-           stop_ids: set[int], keep_prompt_logits: bool = False) -> Generation:
+           stop_ids: set[int], keep_prompt_logits: bool = False, prefix: tuple | None = None) -> Generation:
     """Unconstrained greedy decoding (the reference's `generate(do_sample=False)`): stop at a stop id or the cap."""
     t0 = time.perf_counter()
-    logits = decoder.prefill(prompt_embeds)[-1]
+    logits = _prefill(decoder, prompt_embeds, prefix)
     prefill_ms = (time.perf_counter() - t0) * 1e3
     first = logits.copy() if keep_prompt_logits else None
     out: list[int] = []
@@ -54,10 +63,10 @@ def greedy(decoder: OrtDecoder, embed_table: np.ndarray, prompt_embeds: np.ndarr
 
 
 def constrained(decoder: OrtDecoder, embed_table: np.ndarray, prompt_embeds: np.ndarray, trie: TokenTrie,
-                keep_prompt_logits: bool = False) -> Generation:
+                keep_prompt_logits: bool = False, prefix: tuple | None = None) -> Generation:
     """Greedy decoding restricted to the trie, with fast-forward of forced tokens and early stop."""
     t0 = time.perf_counter()
-    logits = decoder.prefill(prompt_embeds)[-1]
+    logits = _prefill(decoder, prompt_embeds, prefix)
     prefill_ms = (time.perf_counter() - t0) * 1e3
     first = logits.copy() if keep_prompt_logits else None
     t1 = time.perf_counter()

@@ -182,12 +182,18 @@ class Policy:
         stats.instance_cut, stats.zone_cut = caps.instance_cut, caps.zone_cut
         return prompt.input_ids, embeds
 
-    def generate(self, embeds: np.ndarray, constrained_mode: bool | None = None) -> Generation:
-        """Greedy generation from spliced embeddings (constrained by default as configured)."""
+    def generate(self, embeds: np.ndarray, constrained_mode: bool | None = None, prefix: tuple | None = None
+                 ) -> Generation:
+        """Greedy generation from spliced embeddings (constrained by default as configured).
+
+        `prefix` is a `decoder.snapshot()` taken after prefilling the first rows of `embeds` (shared-prefix prompts
+        in tests and benchmarks); None prefills the whole prompt.
+        """
         use_trie = self.config.constrained if constrained_mode is None else constrained_mode
         if use_trie:
-            return constrained(self.decoder, self.embed_table, embeds, self.trie)
-        return greedy(self.decoder, self.embed_table, embeds, self.config.max_new_tokens, self.stop_ids)
+            return constrained(self.decoder, self.embed_table, embeds, self.trie, prefix=prefix)
+        return greedy(self.decoder, self.embed_table, embeds, self.config.max_new_tokens, self.stop_ids,
+                      prefix=prefix)
 
     def decode_text(self, ids: list[int]) -> str:
         """Generated ids -> text cut at the end marker, as the reference does (batch_decode, keep specials)."""
