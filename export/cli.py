@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 import time
 from pathlib import Path
@@ -50,6 +51,8 @@ def main(args: argparse.Namespace) -> int:
     """Run the export; print a line per artifact and a final size/parity table."""
     from export.pipeline import export_build
 
+    for noisy in ("onnxruntime", "onnx_ir", "onnxscript", "torch.onnx", "transformers"):
+        logging.getLogger(noisy).setLevel(logging.WARNING)
     t0 = time.time()
     rows: list[tuple[str, int, float, str]] = []
 

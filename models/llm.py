@@ -6,6 +6,7 @@ The export needs `inputs_embeds` in and logits + a concat KV cache out, which `D
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 from pathlib import Path
 
@@ -58,10 +59,15 @@ def load_llm_gguf(path: Path) -> LlamaForCausalLM:
 
 
 def load_tokenizer(llm: Path | None):
-    """A fast tokenizer from a GGUF file or an HF folder (default: the SmolLM2 GGUF)."""
+    """A fast tokenizer from a GGUF file or an HF folder (default: the SmolLM2 GGUF); converted once per process."""
+    path = Path(llm) if llm else smollm2_gguf_path()
+    return _load_tokenizer(path.resolve(), path.stat().st_mtime)
+
+
+@functools.lru_cache(maxsize=4)
+def _load_tokenizer(path: Path, _mtime: float):
     from transformers import AutoTokenizer
 
-    path = Path(llm) if llm else smollm2_gguf_path()
     if path.is_file():
         return AutoTokenizer.from_pretrained(path.parent, gguf_file=path.name)
     return AutoTokenizer.from_pretrained(path)

@@ -121,9 +121,12 @@ def load_clip_visual(visual: nn.Module, source: Path) -> LoadReport:
         sd: dict[str, torch.Tensor] = {}
         for f in files:
             sd.update(load_file(str(f)) if f.suffix == ".safetensors" else torch.load(f, map_location="cpu"))
-        sd = strip_prefix(sd, ("vision_model.",))
-        sd = hf_clip_vision_to_openai({"vision_model." + k: v for k, v in sd.items()} | (
-            {"visual_projection.weight": sd["visual_projection.weight"]} if "visual_projection.weight" in sd else {}))
+        if not any(k.startswith("vision_model.") for k in sd):
+            raise ModelError(f"{source}: no vision_model.* tensors; not a CLIPVisionModel / CLIPModel folder")
+        try:
+            sd = hf_clip_vision_to_openai(sd)
+        except KeyError as exc:
+            raise ModelError(f"{source}: CLIP vision tensor {exc} is missing") from exc
     else:
         sd = strip_prefix(read_state_dict(source), ("visual.",))
     return load_into(visual, sd, str(source))

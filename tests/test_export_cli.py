@@ -41,7 +41,7 @@ def test_failure_halfway_leaves_no_build(tmp_path: Path, monkeypatch) -> None:
     real_specs = pipeline._artifact_specs
 
     def two_then_fail(m, preset, rng):
-        specs = real_specs(m, preset, rng)[2:4]  # instance encoder exports fine, then the next one blows up
+        specs = real_specs(m, preset, rng)[3:5]  # the discriminator exports fine, then the next one blows up
         specs[1] = dict(specs[1], module=None)
         return specs
 
@@ -61,3 +61,28 @@ def test_failure_with_force_keeps_the_previous_build(tmp_path: Path, monkeypatch
     with pytest.raises(KeyError):
         pipeline.export_build("tiny", out, force=True)
     assert (out / "manifest.json").read_text() == "{}"
+
+
+def test_tiny_int4_export_from_scratch_through_the_cli(tmp_path: Path, capsys) -> None:
+    from runtime.build.manifest import load_build
+
+    out = tmp_path / "tiny-int4"
+    assert cli_main(["export", "--preset", "tiny", "--quant", "int4", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    lines = [ln for ln in printed.splitlines() if ln.startswith("[")]
+    assert len(lines) == 11 and "decoder" in lines[-1] and "int4_vs_fp32" in lines[-1]
+    assert "total" in printed and str(out) in printed
+    b = load_build(out)
+    assert b.quant == "int4"
+    import onnx
+
+    ops = {n.op_type for n in onnx.load(str(b.path("decoder"))).graph.node}
+    assert "MatMulNBits" in ops
+    clip_ops = {n.op_type for n in onnx.load(str(b.path("memory_clip"))).graph.node}
+    assert "MatMulInteger" in clip_ops or "DynamicQuantizeMatMul" in clip_ops
+    par = b.artifact("decoder")["parity"]
+    assert par["fp32_vs_torch"]["max_abs_logit_err"] < 1e-3
+    assert 0.0 < par["int4_vs_fp32"]["mean_rel_logit_err"] < 1.0
+    assert b.artifact("instance_encoder")["parity"]["max_abs_err"] < 1e-4
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp folder left
+    assert cli_main(["verify", str(out)]) == 0
