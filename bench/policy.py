@@ -99,7 +99,58 @@ def make_inputs(rng: np.random.Generator, feature_dim: int, n: int) -> list[tupl
     return [(random_input(rng, feature_dim), [str(h) for h in rng.choice(hist_pool, 4)]) for _ in range(n)]
 
 
-def bench_build(preset: str, quant: str, n_prompts: int, n_parse: int, seed: int) -> dict:
+def shared_prefix_groups(policy: Policy, feature_dim: int, views: int, per_view: int, seed: int) -> list[tuple]:
+    """`views` random views/memories, each with `per_view` random instructions and histories.
+
+    Prompts of one view share every position up to the instruction (view, memory tokens, "Instruction:"): that
+    prefix is prefilled once and each input runs only its own tail from the KV snapshot. Returns
+    [(snapshot, [embeds, ...]), ...].
+    """
+    rng = np.random.default_rng(seed)
+    groups = []
+    for _ in range(views):
+        inputs = make_inputs(rng, feature_dim, per_view)
+        view = inputs[0][0]
+        embeds = []
+        for inp, history in inputs:
+            inp.pixel_values, inp.patch_pos = view.pixel_values, view.patch_pos
+            inp.instance_features, inp.instance_positions = view.instance_features, view.instance_positions
+            inp.zone_features, inp.zone_positions = view.zone_features, view.zone_positions
+            policy.history.load(history)
+            embeds.append(policy.build_embeds(inp, StepStats())[1])
+        shared = min(len(e) for e in embeds)
+        for e in embeds[1:]:
+            same = np.all(e[:shared] == embeds[0][:shared], axis=1)
+            shared = shared if same.all() else int(np.argmin(same))
+        if shared <= 576:
+            raise RuntimeError("prompts of one view should share the patch and memory tokens")
+        policy.decoder.prefill(embeds[0][: shared - 1])
+        groups.append((policy.decoder.snapshot(), embeds))
+    return groups
+
+
+def parse_rates(policy: Policy, groups: list[tuple], n_unconstrained: int) -> dict:
+    """Strict-grammar parse rate of constrained output on every input, unconstrained on the first n of each view."""
+    cons, free = [], []
+    per_view = max(1, n_unconstrained // max(1, len(groups)))
+    for prefix, embeds in groups:
+        for i, e in enumerate(embeds):
+            gen = policy.generate(e, constrained_mode=True, prefix=prefix)
+            cons.append((policy.decode_text(gen.token_ids), gen.decode_calls))
+            if i < per_view:
+                gen = policy.generate(e, constrained_mode=False, prefix=prefix)
+                free.append((policy.decode_text(gen.token_ids), gen.decode_calls))
+    return {"n_constrained": len(cons), "n_unconstrained": len(free),
+            "constrained_parse_rate": sum(is_grammatical(t) for t, _ in cons) / len(cons),
+            "unconstrained_parse_rate": sum(is_grammatical(t) for t, _ in free) / max(1, len(free)),
+            "constrained_decode_calls_max": max(c for _, c in cons),
+            "unconstrained_decode_calls_p50": _p50([c for _, c in free]),
+            "unconstrained_examples": sorted({t for t, _ in free})[:6],
+            "constrained": cons, "unconstrained": free}
+
+
+def bench_build(preset: str, quant: str, n_prompts: int, n_parse: int, seed: int, n_unconstrained: int = 200
+                ) -> dict:
     t0 = time.perf_counter()
     build = get_build(preset, quant)
     sessions = SessionFactory(build)
@@ -120,11 +171,12 @@ def bench_build(preset: str, quant: str, n_prompts: int, n_parse: int, seed: int
         "decode_speedup": round(unc["decode_ms_p50"] / max(cons["decode_ms_p50"], 1e-9), 3),
     }
     if n_parse:
-        extra = make_inputs(np.random.default_rng(seed + 1), build.feature_dim, max(0, n_parse - n_prompts))
-        pc = measure(policy, inputs + extra, constrained=True)
-        pu = measure(policy, inputs + extra, constrained=False)
-        out["parse"] = {"n": pc["n"], "constrained_parse_rate": pc["parse_rate"],
-                        "unconstrained_parse_rate": pu["parse_rate"], "unconstrained_examples": pu["examples"]}
+        views = max(1, n_parse // 20)
+        groups = shared_prefix_groups(policy, build.feature_dim, views, n_parse // views, seed + 1)
+        rates = parse_rates(policy, groups, n_unconstrained)
+        for k in ("constrained", "unconstrained"):
+            rates.pop(k)
+        out["parse"] = rates
     return out
 
 
@@ -134,6 +186,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--quants", nargs="+", default=["fp32", "int8", "int4"])
     ap.add_argument("--prompts", type=int, default=50, help="prompts for the constrained-vs-unconstrained timing")
     ap.add_argument("--parse-inputs", type=int, default=200, help="random inputs for the demo fp32 parse rates")
+    ap.add_argument("--parse-unconstrained", type=int, default=200,
+                    help="how many of those also run unconstrained (about 20 decoder calls each)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args(argv)
@@ -143,7 +197,7 @@ def main(argv: list[str] | None = None) -> dict:
         for quant in args.quants:
             n_parse = args.parse_inputs if (preset == "demo" and quant == "fp32") else 0
             print(f"policy bench: {preset} {quant} ...", flush=True)
-            runs.append(bench_build(preset, quant, args.prompts, n_parse, args.seed))
+            runs.append(bench_build(preset, quant, args.prompts, n_parse, args.seed, args.parse_unconstrained))
     parse = next((r["parse"] for r in runs if "parse" in r), {})
     result = {
         "benchmark": "policy",
@@ -164,8 +218,8 @@ def main(argv: list[str] | None = None) -> dict:
               f"{c['total_ms_p50']:8.1f}/{u['total_ms_p50']:8.1f} ms  speedup {r['constrained_speedup']:.2f}x  "
               f"prompt {c['tokens_in_prompt_p50']:.0f} tok")
     if parse:
-        print(f"parse rate over {parse['n']} demo inputs: constrained {parse['constrained_parse_rate']:.3f}, "
-              f"unconstrained {parse['unconstrained_parse_rate']:.3f}")
+        print(f"parse rate on demo: constrained {parse['constrained_parse_rate']:.3f} over {parse['n_constrained']}, "
+              f"unconstrained {parse['unconstrained_parse_rate']:.3f} over {parse['n_unconstrained']}")
     print(f"wrote {args.out}")
     return result
 

@@ -11,11 +11,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.policy import make_inputs
+from bench.policy import shared_prefix_groups
 from runtime.build.manifest import load_build
 from runtime.build.sessions import SessionFactory
 from runtime.policy.actions import is_grammatical, try_parse_action
-from runtime.policy.policy import Policy, PolicyConfig, StepStats
+from runtime.policy.policy import Policy, PolicyConfig
 
 VIEWS, TEXTS_PER_VIEW, UNCONSTRAINED = 2, 8, 2
 
@@ -26,32 +26,9 @@ def demo(demo_build):
     return build, Policy(build, SessionFactory(build), PolicyConfig())
 
 
-def _shared_prefix_groups(policy: Policy, feature_dim: int) -> list[tuple[tuple, list[np.ndarray]]]:
-    rng = np.random.default_rng(11)
-    groups = []
-    for _ in range(VIEWS):
-        inputs = make_inputs(rng, feature_dim, TEXTS_PER_VIEW)
-        view = inputs[0][0]
-        embeds = []
-        for inp, history in inputs:
-            inp.pixel_values, inp.patch_pos = view.pixel_values, view.patch_pos
-            inp.instance_features, inp.instance_positions = view.instance_features, view.instance_positions
-            inp.zone_features, inp.zone_positions = view.zone_features, view.zone_positions
-            policy.history.load(history)
-            embeds.append(policy.build_embeds(inp, StepStats())[1])
-        shared = min(len(e) for e in embeds)
-        for e in embeds[1:]:
-            same = np.all(e[:shared] == embeds[0][:shared], axis=1)
-            shared = int(np.argmin(same)) if not same.all() else shared
-        assert shared > 576, "prompts of one view should share the patch and memory tokens"
-        policy.decoder.prefill(embeds[0][: shared - 1])
-        groups.append((policy.decoder.snapshot(), embeds))
-    return groups
-
-
 def test_constrained_always_parses_unconstrained_does_not(demo) -> None:
     build, policy = demo
-    groups = _shared_prefix_groups(policy, build.feature_dim)
+    groups = shared_prefix_groups(policy, build.feature_dim, VIEWS, TEXTS_PER_VIEW, seed=11)
     texts, calls = [], []
     for prefix, embeds in groups:
         for e in embeds:
