@@ -94,7 +94,7 @@ def prefill(mem: Memory, near: int, far: int, seed: int = 1, group: int = 192) -
             slots = mem.store.insert(pts, rng.uniform(0, 6.28, m), np.full(m, 0.05), feats, seq=-1)
             codes = mem.index.codes_of(pts)
             mem.store.voxel[slots] = codes
-            mem.index.insert(slots, codes)
+            mem.index.insert(slots, codes, pts)
             for s in np.array_split(slots, max(1, m // group)):
                 c = mem.store.positions[s].mean(axis=0)
                 r = mem.instances.create(np.zeros(D, np.float32), c, s, -1)

@@ -94,7 +94,7 @@ def test_index_touches_only_points_near_the_view():
         slots = mem.store.insert(pts, np.zeros(len(pts)), np.zeros(len(pts)), np.zeros((len(pts), 8)), seq=0)
         codes = mem.index.codes_of(pts)
         mem.store.voxel[slots] = codes
-        mem.index.insert(slots, codes)
+        mem.index.insert(slots, codes, pts)
     T = pose_looking(0, 0, 1, yaw=0)
     cand = mem.index.gather(mem.index.frustum_voxels(T, small_K(), 160, 120, 3.0))
     assert cand.size <= 2 * near.shape[0]

@@ -25,7 +25,7 @@ class MemoryConfig:
     zone_size_m: float = 2.0
     instance_radius_m: float = 5.0
     zone_radius_m: float = 100.0
-    index_voxel_m: float = 1.0
+    index_voxel_m: float = 0.5
     max_points: int | None = None
     max_points_per_encoding: int | None = None
     floor_z_m: float = 0.0

@@ -27,19 +27,27 @@ def decode_voxel_codes(codes: np.ndarray) -> np.ndarray:
 
 
 class _Bucket:
-    __slots__ = ("slots", "n")
+    """The slots of one voxel and a copy of their positions (contiguous, so culling reads no scattered rows)."""
+
+    __slots__ = ("slots", "positions", "n")
 
     def __init__(self) -> None:
         self.slots = np.zeros(16, dtype=np.int64)
+        self.positions = np.zeros((16, 3), dtype=np.float32)
         self.n = 0
 
-    def extend(self, new: np.ndarray) -> None:
+    def extend(self, new: np.ndarray, positions: np.ndarray) -> None:
         need = self.n + new.size
         if need > self.slots.size:
-            grown = np.zeros(max(need, 2 * self.slots.size), dtype=np.int64)
+            size = max(need, 2 * self.slots.size)
+            grown = np.zeros(size, dtype=np.int64)
             grown[: self.n] = self.slots[: self.n]
             self.slots = grown
+            grown_p = np.zeros((size, 3), dtype=np.float32)
+            grown_p[: self.n] = self.positions[: self.n]
+            self.positions = grown_p
         self.slots[self.n : need] = new
+        self.positions[self.n : need] = positions
         self.n = need
 
     def view(self) -> np.ndarray:
@@ -47,6 +55,7 @@ class _Bucket:
 
     def keep(self, mask: np.ndarray) -> None:
         kept = self.slots[: self.n][mask]
+        self.positions[: kept.size] = self.positions[: self.n][mask]
         self.slots[: kept.size] = kept
         self.n = kept.size
 
@@ -61,12 +70,13 @@ class VoxelIndex:
     def codes_of(self, positions: np.ndarray) -> np.ndarray:
         return voxel_codes(np.floor(positions / self.voxel_m))
 
-    def insert(self, slots: np.ndarray, codes: np.ndarray) -> None:
-        """Add slots under their voxel codes."""
+    def insert(self, slots: np.ndarray, codes: np.ndarray, positions: np.ndarray) -> None:
+        """Add slots (with their positions [n,3], the store's) under their voxel codes."""
         if slots.size == 0:
             return
         order = np.argsort(codes, kind="stable")
         sc, ss = codes[order], slots[order]
+        sp = np.asarray(positions, np.float32)[order]
         cuts = np.flatnonzero(np.diff(sc)) + 1
         starts = np.concatenate([[0], cuts])
         ends = np.concatenate([cuts, [sc.size]])
@@ -76,7 +86,7 @@ class VoxelIndex:
             bucket = buckets.get(code)
             if bucket is None:
                 bucket = buckets[code] = _Bucket()
-            bucket.extend(ss[a:b])
+            bucket.extend(ss[a:b], sp[a:b])
 
     def remove_dead(self, codes: np.ndarray, alive: np.ndarray) -> None:
         """Filter the buckets `codes` down to the slots still alive (call right after releasing slots)."""
@@ -91,7 +101,11 @@ class VoxelIndex:
     def frustum_voxels(
         self, T_mem_cam: np.ndarray, K: np.ndarray, width: int, height: int, far_m: float
     ) -> np.ndarray:
-        """Codes of the voxels whose bounding sphere meets the frustum {0 < z < far, inside the image}."""
+        """Codes of the non-empty voxels whose box meets the frustum {0 < z < far, inside the image}.
+
+        Exact box-against-plane test (a voxel is dropped when it lies wholly outside one of the six planes), on the
+        voxels of the frustum's bounding box, or on the stored voxels when there are fewer of those.
+        """
         corners_px = np.array([[-0.5, -0.5], [width - 0.5, -0.5], [-0.5, height - 0.5], [width - 0.5, height - 0.5]])
         xn = (corners_px[:, 0] - K[0, 2]) / K[0, 0]
         yn = (corners_px[:, 1] - K[1, 2]) / K[1, 1]
@@ -102,10 +116,14 @@ class VoxelIndex:
         v = self.voxel_m
         lo = np.floor(pts.min(axis=0) / v).astype(np.int64)
         hi = np.floor(pts.max(axis=0) / v).astype(np.int64)
-        axes = [np.arange(lo[i], hi[i] + 1) for i in range(3)]
-        ijk = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        n_box = int(np.prod(hi - lo + 1))
+        if n_box <= len(self.buckets):
+            axes = [np.arange(lo[i], hi[i] + 1) for i in range(3)]
+            ijk = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        else:
+            ijk = decode_voxel_codes(np.fromiter(self.buckets.keys(), np.int64, len(self.buckets)))
+            ijk = ijk[np.all((ijk >= lo) & (ijk <= hi), axis=1)]
         centres_cam = ((ijk + 0.5) * v - t) @ R  # world -> camera
-        radius = 0.5 * np.sqrt(3.0) * v
         # inward plane normals in the camera frame: near (z > 0), far (z < far), and the four side planes
         x0, x1 = xn[0], xn[1]
         y0, y1 = yn[0], yn[2]
@@ -113,22 +131,31 @@ class VoxelIndex:
             [[0, 0, 1], [0, 0, -1], [1, 0, -x0], [-1, 0, x1], [0, 1, -y0], [0, -1, y1]], dtype=np.float64
         )
         offsets = np.array([0.0, far_m, 0, 0, 0, 0])
-        norms = np.linalg.norm(normals, axis=1)
-        dist = (centres_cam @ normals.T + offsets) / norms
-        keep = np.all(dist > -radius, axis=1)
+        # half-extent of the (rotated) voxel box along each plane normal: v/2 * sum_i |n . R^T e_i|
+        reach = 0.5 * v * np.abs(normals @ R.T).sum(axis=1)
+        dist = centres_cam @ normals.T + offsets
+        keep = np.all(dist > -reach, axis=1)
         return voxel_codes(ijk[keep])
 
     def gather(self, codes: np.ndarray) -> np.ndarray:
         """All slots of the given voxels."""
+        return self.gather_with_positions(codes)[0]
+
+    def gather_with_positions(self, codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """All slots of the given voxels and their positions [n,3] float32, read from the buckets' own copies."""
         buckets = self.buckets
-        views = [b.view() for c in codes.tolist() if (b := buckets.get(c)) is not None]
-        return np.concatenate(views) if views else np.zeros(0, dtype=np.int64)
+        found = [b for c in codes.tolist() if (b := buckets.get(c)) is not None]
+        if not found:
+            return np.zeros(0, dtype=np.int64), np.zeros((0, 3), np.float32)
+        slots = np.concatenate([b.slots[: b.n] for b in found])
+        positions = np.concatenate([b.positions[: b.n] for b in found])
+        return slots, positions
 
     def n_entries(self) -> int:
         return sum(b.n for b in self.buckets.values())
 
     def nbytes(self) -> int:
-        return sum(b.slots.nbytes for b in self.buckets.values())
+        return sum(b.slots.nbytes + b.positions.nbytes for b in self.buckets.values())
 
     # persistence: the bucket content order matters only for speed, but keep it for bit-exact replays
     def state(self) -> dict[str, np.ndarray]:
@@ -139,12 +166,14 @@ class VoxelIndex:
                 "index.voxel_m": np.array([self.voxel_m])}
 
     @classmethod
-    def from_state(cls, st: dict[str, np.ndarray]) -> VoxelIndex:
+    def from_state(cls, st: dict[str, np.ndarray], positions: np.ndarray) -> VoxelIndex:
+        """Rebuild from `state()` arrays; `positions` is the store's position buffer (bucket copies are not saved)."""
         self = cls(float(st["index.voxel_m"][0]))
         offs = np.cumsum(np.concatenate([[0], st["index.sizes"]])).astype(np.int64)
         flat = st["index.slots"].astype(np.int64)
         for i, code in enumerate(st["index.codes"].tolist()):
             b = _Bucket()
-            b.extend(flat[offs[i] : offs[i + 1]])
+            part = flat[offs[i] : offs[i + 1]]
+            b.extend(part, positions[part])
             self.buckets[int(code)] = b
         return self

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from runtime.memory.layers import RowTable
 from runtime.memory.networks import MemoryNetworks
+from runtime.memory.proposals import ProposalIndex
 from runtime.memory.store import PatchStore
 
 
@@ -65,20 +65,19 @@ def decide_merges(
     new_features: np.ndarray,
     new_centres: np.ndarray,
     k: int,
+    proposals: ProposalIndex | None = None,
 ) -> np.ndarray:
     """Target instance row per new 2D instance (-1 = create), from the K nearest instances and one batched call.
 
     Merge into the nearest proposal the discriminator calls "same" (logit1 > logit0); state from before this frame.
+    `proposals` keeps the K-NN tree between calls (a fresh one is built when it is None).
     """
     g = new_features.shape[0]
     targets = np.full(g, -1, np.int64)
-    rows = np.flatnonzero(instances.alive)
-    if g == 0 or rows.size == 0:
+    if g == 0 or len(instances) == 0:
         return targets
-    k_eff = min(k, rows.size)
-    tree = cKDTree(instances.positions[rows].astype(np.float64))
-    _, nn = tree.query(new_centres.astype(np.float64), k=k_eff)
-    nn = rows[np.asarray(nn).reshape(g, k_eff)]
+    nn = (proposals or ProposalIndex()).query(instances, new_centres, k)
+    k_eff = nn.shape[1]
     old = instances.features[nn.reshape(-1)]
     new = np.repeat(new_features, k_eff, axis=0)
     delta = (np.repeat(new_centres, k_eff, axis=0) - instances.positions[nn.reshape(-1)]).astype(np.float32)

@@ -8,8 +8,61 @@ is the token order the VLM expects (the reference's dict insertion order: new en
 from __future__ import annotations
 
 import heapq
+from collections.abc import Callable, Iterator
 
 import numpy as np
+
+
+class MemberLists:
+    """Member arrays per row, with a live count per row and lazy filtering of removed members.
+
+    Removing points from many rows at once (`drop`) only updates counts and marks the rows stale; a stale row's
+    array is filtered by `keep(row, members) -> members` the next time it is read, so a cull that touches thousands
+    of instances costs one bincount instead of a Python loop. Reads always see exact, filtered arrays.
+    """
+
+    def __init__(self, capacity: int, keep: Callable[[int, np.ndarray], np.ndarray] | None = None) -> None:
+        self._lists: list[np.ndarray] = [np.zeros(0, np.int64) for _ in range(capacity)]
+        self.count = np.zeros(capacity, np.int64)
+        self._stale: set[int] = set()
+        self.keep = keep
+
+    def __len__(self) -> int:
+        return len(self._lists)
+
+    def __getitem__(self, r: int) -> np.ndarray:
+        r = int(r)
+        if r in self._stale:
+            self._stale.discard(r)
+            if self.keep is not None:
+                self._lists[r] = self.keep(r, self._lists[r])
+        return self._lists[r]
+
+    def __setitem__(self, r: int, members: np.ndarray) -> None:
+        r = int(r)
+        self._lists[r] = members
+        self.count[r] = members.size
+        self._stale.discard(r)
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        return (self[r] for r in range(len(self._lists)))
+
+    def extend(self, n: int) -> None:
+        self._lists.extend(np.zeros(0, np.int64) for _ in range(n))
+        self.count = np.concatenate([self.count, np.zeros(n, np.int64)])
+
+    def drop(self, owners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Account for removed members (one entry per removed point: its row); returns (emptied, partial) rows."""
+        if owners.size == 0:
+            empty = np.zeros(0, np.int64)
+            return empty, empty
+        lost = np.bincount(owners, minlength=self.count.size)
+        touched = np.flatnonzero(lost)
+        self.count[touched] -= lost[touched]
+        left = self.count[touched]
+        emptied, partial = touched[left == 0], touched[left > 0]
+        self._stale.update(partial.tolist())
+        return emptied, partial
 
 
 class RowTable:
@@ -22,16 +75,29 @@ class RowTable:
         self.cell = np.full(capacity, -1, np.int64)
         self.seq = np.full(capacity, -1, np.int64)
         self.alive = np.zeros(capacity, bool)
-        self.members: list[np.ndarray] = [np.zeros(0, np.int64) for _ in range(capacity)]
+        self.members = MemberLists(capacity)
         self._free: list[int] = list(range(capacity))
         self.next_seq = 0
+        self.n_live = 0
+        self.by_cell: dict[int, set[int]] = {}  # cell code -> live rows in it
+        self.changed: set[int] = set()  # rows created, deleted or moved since a consumer last cleared it
+
+    def _index_cell(self, r: int, cell: int) -> None:
+        self.by_cell.setdefault(int(cell), set()).add(r)
+
+    def _unindex_cell(self, r: int) -> None:
+        rows = self.by_cell.get(int(self.cell[r]))
+        if rows is not None:
+            rows.discard(r)
+            if not rows:
+                del self.by_cell[int(self.cell[r])]
 
     @property
     def capacity(self) -> int:
         return self.alive.size
 
     def __len__(self) -> int:
-        return int(self.alive.sum())
+        return self.n_live
 
     def _grow(self) -> None:
         old = self.capacity
@@ -41,7 +107,7 @@ class RowTable:
         self.cell = np.concatenate([self.cell, np.full(new - old, -1, np.int64)])
         self.seq = np.concatenate([self.seq, np.full(new - old, -1, np.int64)])
         self.alive = np.concatenate([self.alive, np.zeros(new - old, bool)])
-        self.members.extend(np.zeros(0, np.int64) for _ in range(new - old))
+        self.members.extend(new - old)
         for r in range(old, new):
             heapq.heappush(self._free, r)
 
@@ -52,13 +118,38 @@ class RowTable:
         self.features[r] = feature
         self.positions[r] = position
         self.cell[r] = cell
+        self._index_cell(r, cell)
         self.members[r] = np.asarray(members, np.int64)
         self.seq[r] = self.next_seq
         self.next_seq += 1
         self.alive[r] = True
+        self.n_live += 1
+        self.changed.add(r)
         return r
 
+    def set_cell(self, r: int, cell: int) -> None:
+        """Move a live row to another cell (keeps `by_cell` in step)."""
+        if int(self.cell[r]) != int(cell):
+            self._unindex_cell(r)
+            self.cell[r] = cell
+            self._index_cell(r, cell)
+
+    def mark_moved(self, rows: list[int]) -> None:
+        """Record that these rows' positions were rewritten (for spatial indexes over the table)."""
+        self.changed.update(int(r) for r in rows)
+
+    def rows_in_cell(self, cell: int) -> np.ndarray:
+        """Live rows of a cell in creation order."""
+        rows = self.by_cell.get(int(cell))
+        if not rows:
+            return np.zeros(0, np.int64)
+        out = np.fromiter(rows, np.int64, len(rows))
+        return out[np.argsort(self.seq[out], kind="stable")]
+
     def delete(self, r: int) -> None:
+        self._unindex_cell(r)
+        self.n_live -= 1
+        self.changed.add(r)
         self.alive[r] = False
         self.features[r] = 0.0
         self.positions[r] = 0.0
@@ -74,8 +165,9 @@ class RowTable:
 
     # persistence ---------------------------------------------------------------------------------
     def state(self, prefix: str) -> dict[str, np.ndarray]:
-        sizes = np.array([m.size for m in self.members], np.int64)
-        flat = np.concatenate(self.members) if self.members else np.zeros(0, np.int64)
+        members = list(self.members)  # filters stale rows first
+        sizes = np.array([m.size for m in members], np.int64)
+        flat = np.concatenate(members) if members else np.zeros(0, np.int64)
         return {
             f"{prefix}.features": self.features,
             f"{prefix}.positions": self.positions,
@@ -98,7 +190,12 @@ class RowTable:
         self.alive = st[f"{prefix}.alive"].astype(bool).copy()
         offs = np.cumsum(np.concatenate([[0], st[f"{prefix}.member_sizes"]])).astype(np.int64)
         flat = st[f"{prefix}.member_flat"].astype(np.int64)
-        self.members = [flat[offs[i] : offs[i + 1]].copy() for i in range(self.alive.size)]
+        self.members = MemberLists(self.alive.size)
+        for i in range(self.alive.size):
+            self.members[i] = flat[offs[i] : offs[i + 1]].copy()
+        self.n_live = int(self.alive.sum())
+        for r in np.flatnonzero(self.alive).tolist():
+            self._index_cell(r, int(self.cell[r]))
         self._free = [int(x) for x in st[f"{prefix}.free"]]
         heapq.heapify(self._free)
         self.next_seq = int(st[f"{prefix}.next_seq"][0])

@@ -26,6 +26,7 @@ from runtime.memory.index import VoxelIndex
 from runtime.memory.instances import centre_of, decide_merges, encode_point_sets
 from runtime.memory.layers import RowTable
 from runtime.memory.networks import MemoryNetworks, network_fingerprint
+from runtime.memory.proposals import ProposalIndex
 from runtime.memory.store import PatchStore
 from runtime.memory.zones import cell_centres, cell_codes, encode_zones
 from runtime.profiles import CompatProfile, get_profile
@@ -97,7 +98,9 @@ class Memory:
         self.store = PatchStore(d, self.config.initial_capacity)
         self.index = VoxelIndex(self.config.index_voxel_m)
         self.instances = RowTable(d)
+        self.instances.members.keep = self._owned_members
         self.zones = RowTable(d)
+        self.proposals = ProposalIndex()
         self.zone_of_cell: dict[int, int] = {}
         self.frame_count = 0
         self.trajectory = np.zeros((0, 3), np.float32)
@@ -131,13 +134,18 @@ class Memory:
         stats = UpdateStats()
         t0 = time.perf_counter()
 
-        # 1. frustum culling before insertion (reference §3; "do not change the order")
-        cand = self.index.gather(
-            self.index.frustum_voxels(T, frame.K, frame.width, frame.height, self.config.cull_far_m)
-        )
+        # 1. frustum culling before insertion (reference §3; "do not change the order"). A point can only be culled
+        # in front of depth + noise, so the farthest valid depth bounds the voxels to look at.
+        cfg = self.config
+        far_m = min(cfg.cull_far_m, float(frame.depth_m.max()) + cfg.cull_noise_m)
+        if far_m > cfg.cull_near_m:
+            cand, cand_pos = self.index.gather_with_positions(
+                self.index.frustum_voxels(T, frame.K, frame.width, frame.height, far_m)
+            )
+        else:
+            cand, cand_pos = np.zeros(0, np.int64), np.zeros((0, 3), np.float32)
         hit = frustum_cull_mask(
-            self.store.positions[cand], T, frame.K, frame.depth_m,
-            far_m=self.config.cull_far_m, noise_m=self.config.cull_noise_m, near_m=self.config.cull_near_m,
+            cand_pos, T, frame.K, frame.depth_m, far_m=cfg.cull_far_m, noise_m=cfg.cull_noise_m, near_m=cfg.cull_near_m
         )
         culled = cand[hit]
         stats.culled = int(culled.size)
@@ -158,9 +166,10 @@ class Memory:
             geom.points_mem[keep], geom.theta[keep], geom.scale_m[keep], feats[keep].astype(np.float16),
             seq=self.frame_count,
         )
-        codes = self.index.codes_of(self.store.positions[slots])
+        positions = self.store.positions[slots]
+        codes = self.index.codes_of(positions)
         self.store.voxel[slots] = codes
-        self.index.insert(slots, codes)
+        self.index.insert(slots, codes, positions)
         stats.inserted = int(slots.size)
         t2 = time.perf_counter()
 
@@ -193,7 +202,7 @@ class Memory:
         stats.segments = len(sets)
         prof, cfg = self.profile, self.config
         a = encode_point_sets(self.networks, self.store, sets, centres, prof.norm_of_world_position)
-        targets = decide_merges(self.networks, self.instances, a, centres, prof.num_merge_proposals)
+        targets = decide_merges(self.networks, self.instances, a, centres, prof.num_merge_proposals, self.proposals)
         touched: list[int] = []
         for g, s in enumerate(sets):
             t = int(targets[g])
@@ -226,11 +235,16 @@ class Memory:
         for i, r in enumerate(rows):
             inst.features[r] = feats[i]
             inst.positions[r] = centres[i]
-            inst.cell[r] = new_cells[i]
+            inst.set_cell(r, int(new_cells[i]))
+        inst.mark_moved(rows)
         return old_cells
 
     def _remove_points(self, slots: np.ndarray, stats: UpdateStats) -> set[int]:
-        """Drop points (culled or evicted) and update their instances/zones; returns zone cells to refresh."""
+        """Drop points (culled or evicted) and update their instances/zones; returns zone cells to refresh.
+
+        Owners only get their live counts lowered (their member arrays are filtered lazily on the next read), so the
+        cost does not grow with the number of instances a cull touches.
+        """
         dirty: set[int] = set()
         if slots.size == 0:
             return dirty
@@ -239,14 +253,8 @@ class Memory:
         codes = store.voxel[slots]
         store.release(slots)
         self.index.remove_dead(codes, store.alive)
-        partial: list[int] = []
-        for r in np.unique(owners[owners >= 0]).tolist():
-            m = inst.members[r]
-            m = m[store.alive[m]]
-            inst.members[r] = m
-            if m.size:
-                partial.append(r)
-                continue
+        emptied, partial = inst.members.drop(owners[owners >= 0])
+        for r in emptied.tolist():
             # discard: all points culled (reference §3, "instance discard")
             cell = int(inst.cell[r])
             z = self.zone_of_cell.get(cell)
@@ -259,11 +267,16 @@ class Memory:
                     dirty.add(cell)
             inst.delete(r)
             stats.discarded += 1
-        if self.profile.reencode_on_partial_cull and partial:
-            old_cells = self._reencode(partial)
+        if self.profile.reencode_on_partial_cull and partial.size:
+            rows = partial.tolist()
+            old_cells = self._reencode(rows)
             dirty.update(old_cells)
-            dirty.update(int(inst.cell[r]) for r in partial)
+            dirty.update(int(inst.cell[r]) for r in rows)
         return dirty
+
+    def _owned_members(self, r: int, members: np.ndarray) -> np.ndarray:
+        """The members of instance r that still belong to it (lazy filter of `MemberLists`)."""
+        return members[self.store.instance[members] == r]
 
     def _delete_zone(self, cell: int, stats: UpdateStats) -> None:
         z = self.zone_of_cell.pop(cell)
@@ -275,12 +288,10 @@ class Memory:
         if cells.size == 0:
             return
         inst, zones, cfg = self.instances, self.zones, self.config
-        live = inst.live_rows()
-        live_cells = inst.cell[live]
         centres_of_cells = cell_centres(cells, cfg.zone_size_m)
         todo: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
         for i, cell in enumerate(cells.tolist()):
-            members = live[live_cells == cell]
+            members = inst.rows_in_cell(cell)
             exists = cell in self.zone_of_cell
             if members.size == 0:
                 if exists:
@@ -354,17 +365,20 @@ class Memory:
     def _set_state(self, st: dict[str, np.ndarray]) -> None:
         d = self.config.feature_dim
         store = PatchStore.from_state(d, st)
-        index = VoxelIndex.from_state(st)
-        if index.voxel_m != self.config.index_voxel_m:
+        if float(st["index.voxel_m"][0]) == self.config.index_voxel_m:
+            index = VoxelIndex.from_state(st, store.positions)
+        else:
             index = VoxelIndex(self.config.index_voxel_m)
             live = np.flatnonzero(store.alive)
             codes = index.codes_of(store.positions[live])
             store.voxel[live] = codes
-            index.insert(live, codes)
+            index.insert(live, codes, store.positions[live])
         instances = RowTable.from_state(d, st, "instances")
+        instances.members.keep = self._owned_members
         zones = RowTable.from_state(d, st, "zones")
         pose = st["memory.last_pose"]
         self.store, self.index, self.instances, self.zones = store, index, instances, zones
+        self.proposals = ProposalIndex()
         self.zone_of_cell = {int(zones.cell[r]): int(r) for r in zones.live_rows()}
         self.frame_count = int(st["memory.frame_count"][0])
         self.trajectory = st["memory.trajectory"].astype(np.float32).copy()
