@@ -35,6 +35,23 @@ REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results" / "export.json"
 
 
+def _cpu_snapshot() -> tuple[float, float, float]:
+    """(machine busy CPU-seconds, this process's CPU-seconds, wall time) to estimate other processes' load."""
+    try:
+        fields = [float(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+        busy = (sum(fields) - fields[3] - fields[4]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        busy = float("nan")
+    t = os.times()
+    return busy, t.user + t.system, time.time()
+
+
+def others_share(start: tuple[float, float, float]) -> float:
+    """Share of all CPUs that other processes used since `start` (0 = idle machine apart from this benchmark)."""
+    busy, own, wall = _cpu_snapshot()
+    return max(0.0, ((busy - start[0]) - (own - start[1])) / max(1e-9, (wall - start[2]) * (os.cpu_count() or 1)))
+
+
 def p50_ms(fn, repeats: int) -> float:
     fn()
     ts = []
@@ -183,6 +200,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(os.cpu_count() or 1)
     t_start = time.time()
+    cpu0 = _cpu_snapshot()
     work = Path(tempfile.mkdtemp(prefix="bench-export-", dir=REPO / "build" if (REPO / "build").exists() else None))
     result: dict = {"machine": {"platform": platform.platform(), "processor": platform.processor(),
                                 "cpus": os.cpu_count(), "torch_threads": torch.get_num_threads()},
@@ -200,7 +218,7 @@ def main() -> None:
             for layers in (2, 4):
                 model = random_llama(spec.hidden, layers, spec.heads, spec.kv_heads, spec.intermediate, spec.vocab,
                                      spec.max_context, spec.rope_theta, seed=0)
-                paper += bench_decoder(f"paper{layers}", model, m.tokenizer, work / f"p{layers}", args.prefill,
+                paper += bench_decoder(f"paper{layers}", model, None, work / f"p{layers}", args.prefill,
                                        args.decode_steps, max(3, args.repeats // 3), parity_prompts=3)
                 del model
                 shutil.rmtree(work / f"p{layers}", ignore_errors=True)
@@ -209,6 +227,7 @@ def main() -> None:
     finally:
         shutil.rmtree(work, ignore_errors=True)
     result["seconds"] = round(time.time() - t_start, 1)
+    result["others_cpu_share"] = round(others_share(cpu0), 3)  # timings are only comparable when this is near 0
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(result, indent=2))
     print(f"wrote {RESULTS} in {result['seconds']} s")

@@ -89,9 +89,8 @@ class TorchDecoder:
         s = embeds.shape[1]
         out = self.model(inputs_embeds=torch.from_numpy(embeds.astype(np.float32)),
                          attention_mask=torch.ones(1, self.p + s, dtype=torch.long),
-                         position_ids=torch.arange(self.p, self.p + s)[None], past_key_values=self.cache,
-                         use_cache=True)
-        self.cache, self.p = out.past_key_values, self.p + s
+                         position_ids=torch.arange(self.p, self.p + s)[None], cache=self.cache, use_cache=True)
+        self.cache, self.p = out.cache, self.p + s
         return out.logits.numpy()
 
 
@@ -118,7 +117,8 @@ def prompt_embeds(tokenizer, table: np.ndarray, n_prompts: int = 10, n_3d: int =
     scale = float(table.std())
     out = []
     for text in FIXED_PROMPTS[:n_prompts]:
-        ids = _chat_ids(tokenizer, text)
+        # no tokenizer (a random-weight model with its own vocabulary): random token ids of a typical length
+        ids = _chat_ids(tokenizer, text) if tokenizer is not None else rng.integers(0, table.shape[0], 40).tolist()
         e = table[np.asarray(ids)].astype(np.float32)
         if n_3d:
             e = np.concatenate([e[:2], rng.standard_normal((n_3d, table.shape[1])).astype(np.float32) * scale, e[2:]])

@@ -108,8 +108,11 @@ class _Models:
             note("llm", gguf, "")
         else:
             s = p.llm
-            self.llm = random_llama(s.hidden, llm_layers or s.layers, s.heads, s.kv_heads, s.intermediate,
-                                    s.vocab or len(self.tokenizer), s.max_context, s.rope_theta)
+            # the paper vocabulary (32064, Phi-3) needs the Phi-3 tokenizer; with the SmolLM2 stand-in the random
+            # decoder takes the stand-in's vocabulary so every token id the runtime produces is valid
+            vocab = max(s.vocab or 0, len(self.tokenizer))
+            self.llm = random_llama(s.hidden, llm_layers or s.layers, s.heads, s.kv_heads, s.intermediate, vocab,
+                                    s.max_context, s.rope_theta)
             note("llm", None, "random-init")
         if llm_layers and sources.get("llm"):
             raise ExportError("--llm-layers only applies to a random-init decoder")

@@ -113,8 +113,8 @@ class DecoderWrapper(nn.Module):
         cache = DynamicCache(ddp_cache_data=[(past[2 * i], past[2 * i + 1]) for i in range(self.num_layers)],
                              config=self.model.config)
         out = self.model(inputs_embeds=inputs_embeds, attention_mask=attention_mask, position_ids=position_ids,
-                         past_key_values=cache, use_cache=True)
-        return (out.logits, *[t for layer in out.past_key_values.layers for t in (layer.keys, layer.values)])
+                         cache=cache, use_cache=True)
+        return (out.logits, *[t for layer in out.cache.layers for t in (layer.keys, layer.values)])
 
 
 def decoder_facts(model: LlamaForCausalLM) -> dict:

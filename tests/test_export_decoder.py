@@ -62,6 +62,18 @@ def test_demo_greedy_tokens_match_smollm2_for_ten_prompts(demo_build: Path) -> N
     table = np.load(b.path("embed_tokens")).astype(np.float32)
     sess = ort.InferenceSession(str(b.path("decoder")), providers=["CPUExecutionProvider"])
     model = load_llm_gguf(smollm2_gguf_path())
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # eager torch with 2 threads crawls when the 2 cores are shared; results are identical
+    try:
+        mismatches = _greedy_mismatches(tok, table, sess, model, d)
+    finally:
+        torch.set_num_threads(threads)
+    assert mismatches == []
+    par = b.artifact("decoder")["parity"]
+    assert par["greedy_sequences_equal"] == par["prompts"] == 10
+
+
+def _greedy_mismatches(tok, table, sess, model, d) -> list:
     mismatches = []
     for text in PROMPTS:
         ids = tok.encode(f"<|im_start|>user\n{text}<|im_end|>\n<|im_start|>assistant\n").ids
@@ -76,9 +88,7 @@ def test_demo_greedy_tokens_match_smollm2_for_ten_prompts(demo_build: Path) -> N
                                  max_new_tokens=8, do_sample=False, eos_token_id=None)[0, len(ids):].tolist()
         if got != ref:
             mismatches.append((text, got, ref))
-    assert mismatches == []
-    par = b.artifact("decoder")["parity"]
-    assert par["greedy_sequences_equal"] == par["prompts"] == 10
+    return mismatches
 
 
 def test_gguf_that_is_not_llama_is_refused(tmp_path: Path) -> None:
