@@ -1,0 +1,66 @@
+"""`dynam3d record`: frames (colour, aligned depth, intrinsics, poses, GT masks) from a source into one MCAP file."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from runtime.errors import ConfigError, FrameTimeout
+
+HELP = "record frames and poses from a source into an MCAP file"
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--source", default="sim", help="sim, realsense, or a recording (.mcap, .bag, .db3, TUM dir)")
+    parser.add_argument("--scenario", default="static", choices=["static", "dynamic"], help="sim scenario")
+    parser.add_argument("--frames", type=int, default=None,
+                        help="number of frames (sim: resample the scenario to N; default: whole scenario/recording; "
+                             "realsense: 300)")
+    parser.add_argument("--seed", type=int, default=0, help="sim layout seed")
+    parser.add_argument("--width", type=int, default=640, help="colour width in pixels (sim, realsense)")
+    parser.add_argument("--height", type=int, default=480, help="colour height in pixels (sim, realsense)")
+    parser.add_argument("--out", type=Path, required=True, help="output .mcap file")
+    parser.add_argument("--force", action="store_true", help="overwrite --out")
+    parser.add_argument("--timeout-s", type=float, default=2.0, help="per-frame read timeout (live cameras)")
+
+
+def main(args: argparse.Namespace) -> int:
+    from runtime.frames.mcap_recording import McapWriter
+    from runtime.frames.open import open_source
+
+    if args.frames is not None and args.frames < 1:
+        raise ConfigError(f"--frames must be >= 1, got {args.frames}")
+    if args.out.suffix.lower() != ".mcap":
+        raise ConfigError(f"--out {args.out}: the recording format is MCAP; name the file *.mcap")
+    sim = args.source == "sim"
+    limit = args.frames if args.frames is not None else (300 if args.source == "realsense" else None)
+    source = open_source(args.source, scenario=args.scenario, seed=args.seed, width=args.width, height=args.height,
+                         num_frames=args.frames if sim else None)
+    T_base_cam = getattr(source, "T_base_cam", None)
+    if T_base_cam is None and getattr(source, "calibration", None) is not None:
+        T_base_cam = getattr(source.calibration, "T_base_cam", None)
+    fps = float(getattr(source, "fps", 30.0) or 30.0)
+    timeouts = 0
+    with source, McapWriter(args.out, T_base_cam=T_base_cam, fps=fps, overwrite=args.force) as writer:
+        from runtime.errors import EndOfStream
+
+        while limit is None or writer.count < limit:
+            try:
+                frame = source.read(args.timeout_s)
+            except EndOfStream:
+                break
+            except FrameTimeout as exc:
+                timeouts += 1
+                log.warning("%s (%d timeouts so far); still recording", exc, timeouts)
+                continue
+            if frame.T_world_cam is None and T_base_cam is not None and "T_world_base" in frame.extras:
+                frame.T_world_cam = np.asarray(frame.extras["T_world_base"]) @ np.asarray(T_base_cam)
+            writer.write_frame(frame)
+            for edit in frame.extras.get("edits", []) or []:
+                writer.write_json("/sim/edits", frame.stamp_s, dict(edit))
+    print(f"recorded {writer.count} frames from {args.source} into {args.out} ({args.out.stat().st_size / 1e6:.1f} MB)")
+    return 0

@@ -1,0 +1,49 @@
+"""`dynam3d replay`: play a recording through the frame pipeline, printing stamp, shapes and valid depth per frame."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from runtime.errors import EndOfStream, FrameError, FrameTimeout
+
+HELP = "play a recording back through the frame pipeline and print each frame"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("source", type=Path, help="an .mcap, a RealSense .bag/.db3, or a TUM folder")
+    parser.add_argument("--max-frames", type=int, default=None, help="stop after N frames")
+    parser.add_argument("--min-valid-depth", type=float, default=0.01,
+                        help="a frame with less valid depth than this share is reported as bad (0 disables)")
+
+
+def main(args: argparse.Namespace) -> int:
+    from runtime.frames.open import open_recording
+
+    bad = 0
+    n = 0
+    with open_recording(args.source, min_valid_depth=args.min_valid_depth) as source:
+        while args.max_frames is None or n < args.max_frames:
+            try:
+                f = source.read(2.0)
+            except EndOfStream:
+                break
+            except FrameTimeout as exc:
+                print(f"timeout: {exc}", file=sys.stderr)
+                bad += 1
+                continue
+            except FrameError as exc:  # a bad frame is reported and skipped; the replay goes on
+                print(f"bad frame: {exc}", file=sys.stderr)
+                bad += 1
+                n += 1
+                continue
+            pose = "pose" if f.T_world_cam is not None else "no-pose"
+            mask = " mask" if f.instance_mask is not None else ""
+            print(
+                f"{f.index:5d} t={f.stamp_s:.6f} rgb={f.width}x{f.height} depth={f.depth_m.shape[1]}x"
+                f"{f.depth_m.shape[0]} valid_depth={f.valid_depth_fraction:.3f} fx={f.K[0, 0]:.2f} {pose}{mask}"
+            )
+            n += 1
+    print(f"{n} frames from {args.source}, {bad} bad")
+    return 1 if bad else 0
