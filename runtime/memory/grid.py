@@ -1,16 +1,19 @@
-"""The 24x24 patch grid on a real camera frame, shared by perception (CLIP input, segment map) and the memory.
+"""The 24x24 patch grid on a real camera frame, as the memory reads it: depth per cell and the ray of each cell.
 
-The reference feeds a square 336x336 image (HFOV 90) to CLIP. On a real camera the model image is the square centre
-crop of side S = min(H, W) of the full-resolution colour frame, resized to 336x336; grid cell (r, c) is the block
-`rows y0 + [r*S/n, (r+1)*S/n)`, `cols x0 + [c*S/n, (c+1)*S/n)` of the full-resolution frame (n = 24). Its ray goes
-through the block centre `u = x0 - 0.5 + (c + 0.5) S/n` (OpenCV K: integer pixel centres), so the back-projection
-uses the frame's own K and no resizing of depth. Geometry per cell follows reference §2.2, written for any K and pose:
+There is ONE definition of which full-resolution pixels make grid cell (r, c): `runtime.perception.geometry.
+CropGeometry` (CLIP's shortest-side resize to 336 then centre crop, 14 px cells). `GridTransform` only derives what
+the memory needs from it, so the CLIP tokens, the segment map and the memory's 3D points always describe the same
+pixels (at 640x480 the crop is columns 80..559, 20 px per cell). Geometry per cell follows reference §2.2, written
+for any K and pose:
 
-* depth d: `paper`: depth at the block-centre pixel; if invalid, the median of the valid pixels of the block; if
-  none, the cell is invalid (not stored). `reference` (`depth24_from_first_row`): grid row r takes the depth of crop
-  row 0 at crop column floor(r*S/n) for every column (POL:339); zeros are replaced by the max of the 24 samples.
-* position: `d * K^-1 [u, v, 1]` in the camera, mapped by the memory pose (see `memory_pose`).
-* region size s = d * (S/n) / fx (the metric width of one cell at planar depth d; d/12 at HFOV 90).
+* depth d: `paper`: depth at the pixel holding the cell centre (`CropGeometry.cell_pixels_full`); if invalid, the
+  median of the valid pixels whose centres fall in the cell; if none, the cell is invalid (not stored). `reference`
+  (`depth24_from_first_row`): grid row r takes the depth of the crop's first pixel row at the pixel holding the
+  top-left corner of cell column r (crop column floor(r*S/n), POL:339); zeros are replaced by the max of the samples.
+* position: `d * K^-1 [u, v, 1]` in the camera through the cell centre (u, v) in OpenCV pixel coordinates, mapped by
+  the memory pose (see `memory_pose`).
+* region size s = d * w / fx with w the cell's width in full-resolution pixels (the metric width of one cell at
+  planar depth d; d/12 at HFOV 90).
 * theta: yaw of the viewing ray, counter-clockwise from world +Y (the reference's heading convention, so the learned
   sin/cos inputs see the same angles), in [0, 2pi). theta_rel = theta - camera heading (VLM patch input).
 """
@@ -19,61 +22,108 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from runtime.errors import FrameError
 from runtime.frames.frame import Frame
+from runtime.perception.geometry import CropGeometry
 from runtime.profiles import CompatProfile
 
 TWO_PI = 2.0 * math.pi
+_EPS_PX = 1e-9  # floor() guard for pixel boundaries computed through a float scale
 
 
 @dataclass(frozen=True)
 class GridTransform:
-    """Square centre crop of a HxW frame cut into an n x n grid (and resized to `model_size` for the networks)."""
+    """The n x n cell grid of a HxW frame, derived from the frame's `CropGeometry` (see module docstring)."""
 
     height: int
     width: int
     n: int = 24
     model_size: int = 336
 
-    @property
-    def side(self) -> int:
-        return min(self.height, self.width)
+    @classmethod
+    def from_crop(cls, geometry: CropGeometry) -> GridTransform:
+        """The memory's view of a perception crop geometry (same pixels, same cells)."""
+        return cls(geometry.height, geometry.width, geometry.grid, geometry.crop_size)
+
+    @cached_property
+    def geometry(self) -> CropGeometry:
+        return CropGeometry.for_image(self.width, self.height, self.model_size, self.n)
+
+    @cached_property
+    def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        g = self.geometry
+        mid_u, mid_v = (int(x) for x in np.floor(g.crop_to_full(g.crop_size / 2.0, g.crop_size / 2.0)))
+        cols = g.full_pixel_to_cell(np.arange(self.width), np.full(self.width, mid_v))[1]
+        rows = g.full_pixel_to_cell(np.full(self.height, mid_u), np.arange(self.height))[0]
+        out = []
+        for cells in (cols, rows):
+            after = (cells < 0) & (np.arange(cells.size) > np.argmax(cells >= 0))
+            out.append(np.searchsorted(np.where(after, self.n, cells), np.arange(self.n + 1), side="left"))
+        return out[0].astype(np.int64), out[1].astype(np.int64)
+
+    def cell_bounds_px(self) -> tuple[np.ndarray, np.ndarray]:
+        """(col_edges, row_edges), each [n+1]: cell c spans full-resolution columns [col_edges[c], col_edges[c+1]),
+        the pixels whose centres `CropGeometry` maps into it."""
+        return self._bounds
 
     @property
     def x0(self) -> int:
-        return (self.width - self.side) // 2
+        return int(self._bounds[0][0])
 
     @property
     def y0(self) -> int:
-        return (self.height - self.side) // 2
+        return int(self._bounds[1][0])
+
+    @property
+    def side(self) -> int:
+        """Side of the cropped pixel block (the shorter one where int truncation in the resize makes it 1 px off)."""
+        cols, rows = self._bounds
+        return int(min(cols[-1] - cols[0], rows[-1] - rows[0]))
+
+    @property
+    def cell_width_px(self) -> float:
+        """Width of one cell in full-resolution pixels (S/n)."""
+        return self.geometry.cell_px / self.geometry.scale_xy[0]
 
     def cell_centres_px(self) -> tuple[np.ndarray, np.ndarray]:
-        """(u, v) of the n*n cell centres in full-resolution pixel coordinates, row-major (CLIP token order)."""
-        step = self.side / self.n
-        centres = (np.arange(self.n) + 0.5) * step - 0.5
-        u = np.tile(self.x0 + centres, self.n)
-        v = np.repeat(self.y0 + centres, self.n)
+        """(u, v) of the n*n cell centres in full-resolution OpenCV pixel coordinates, row-major (CLIP token order)."""
+        c = self.geometry.cell_centres_full()
+        return c[..., 0].reshape(-1) - 0.5, c[..., 1].reshape(-1) - 0.5
+
+    def centre_pixels_px(self) -> tuple[np.ndarray, np.ndarray]:
+        """[n,n] integer (u, v) of the pixel holding each cell centre."""
+        return self.geometry.cell_pixels_full()
+
+    def corner_pixels_px(self) -> tuple[np.ndarray, np.ndarray]:
+        """[n] integer columns and rows of the pixels holding the cells' top-left corners (nearest down-sampling)."""
+        g = self.geometry
+        k = np.arange(self.n) * float(g.cell_px)
+        u, v = g.crop_to_full(k, k)
+        u = np.clip(np.floor(u + _EPS_PX), 0, self.width - 1).astype(np.int64)
+        v = np.clip(np.floor(v + _EPS_PX), 0, self.height - 1).astype(np.int64)
         return u, v
 
-    def cell_edges_px(self) -> np.ndarray:
-        """Integer pixel offsets of the n+1 cell boundaries inside the crop (floor(i*S/n))."""
-        return np.floor(np.arange(self.n + 1) * self.side / self.n).astype(np.int64)
-
-    def crop(self, image: np.ndarray) -> np.ndarray:
-        """The square centre crop of a full-resolution image (HxW or HxWxC)."""
+    def check(self, image: np.ndarray) -> None:
         if image.shape[:2] != (self.height, self.width):
             size = (self.height, self.width)
             raise FrameError(f"image {image.shape[:2]} does not match the grid's frame size {size}")
-        return image[self.y0 : self.y0 + self.side, self.x0 : self.x0 + self.side]
+
+    def crop(self, image: np.ndarray) -> np.ndarray:
+        """The full-resolution pixels inside the model crop (HxW or HxWxC)."""
+        self.check(image)
+        cols, rows = self._bounds
+        return image[rows[0] : rows[-1], cols[0] : cols[-1]]
 
     def model_image(self, rgb: np.ndarray) -> np.ndarray:
-        """The crop resized to model_size x model_size (bicubic, like torchvision's Resize in the reference)."""
-        import cv2
+        """The model_size x model_size model input, made by perception's own resize-and-crop."""
+        from runtime.perception.preprocess import resize_and_crop
 
-        return cv2.resize(self.crop(rgb), (self.model_size, self.model_size), interpolation=cv2.INTER_CUBIC)
+        self.check(rgb)
+        return resize_and_crop(rgb, self.geometry)
 
 
 @dataclass
@@ -121,19 +171,20 @@ def heading_of(T_mem_cam: np.ndarray) -> float:
 
 def grid_depth(depth_m: np.ndarray, grid: GridTransform, profile: CompatProfile) -> np.ndarray:
     """The n*n cell depths (row-major, 0 = invalid) following the profile (see module docstring)."""
-    crop = grid.crop(depth_m)
+    grid.check(depth_m)
     n = grid.n
-    edges = grid.cell_edges_px()
     if profile.depth24_from_first_row:
-        samples = crop[0, edges[:n]].astype(np.float32)  # one per grid row
+        cols, _ = grid.corner_pixels_px()
+        samples = depth_m[grid.y0, cols].astype(np.float32)  # one per grid row
         fill = samples.max() if samples.size else 0.0
         samples = np.where(samples > 0, samples, fill)
         return np.repeat(samples, n).astype(np.float32)
-    centre = np.floor((np.arange(n) + 0.5) * grid.side / n).astype(np.int64)
-    d = crop[centre[:, None], centre[None, :]].astype(np.float32).reshape(-1)
+    u, v = grid.centre_pixels_px()
+    d = depth_m[v, u].astype(np.float32).reshape(-1)
+    col_edges, row_edges = grid.cell_bounds_px()
     for k in np.flatnonzero(d <= 0):
         r, c = divmod(int(k), n)
-        block = crop[edges[r] : edges[r + 1], edges[c] : edges[c + 1]]
+        block = depth_m[row_edges[r] : row_edges[r + 1], col_edges[c] : col_edges[c + 1]]
         good = block[block > 0]
         d[k] = float(np.median(good)) if good.size else 0.0
     return d
@@ -158,7 +209,7 @@ def cell_geometry(
     theta = np.mod(np.arctan2(dirs[:, 1], dirs[:, 0]) - math.pi / 2.0, TWO_PI)
     heading = heading_of(T_mem_cam)
     theta_rel = np.mod(theta - heading, TWO_PI)
-    scale = d * (grid.side / grid.n) / K[0, 0]
+    scale = d * grid.cell_width_px / K[0, 0]
     z = np.float32(0.0)
     return CellGeometry(
         valid=valid,

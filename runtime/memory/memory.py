@@ -29,6 +29,7 @@ from runtime.memory.networks import MemoryNetworks, network_fingerprint
 from runtime.memory.proposals import ProposalIndex
 from runtime.memory.store import PatchStore
 from runtime.memory.zones import cell_centres, cell_codes, encode_zones
+from runtime.perception.geometry import CropGeometry
 from runtime.profiles import CompatProfile, get_profile
 
 log = logging.getLogger(__name__)
@@ -104,8 +105,10 @@ class Memory:
         self.zone_of_cell: dict[int, int] = {}
         self.frame_count = 0
         self.trajectory = np.zeros((0, 3), np.float32)
+        self.world_dz = np.zeros(0, np.float64)  # per frame: world z - memory z of the camera (dropped height)
         self.last_pose: np.ndarray | None = None
         self.last_geometry: CellGeometry | None = None
+        self._points_world: np.ndarray | None = None
 
     # ------------------------------------------------------------------------------------------ update
     def update(
@@ -113,11 +116,13 @@ class Memory:
         frame: Frame,
         patch_features: np.ndarray,
         segments: np.ndarray,
-        grid: GridTransform | None = None,
+        grid: GridTransform | CropGeometry | None = None,
     ) -> UpdateStats:
         """Cull, insert and re-group one frame. `patch_features` [n*n,D] or [n,n,D]; `segments` [n,n] int labels.
 
         Cells with label < 0 or without valid depth are not stored. Raises `FrameError` on wrong shapes or no pose.
+        `grid` is the frame's crop geometry (perception's `CropGeometry` or a `GridTransform`); by default the one
+        of the frame's size, which is what perception uses.
         """
         n = self.config.grid_size
         c = n * n
@@ -153,6 +158,8 @@ class Memory:
         t1 = time.perf_counter()
 
         # 2. the frame's cells
+        if isinstance(grid, CropGeometry):
+            grid = GridTransform.from_crop(grid)
         geom = cell_geometry(frame, T, self.profile, grid or GridTransform(frame.height, frame.width, n))
         flat_labels = labels.reshape(-1)
         keep = np.flatnonzero(geom.valid & (flat_labels >= 0))
@@ -183,6 +190,8 @@ class Memory:
 
         self.frame_count += 1
         self.trajectory = np.vstack([self.trajectory, T[:3, 3].astype(np.float32)[None]])
+        self.world_dz = np.append(self.world_dz, float(frame.T_world_cam[2, 3]) - float(T[2, 3]))
+        self._points_world = None
         self.last_pose = T
         self.last_geometry = geom
         stats.stage_ms = {
@@ -321,6 +330,25 @@ class Memory:
             stats.zones_updated += 1
 
     # ------------------------------------------------------------------------------------------ read-out
+    def points_world(self) -> np.ndarray:
+        """[N,3] float32 positions of the live patch points in the world frame of the frames' `T_world_cam`.
+
+        That is the memory frame moved back up by the camera height the profile dropped (`drop_camera_height`,
+        per inserting frame), so an obstacle gate can use them with `T_world_base`; in the paper profile the two
+        frames are the same. Cost: one gather of the live rows (12 bytes per point, a few ms at 1e6 points),
+        done at most once per update: the array is cached (read-only) until the next update or load.
+        """
+        if self._points_world is None:
+            live = np.flatnonzero(self.store.alive[: self.store.high_water])
+            pts = self.store.positions[live]
+            if self.world_dz.size and np.any(self.world_dz != 0):
+                seq = self.store.seq[live]
+                from_frames = (seq >= 0) & (seq < self.world_dz.size)
+                pts[from_frames, 2] += self.world_dz[seq[from_frames]].astype(np.float32)
+            pts.setflags(write=False)
+            self._points_world = pts
+        return self._points_world
+
     def readout(self, frame: Frame | None = None) -> Readout:
         """Instances within 5 m and zones within 100 m of the agent, in the agent frame (reference §7.2).
 
@@ -359,6 +387,7 @@ class Memory:
         st.update(self.zones.state("zones"))
         st["memory.frame_count"] = np.array([self.frame_count], np.int64)
         st["memory.trajectory"] = self.trajectory
+        st["memory.world_dz"] = self.world_dz
         st["memory.last_pose"] = self.last_pose if self.last_pose is not None else np.full((4, 4), np.nan)
         return st
 
@@ -377,11 +406,20 @@ class Memory:
         instances.members.keep = self._owned_members
         zones = RowTable.from_state(d, st, "zones")
         pose = st["memory.last_pose"]
+        frame_count = int(st["memory.frame_count"][0])
+        trajectory = st["memory.trajectory"].astype(np.float32).copy()
+        if "memory.world_dz" in st:
+            world_dz = st["memory.world_dz"].astype(np.float64).copy()
+        else:  # files written before points_world existed: heights unknown, taken as not dropped
+            log.warning("memory file has no per-frame camera heights; points_world() will be in the memory frame")
+            world_dz = np.zeros(frame_count, np.float64)
         self.store, self.index, self.instances, self.zones = store, index, instances, zones
         self.proposals = ProposalIndex()
         self.zone_of_cell = {int(zones.cell[r]): int(r) for r in zones.live_rows()}
-        self.frame_count = int(st["memory.frame_count"][0])
-        self.trajectory = st["memory.trajectory"].astype(np.float32).copy()
+        self.frame_count = frame_count
+        self.trajectory = trajectory
+        self.world_dz = world_dz
+        self._points_world = None
         self.last_pose = None if np.isnan(pose).any() else pose.astype(np.float64).copy()
         self.last_geometry = None
 
