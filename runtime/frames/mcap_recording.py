@@ -24,7 +24,7 @@ from runtime.frames.depth_units import depth_m_to_raw, raw_to_depth_m
 from runtime.frames.frame import Frame
 from runtime.frames.source import FrameSource
 from runtime.frames.stamps import from_ns, to_ns
-from runtime.frames.transforms import pose_to_tq, tq_to_pose
+from runtime.frames.transforms import pose_tq_with_hint, tq_to_pose
 
 log = logging.getLogger(__name__)
 
@@ -120,12 +120,12 @@ class McapWriter:
         self._put(INFO_TOPIC, "sensor_msgs/msg/CameraInfo", ns, ros2_msgs.encode_camera_info(
             ns, "camera_color_optical_frame", frame.width, frame.height, frame.K, model, d))
         if frame.T_world_cam is not None:
-            t, q = pose_to_tq(frame.T_world_cam)
+            t, q = pose_tq_with_hint(frame.T_world_cam, frame.extras.get("pose_tq", {}).get("T_world_cam"))
             self._put(CAM_POSE_TOPIC, "geometry_msgs/msg/PoseStamped", ns, ros2_msgs.encode_pose_stamped(ns, "world",
                                                                                                       t, q))
         T_world_base = frame.extras.get("T_world_base")
         if T_world_base is not None:
-            t, q = pose_to_tq(np.asarray(T_world_base))
+            t, q = pose_tq_with_hint(np.asarray(T_world_base), frame.extras.get("pose_tq", {}).get("T_world_base"))
             self._put(BASE_POSE_TOPIC, "geometry_msgs/msg/PoseStamped", ns,
                       ros2_msgs.encode_pose_stamped(ns, "world", t, q))
         if frame.instance_mask is not None:
@@ -264,8 +264,12 @@ class McapRecording(FrameSource):
         else:
             depth_m = raw_to_depth_m(depth_raw, depth_scale_m)
         extras: dict = {"distortion_model": info.distortion_model, "distortion_coeffs": list(info.d)}
+        extras["pose_tq"] = {}
         if BASE_POSE_TOPIC in g:
             extras["T_world_base"] = _pose(g[BASE_POSE_TOPIC])
+            extras["pose_tq"]["T_world_base"] = _tq(g[BASE_POSE_TOPIC])
+        if CAM_POSE_TOPIC in g:
+            extras["pose_tq"]["T_world_cam"] = _tq(g[CAM_POSE_TOPIC])
         mask = _image_array(g[MASK_TOPIC], f"{where} {MASK_TOPIC}") if MASK_TOPIC in g else None
         frame = Frame(
             rgb=rgb,
@@ -311,6 +315,10 @@ def _image_array(msg, where: str) -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
-def _pose(msg) -> np.ndarray:
+def _tq(msg) -> tuple[np.ndarray, np.ndarray]:
     p, o = msg.pose.position, msg.pose.orientation
-    return tq_to_pose([p.x, p.y, p.z], [o.x, o.y, o.z, o.w])
+    return np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w])
+
+
+def _pose(msg) -> np.ndarray:
+    return tq_to_pose(*_tq(msg))

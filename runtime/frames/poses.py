@@ -18,7 +18,7 @@ import numpy as np
 from runtime.errors import PoseError
 from runtime.frames.frame import Frame
 from runtime.frames.source import FrameSource
-from runtime.frames.transforms import interpolate_pose, pose_to_tq, tq_to_pose
+from runtime.frames.transforms import interpolate_pose, pose_tq_with_hint, tq_to_pose
 
 
 class PoseSource:
@@ -107,9 +107,9 @@ class PoseJoin(FrameSource):
         self.source.close()
 
 
-def format_pose_line(stamp: str, T: np.ndarray) -> str:
+def format_pose_line(stamp: str, T: np.ndarray, hint: tuple | None = None) -> str:
     """One TUM trajectory line `t tx ty tz qx qy qz qw`; floats in repr form so they read back bit-exactly."""
-    t, q = pose_to_tq(T)
+    t, q = pose_tq_with_hint(T, hint)
     return " ".join([stamp, *(repr(float(v)) for v in (*t, *q))])
 
 

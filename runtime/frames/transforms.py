@@ -71,3 +71,16 @@ def interpolate_pose(T0: np.ndarray, T1: np.ndarray, alpha: float) -> np.ndarray
     t0, q0 = pose_to_tq(T0)
     t1, q1 = pose_to_tq(T1)
     return tq_to_pose(t0 + alpha * (t1 - t0), slerp(q0, q1, alpha))
+
+
+def pose_tq_with_hint(T: np.ndarray, hint: tuple | None) -> tuple[np.ndarray, np.ndarray]:
+    """(t, q) of T, reusing `hint` (the (t, q) a reader decoded T from) when it reproduces T exactly.
+
+    matrix -> quaternion -> matrix is not bit-exact, so a recording converted to another format keeps the quaternion
+    it was stored with.
+    """
+    if hint is not None:
+        t, q = (np.asarray(v, dtype=np.float64) for v in hint)
+        if np.array_equal(tq_to_pose(t, q), np.asarray(T, dtype=np.float64)):
+            return t, q
+    return pose_to_tq(T)

@@ -235,11 +235,12 @@ class TumWriter:
             self._append("mask.txt", "ground-truth instance ids (16-bit PNG, 0 = background)", f"{stamp} mask/{name}")
         if frame.T_world_cam is not None:
             self._append("groundtruth.txt", "timestamp tx ty tz qx qy qz qw (camera in world)",
-                         format_pose_line(stamp, frame.T_world_cam))
+                         format_pose_line(stamp, frame.T_world_cam, frame.extras.get("pose_tq", {}).get("T_world_cam")))
         T_world_base = frame.extras.get("T_world_base")
         if T_world_base is not None:
             self._append("odometry.txt", "timestamp tx ty tz qx qy qz qw (base in world)",
-                         format_pose_line(stamp, np.asarray(T_world_base)))
+                         format_pose_line(stamp, np.asarray(T_world_base),
+                                          frame.extras.get("pose_tq", {}).get("T_world_base")))
         self.count += 1
 
     def close(self) -> None:
