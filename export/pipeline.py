@@ -28,6 +28,7 @@ from export.presets import Preset, get_preset
 from export.quantize import quantize_dynamic_int8, quantize_matmul_nbits
 from models.clip_visual import ClipVisual
 from models.errors import ModelError
+from models.llava import is_llava_folder, load_llava_folder
 from models.llm import decoder_facts, load_llm, load_tokenizer, random_llama, smollm2_gguf_path
 from models.loaders import LoadReport, load_clip_visual, load_memory_checkpoint, load_vln_checkpoint, sha256_of
 from models.memory import Dynam3DMemoryNets, InstanceEncoder, MergeDiscriminator, ZoneEncoder
@@ -99,7 +100,12 @@ class _Models:
             self.reports.append(load_clip_visual(self.clip, sources["clip"]))
         note("clip", sources.get("clip"), "random-init")
         self.tokenizer = load_tokenizer(sources.get("llm") if sources.get("llm") else None)
-        if sources.get("llm"):
+        llava_vision = None
+        if sources.get("llm") and is_llava_folder(sources["llm"]):
+            self.llm, llava_vision, reports = load_llava_folder(sources["llm"])
+            self.reports += reports
+            note("llm", sources["llm"], "")
+        elif sources.get("llm"):
             self.llm = load_llm(sources["llm"])
             note("llm", sources["llm"], "")
         elif p.llm.source == "smollm2":
@@ -118,10 +124,11 @@ class _Models:
             raise ExportError("--llm-layers only applies to a random-init decoder")
         hidden = self.llm.config.hidden_size
         self.heads = TokenHeads(p.feature_dim, hidden).eval()
-        self.vision = VlmVision(vision_config(p.vision_width, p.vision_layers, p.vision_heads), hidden).eval()
+        self.vision = llava_vision or VlmVision(vision_config(p.vision_width, p.vision_layers, p.vision_heads),
+                                                hidden).eval()
         if sources.get("vln_ckpt"):
-            self.reports += load_vln_checkpoint(self.heads, self.vision, None, sources["vln_ckpt"])
-        note("vlm", sources.get("vln_ckpt"), "random-init")
+            self.reports += load_vln_checkpoint(self.heads, self.vision, self.llm, sources["vln_ckpt"])
+        note("vlm", sources.get("vln_ckpt") or (sources.get("llm") if llava_vision else None), "random-init")
         if len(self.tokenizer) > self.llm.config.vocab_size:
             raise ExportError(f"tokenizer has {len(self.tokenizer)} tokens but the LLM vocabulary is "
                               f"{self.llm.config.vocab_size}; pass the tokenizer that belongs to the LLM")

@@ -139,10 +139,12 @@ def load_vln_checkpoint(heads: nn.Module, vision: nn.Module | None, llm: nn.Modu
     reports = [load_into(heads, {k: v for k, v in sd.items() if k.split(".")[0] in dict(heads.named_children())},
                          f"{path} [heads]")]
     if vision is not None:
-        vsd = {k[len("llava."):]: v for k, v in sd.items()
-               if k.startswith(("llava.vision_tower.", "llava.multi_modal_projector."))}
+        from models.vlm import normalize_vision_keys
+
+        vsd = normalize_vision_keys({k[len("llava."):]: v for k, v in sd.items()
+                                     if k.startswith(("llava.vision_tower.", "llava.multi_modal_projector."))}, vision)
         reports.append(load_into(vision, vsd, f"{path} [vision]"))
-    if llm is not None:
-        lsd = {k[len("llava.language_model."):]: v for k, v in sd.items() if k.startswith("llava.language_model.")}
+    lsd = {k[len("llava.language_model."):]: v for k, v in sd.items() if k.startswith("llava.language_model.")}
+    if llm is not None and lsd:  # fine-tuned LLM weights override the ones from --llm (which gives config+tokenizer)
         reports.append(load_into(llm, lsd, f"{path} [llm]"))
     return reports

@@ -92,3 +92,16 @@ class VlmVision(nn.Module):
     def forward(self, pixel_values: torch.Tensor) -> torch.Tensor:
         out = self.vision_tower(pixel_values=pixel_values, output_hidden_states=True)
         return self.multi_modal_projector(out.hidden_states[-2][:, 1:])
+
+
+def normalize_vision_keys(sd: dict[str, torch.Tensor], vision: VlmVision) -> dict[str, torch.Tensor]:
+    """Map `vision_tower.vision_model.X` (transformers 4.x files) and `vision_tower.X` onto this install's names."""
+    nested = any(k.startswith("vision_tower.vision_model.") for k in vision.state_dict())
+    out = {}
+    for k, v in sd.items():
+        if k.startswith("vision_tower."):
+            rest = k[len("vision_tower."):]
+            rest = rest[len("vision_model."):] if rest.startswith("vision_model.") else rest
+            k = "vision_tower." + ("vision_model." if nested else "") + rest
+        out[k] = v
+    return out

@@ -65,7 +65,9 @@ def test_vln_checkpoint_fills_heads_and_vision_by_reference_names(tmp_path: Path
             sd[f"net.module.{mlp}.{idx}.weight"] = torch.randn(shape, generator=g)
             sd[f"net.module.{mlp}.{idx}.bias"] = torch.randn(shape[0], generator=g)
     vision = VlmVision(vision_config(32, 1, 2), h)
-    for k, v in vision.state_dict().items():
+    for k, v in vision.state_dict().items():  # as transformers 4.46 names them: vision_tower.vision_model.*
+        k = k if k.startswith(("vision_tower.vision_model.", "multi_modal_projector")) else k.replace(
+            "vision_tower.", "vision_tower.vision_model.", 1)
         sd[f"net.module.llava.{k}"] = torch.randn(v.shape, generator=g)
     sd["net.module.depth_encoder.visual_encoder.weight"] = torch.zeros(2)
     torch.save({"state_dict": sd, "iteration": 3}, tmp_path / "ckpt.iter3.pth")
@@ -75,3 +77,34 @@ def test_vln_checkpoint_fills_heads_and_vision_by_reference_names(tmp_path: Path
     assert torch.equal(heads.instance_projector[0].weight, sd["net.module.instance_projector.0.weight"])
     assert torch.equal(vision.multi_modal_projector.linear_1.weight,
                        sd["net.module.llava.multi_modal_projector.linear_1.weight"])
+
+
+def test_llava_folder_gives_the_same_llm_logits_and_image_features(tmp_path: Path) -> None:
+    from transformers import LlamaConfig, LlavaConfig, LlavaForConditionalGeneration
+
+    from models.llava import is_llava_folder, load_llava_folder
+
+    torch.manual_seed(0)
+    cfg = LlavaConfig(
+        text_config=LlamaConfig(hidden_size=32, intermediate_size=64, num_hidden_layers=2, num_attention_heads=2,
+                                vocab_size=120).to_dict(),
+        vision_config=CLIPVisionConfig(hidden_size=32, intermediate_size=64, num_hidden_layers=3,
+                                       num_attention_heads=2, image_size=336, patch_size=14,
+                                       hidden_act="quick_gelu").to_dict())
+    hf = LlavaForConditionalGeneration(cfg).eval()
+    hf.save_pretrained(tmp_path / "llava")
+    assert is_llava_folder(tmp_path / "llava") and not is_llava_folder(tmp_path)
+    llm, vision, reports = load_llava_folder(tmp_path / "llava")
+    assert all(r.missing == [] for r in reports)
+    ids = torch.tensor([[1, 5, 9, 77]])
+    x = torch.randn(1, 3, 336, 336)
+    with torch.no_grad():
+        ref_logits = hf.model.language_model(input_ids=ids).last_hidden_state
+        got_logits = llm.model(input_ids=ids).last_hidden_state
+        ref_img = hf.model.get_image_features(pixel_values=x)
+        ref_img = getattr(ref_img, "pooler_output", ref_img)  # transformers 5: an output object holding a list
+        ref_img = torch.stack(list(ref_img)) if isinstance(ref_img, (list, tuple)) else ref_img
+        got_img = vision(x)
+    torch.testing.assert_close(got_logits, ref_logits, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(got_img.reshape(ref_img.shape), ref_img, atol=1e-5, rtol=1e-5)
+    assert got_img.shape == (1, 576, 32)
