@@ -136,7 +136,7 @@ class _Models:
 
 def _artifact_specs(m: _Models, preset: Preset, rng: np.random.Generator) -> list[dict]:
     """What to export: module, sample inputs, names, dynamic axes, parity cases (three sizes where it matters)."""
-    d, h = preset.feature_dim, m.llm.config.hidden_size
+    d = preset.feature_dim
     specs = []
 
     def enc_cases(pos_dim: int) -> list[dict]:
@@ -172,7 +172,6 @@ def _artifact_specs(m: _Models, preset: Preset, rng: np.random.Generator) -> lis
         specs.append(dict(name=name, module=wrapper(m.heads), source="vlm", inputs=["features", "positions"],
                           outputs=["tokens"], dyn={"features": {0: "tokens"}, "positions": {0: "tokens"}},
                           sample=list(cases[1].values()), cases=cases))
-    del h
     return specs
 
 

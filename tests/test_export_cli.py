@@ -86,3 +86,30 @@ def test_tiny_int4_export_from_scratch_through_the_cli(tmp_path: Path, capsys) -
     assert b.artifact("instance_encoder")["parity"]["max_abs_err"] < 1e-4
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp folder left
     assert cli_main(["verify", str(out)]) == 0
+
+
+def _fake_yolo_seg(path: Path, channels: int) -> Path:
+    """A small graph with YOLOv8-seg's I/O layout (not FastSAM's weights): images -> output0, output1."""
+    import torch
+
+    from export.onnx_io import export_module
+
+    class Seg(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.head = torch.nn.Conv2d(3, channels, 8, stride=8)
+            self.proto = torch.nn.Conv2d(3, 32, 4, stride=4)
+
+        def forward(self, images):
+            return self.head(images).flatten(2), self.proto(images)
+
+    return export_module(Seg(), (torch.zeros(1, 3, 64, 64),), path, ["images"], ["output0", "output1"], {})
+
+
+def test_fastsam_signature_is_checked(tmp_path: Path) -> None:
+    from export.fastsam import check_fastsam
+
+    good = check_fastsam(_fake_yolo_seg(tmp_path / "ok.onnx", 37))
+    assert good["outputs"][0]["shape"] == [1, 37, 64] and good["outputs"][1]["shape"] == [1, 32, 16, 16]
+    with pytest.raises(ExportError, match=r"output0 must be \[1,37,A\].*one-class"):
+        check_fastsam(_fake_yolo_seg(tmp_path / "coco.onnx", 116))  # an 80-class yolov8-seg, not FastSAM
