@@ -71,12 +71,11 @@ def make_frame(boxes: list[Box], T_world_cam: np.ndarray, index: int = 0, width:
 
 
 def cell_labels(frame: Frame, n: int = 24) -> np.ndarray:
-    """GT id at each grid cell's centre pixel (same crop as runtime.memory.grid), -1 where nothing was hit."""
+    """GT id at each grid cell's centre pixel (the crop of runtime.memory.grid), -1 where nothing was hit."""
     from runtime.memory.grid import GridTransform
 
-    g = GridTransform(frame.height, frame.width, n)
-    centre = np.floor((np.arange(n) + 0.5) * g.side / n).astype(int)
-    ids = g.crop(frame.instance_mask)[centre[:, None], centre[None, :]]
+    u, v = GridTransform(frame.height, frame.width, n).centre_pixels_px()
+    ids = frame.instance_mask[v, u]
     return np.where(ids > 0, ids, -1).astype(np.int64)
 
 
