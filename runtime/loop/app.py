@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import logging
 import math
 import os
@@ -121,10 +120,10 @@ def _open_recording(path: str) -> FrameSource:
 
 
 def _open_live(robot: RobotConfig, args: argparse.Namespace, stack: Session) -> tuple[FrameSource, object]:
-    from runtime.frames.realsense import RealSenseCamera
+    from runtime.frames.realsense_camera import RealSenseCamera
 
     source = stack.enter_context(RealSenseCamera(
-        serial=robot.camera.serial, width=robot.camera.color_width, height=robot.camera.color_height,
+        serial=robot.camera.serial or None, width=robot.camera.color_width, height=robot.camera.color_height,
         depth_width=robot.camera.depth_width, depth_height=robot.camera.depth_height, fps=robot.camera.fps,
     ))
     base = None
@@ -207,16 +206,17 @@ def run_from_args(args: argparse.Namespace, mode: str) -> int:
             base = None
         recorder = None
         if not args.no_record:
-            from runtime.frames.mcap_io import McapWriter
+            from runtime.frames.mcap_recording import McapWriter
 
-            recorder = stack.enter_context(McapWriter(run.recording))
+            recorder = McapWriter(run.recording, T_base_cam=T_base_cam)
+            stack.callback(recorder.close)
         gate = ObstacleGate(T_base_cam, GateConfig(robot_width_m=robot.safety.robot_width_m,
                                                    robot_height_m=robot.safety.robot_height_m,
                                                    stop_distance_m=robot.safety.stop_distance_m,
                                                    floor_clearance_m=robot.safety.floor_clearance_m), MOVE_STEP_M)
         navigator = Navigator(
             source, perception, memory, policy, gate, args.instruction, base=base, timer=timer, stop=stop,
-            pose_of=pose_of, recorder=_FrameRecorder(recorder) if recorder else None,
+            pose_of=pose_of, recorder=recorder,
             dry_run=args.dry_run or base is None, frame_timeout_s=robot.camera.frame_timeout_s,
             on_step=_print_step,
         )
@@ -224,24 +224,6 @@ def run_from_args(args: argparse.Namespace, mode: str) -> int:
               f"source {args.source}, up to {max_steps} steps -> {run.path}", flush=True)
         result = navigator.run(max_steps)
     return _finish(result, run, timer, memory, args, mode)
-
-
-class _FrameRecorder:
-    """Adapts the MCAP writer to the navigator's `write_json` calls."""
-
-    def __init__(self, writer: object) -> None:
-        self.writer = writer
-
-    def write_json(self, topic: str, stamp_s: float, payload: dict) -> None:
-        self.writer.write_json(topic, stamp_s, json.loads(json.dumps(payload, default=_plain)))
-
-
-def _plain(obj: object) -> object:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    return str(obj)
 
 
 def _finish(result: EpisodeResult, run: RunFolder, timer: StageTimer, memory: object, args: argparse.Namespace,

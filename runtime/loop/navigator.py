@@ -249,7 +249,10 @@ class Navigator:
                 if record.policy.get("stalled"):
                     result.stalls += 1
                 if self.recorder is not None:
+                    self.recorder.write_frame(frame)
                     self.recorder.write_json("/dynam3d/step", frame.stamp_s, vars(record))
+                    if self.base is not None:
+                        self.recorder.write_json("/dynam3d/base_status", frame.stamp_s, _status_dict(self.base))
                 if self.on_step is not None:
                     self.on_step(record)
                 if self.stop.requested:  # a signal during the step wins over what the step decided
@@ -270,6 +273,14 @@ class Navigator:
             except Exception as exc:  # the base may already be gone (link down); stopping must not mask the result
                 log.warning("stopping the base at the end failed: %s", exc)
         return result
+
+
+def _status_dict(base: Any) -> dict:
+    """The base status as plain JSON (link health included)."""
+    status = base.status()
+    out = {k: v for k, v in vars(status).items() if k != "link"}
+    out["link"] = dict(vars(status.link))
+    return out
 
 
 def _add_parts(timer: StageTimer, start_s: float, parts_ms: dict[str, float], prefix: str) -> None:
