@@ -17,6 +17,14 @@ from pathlib import Path
 
 import numpy as np
 
+# Tableau-20 in BGR order: neighbouring stages get clearly different colours
+PALETTE_BGR = [
+    (180, 119, 31), (14, 127, 255), (44, 160, 44), (40, 39, 214), (189, 103, 148), (75, 86, 140), (194, 119, 227),
+    (127, 127, 127), (34, 189, 188), (207, 190, 23), (232, 199, 174), (120, 187, 255), (138, 223, 152),
+    (150, 152, 255), (213, 176, 197), (148, 156, 196), (210, 182, 247), (199, 199, 199), (141, 219, 219),
+    (229, 218, 158),
+]
+
 
 @dataclass(frozen=True)
 class Span:
@@ -143,8 +151,7 @@ class StageTimer:
         left, right, bottom, head = 60, 200, 40, 20
         plot_w, plot_h = width_px - left - right, height_px - bottom - head
         bar_w = max(1, plot_w // max(n_steps, 1))
-        rng = np.random.default_rng(7)
-        colours = [tuple(int(c) for c in rng.integers(40, 220, 3)) for _ in names]
+        colours = [PALETTE_BGR[i % len(PALETTE_BGR)] for i in range(len(names))]
         for i in range(n_steps):
             y = height_px - bottom
             for name, colour in zip(names, colours):
@@ -156,6 +163,9 @@ class StageTimer:
         cv2.line(img, (left, height_px - bottom), (left + plot_w, height_px - bottom), (0, 0, 0), 1)
         cv2.putText(img, f"{top:.0f} ms", (2, head + 10), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
         cv2.putText(img, "step", (left + plot_w // 2, height_px - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
+        for i in range(0, n_steps, max(1, n_steps // 10)):
+            cv2.putText(img, str(i), (left + i * bar_w + 2, height_px - bottom + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.35,
+                        (0, 0, 0), 1)
         for k, (name, colour) in enumerate(zip(names, colours)):
             y = head + 18 * k + 10
             cv2.rectangle(img, (width_px - right + 10, y - 9), (width_px - right + 22, y + 1), colour, -1)
