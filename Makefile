@@ -7,9 +7,10 @@ PY     := $(VENV)/bin/python
 PIP    := $(VENV)/bin/pip
 STAMP  := $(VENV)/.setup-done
 BUILD  ?= build
+DEMO_QUANT ?= fp32
 
 .PHONY: help setup test lint demo build-tiny build-demo fixtures \
-        bench bench-memory bench-export bench-perception bench-policy bench-bridge bench-loop clean
+        bench bench-memory bench-export bench-perception bench-policy bench-bridge bench-loop bench-sim clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | column -t -s "$$(printf '\t')"
@@ -37,19 +38,21 @@ test: setup  ## run the whole test suite (what CI runs)
 lint: setup  ## ruff over the tree
 	$(VENV)/bin/ruff check .
 
-demo: setup  ## the embedded default: closed-loop episode on the demo build
-	$(VENV)/bin/dynam3d demo
+demo: setup $(BUILD)/demo/manifest.json  ## the embedded default: closed-loop episode on the demo build
+	$(VENV)/bin/dynam3d demo --build $(BUILD)/demo
 
 build-tiny: setup  ## export the tiny build (random weights, seconds) to build/tiny
 	$(VENV)/bin/dynam3d export --preset tiny --quant fp32 --out $(BUILD)/tiny --force
 
-build-demo: setup  ## export the demo build (real SmolLM2-135M LLM) to build/demo
-	$(VENV)/bin/dynam3d export --preset demo --quant int8 --out $(BUILD)/demo
+build-demo: setup $(BUILD)/demo/manifest.json  ## export the demo build (real SmolLM2-135M LLM) to build/demo
+
+$(BUILD)/demo/manifest.json: $(STAMP)
+	$(VENV)/bin/dynam3d export --preset demo --quant $(DEMO_QUANT) --out $(BUILD)/demo --force
 
 fixtures: setup  ## regenerate tests/data from the sim (see tests/data/README.md)
 	$(PY) -m sim.make_fixtures --out tests/data
 
-bench: bench-memory bench-export bench-perception bench-policy bench-bridge bench-loop  ## every benchmark
+bench: bench-memory bench-export bench-perception bench-policy bench-bridge bench-loop bench-sim  ## every benchmark
 
 bench-memory: setup  ## memory update, culling scaling, naive ratio -> bench/results/memory.json
 	$(PY) -m bench.memory
@@ -68,6 +71,9 @@ bench-bridge: setup  ## deadman, stale/e-stop aborts, motion error -> bench/resu
 
 bench-loop: setup  ## per-stage step latency over the static fixture -> bench/results/loop.json
 	$(PY) -m bench.loop
+
+bench-sim: setup  ## sim render time per frame against a rooms-only baseline -> bench/results/sim.json
+	$(PY) -m sim.benchmark
 
 clean:  ## remove builds, runs and caches (keeps .venv)
 	rm -rf $(BUILD) runs .pytest_cache .ruff_cache

@@ -18,4 +18,4 @@ def main(args: argparse.Namespace) -> int:
     from runtime.loop.app import run_from_args
 
     args.max_steps = args.steps + 1
-    return run_from_args(args, mode="profile")
+    return run_from_args(args, mode="profile", stop_on_action=False)

@@ -164,7 +164,7 @@ def _print_step(record: StepRecord) -> None:
     print(record.line(), flush=True)
 
 
-def run_from_args(args: argparse.Namespace, mode: str) -> int:
+def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = True) -> int:
     """`dynam3d run|profile|demo`: build everything, run one episode, write the run folder, print the profile."""
     build_dir = Path(args.build)
     if not (build_dir / "manifest.json").exists():
@@ -222,7 +222,7 @@ def run_from_args(args: argparse.Namespace, mode: str) -> int:
         )
         print(f"episode: {args.instruction!r} on {build.preset} build ({profile.name} profile), "
               f"source {args.source}, up to {max_steps} steps -> {run.path}", flush=True)
-        result = navigator.run(max_steps)
+        result = navigator.run(max_steps, stop_on_action=stop_on_action)
     return _finish(result, run, timer, memory, args, mode)
 
 

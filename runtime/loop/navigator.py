@@ -232,8 +232,11 @@ class Navigator:
         return frame.extras.get("T_world_base")
 
     # ------------------------------------------------------------------------------------------------ episode
-    def run(self, max_steps: int) -> EpisodeResult:
-        """Run until `stop.`, the step limit, the end of a recording, a signal or a latched base."""
+    def run(self, max_steps: int, stop_on_action: bool = True) -> EpisodeResult:
+        """Run until `stop.`, the step limit, the end of a recording, a signal or a latched base.
+
+        `stop_on_action=False` keeps going after a `stop.` decision (profiling a recording for N steps).
+        """
         result = EpisodeResult(steps=[], ended_by="step_limit")
         with self.stop:
             for index in range(max_steps):
@@ -258,7 +261,7 @@ class Navigator:
                 if self.stop.requested:  # a signal during the step wins over what the step decided
                     result.ended_by = f"signal:{self.stop.signal_name}"
                     break
-                if record.is_stop:
+                if record.is_stop and stop_on_action:
                     result.ended_by = "stop"
                     break
                 halted = next((m["reason"] for m in record.motions if m["reason"] in HALTING_REASONS), None)

@@ -1,0 +1,164 @@
+"""Loop benchmark: per-stage latency of whole steps over the static fixture, and the overhead around the networks.
+
+`overhead_ms` of a step is everything that is not a network call or the segmenter: frame read and decode, pre-
+processing, memory bookkeeping (cull, insert, K-NN, zones), read-out, prompt and splice, the safety gate. It is the
+step's wall time minus the time spent inside onnxruntime `run` calls (timed by a proxy around every session) minus
+the segmenter, with perception run sequentially so the parts add up. The networks are the in-run baseline: the
+overhead is reported as a share of the step as well as in milliseconds. Goal: `overhead_ms_p50` <= 10.
+
+    python -m bench.loop [--builds tiny,demo] [--steps N]   -> bench/results/loop.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+FIXTURE = REPO / "tests" / "data" / "static"
+OUT = REPO / "bench" / "results" / "loop.json"
+
+
+class TimedSession:
+    """Wraps an InferenceSession; adds the wall time of each `run`/`run_with_iobinding` to a shared counter."""
+
+    def __init__(self, session: Any, counter: dict[str, float]) -> None:
+        self._session = session
+        self._counter = counter
+
+    def run(self, *args: Any, **kwargs: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return self._session.run(*args, **kwargs)
+        finally:
+            self._counter["network_s"] += time.perf_counter() - t0
+
+    def run_with_iobinding(self, *args: Any, **kwargs: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return self._session.run_with_iobinding(*args, **kwargs)
+        finally:
+            self._counter["network_s"] += time.perf_counter() - t0
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._session, name)
+
+
+def _build(preset: str) -> Path:
+    """The build of `preset` at fp32, exported once into build/test-cache (shared with the tests)."""
+    from export.pipeline import export_build
+    from runtime.build.manifest import BuildError, load_build
+
+    out = REPO / "build" / "test-cache" / f"{preset}-fp32"
+    if out.exists():
+        try:
+            load_build(out)
+            return out
+        except BuildError:
+            pass
+    export_build(preset=preset, quant="fp32", out=out, force=True)
+    return out
+
+
+def bench_build(preset: str, steps: int) -> dict:
+    """Run `steps` dry-run steps (plus one warm-up) of the real loop over the static fixture."""
+    from runtime.build.manifest import load_build
+    from runtime.build.sessions import SessionFactory
+    from runtime.config.robot import load_robot_config
+    from runtime.frames import open_recording
+    from runtime.loop.navigator import Navigator
+    from runtime.loop.safety_gate import ObstacleGate
+    from runtime.memory.memory import Memory
+    from runtime.memory.onnx_networks import OnnxMemoryNetworks
+    from runtime.perception.stage import Perception
+    from runtime.policy.policy import Policy, PolicyConfig
+    from runtime.profiles import get_profile
+    from runtime.profiling import StageTimer
+
+    build = load_build(_build(preset))
+    profile = get_profile(build.profile)
+    sessions = SessionFactory(build)
+    counter = {"network_s": 0.0}
+    plain = sessions.session
+    sessions.session = lambda name: TimedSession(plain(name), counter)  # type: ignore[method-assign]
+    memory = Memory(OnnxMemoryNetworks.from_build(build, sessions), profile)
+    perception = Perception(sessions, profile, overlap=False)
+    policy = Policy(build, sessions, PolicyConfig(step_limit=10_000))
+    robot = load_robot_config("sim")
+    timer = StageTimer()
+    per_step: list[dict] = []
+    marks = {"t": time.perf_counter(), "net": 0.0}
+
+    def on_step(record: Any) -> None:
+        now = time.perf_counter()
+        net = counter["network_s"] - marks["net"]
+        per_step.append({"wall_ms": (now - marks["t"]) * 1e3, "network_ms": net * 1e3})
+        marks["t"], marks["net"] = now, counter["network_s"]
+
+    with open_recording(FIXTURE) as source:
+        gate = ObstacleGate(robot.extrinsic.T_base_cam(), step_m=0.25)
+        nav = Navigator(source, perception, memory, policy, gate, "go to the table", timer=timer, dry_run=True,
+                        on_step=on_step)
+        marks["t"] = time.perf_counter()
+        result = nav.run(steps + 1, stop_on_action=False)
+    per_stage = timer.per_step_ms()
+    segment = per_stage.get("segment", np.zeros(len(per_step)))
+    rows = per_step[1:]
+    wall = np.array([r["wall_ms"] for r in rows])
+    net = np.array([r["network_ms"] for r in rows])
+    seg = np.asarray(segment[1 : len(per_step)])
+    overhead = wall - net - seg
+    return {
+        "steps": len(rows),
+        "ended_by": result.ended_by,
+        "stages": timer.summary(skip_steps=1),
+        "step_ms_p50": float(np.percentile(wall, 50)),
+        "step_ms_p95": float(np.percentile(wall, 95)),
+        "network_ms_p50": float(np.percentile(net, 50)),
+        "segmenter_ms_p50": float(np.percentile(seg, 50)),
+        "overhead_ms_p50": float(np.percentile(overhead, 50)),
+        "overhead_ms_p95": float(np.percentile(overhead, 95)),
+        "overhead_share_p50": float(np.percentile(overhead / wall, 50)),
+        "prompt_tokens_p50": float(np.percentile([s.policy["prompt_tokens"] for s in result.steps[1:]], 50)),
+    }
+
+
+def _load() -> float:
+    return os.getloadavg()[0]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--builds", default="tiny,demo", help="comma-separated presets to benchmark")
+    parser.add_argument("--steps", type=int, default=10, help="timed steps per build (after one warm-up step)")
+    parser.add_argument("--out", type=Path, default=OUT)
+    args = parser.parse_args(argv)
+    results: dict[str, Any] = {
+        "fixture": str(FIXTURE.relative_to(REPO)),
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "load_before": _load()},
+        "goal_overhead_ms_p50": 10.0,
+        "builds": {},
+    }
+    for preset in [b.strip() for b in args.builds.split(",") if b.strip()]:
+        t0 = time.perf_counter()
+        results["builds"][preset] = bench_build(preset, args.steps)
+        r = results["builds"][preset]
+        print(f"{preset}: step p50 {r['step_ms_p50']:.0f} ms, networks {r['network_ms_p50']:.0f} ms, segmenter "
+              f"{r['segmenter_ms_p50']:.1f} ms, overhead p50 {r['overhead_ms_p50']:.1f} ms "
+              f"({r['overhead_share_p50']:.1%}) [{time.perf_counter() - t0:.0f} s]", flush=True)
+    results["machine"]["load_after"] = _load()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=2) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
