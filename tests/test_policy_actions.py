@@ -104,3 +104,26 @@ def test_grammatical() -> None:
     assert not is_grammatical("turn right 12 steps, move 1 steps")
     assert not is_grammatical("stop. and more")
     assert not is_grammatical("regularly fus)")
+
+
+def test_cut_at_end_like_the_reference() -> None:
+    from runtime.policy.policy import cut_at_end
+
+    assert cut_at_end("stop.<|end|>junk", "<|end|>") == "stop."
+    assert cut_at_end("turn left 1 steps, move 2 steps.", "<|end|>") == "turn left 1 steps, move 2 steps"  # find -1
+
+
+def test_watchdog_fires_only_past_its_bound() -> None:
+    import time
+
+    from runtime.policy.watchdog import StallWatchdog
+
+    calls: list[float] = []
+    with StallWatchdog(0.02, calls.append) as wd:
+        time.sleep(0.1)
+    assert wd.stalled.is_set() and len(calls) == 1 and calls[0] >= 0.02
+    with StallWatchdog(5.0, calls.append) as wd:
+        pass
+    assert not wd.stalled.is_set() and len(calls) == 1
+    with pytest.raises(ConfigError, match="stall bound"):
+        StallWatchdog(0.0)

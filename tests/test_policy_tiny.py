@@ -74,9 +74,11 @@ def test_ort_generation_matches_torch_generate(build, sessions, torch_llm) -> No
                                      do_sample=False, eos_token_id=sorted(policy.stop_ids), pad_token_id=0,
                                      output_logits=True, return_dict_in_generate=True)
         assert gen.token_ids == out.sequences[0].tolist(), f"prompt {k}: ORT and torch greedy tokens differ"
-        worst = max(worst, float(np.abs(out.logits[0][0].numpy() - gen.prompt_logits).max()))
+        assert len(out.logits) == len(gen.step_logits)
+        for ref, ours in zip(out.logits, gen.step_logits):  # prefill and every decode step
+            worst = max(worst, float(np.abs(ref[0].numpy() - ours).max()))
         assert gen.decode_calls == len(gen.token_ids) - 1
-    assert worst < LOGIT_TOL, f"prefill logits differ from torch by {worst:.3g}"
+    assert worst < LOGIT_TOL, f"logits differ from torch by {worst:.3g}"
 
 
 def test_constrained_steps_parse_and_count_calls(build, sessions) -> None:
@@ -149,3 +151,12 @@ def test_bad_inputs_are_clear_errors(build, sessions) -> None:
         Policy(build, sessions, PolicyConfig(max_new_tokens=5))
     with pytest.raises(ConfigError, match="stall_bound_s"):
         PolicyConfig(stall_bound_s=0)
+
+
+def test_unconstrained_step_cuts_at_end_and_never_crashes(build, sessions) -> None:
+    """The reference path: free text, cut at the end marker, parsed leniently (garbage -> STOP or a no-op)."""
+    policy = Policy(build, sessions, PolicyConfig(constrained=False))
+    step = policy.step(random_input(np.random.default_rng(8), build.feature_dim, 3, 1))
+    assert step.stats.decode_calls == len(step.token_ids) - 1
+    assert "<|im_end|>" not in step.text
+    assert policy.history.entries[-1] == step.text + "\n"

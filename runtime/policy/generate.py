@@ -28,6 +28,7 @@ class Generation:
     forced_tokens: int = 0  # tokens appended from the trie without a decision
     decode_call_ms: list[float] = field(default_factory=list)
     prompt_logits: np.ndarray | None = None  # logits of the last prompt position (parity tests)
+    step_logits: list[np.ndarray] = field(default_factory=list)  # logits that chose each token (keep_prompt_logits)
 
 
 def _prefill(decoder: OrtDecoder, prompt_embeds: np.ndarray, prefix: tuple | None) -> np.ndarray:
@@ -50,16 +51,19 @@ def greedy(decoder: OrtDecoder, embed_table: np.ndarray, prompt_embeds: np.ndarr
     logits = _prefill(decoder, prompt_embeds, prefix)
     prefill_ms = (time.perf_counter() - t0) * 1e3
     first = logits.copy() if keep_prompt_logits else None
+    kept: list[np.ndarray] = []
     out: list[int] = []
     t1 = time.perf_counter()
     while True:
+        if keep_prompt_logits:
+            kept.append(logits.copy())
         tok = int(np.argmax(logits))
         out.append(tok)
         if tok in stop_ids or len(out) >= max_new_tokens:
             break
         logits = decoder.step(_embed(embed_table, [tok], decoder.embed_dtype))[-1]
     decode_ms = (time.perf_counter() - t1) * 1e3
-    return Generation(out, prefill_ms, decode_ms, decoder.calls - 1, 0, decoder.call_ms[1:], first)
+    return Generation(out, prefill_ms, decode_ms, decoder.calls - 1, 0, decoder.call_ms[1:], first, kept)
 
 
 def constrained(decoder: OrtDecoder, embed_table: np.ndarray, prompt_embeds: np.ndarray, trie: TokenTrie,
