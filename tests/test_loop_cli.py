@@ -76,3 +76,19 @@ def test_signal_stops_the_base_and_saves_the_run(tiny_build, tmp_path, signum) -
     assert (run / "memory.d3m").stat().st_size > 0
     assert (run / "profile.json").exists() and (run / "trace.json").exists()
     assert "stopping the base" in stderr
+
+
+def test_replay_run_writes_a_replayable_recording_and_a_rerun_file(tiny_build, tmp_path) -> None:
+    runs = tmp_path / "runs"
+    out = _cli("run", "--build", str(tiny_build), "--source", str(REPO / "tests" / "data" / "static"),
+               "--max-steps", "2", "--runs-dir", str(runs), "--viz")
+    assert out.returncode == 0, out.stderr[-2000:]
+    (run,) = list(runs.iterdir())
+    rrd = (run / "viz.rrd").read_bytes()
+    assert rrd[:4] == b"RRF2"
+    for entity in (b"camera/rgb", b"camera/depth", b"world/memory/points", b"world/path", b"action"):
+        assert entity in rrd, entity
+    replay = _cli("replay", str(run / "recording.mcap"))
+    assert replay.returncode == 0, replay.stderr
+    steps = json.loads((run / "summary.json").read_text())["steps"]
+    assert f"{steps} frames from" in replay.stdout

@@ -214,11 +214,17 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
                                                    robot_height_m=robot.safety.robot_height_m,
                                                    stop_distance_m=robot.safety.stop_distance_m,
                                                    floor_clearance_m=robot.safety.floor_clearance_m), MOVE_STEP_M)
+        viz = None
+        if args.viz:
+            from runtime.loop.viz import RerunViz
+
+            viz = RerunViz(run.path / "viz.rrd")
+            stack.callback(viz.close)
         navigator = Navigator(
             source, perception, memory, policy, gate, args.instruction, base=base, timer=timer, stop=stop,
             pose_of=pose_of, recorder=recorder,
             dry_run=args.dry_run or base is None, frame_timeout_s=robot.camera.frame_timeout_s,
-            on_step=_print_step,
+            on_step=_print_step, viz=viz,
         )
         print(f"episode: {args.instruction!r} on {build.preset} build ({profile.name} profile), "
               f"source {args.source}, up to {max_steps} steps -> {run.path}", flush=True)

@@ -101,6 +101,7 @@ class Navigator:
         max_frame_timeouts: int = 30,
         on_step: Callable[[StepRecord], None] | None = None,
         on_halt: Callable[[str], bool] | None = None,
+        viz: Any | None = None,
     ) -> None:
         self.source = source
         self.perception = perception
@@ -118,6 +119,7 @@ class Navigator:
         self.max_frame_timeouts = max_frame_timeouts
         self.on_step = on_step
         self.on_halt = on_halt  # called with the reason when the base latched; True = it was reset, go on
+        self.viz = viz
 
     # ------------------------------------------------------------------------------------------------ frames
     def _read_frame(self, result: EpisodeResult) -> Frame | None:
@@ -256,6 +258,8 @@ class Navigator:
                     self.recorder.write_json("/dynam3d/step", frame.stamp_s, vars(record))
                     if self.base is not None:
                         self.recorder.write_json("/dynam3d/base_status", frame.stamp_s, _status_dict(self.base))
+                if self.viz is not None:
+                    self.viz.log_step(index, frame, self.memory, record.action)
                 if self.on_step is not None:
                     self.on_step(record)
                 if self.stop.requested:  # a signal during the step wins over what the step decided
