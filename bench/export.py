@@ -118,7 +118,8 @@ def _decoder_timing(sess, facts: dict, prefill: int, decode_steps: int, repeats:
         t0 = time.perf_counter()
         od.step(one)
         ts.append(time.perf_counter() - t0)
-    return pre, float(np.percentile(ts[2:], 50) * 1e3)
+    # 20th percentile: on shared cores the low end is the machine's speed, the tail is other people's jobs
+    return pre, float(np.percentile(ts[2:], 20) * 1e3)
 
 
 def _torch_decoder_timing(model, prefill: int, decode_steps: int) -> tuple[float, float]:
@@ -183,8 +184,13 @@ def extrapolate(rows: list[dict], target_layers: int = 32) -> list[dict]:
         est = {}
         for key in ("size_mb", "prefill_ms", "decode_ms_per_token"):
             b = (hi[key] - lo[key]) / (hi["layers"] - lo["layers"])
-            est[key] = lo[key] + b * (target_layers - lo["layers"])
-        out.append({"precision": prec, "layers": target_layers, "from_layers": [lo["layers"], hi["layers"]], **est})
+            # more layers measured faster: contention swamped the per-layer cost, so no extrapolation is honest
+            est[key] = lo[key] + b * (target_layers - lo["layers"]) if b > 0 else None
+        out.append({"precision": prec, "layers": target_layers, "from_layers": [lo["layers"], hi["layers"]], **est,
+                    "note": "linear fit a + b*layers; None where the 4-layer run was not slower than the 2-layer run"})
+        if None in est.values():
+            print(f"paper x{target_layers} {prec:12s} not extrapolated (timings too noisy)", flush=True)
+            continue
         print(f"paper x{target_layers} {prec:12s} ~{est['size_mb']:8.0f} MB  prefill ~{est['prefill_ms']:8.0f} ms  "
               f"decode ~{est['decode_ms_per_token']:6.1f} ms/tok", flush=True)
     return out

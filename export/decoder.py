@@ -14,6 +14,7 @@ import torch
 from transformers import DynamicCache, LlamaForCausalLM
 
 from export.onnx_io import export_module
+from export.parity import worse
 from models.llm import DecoderWrapper, decoder_facts
 
 FIXED_PROMPTS = [
@@ -146,7 +147,7 @@ def decoder_parity_vs_torch(model: LlamaForCausalLM, sess: ort.InferenceSession,
         t_tok, t_log = greedy(td, table, e, steps)
         _, o_log = greedy(od, table, e, decode_steps + 1, forced=t_tok)
         for a, b in zip(t_log[: decode_steps + 1], o_log):
-            worst = max(worst, float(np.abs(a - b).max()))
+            worst = worse(worst, float(np.abs(a - b).max()))
         o_tok, _ = greedy(od, table, e, greedy_steps)
         same_seq += int(o_tok == t_tok[:greedy_steps])
     return {"vs": "torch", "max_abs_logit_err": worst, "decode_steps": decode_steps, "prompts": len(prompts),
@@ -164,7 +165,7 @@ def decoder_parity_vs_fp32(fp32: ort.InferenceSession, quant: ort.InferenceSessi
         _, lb = greedy(b, table, e, steps, forced=toks)
         for x, y in zip(la, lb):
             rel.append(float(np.abs(x - y).mean() / max(float(x.std()), 1e-12)))
-            worst = max(worst, float(np.abs(x - y).max()))
+            worst = worse(worst, float(np.abs(x - y).max()))
             agree += int(np.argmax(x) == np.argmax(y))
             total += 1
     return {"vs": "fp32", "max_abs_logit_err": worst, "mean_rel_logit_err": float(np.mean(rel)),

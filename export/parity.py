@@ -15,6 +15,13 @@ def session(path) -> ort.InferenceSession:
     return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
 
 
+def worse(current: float, new: float, larger_is_worse: bool = True) -> float:
+    """max (or min) that lets NaN win, so a NaN output can never look like perfect parity."""
+    if not np.isfinite(new) or not np.isfinite(current):
+        return float("nan") if (np.isnan(new) or np.isnan(current)) else float("inf")
+    return max(current, new) if larger_is_worse else min(current, new)
+
+
 def compare(ref: np.ndarray, got: np.ndarray) -> tuple[float, float]:
     """(max |ref - got|, min cosine over the last axis) of two arrays of the same shape."""
     ref = np.asarray(ref, np.float64)
@@ -39,6 +46,6 @@ def graph_parity(module: torch.nn.Module, sess: ort.InferenceSession, cases: lis
         got = sess.run(out_names, case)
         for r, g in zip(ref, got):
             err, cos = compare(r.numpy(), g)
-            worst_err, worst_cos = max(worst_err, err), min(worst_cos, cos)
+            worst_err, worst_cos = worse(worst_err, err), worse(worst_cos, cos, larger_is_worse=False)
         sizes.append({k: list(v.shape) for k, v in case.items()})
     return {"vs": "torch", "max_abs_err": worst_err, "min_cosine": worst_cos, "cases": len(cases), "shapes": sizes}

@@ -23,7 +23,7 @@ import torch
 from export import decoder as dec
 from export.errors import ExportError
 from export.onnx_io import export_module, external_files, set_metadata, signature
-from export.parity import compare, graph_parity, session
+from export.parity import compare, graph_parity, session, worse
 from export.presets import Preset, get_preset
 from export.quantize import quantize_dynamic_int8, quantize_matmul_nbits
 from models.clip_visual import ClipVisual
@@ -268,7 +268,7 @@ def _export_into(root: Path, pr: Preset, quant: str, profile: str, random_init: 
             for case in spec["cases"]:
                 for a, b in zip(fs.run(None, case), qs.run(None, case)):
                     e, c = compare(a, b)
-                    worst_err, worst_cos = max(worst_err, e), min(worst_cos, c)
+                    worst_err, worst_cos = worse(worst_err, e), worse(worst_cos, c, larger_is_worse=False)
             parity = {"fp32_vs_torch": parity, "int8_vs_fp32": {"vs": "fp32", "max_abs_err": worst_err,
                                                                 "min_cosine": worst_cos}}
             for f in [fp32, *external_files(fp32)]:
