@@ -258,7 +258,7 @@ class MotionBase(ABC):
             self._job = None
         self._zero_ticks = ZERO_TICKS_AFTER_STOP
         job.done.set()
-        log.info("%s %s: %s", self.backend_name, job.kind, job.result.as_dict())
+        log.debug("%s %s: %s", self.backend_name, job.kind, job.result.as_dict())
 
     @staticmethod
     def _progress(job: _Job, fb: Feedback) -> float:
