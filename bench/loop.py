@@ -51,24 +51,9 @@ class TimedSession:
         return getattr(self._session, name)
 
 
-def _build(preset: str) -> Path:
-    """The build of `preset` at fp32, exported once into build/test-cache (shared with the tests)."""
-    from export.pipeline import export_build
-    from runtime.build.manifest import BuildError, load_build
-
-    out = REPO / "build" / "test-cache" / f"{preset}-fp32"
-    if out.exists():
-        try:
-            load_build(out)
-            return out
-        except BuildError:
-            pass
-    export_build(preset=preset, quant="fp32", out=out, force=True)
-    return out
-
-
 def bench_build(preset: str, steps: int) -> dict:
     """Run `steps` dry-run steps (plus one warm-up) of the real loop over the static fixture."""
+    from export.cache import cached_build
     from runtime.build.manifest import load_build
     from runtime.build.sessions import SessionFactory
     from runtime.config.robot import load_robot_config
@@ -82,7 +67,7 @@ def bench_build(preset: str, steps: int) -> dict:
     from runtime.profiles import get_profile
     from runtime.profiling import StageTimer
 
-    build = load_build(_build(preset))
+    build = load_build(cached_build(preset))
     profile = get_profile(build.profile)
     sessions = SessionFactory(build)
     counter = {"network_s": 0.0}

@@ -81,21 +81,16 @@ def bench_segmenter(views, repeats: int) -> dict:
 
 
 def _build(preset: str, export_missing: bool) -> Path | None:
+    """The fp32 build of `preset` from the shared test/bench cache (exported when missing and allowed)."""
+    from export.cache import CACHE_DIR, cached_build
     from runtime.build.manifest import BuildError, load_build
 
-    for cand in (REPO / "build" / "test-cache" / f"{preset}-fp32", REPO / "build" / preset):
-        try:
-            load_build(cand)
-            return cand
-        except BuildError:
-            continue
     if not export_missing:
-        return None
-    from export.pipeline import export_build
-
-    out = CACHE / f"{preset}-fp32"
-    export_build(preset=preset, quant="fp32", out=out, force=True)
-    return out
+        try:
+            return load_build(CACHE_DIR / f"{preset}-fp32").root
+        except BuildError:
+            return None
+    return cached_build(preset, "fp32")
 
 
 def bench_build(root: Path, views, repeats: int) -> dict:

@@ -18,29 +18,21 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.build.manifest import BuildError, load_build
+from runtime.build.manifest import load_build
 from runtime.build.sessions import SessionFactory
 from runtime.policy.actions import is_grammatical
 from runtime.policy.policy import Policy, PolicyInput, StepStats
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results" / "policy.json"
-CACHE = REPO / "build" / "test-cache"
 WORDS = ["go", "to", "the", "kitchen", "turn", "left", "right", "walk", "past", "sofa", "stop", "at", "door", "red",
          "chair", "table", "hallway", "exit", "bedroom", "stairs", "wait", "near", "window", "and", "then"]
 
 
 def get_build(preset: str, quant: str):
-    out = CACHE / f"{preset}-{quant}"
-    if out.exists():
-        try:
-            return load_build(out)
-        except BuildError:
-            pass
-    from export.pipeline import export_build
+    from export.cache import cached_build
 
-    export_build(preset=preset, quant=quant, out=out, force=True)
-    return load_build(out)
+    return load_build(cached_build(preset, quant))
 
 
 def random_input(rng: np.random.Generator, feature_dim: int) -> PolicyInput:
