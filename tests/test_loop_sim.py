@@ -182,3 +182,33 @@ def test_frames_carry_odometry_poses(models, closed_loop) -> None:
     x, y, yaw = firmware.true_pose()
     expected = T_from_xy_yaw(*world.start_pose) @ T_from_xy_yaw(x, y, yaw) @ world.T_base_cam
     np.testing.assert_allclose(frame.T_world_cam, expected, atol=0.01)
+
+
+def test_after_a_halt_the_loop_waits_for_reset_then_goes_on(models, closed_loop) -> None:
+    world, firmware, base, source, _ = closed_loop
+    policy = ScriptedPolicy([Action(stop=False, forward_m=1.5), Action(stop=False, forward_m=0.25)])
+    threading.Timer(0.8, firmware.inject_estop).start()
+    halts = []
+
+    def operator(reason: str) -> bool:
+        halts.append(reason)
+        assert policy.calls == 1, "the loop decided again before the reset"
+        firmware.inject_estop(False)  # the operator releases the e-stop ...
+        time.sleep(0.1)
+        base.reset()  # ... and resets the bridge
+        return True
+
+    result = _navigator(models, closed_loop, policy, on_halt=operator).run(max_steps=5)
+    assert halts == ["e-stopped"]
+    assert result.ended_by == "stop" and policy.calls == 3
+    assert result.steps[1].motions[0]["reason"] == "done"
+
+
+def test_feedback_lost_mid_motion_halts_with_the_reason(models, closed_loop) -> None:
+    world, firmware, base, source, _ = closed_loop
+    policy = ScriptedPolicy([Action(stop=False, forward_m=1.5)])
+    threading.Timer(0.8, firmware.pause_feedback).start()
+    result = _navigator(models, closed_loop, policy).run(max_steps=5)
+    assert result.ended_by == "halted:feedback_stale" and result.exit_code == 1
+    time.sleep(0.7)  # the base's own 500 ms timeout has fired by now, whatever the host sent last
+    assert firmware.true_velocity() == (0.0, 0.0)

@@ -160,6 +160,28 @@ def odometry_pose_join(base: Any, T_base_cam: np.ndarray, T_world_odom: np.ndarr
     return join
 
 
+def interactive_reset(base: Any) -> Any:
+    """`on_halt` for a terminal: after a latched stop, wait for the operator to clear the cause and press Enter, then
+    `reset()` the base (refused while the e-stop is still engaged). Without a terminal the episode ends instead."""
+
+    def on_halt(reason: str) -> bool:
+        if base is None or not sys.stdin.isatty():
+            return False
+        while True:
+            print(f"base halted ({reason}): clear the cause, then press Enter to reset and go on (Ctrl-C ends the run)",
+                  flush=True)
+            if sys.stdin.readline() == "":
+                return False
+            try:
+                base.reset()
+                print("base reset; the loop goes on", flush=True)
+                return True
+            except BridgeError as exc:
+                print(f"reset refused: {exc}", flush=True)
+
+    return on_halt
+
+
 def _print_step(record: StepRecord) -> None:
     print(record.line(), flush=True)
 
@@ -224,7 +246,7 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
             source, perception, memory, policy, gate, args.instruction, base=base, timer=timer, stop=stop,
             pose_of=pose_of, recorder=recorder,
             dry_run=args.dry_run or base is None, frame_timeout_s=robot.camera.frame_timeout_s,
-            on_step=_print_step, viz=viz,
+            on_step=_print_step, viz=viz, on_halt=interactive_reset(base),
         )
         print(f"episode: {args.instruction!r} on {build.preset} build ({profile.name} profile), "
               f"source {args.source}, up to {max_steps} steps -> {run.path}", flush=True)
