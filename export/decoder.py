@@ -1,7 +1,8 @@
 """Decoder export and its parity: prefill + decode through onnxruntime vs PyTorch, greedy agreement on fixed prompts.
 
 The ONNX decoder takes `inputs_embeds [1,S,H]`, `attention_mask [1,P+S]`, `position_ids [1,S]` and the concat KV cache
-`past_key_values.{i}.key/value [1,kvh,P,hd]`, and returns `logits` and `present.{i}.*` (one graph, P = 0 for prefill).
+`past_key_values.{i}.key/value [1,kvh,P,hd]`, and returns `logits [1,1,V]` (the last input position only: the lm_head
+runs once per call) and `present.{i}.*` (one graph, P = 0 for prefill).
 """
 
 from __future__ import annotations
@@ -13,7 +14,8 @@ import onnxruntime as ort
 import torch
 from transformers import DynamicCache, LlamaForCausalLM
 
-from export.onnx_io import export_module
+from export.errors import ExportError
+from export.onnx_io import export_module, signature
 from export.parity import worse
 from models.llm import DecoderWrapper, decoder_facts
 
@@ -49,7 +51,12 @@ def export_decoder(model: LlamaForCausalLM, path: Path, external_data: bool) -> 
     pid = torch.arange(p, p + s)[None]
     past = [torch.randn(1, f["num_kv_heads"], p, f["head_dim"]) for _ in range(2 * f["num_layers"])]
     ins, outs, dyn = io_names(f["num_layers"])
-    return export_module(DecoderWrapper(model), (emb, am, pid, past), path, ins, outs, dyn, external_data)
+    export_module(DecoderWrapper(model), (emb, am, pid, past), path, ins, outs, dyn, external_data)
+    logits = signature(path)["outputs"][0]
+    if logits["name"] != "logits" or logits["shape"] != [1, 1, f["vocab_size"]]:
+        raise ExportError(f"{path}: decoder output {logits['name']} {logits['shape']}, the contract is logits "
+                          f"[1, 1, {f['vocab_size']}] (last position only)")
+    return path
 
 
 class OrtDecoder:
@@ -64,6 +71,7 @@ class OrtDecoder:
         self.past = [np.zeros((1, f["num_kv_heads"], 0, f["head_dim"]), np.float32) for _ in range(2 * f["num_layers"])]
 
     def step(self, embeds: np.ndarray) -> np.ndarray:
+        """Feed `[1,S,H]` after the cache; the last position's logits `[1,1,V]`."""
         p, s = self.past[0].shape[2], embeds.shape[1]
         feed = {"inputs_embeds": embeds.astype(np.float32), "attention_mask": np.ones((1, p + s), np.int64),
                 "position_ids": np.arange(p, p + s, dtype=np.int64)[None]}
@@ -87,28 +95,38 @@ class TorchDecoder:
 
     @torch.no_grad()
     def step(self, embeds: np.ndarray) -> np.ndarray:
+        """Feed `[1,S,H]` after the cache; the last position's logits `[1,1,V]` (HF's own `logits_to_keep=1`)."""
         s = embeds.shape[1]
         out = self.model(inputs_embeds=torch.from_numpy(embeds.astype(np.float32)),
                          attention_mask=torch.ones(1, self.p + s, dtype=torch.long),
-                         position_ids=torch.arange(self.p, self.p + s)[None], cache=self.cache, use_cache=True)
+                         position_ids=torch.arange(self.p, self.p + s)[None], cache=self.cache, use_cache=True,
+                         logits_to_keep=1)
         self.cache, self.p = out.cache, self.p + s
         return out.logits.numpy()
 
 
 def greedy(dec, table: np.ndarray, prompt: np.ndarray, steps: int, forced: list[int] | None = None
            ) -> tuple[list[int], list[np.ndarray]]:
-    """Prefill `prompt` embeds then `steps` greedy tokens (or the `forced` tokens); returns tokens and last logits."""
+    """Prefill `prompt` embeds then `steps` greedy tokens (or the `forced` tokens); returns tokens and the logits
+    that chose each of them (prefill's and every decode step's, each `[V]` of a 1-long position axis)."""
     dec.reset()
-    logits = dec.step(prompt[None])[0, -1]
+    logits = _last(dec.step(prompt[None]))
     tokens, all_logits = [], [logits]
     for k in range(steps):
         tok = int(np.argmax(logits)) if forced is None else forced[k]
         tokens.append(tok)
         if k == steps - 1:
             break
-        logits = dec.step(table[tok][None, None])[0, -1]
+        logits = _last(dec.step(table[tok][None, None]))
         all_logits.append(logits)
     return tokens, all_logits
+
+
+def _last(logits: np.ndarray) -> np.ndarray:
+    """`[V]` of a `[1,1,V]` output; any other shape is a graph that does not follow the last-position contract."""
+    if logits.ndim != 3 or logits.shape[:2] != (1, 1):
+        raise ExportError(f"decoder returned logits {list(logits.shape)}, the contract is [1, 1, V]")
+    return logits[0, 0]
 
 
 def prompt_embeds(tokenizer, table: np.ndarray, n_prompts: int = 10, n_3d: int = 0, seed: int = 0
@@ -139,7 +157,8 @@ def _chat_ids(tokenizer, text: str) -> list[int]:
 
 def decoder_parity_vs_torch(model: LlamaForCausalLM, sess: ort.InferenceSession, table: np.ndarray, prompts,
                             decode_steps: int = 5, greedy_steps: int = 8) -> dict:
-    """Max |Δlogit| over prefill + `decode_steps` steps (teacher-forced on torch's tokens), greedy agreement."""
+    """Max |Δlogit| of the last position at prefill and at each of `decode_steps` steps (teacher-forced on torch's
+    tokens), and greedy agreement."""
     facts = decoder_facts(model)
     td, od = TorchDecoder(model), OrtDecoder(sess, facts)
     worst, same_seq, steps = 0.0, 0, max(decode_steps + 1, greedy_steps)

@@ -82,6 +82,7 @@ def test_verify_command_prints_parity_and_fails_on_tampering(build_copy: Path, c
     assert cli_main(["verify", str(build_copy)]) == 0
     out = capsys.readouterr().out
     assert "decoder" in out and "greedy" in out and "all artifacts match" in out
+    assert "logits [1, 1, " in out and "last input position only" in out
     with open(build_copy / "decoder.onnx", "r+b") as fh:
         fh.seek(100)
         b = fh.read(1)
@@ -90,3 +91,27 @@ def test_verify_command_prints_parity_and_fails_on_tampering(build_copy: Path, c
     assert cli_main(["verify", str(build_copy)]) == 1
     captured = capsys.readouterr()
     assert "FAIL" in captured.out and "decoder.onnx" in captured.out
+
+
+def test_format_1_build_with_all_position_logits_is_refused_with_the_reexport_command(build_copy: Path) -> None:
+    mpath = build_copy / "manifest.json"
+    m = json.loads(mpath.read_text())
+    m["format_version"] = 1  # what every export before the last-position decoder wrote
+    m["artifacts"]["decoder"]["outputs"][0]["shape"] = [1, "sequence_length", m["decoder"]["vocab_size"]]
+    mpath.write_text(json.dumps(m))
+    with pytest.raises(BuildError, match=r"format_version 1 \(its decoder returns logits for every prompt position\), "
+                                         r"this runtime reads 2 \(the decoder returns the last position's") as exc:
+        load_build(build_copy, verify=False)
+    assert f"dynam3d export --preset tiny --quant fp32 --out {build_copy} --force" in str(exc.value)
+    assert cli_main(["verify", str(build_copy)]) == 1  # the CLI prints that one line and fails
+
+
+def test_decoder_with_all_position_logits_is_refused_even_when_the_manifest_claims_format_2(build_copy: Path) -> None:
+    mpath = build_copy / "manifest.json"
+    m = json.loads(mpath.read_text())
+    assert m["artifacts"]["decoder"]["outputs"][0]["shape"] == [1, 1, m["decoder"]["vocab_size"]]
+    m["artifacts"]["decoder"]["outputs"][0]["shape"] = [1, "sequence_length", m["decoder"]["vocab_size"]]
+    mpath.write_text(json.dumps(m))
+    with pytest.raises(BuildError, match=r"decoder.onnx: decoder logits \[1, 'sequence_length', \d+\], this runtime "
+                                         r"needs \[1, 1, V\]"):
+        load_build(build_copy, verify=False)

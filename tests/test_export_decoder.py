@@ -1,4 +1,5 @@
-"""The ONNX decoder (one graph, concat KV) matches PyTorch: prefill + 5 decode steps (tiny), greedy tokens (SmolLM2)."""
+"""The ONNX decoder (one graph, concat KV, last-position logits) matches PyTorch: prefill + 5 decode steps (tiny),
+greedy tokens (SmolLM2)."""
 
 from __future__ import annotations
 
@@ -34,20 +35,31 @@ def test_tiny_prefill_and_five_decode_steps_match_torch(tmp_path: Path) -> None:
     seq = table[rng.integers(0, 300, size=11)]  # a prompt of 11 tokens
     past = [np.zeros((1, 2, 0, 16), np.float32) for _ in range(4)]
     logits, past = _ort_step(sess, seq[None], past, 2)
-    assert logits.shape == (1, 11, 300) and past[0].shape == (1, 2, 11, 16)
+    assert logits.shape == (1, 1, 300) and past[0].shape == (1, 2, 11, 16)  # the last position's logits only
     for step in range(6):
-        # reference: the whole sequence recomputed by torch without any cache
+        # reference: the whole sequence recomputed by torch without any cache (all positions, HF's own lm_head)
         with torch.no_grad():
-            ref = model(inputs_embeds=torch.from_numpy(seq[None].astype(np.float32))).logits.numpy()
-        np.testing.assert_allclose(logits[0, -1], ref[0, -1], atol=1e-4, rtol=1e-4)
+            ref_out = model(inputs_embeds=torch.from_numpy(seq[None].astype(np.float32)), use_cache=True)
+        ref = ref_out.logits.numpy()
+        np.testing.assert_allclose(logits[0, 0], ref[0, -1], atol=1e-4, rtol=1e-4)
         if step == 0:
-            np.testing.assert_allclose(logits[0], ref[0], atol=1e-4, rtol=1e-4)
+            # the whole prefill, not only its last row, is checked through the cache it leaves behind: every
+            # position's keys and values against torch's (a graph that sliced too early would get these wrong)
+            for i, layer in enumerate(ref_out.cache.layers):
+                np.testing.assert_allclose(past[2 * i], layer.keys.numpy(), atol=1e-4, rtol=1e-4)
+                np.testing.assert_allclose(past[2 * i + 1], layer.values.numpy(), atol=1e-4, rtol=1e-4)
+            # and a 3-token fast-forward call returns the logits of its last token
+            ff, _ = _ort_step(sess, table[[5, 7, 9]][None], past, 2)
+            with torch.no_grad():
+                ff_ref = model(inputs_embeds=torch.from_numpy(np.concatenate([seq, table[[5, 7, 9]]])[None])).logits
+            assert ff.shape == (1, 1, 300)
+            np.testing.assert_allclose(ff[0, 0], ff_ref[0, -1].numpy(), atol=1e-4, rtol=1e-4)
         if step == 5:
             break
-        nxt = int(np.argmax(logits[0, -1]))
+        nxt = int(np.argmax(logits[0, 0]))
         seq = np.concatenate([seq, table[nxt][None]])
         logits, past = _ort_step(sess, table[nxt][None, None], past, 2)
-        assert past[0].shape[2] == seq.shape[0]
+        assert logits.shape == (1, 1, 300) and past[0].shape[2] == seq.shape[0]
 
 
 PROMPTS = ["Where is the kitchen?", "Say hello.", "What is two plus two?", "Name a colour.", "Turn left or right?",
@@ -81,7 +93,8 @@ def _greedy_mismatches(tok, table, sess, model, d) -> list:
         logits, past = _ort_step(sess, table[ids][None], past, d["num_layers"])
         got = []
         for _ in range(8):
-            got.append(int(np.argmax(logits[0, -1])))
+            assert logits.shape == (1, 1, d["vocab_size"])
+            got.append(int(np.argmax(logits[0, 0])))
             logits, past = _ort_step(sess, table[got[-1]][None, None], past, d["num_layers"])
         with torch.no_grad():
             ref = model.generate(torch.tensor([ids]), attention_mask=torch.ones(1, len(ids), dtype=torch.long),

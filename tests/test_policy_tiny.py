@@ -160,3 +160,44 @@ def test_unconstrained_step_cuts_at_end_and_never_crashes(build, sessions) -> No
     assert step.stats.decode_calls == len(step.token_ids) - 1
     assert "<|im_end|>" not in step.text
     assert policy.history.entries[-1] == step.text + "\n"
+
+
+def test_decoder_graph_with_all_position_logits_is_refused(tmp_path) -> None:
+    """A format-1 decoder graph (logits [1,S,V]) handed to the runtime directly: a clear error, not wrong argmaxes."""
+    import onnx
+    import onnxruntime as ort
+    from onnx import TensorProto, helper
+
+    from runtime.policy.decoder import OrtDecoder
+
+    h, v, kvh, hd = 8, 11, 2, 4
+
+    def graph(logits_shape: list) -> ort.InferenceSession:
+        ins = [helper.make_tensor_value_info("inputs_embeds", TensorProto.FLOAT, [1, "S", h]),
+               helper.make_tensor_value_info("attention_mask", TensorProto.INT64, [1, "T"]),
+               helper.make_tensor_value_info("position_ids", TensorProto.INT64, [1, "S"]),
+               *[helper.make_tensor_value_info(f"past_key_values.0.{kv}", TensorProto.FLOAT, [1, kvh, "P", hd])
+                 for kv in ("key", "value")]]
+        outs = [helper.make_tensor_value_info("logits", TensorProto.FLOAT, logits_shape),
+                *[helper.make_tensor_value_info(f"present.0.{kv}", TensorProto.FLOAT, [1, kvh, "P", hd])
+                  for kv in ("key", "value")]]
+        nodes = [helper.make_node("MatMul", ["inputs_embeds", "w"], ["all"]),
+                 helper.make_node("Slice", ["all", "minus1", "big", "one"], ["logits"])
+                 if logits_shape[1] == 1 else helper.make_node("Identity", ["all"], ["logits"]),
+                 *[helper.make_node("Identity", [f"past_key_values.0.{kv}"], [f"present.0.{kv}"])
+                   for kv in ("key", "value")]]
+        inits = [helper.make_tensor("w", TensorProto.FLOAT, [h, v], np.ones(h * v).tolist()),
+                 helper.make_tensor("minus1", TensorProto.INT64, [1], [-1]),
+                 helper.make_tensor("big", TensorProto.INT64, [1], [2**62]),
+                 helper.make_tensor("one", TensorProto.INT64, [1], [1])]
+        model = helper.make_model(helper.make_graph(nodes, "dec", ins, outs, inits),
+                                  opset_imports=[helper.make_opsetid("", 18)])
+        path = tmp_path / f"dec{logits_shape[1]}.onnx"
+        onnx.save(model, str(path))
+        return ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+
+    info = {"num_layers": 1, "num_kv_heads": kvh, "head_dim": hd, "hidden_size": h, "max_context": 64}
+    with pytest.raises(ConfigError, match=r"logits are \[1, 'S', 11\], this runtime needs \[1, 1, V\].*re-export"):
+        OrtDecoder(graph([1, "S", v]), info)
+    dec = OrtDecoder(graph([1, 1, v]), info)  # the same graph cut to the last position is accepted
+    assert dec.prefill(np.ones((5, h), np.float32)).shape == (1, v)

@@ -16,7 +16,9 @@ from runtime.build.onnx_header import OnnxHeaderError, read_signature
 from runtime.errors import Dynam3DError
 
 MANIFEST_NAME = "manifest.json"
-FORMAT_VERSION = 1
+# 2: the decoder's `logits` are [1,1,V], the last input position only; 1 returned every position [1,S,V]
+FORMAT_VERSION = 2
+_OLD_FORMATS = {1: "its decoder returns logits for every prompt position"}
 DECODER_KEYS = ("num_layers", "num_kv_heads", "head_dim", "hidden_size", "vocab_size", "max_context", "eos_token_ids",
                 "kv_layout")
 
@@ -123,6 +125,24 @@ def _check_artifact(root: Path, name: str, entry: dict) -> None:
                 raise BuildError(f"{root / entry['path']}: {side} do not match the manifest: {why}")
 
 
+def _reexport_command(manifest: object, root: Path) -> str:
+    """The `dynam3d export` line that rebuilds `root` with the preset and quantization its manifest names."""
+    m = manifest if isinstance(manifest, dict) else {}
+    preset, quant = m.get("preset"), m.get("quant", "fp32")
+    preset = preset if isinstance(preset, str) and preset.isidentifier() else "PRESET"
+    quant = quant if isinstance(quant, str) and quant.isidentifier() else "fp32"
+    return f"dynam3d export --preset {preset} --quant {quant} --out {root} --force"
+
+
+def _check_last_position_logits(root: Path, entry: dict, manifest: dict) -> None:
+    """The decoder's `logits` must be [1,1,V] (format 2); the file's own signature is checked against this entry."""
+    logits = next((o for o in entry.get("outputs", []) if isinstance(o, dict) and o.get("name") == "logits"), None)
+    shape = list(logits.get("shape") or []) if logits else None
+    if shape is None or len(shape) != 3 or shape[:2] != [1, 1]:
+        raise BuildError(f"{root / str(entry.get('path', 'decoder.onnx'))}: decoder logits {shape}, this runtime needs "
+                         f"[1, 1, V] (the last position only); re-export: `{_reexport_command(manifest, root)}`")
+
+
 def load_build(root: Path, verify: bool = True) -> Build:
     """Read `root/manifest.json`; with `verify`, check every artifact's hashes and ONNX signatures (else BuildError)."""
     root = Path(root)
@@ -135,10 +155,14 @@ def load_build(root: Path, verify: bool = True) -> Build:
         manifest = json.loads(mpath.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise BuildError(f"{mpath}: not valid JSON ({exc}); re-export the build") from exc
-    if not isinstance(manifest, dict) or manifest.get("format_version") != FORMAT_VERSION:
+    version = manifest.get("format_version") if isinstance(manifest, dict) else None
+    if version != FORMAT_VERSION:
+        old = isinstance(version, int) and version in _OLD_FORMATS
+        why = f" ({_OLD_FORMATS[version]})" if old else ""
+        now = " (the decoder returns the last position's logits only)" if old else ""
         raise BuildError(
-            f"{mpath}: format_version {manifest.get('format_version') if isinstance(manifest, dict) else None!r}, "
-            f"this runtime reads {FORMAT_VERSION}; re-export the build with this version"
+            f"{mpath}: format_version {version!r}{why}, this runtime reads {FORMAT_VERSION}{now}; re-export the "
+            f"build with this version: `{_reexport_command(manifest, root)}`"
         )
     for key in ("preset", "profile", "feature_dim", "hidden_size", "decoder", "artifacts"):
         if key not in manifest:
@@ -147,6 +171,8 @@ def load_build(root: Path, verify: bool = True) -> Build:
     if missing:
         raise BuildError(f"{mpath}: decoder section lacks {missing}; re-export the build")
     artifacts = manifest["artifacts"]
+    if isinstance(artifacts.get("decoder"), dict):
+        _check_last_position_logits(root, artifacts["decoder"], manifest)
     if verify:
         for name, entry in artifacts.items():
             _check_artifact(root, name, entry)

@@ -1,4 +1,8 @@
-"""`dynam3d verify build/NAME`: check a build's hashes and ONNX signatures and print its parity table (no torch)."""
+"""`dynam3d verify build/NAME`: check a build's hashes and ONNX signatures and print its parity table (no torch).
+
+The decoder's parity is that of the last input position's logits at prefill and at each decode step (the only logits
+the graph returns, format 2); a format-1 build is refused by `load_build` with the command that re-exports it.
+"""
 
 from __future__ import annotations
 
@@ -53,6 +57,11 @@ def main(args: argparse.Namespace) -> int:
     build = load_build(args.build, verify=False)
     print(f"build {build.root}: preset {build.preset}, profile {build.profile}, quant {build.quant}, "
           f"D={build.feature_dim}, H={build.hidden_size}")
+    if build.has("decoder"):
+        d, outs = build.decoder, build.artifact("decoder").get("outputs", [])
+        logits = next((o.get("shape") for o in outs if o.get("name") == "logits"), None)
+        print(f"decoder: {d['num_layers']} layers, kv {d['kv_layout']} {d['num_kv_heads']}x{d['head_dim']}, "
+              f"context {d['max_context']}, logits {logits} (last input position only)")
     print(f"{'artifact':<20} {'check':<6} {'MB':>8}  {'reference':<18} {'max abs err':<22} agreement")
     bad = 0
     for name, status in results:

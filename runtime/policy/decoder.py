@@ -1,8 +1,9 @@
 """The LLM decoder over plain onnxruntime: one prefill on `inputs_embeds`, then decode calls with the KV cache.
 
 Contract (contracts.md, `decoder` artifact): `inputs_embeds [1,S,H]`, `attention_mask [1,P+S] int64`,
-`position_ids [1,S] int64`, `past_key_values.{i}.key/.value [1,kvh,P,hd]` -> `logits [1,S,V]`,
-`present.{i}.key/.value [1,kvh,P+S,hd]` (concat layout). The presents of one call are fed back as the next call's
+`position_ids [1,S] int64`, `past_key_values.{i}.key/.value [1,kvh,P,hd]` -> `logits [1,1,V]` (the last input
+position only: greedy and constrained decoding read nothing else), `present.{i}.key/.value [1,kvh,P+S,hd]` (concat
+layout). The presents of one call are fed back as the next call's
 pasts through IOBinding as ORT-owned values, so the KV cache never round-trips through numpy.
 """
 
@@ -37,6 +38,10 @@ class OrtDecoder:
         missing = [n for n in ["inputs_embeds", "attention_mask", "position_ids", *self.past_names] if n not in inputs]
         if missing:
             raise ConfigError(f"the decoder graph lacks inputs {missing}; the build does not follow the contract")
+        logits = next((o for o in session.get_outputs() if o.name == "logits"), None)
+        if logits is None or len(logits.shape) != 3 or list(logits.shape[:2]) != [1, 1]:
+            raise ConfigError(f"the decoder graph's logits are {None if logits is None else logits.shape}, this "
+                              "runtime needs [1, 1, V] (last position only); re-export the build with `dynam3d export`")
         self.embed_dtype = _FLOAT.get(inputs["inputs_embeds"].type, np.float32)
         self.kv_dtype = _FLOAT.get(inputs[self.past_names[0]].type, np.float32)
         self._io = session.io_binding()
@@ -81,7 +86,7 @@ class OrtDecoder:
         self._past = list(outs[1:])
         self.past_len += s
         self.calls += 1
-        return outs[0].numpy()[0]  # [S, V]
+        return outs[0].numpy()[0]  # [1, V]: the last input position
 
     def snapshot(self) -> tuple[list | None, int]:
         """The cache state after the last call (ORT values are never written to again, so this is cheap and safe)."""
@@ -95,12 +100,13 @@ class OrtDecoder:
         self.call_ms = []
 
     def prefill(self, embeds: np.ndarray) -> np.ndarray:
-        """Run the whole prompt `[L,H]` from an empty cache; returns the logits of every position `[L,V]`."""
+        """Run the whole prompt `[L,H]` from an empty cache; returns the last position's logits `[1,V]`."""
         self.reset()
         return self._run(embeds)
 
     def step(self, embeds: np.ndarray) -> np.ndarray:
-        """Feed one or more new tokens' embeddings `[S,H]` after the cached ones; returns their logits `[S,V]`."""
+        """Feed one or more new tokens' embeddings `[S,H]` after the cached ones; returns the last one's logits
+        `[1,V]` (a multi-token fast-forward needs no more)."""
         if self._past is None:
             raise ConfigError("decoder.step() before prefill()")
         return self._run(embeds)

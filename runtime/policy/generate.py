@@ -32,8 +32,9 @@ class Generation:
 
 
 def _prefill(decoder: OrtDecoder, prompt_embeds: np.ndarray, prefix: tuple | None) -> np.ndarray:
-    """Logits of the last prompt position; with `prefix` (a snapshot after the first P positions), only the rest
-    of the prompt is run. The call that produces the prompt's logits counts as the prefill."""
+    """Logits `[V]` of the last prompt position (the decoder returns only that one, on a 1-long axis); with `prefix`
+    (a snapshot after the first P positions), only the rest of the prompt is run. The call that produces the prompt's
+    logits counts as the prefill."""
     if prefix is None:
         return decoder.prefill(prompt_embeds)[-1]
     decoder.restore(prefix)
@@ -83,7 +84,8 @@ def constrained(decoder: OrtDecoder, embed_table: np.ndarray, prompt_embeds: np.
             tok = next(iter(node.children))
             forced += 1
         else:
-            if pending:  # the logits for this choice need every token appended since the last call
+            if pending:  # the logits for this choice need every token appended since the last call (the last
+                # of them gives the only logits the decoder returns)
                 logits = decoder.step(_embed(embed_table, pending, decoder.embed_dtype))[-1]
                 pending = []
             allowed = np.fromiter(node.children, dtype=np.int64)
