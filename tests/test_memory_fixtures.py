@@ -17,12 +17,15 @@ Evaluation (from the memory's contents after the run; a point's label is the lab
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from runtime.frames import TumFolder
 from runtime.memory import Memory, MemoryConfig
 from runtime.perception.geometry import CropGeometry
+from runtime.profiles import CompatProfile, get_profile
 from sim.scenarios import build_scenario
 from sim.world import SimWorld
 from tests.conftest import DATA
@@ -144,7 +147,7 @@ def world():
     w.close()
 
 
-def run_static(torch_nets: TorchNetworks, profile: str):
+def run_static(torch_nets: TorchNetworks, profile: str | CompatProfile):
     oracle = GtOracle(torch_nets)
     mem = Memory(oracle, profile, MemoryConfig(feature_dim=W))
     src = TumFolder(DATA / "static")
@@ -188,11 +191,13 @@ def test_static_fixture_paper_instances_match_gt_objects_one_to_one(static_runs,
     assert min(geo) >= 0.95
 
 
-def test_static_fixture_reference_profile_bounded_over_segmentation(static_runs, record_property):
+def test_static_fixture_reference_profile_bounded_over_segmentation(static_runs, torch_nets, record_property):
     """Reference: 24x24 depth from the crop's first pixel row (every cell of grid row r at one depth) and camera
     height dropped, so an object's 3D centre moves with the view and its own instance can fall out of the K = 2
-    proposals: a second instance of the same object appears. What still holds: no instance mixes objects, every
-    visible object has an instance, none has more than two, and the largest holds most of each object's points."""
+    proposals: a second instance of the same object appears (measured: with `depth24_from_first_row` off, the
+    reference profile is one-to-one; with only the camera height kept, it is not). What still holds: no instance
+    mixes objects, every visible object has an instance, none has more than two, and the largest holds most of each
+    object's points."""
     mem, oracle, cells = static_runs["reference"]
     visible = {g for g, c in cells.items() if c >= MIN_CELLS}
     purity, coverage, majority = purity_coverage(mem, oracle)
@@ -208,6 +213,10 @@ def test_static_fixture_reference_profile_bounded_over_segmentation(static_runs,
     assert max(per_object.values()) <= 2
     assert len(majority) <= 1.3 * len(visible)
     assert mean_cov >= 0.8
+    # the cause is the first-row depth: the same run with centre-pixel depth is one-to-one again
+    fixed = dataclasses.replace(get_profile("reference"), depth24_from_first_row=False)
+    mem, oracle, _ = run_static(torch_nets, fixed)
+    assert sorted(purity_coverage(mem, oracle)[2].values()) == sorted(visible)
 
 
 def expected_culled(points_world: np.ndarray, frame, margin_m: float = 0.01) -> np.ndarray:
@@ -240,6 +249,8 @@ def test_dynamic_fixture_removed_object_culled_and_moved_object_relocated(torch_
     removed, moved = world.object(info["removed_id"]), world.object(info["moved_id"])  # positions before the edits
     src = TumFolder(DATA / "dynamic")
     assert len(src) == len(scenario)
+    seen = [set(np.unique(src.frame(i).instance_mask).tolist()) for i in range(len(src))]
+    assert any(removed.id in ids for ids in seen[:away]) and any(moved.id in ids for ids in seen[away:])
     oracle = GtOracle(torch_nets)
     mem = Memory(oracle, "paper", MemoryConfig(feature_dim=W))
     moved_to = np.array([*info["moved_to_xy"], moved.position[2]])
@@ -300,16 +311,17 @@ def assert_same_state(a: Memory, b: Memory) -> None:
         np.testing.assert_array_equal(sa[k], sb[k], err_msg=k)
 
 
-def test_static_fixture_save_load_keep_updating_is_bit_exact(static_runs, torch_nets, tmp_path):
-    straight, _, _ = static_runs["paper"]  # never saved
+@pytest.mark.parametrize("profile", ["paper", "reference"])
+def test_static_fixture_save_load_keep_updating_is_bit_exact(static_runs, torch_nets, tmp_path, profile):
+    straight, _, _ = static_runs[profile]  # the same 40 frames, never saved
     oracle = GtOracle(torch_nets)
-    first = Memory(oracle, "paper", MemoryConfig(feature_dim=W))
+    first = Memory(oracle, profile, MemoryConfig(feature_dim=W))
     src = TumFolder(DATA / "static")
     split = len(src) // 2
     for i in range(split):
         feed(first, oracle, src.frame(i))
     path = first.save(tmp_path / "static.d3m")
-    resumed = Memory(oracle, "paper", MemoryConfig(feature_dim=W))
+    resumed = Memory(oracle, profile, MemoryConfig(feature_dim=W))
     resumed.load(path)
     assert_same_state(first, resumed)
     for i in range(split, len(src)):
