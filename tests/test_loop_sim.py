@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 import threading
 import time
 from contextlib import ExitStack
@@ -212,3 +213,26 @@ def test_feedback_lost_mid_motion_halts_with_the_reason(models, closed_loop) -> 
     assert result.ended_by == "halted:feedback_stale" and result.exit_code == 1
     time.sleep(0.7)  # the base's own 500 ms timeout has fired by now, whatever the host sent last
     assert firmware.true_velocity() == (0.0, 0.0)
+
+
+def test_sigint_mid_motion_stops_the_base_at_once(models, closed_loop) -> None:
+    world, firmware, base, source, _ = closed_loop
+    policy = ScriptedPolicy([Action(stop=False, forward_m=1.5), Action(stop=False, forward_m=1.5)])
+    x0, y0, _ = firmware.true_pose()
+    fired = {}
+
+    def interrupt() -> None:
+        fired["t"] = time.monotonic()
+        signal.raise_signal(signal.SIGINT)
+
+    threading.Timer(1.0, interrupt).start()
+    result = _navigator(models, closed_loop, policy).run(max_steps=5)
+    stopped_after_s = time.monotonic() - fired["t"]
+    assert result.ended_by == "signal:SIGINT" and policy.calls == 1
+    (motion,) = result.steps[0].motions
+    assert motion["reason"] in ("preempted", "stopped") and motion["achieved"] < 1.4
+    assert stopped_after_s < 1.0, "the motion ran on after the signal"
+    time.sleep(0.3)
+    x1, y1, _ = firmware.true_pose()
+    assert firmware.true_velocity() == (0.0, 0.0)
+    assert math.hypot(x1 - x0, y1 - y0) < 1.4

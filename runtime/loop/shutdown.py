@@ -6,6 +6,7 @@ from __future__ import annotations
 import logging
 import signal
 import threading
+from collections.abc import Callable
 from types import FrameType
 
 log = logging.getLogger(__name__)
@@ -22,16 +23,27 @@ class StopRequest:
         self.event = threading.Event()
         self.signal_name: str | None = None
         self._previous: dict[int, object] = {}
+        self._callbacks: list[Callable[[], None]] = []
+
+    def on_request(self, callback: Callable[[], None]) -> None:
+        """Run `callback` as soon as a stop is requested (the base's `stop()`: a running motion must not finish)."""
+        self._callbacks.append(callback)
 
     @property
     def requested(self) -> bool:
         return self.event.is_set()
 
     def request(self, reason: str) -> None:
-        """Ask the loop to stop (also used by faults that end the episode)."""
-        if not self.event.is_set():
-            self.signal_name = reason
-            self.event.set()
+        """Ask the loop to stop (also used by faults that end the episode); runs the registered callbacks once."""
+        if self.event.is_set():
+            return
+        self.signal_name = reason
+        self.event.set()
+        for callback in self._callbacks:
+            try:
+                callback()
+            except Exception as exc:  # a failing stop must not hide the others
+                log.error("stop callback %r failed: %s", callback, exc)
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         name = signal.Signals(signum).name
