@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from bench.common import cpu_snapshot, others_share, p50_ms
 from export import decoder as dec
 from export.onnx_io import export_module
 from export.parity import compare, graph_parity, session
@@ -33,33 +34,6 @@ from models.llm import decoder_facts, random_llama
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results" / "export.json"
-
-
-def _cpu_snapshot() -> tuple[float, float, float]:
-    """(machine busy CPU-seconds, this process's CPU-seconds, wall time) to estimate other processes' load."""
-    try:
-        fields = [float(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
-        busy = (sum(fields) - fields[3] - fields[4]) / os.sysconf("SC_CLK_TCK")
-    except (OSError, ValueError, IndexError):
-        busy = float("nan")
-    t = os.times()
-    return busy, t.user + t.system, time.time()
-
-
-def others_share(start: tuple[float, float, float]) -> float:
-    """Share of all CPUs that other processes used since `start` (0 = idle machine apart from this benchmark)."""
-    busy, own, wall = _cpu_snapshot()
-    return max(0.0, ((busy - start[0]) - (own - start[1])) / max(1e-9, (wall - start[2]) * (os.cpu_count() or 1)))
-
-
-def p50_ms(fn, repeats: int) -> float:
-    fn()
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts) * 1e3)
 
 
 def _size(path: Path) -> int:
@@ -206,7 +180,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(os.cpu_count() or 1)
     t_start = time.time()
-    cpu0 = _cpu_snapshot()
+    cpu0 = cpu_snapshot()
     work = Path(tempfile.mkdtemp(prefix="bench-export-", dir=REPO / "build" if (REPO / "build").exists() else None))
     result: dict = {"machine": {"platform": platform.platform(), "processor": platform.processor(),
                                 "cpus": os.cpu_count(), "torch_threads": torch.get_num_threads()},

@@ -14,25 +14,16 @@ import argparse
 import json
 import math
 import platform
-import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from bench.common import p50_ms
+
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results" / "perception.json"
 CACHE = REPO / "build" / "bench-cache"
-
-
-def p50_ms(fn, repeats: int) -> float:
-    fn()  # warm
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts) * 1e3)
 
 
 def sim_views(max_frames: int = 24) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:

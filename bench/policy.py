@@ -5,6 +5,14 @@ The baseline measured in the same run is unconstrained greedy decoding (the refe
 prompts: `constrained_speedup` = unconstrained total / constrained total. Parse rates use the strict grammar
 (`is_grammatical`): the reference's lenient parser turns most garbage into STOP, which would hide failures.
 Builds are exported once into build/test-cache/<preset>-<quant> and reused while they verify.
+
+`--compare-old-decoder build/OLD/decoder.onnx` instead measures the decoder contract change side by side in one run
+(-> bench/results/policy_lastlogits.json): the format-1 graph that returns logits [1,S,V] for every position against
+the demo build's [1,1,V] graph, prefill ms of the same ~680-token prompts and whole `Policy.step` ms, alternated
+call by call, with the chosen actions and the last-position logits compared.
+
+    .venv/bin/python -m bench.policy [--presets tiny demo] [--quants fp32 int8 int4]
+    .venv/bin/python -m bench.policy --compare-old-decoder build/demo-fp32-allpos/decoder.onnx [--repeats 7]
 """
 
 from __future__ import annotations
@@ -18,9 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.common import cpu_snapshot, others_share
 from runtime.build.manifest import load_build
 from runtime.build.sessions import SessionFactory
 from runtime.policy.actions import is_grammatical
+from runtime.policy.decoder import OrtDecoder
 from runtime.policy.policy import Policy, PolicyInput, StepStats
 
 REPO = Path(__file__).resolve().parents[1]
@@ -172,6 +182,89 @@ def bench_build(preset: str, quant: str, n_prompts: int, n_parse: int, seed: int
     return out
 
 
+class AllPositionDecoder(OrtDecoder):
+    """The format-1 decoder graph (logits [1,S,V]) driven exactly as before the contract change: ORT computes and
+    copies out every position, the caller keeps the last. Only for the before/after measurement."""
+
+    @staticmethod
+    def _check_logits(session) -> None:
+        return None
+
+    def _run(self, embeds: np.ndarray) -> np.ndarray:
+        return super()._run(embeds)[-1:]
+
+
+def sized_input(rng: np.random.Generator, policy: Policy, feature_dim: int, target_tokens: int) -> PolicyInput:
+    """A random step whose prompt has `target_tokens` +- a few tokens (instances fill the gap to the target)."""
+    inp = random_input(rng, feature_dim)
+    inp.instance_features, inp.instance_positions = inp.instance_features[:0], inp.instance_positions[:0]
+    policy.history.reset()
+    base = policy.build_embeds(inp, StepStats())[1].shape[0]
+    n = max(0, target_tokens - base)
+    inp.instance_features = rng.normal(size=(n, feature_dim)).astype(np.float32)
+    inp.instance_positions = rng.uniform(-3.5, 3.5, (n, 3)).astype(np.float32)
+    return inp
+
+
+def compare_decoders(old_decoder: Path, preset: str = "demo", quant: str = "fp32", prompts: int = 5,
+                     repeats: int = 7, target_tokens: int = 680, seed: int = 0) -> dict:
+    """Format-1 (all-position logits) vs format-2 (last position) decoder on one build's other artifacts.
+
+    Per prompt: prefill ms of each graph `repeats` times, alternated so both see the same machine load; then the
+    whole `Policy.step` (tokens + prefill + constrained decode) `repeats` times with each decoder swapped in.
+    """
+    import onnxruntime as ort
+
+    build = get_build(preset, quant)
+    sessions = SessionFactory(build)
+    policy = Policy(build, sessions)
+    new = policy.decoder
+    old_sess = ort.InferenceSession(str(old_decoder), sessions.options(), providers=sessions.providers)
+    old_shape = next(o.shape for o in old_sess.get_outputs() if o.name == "logits")
+    old = AllPositionDecoder(old_sess, policy.decoder_info)
+    rng = np.random.default_rng(seed)
+    inputs = [sized_input(rng, policy, build.feature_dim, target_tokens) for _ in range(prompts)]
+    cpu0 = cpu_snapshot()
+    pre = {"old": [], "new": []}
+    step = {"old": [], "new": []}
+    lengths, worst, same_text = [], 0.0, 0
+    for inp in inputs:
+        policy.history.reset()
+        _, embeds = policy.build_embeds(inp, StepStats())
+        lengths.append(int(embeds.shape[0]))
+        a, b = old.prefill(embeds)[-1], new.prefill(embeds)[-1]  # warm both at this length
+        worst = max(worst, float(np.abs(a - b).max()))
+        for _ in range(repeats):
+            for name, d in (("old", old), ("new", new)):
+                t0 = time.perf_counter()
+                d.prefill(embeds)
+                pre[name].append((time.perf_counter() - t0) * 1e3)
+        texts = {}
+        for _ in range(repeats):
+            for name, d in (("old", old), ("new", new)):
+                policy.decoder = d
+                policy.reset()
+                t0 = time.perf_counter()
+                out = policy.step(inp)
+                step[name].append((time.perf_counter() - t0) * 1e3)
+                texts[name] = out.text
+        policy.decoder = new
+        same_text += int(texts["old"] == texts["new"])
+    share = others_share(cpu0)
+    p50 = {f"{k}_{n}_ms_p50": _p50(v) for k, d in (("prefill", pre), ("step", step)) for n, v in d.items()}
+    low = {f"{k}_{n}_ms_min": round(min(v), 3) for k, d in (("prefill", pre), ("step", step)) for n, v in d.items()}
+    return {
+        "preset": preset, "quant": quant, "old_decoder": str(old_decoder), "old_logits_shape": old_shape,
+        "new_logits_shape": next(o.shape for o in new.session.get_outputs() if o.name == "logits"),
+        "prompts": prompts, "repeats_per_prompt": repeats, "prompt_tokens": lengths, **p50, **low,
+        "prefill_speedup": round(p50["prefill_old_ms_p50"] / p50["prefill_new_ms_p50"], 3),
+        "step_speedup": round(p50["step_old_ms_p50"] / p50["step_new_ms_p50"], 3),
+        "last_logits_max_abs_diff": worst, "same_action_text": f"{same_text}/{prompts}",
+        "old_logits_mb_per_prefill": round(float(np.mean(lengths)) * build.decoder["vocab_size"] * 4 / 1e6, 1),
+        "others_cpu_share": round(share, 3),  # other processes' share of all CPUs during the timing (0 = idle)
+    }
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--presets", nargs="+", default=["tiny", "demo"])
@@ -181,9 +274,31 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--parse-unconstrained", type=int, default=200,
                     help="how many of those also run unconstrained (about 20 decoder calls each)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--out", type=Path, default=None, help="result file (default bench/results/policy.json, or "
+                    "policy_lastlogits.json with --compare-old-decoder)")
+    ap.add_argument("--compare-old-decoder", type=Path, default=None,
+                    help="a format-1 decoder.onnx (all-position logits) to time against the demo fp32 build's")
+    ap.add_argument("--repeats", type=int, default=7, help="timed repeats per prompt and decoder (comparison)")
+    ap.add_argument("--compare-prompts", type=int, default=3, help="different prompts in the comparison")
+    ap.add_argument("--prompt-tokens", type=int, default=680, help="prompt length of the comparison")
     args = ap.parse_args(argv)
     t0 = time.monotonic()
+    if args.compare_old_decoder:
+        out = args.out or RESULTS.with_name("policy_lastlogits.json")
+        cmp = compare_decoders(args.compare_old_decoder, prompts=args.compare_prompts, repeats=args.repeats,
+                               target_tokens=args.prompt_tokens, seed=args.seed)
+        result = {"benchmark": "policy_lastlogits", "machine": {"platform": platform.platform(),
+                                                                "processor": platform.processor()},
+                  **cmp, "seconds": round(time.monotonic() - t0, 1)}
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=2))
+        print(f"prefill {cmp['prompt_tokens']} tok: all-position {cmp['prefill_old_ms_p50']:.1f} ms, last-position "
+              f"{cmp['prefill_new_ms_p50']:.1f} ms (x{cmp['prefill_speedup']:.2f}); Policy.step "
+              f"{cmp['step_old_ms_p50']:.1f} -> {cmp['step_new_ms_p50']:.1f} ms (x{cmp['step_speedup']:.2f}); "
+              f"same actions {cmp['same_action_text']}, last logits max |diff| {cmp['last_logits_max_abs_diff']:.2e}")
+        print(f"wrote {out}")
+        return result
+    args.out = args.out or RESULTS
     runs = []
     for preset in args.presets:
         for quant in args.quants:

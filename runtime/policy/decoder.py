@@ -38,10 +38,7 @@ class OrtDecoder:
         missing = [n for n in ["inputs_embeds", "attention_mask", "position_ids", *self.past_names] if n not in inputs]
         if missing:
             raise ConfigError(f"the decoder graph lacks inputs {missing}; the build does not follow the contract")
-        logits = next((o for o in session.get_outputs() if o.name == "logits"), None)
-        if logits is None or len(logits.shape) != 3 or list(logits.shape[:2]) != [1, 1]:
-            raise ConfigError(f"the decoder graph's logits are {None if logits is None else logits.shape}, this "
-                              "runtime needs [1, 1, V] (last position only); re-export the build with `dynam3d export`")
+        self._check_logits(session)
         self.embed_dtype = _FLOAT.get(inputs["inputs_embeds"].type, np.float32)
         self.kv_dtype = _FLOAT.get(inputs[self.past_names[0]].type, np.float32)
         self._io = session.io_binding()
@@ -49,6 +46,14 @@ class OrtDecoder:
         self.past_len = 0
         self.calls = 0
         self.call_ms: list[float] = []
+
+    @staticmethod
+    def _check_logits(session: ort.InferenceSession) -> None:
+        """Refuse a graph whose `logits` are not [1,1,V] (a format-1 export returned every position)."""
+        logits = next((o for o in session.get_outputs() if o.name == "logits"), None)
+        if logits is None or len(logits.shape) != 3 or list(logits.shape[:2]) != [1, 1]:
+            raise ConfigError(f"the decoder graph's logits are {None if logits is None else logits.shape}, this "
+                              "runtime needs [1, 1, V] (last position only); re-export the build with `dynam3d export`")
 
     def reset(self) -> None:
         """Forget the KV cache (a new prompt)."""
