@@ -92,3 +92,29 @@ def test_replay_run_writes_a_replayable_recording_and_a_rerun_file(tiny_build, t
     assert replay.returncode == 0, replay.stderr
     steps = json.loads((run / "summary.json").read_text())["steps"]
     assert f"{steps} frames from" in replay.stdout
+
+
+def test_keep_memory_carries_the_map_from_episode_to_episode(tiny_build, tmp_path) -> None:
+    """Lifelong memory: the second episode starts from what the first one saved, and saves it back."""
+    static = str(REPO / "tests" / "data" / "static")
+    memory = tmp_path / "scene.d3m"
+    runs = tmp_path / "runs"
+    first = _cli("run", "--build", str(tiny_build), "--source", static, "--max-steps", "2", "--runs-dir", str(runs),
+                 "--no-record", "--memory", str(memory), "--keep-memory")
+    assert first.returncode == 0, first.stderr[-2000:]
+    frames_after_first = json.loads(_cli("memory", "inspect", str(memory), "--json").stdout)["frames"]
+    second = _cli("run", "--build", str(tiny_build), "--source", static, "--max-steps", "2", "--runs-dir", str(runs),
+                  "--no-record", "--memory", str(memory), "--keep-memory")
+    assert second.returncode == 0, second.stderr[-2000:]
+    frames_after_second = json.loads(_cli("memory", "inspect", str(memory), "--json").stdout)["frames"]
+    assert frames_after_first >= 1 and frames_after_second > frames_after_first
+    assert "memory loaded from" in second.stderr
+
+
+def test_memory_from_another_build_is_refused(tiny_build, tmp_path) -> None:
+    garbage = tmp_path / "scene.d3m"
+    garbage.write_bytes(b"not a memory file")
+    out = _cli("run", "--build", str(tiny_build), "--source", str(REPO / "tests" / "data" / "static"),
+               "--runs-dir", str(tmp_path / "runs"), "--no-record", "--memory", str(garbage))
+    assert out.returncode == 1 and "scene.d3m" in out.stderr and "Traceback" not in out.stderr
+    assert garbage.read_bytes() == b"not a memory file"
