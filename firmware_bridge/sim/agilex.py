@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import logging
 import math
 import sys
@@ -20,6 +19,7 @@ import time
 import can
 
 from firmware_bridge.agilex import codec
+from firmware_bridge.sim.control import serve_commands
 from firmware_bridge.sim.kinematics import DiffDrive
 from firmware_bridge.sim.slcan_pty import SlcanPtyBus
 
@@ -244,24 +244,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--track-m", type=float, default=0.5, help="wheel separation of the simulated base")
     args = parser.parse_args(argv)
     sim = AgilexSimFirmware(interface="slcan-pty", track_m=args.track_m).start()
-    print(json.dumps({"channel": sim.host_channel}), flush=True)
     actions = {
         "estop": lambda: sim.inject_estop(True),
         "release_estop": lambda: sim.inject_estop(False),
         "rc": lambda: sim.inject_rc_override(True),
         "release_rc": lambda: sim.inject_rc_override(False),
     }
-    try:
-        for line in sys.stdin:
-            cmd = line.strip()
-            if cmd == "quit":
-                break
-            if cmd in actions:
-                actions[cmd]()
-            print(json.dumps(sim.state()), flush=True)
-    finally:
-        sim.stop()
-    return 0
+    return serve_commands(sim, sim.host_channel, actions)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import fcntl
-import json
 import logging
 import math
 import os
@@ -21,6 +20,7 @@ import time
 import tty
 
 from firmware_bridge.kobuki import protocol as kp
+from firmware_bridge.sim.control import serve_commands
 from firmware_bridge.sim.kinematics import DiffDrive
 
 log = logging.getLogger(__name__)
@@ -193,19 +193,8 @@ def main(argv: list[str] | None = None) -> int:
     """Run the simulated Kobuki in this process on a pty; JSON commands on stdin, replies on stdout."""
     argparse.ArgumentParser(description="simulated Kobuki base on a pty").parse_args(argv)
     sim = KobukiSimFirmware().start()
-    print(json.dumps({"channel": sim.port}), flush=True)
     actions = {"bumper": lambda: sim.inject_bumper(0x02), "release_bumper": lambda: sim.inject_bumper(0)}
-    try:
-        for line in sys.stdin:
-            cmd = line.strip()
-            if cmd == "quit":
-                break
-            if cmd in actions:
-                actions[cmd]()
-            print(json.dumps(sim.state()), flush=True)
-    finally:
-        sim.stop()
-    return 0
+    return serve_commands(sim, sim.port, actions)
 
 
 if __name__ == "__main__":
