@@ -27,28 +27,27 @@ OUT = REPO / "bench" / "results" / "loop.json"
 
 
 class TimedSession:
-    """Wraps an InferenceSession; adds the wall time of each `run`/`run_with_iobinding` to a shared counter."""
+    """Wraps an InferenceSession; adds the wall time of each `run`/`run_with_*` call to a shared counter."""
+
+    TIMED = ("run", "run_with_iobinding", "run_with_ort_values")
 
     def __init__(self, session: Any, counter: dict[str, float]) -> None:
         self._session = session
         self._counter = counter
 
-    def run(self, *args: Any, **kwargs: Any) -> Any:
-        t0 = time.perf_counter()
-        try:
-            return self._session.run(*args, **kwargs)
-        finally:
-            self._counter["network_s"] += time.perf_counter() - t0
-
-    def run_with_iobinding(self, *args: Any, **kwargs: Any) -> Any:
-        t0 = time.perf_counter()
-        try:
-            return self._session.run_with_iobinding(*args, **kwargs)
-        finally:
-            self._counter["network_s"] += time.perf_counter() - t0
-
     def __getattr__(self, name: str) -> Any:
-        return getattr(self._session, name)
+        attr = getattr(self._session, name)
+        if name not in self.TIMED:
+            return attr
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return attr(*args, **kwargs)
+            finally:
+                self._counter["network_s"] += time.perf_counter() - t0
+
+        return timed
 
 
 def bench_build(preset: str, steps: int) -> dict:
@@ -58,6 +57,7 @@ def bench_build(preset: str, steps: int) -> dict:
     from runtime.build.sessions import SessionFactory
     from runtime.config.robot import load_robot_config
     from runtime.frames import open_recording
+    from runtime.frames.read_ahead import ReadAhead
     from runtime.loop.navigator import Navigator
     from runtime.loop.safety_gate import ObstacleGate
     from runtime.memory.memory import Memory
@@ -87,7 +87,7 @@ def bench_build(preset: str, steps: int) -> dict:
         per_step.append({"wall_ms": (now - marks["t"]) * 1e3, "network_ms": net * 1e3})
         marks["t"], marks["net"] = now, counter["network_s"]
 
-    with open_recording(FIXTURE) as source:
+    with ReadAhead(open_recording(FIXTURE)) as source:  # as `dynam3d run/profile --source` replays it
         gate = ObstacleGate(robot.extrinsic.T_base_cam(), step_m=0.25)
         nav = Navigator(source, perception, memory, policy, gate, "go to the table", timer=timer, dry_run=True,
                         on_step=on_step)

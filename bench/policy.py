@@ -219,7 +219,7 @@ def compare_decoders(old_decoder: Path, preset: str = "demo", quant: str = "fp32
     sessions = SessionFactory(build)
     policy = Policy(build, sessions)
     new = policy.decoder
-    old_sess = ort.InferenceSession(str(old_decoder), sessions.options(), providers=sessions.providers)
+    old_sess = ort.InferenceSession(str(old_decoder), sessions.options("decoder"), providers=sessions.providers)
     old_shape = next(o.shape for o in old_sess.get_outputs() if o.name == "logits")
     old = AllPositionDecoder(old_sess, policy.decoder_info)
     rng = np.random.default_rng(seed)

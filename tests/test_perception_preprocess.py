@@ -97,3 +97,14 @@ def test_bad_input_is_refused() -> None:
         CropGeometry.for_image(640, 480, crop_size=330)
     with pytest.raises(FrameError, match="was made for 640x480"):
         resize_and_crop(np.zeros((10, 10, 3), np.uint8), CropGeometry.for_image(640, 480))
+
+
+def test_clip_lookup_is_bit_identical_to_the_formula() -> None:
+    """Every uint8 level in every channel normalises to exactly the float32 of (v/255 - mean)/std, as the model's
+    own pre-processing computes it per pixel."""
+    levels = np.arange(256, dtype=np.uint8)
+    img = np.stack(np.meshgrid(levels, levels[::-1], indexing="ij"), axis=-1)  # 256x256x2: every level, twice
+    img = np.concatenate([img, img[..., :1][:, ::-1]], axis=-1)
+    want = (img.astype(np.float32) / np.float32(255.0) - np.float32(MEAN)) / np.float32(STD)
+    got = clip_pixel_values(np.ascontiguousarray(img))
+    np.testing.assert_array_equal(got[0], want.transpose(2, 0, 1))

@@ -198,3 +198,50 @@ def test_phi3_tokenizer_file_roundtrip(tmp_path: Path, phi3_tokenizer: Tokenizer
     assert choose_chat_format(tok, cfg).image_token == "<image>"
     with pytest.raises(ConfigError, match="tokenizer.json"):
         load_tokenizer(tmp_path / "missing")
+
+
+@pytest.mark.parametrize("which", ["smollm2", "phi3"])
+def test_placeholder_expansion_equals_full_encode(which: str, request) -> None:
+    """The one-placeholder shortcut gives the same ids as tokenising the whole string, for every run length."""
+    tok = request.getfixturevalue(f"{which}_tokenizer")
+    b = PromptBuilder(tok, CHATML if which == "smollm2" else PHI3)
+    assert b.expands_placeholders
+    histories = [ActionHistory().entries, ["none\n", "turn left 2 steps.\n", "move 3 steps.\n", "stop.\n"]]
+    for instruction in ("go to the kitchen", "  Walk past the sofa,\nthen stop!  ", ""):
+        for history in histories:
+            for n in (1, 2, 576, 583):
+                want = b._full_ids(instruction, history, n)
+                np.testing.assert_array_equal(b._ids(instruction, history, n), want, err_msg=f"{instruction!r} {n}")
+            built = b.build(instruction, history, 576, 5, 2).input_ids
+            np.testing.assert_array_equal(built, b._full_ids(b._clean(instruction), history, 583))
+
+
+def test_builder_falls_back_when_the_tokenizer_merges_placeholders(smollm2_tokenizer: Tokenizer) -> None:
+    """A placeholder that is not a special token (so runs of it could merge) disables the shortcut, ids stay right."""
+    from runtime.policy.prompt import ChatFormat
+
+    # "a" is one ordinary token; "aa", "aaa"... merge in byte-level BPE, so T copies of "a" are not T ids
+    fmt = ChatFormat("chatml-a", CHATML.user, CHATML.end, CHATML.assistant, "a")
+    b = PromptBuilder(smollm2_tokenizer, fmt)
+    assert not b.expands_placeholders
+    hist = ActionHistory().entries
+    np.testing.assert_array_equal(b._ids("go", hist, 3), b._full_ids("go", hist, 3))
+
+
+def test_assemble_embeds_equals_lookup_then_splice(smollm2_tokenizer: Tokenizer) -> None:
+    """The loop's one-buffer assembly gives the same rows as the reference's lookup + fixed-offset splice."""
+    from runtime.policy.prompt import assemble_embeds
+
+    b = PromptBuilder(smollm2_tokenizer, CHATML)
+    p = b.build("go to the kitchen", ActionHistory().entries, 576, 3, 2)
+    rng = np.random.default_rng(1)
+    table = rng.normal(size=(smollm2_tokenizer.get_vocab_size(), 8)).astype(np.float16)
+    parts = [rng.normal(size=(n, 8)).astype(np.float32) for n in (576, 3, 2)]
+    want = splice(table[p.input_ids].astype(np.float32), np.concatenate(parts), p.offset)
+    got = assemble_embeds(table, p.input_ids, parts, p.offset)
+    assert got.dtype == np.float32
+    np.testing.assert_array_equal(got, want)
+    with pytest.raises(ConfigError, match="width"):
+        assemble_embeds(table, p.input_ids, [parts[0][:, :4]], p.offset)
+    with pytest.raises(ConfigError, match="cannot splice"):
+        assemble_embeds(table, p.input_ids[:100], parts, p.offset)

@@ -81,6 +81,14 @@ def test_explicit_threads_are_used(scale_build: FolderBuild) -> None:
         SessionFactory(scale_build, threads=0)
 
 
+def test_only_the_named_sessions_spin(scale_build: FolderBuild) -> None:
+    """Idle workers spin-wait only in the sessions named in `spinning` (the decoder by default)."""
+    key = "session.intra_op.allow_spinning"
+    assert SessionFactory(scale_build).session("scale").get_session_options().get_session_config_entry(key) == "0"
+    spun = SessionFactory(scale_build, spinning=("scale",)).session("scale")
+    assert spun.get_session_options().get_session_config_entry(key) == "1"
+
+
 def test_physical_cores_counts_each_core_once() -> None:
     """Independent count from /proc/cpuinfo: distinct (physical id, core id) pairs of the CPUs we may use."""
     allowed = os.sched_getaffinity(0)

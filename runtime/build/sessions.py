@@ -1,7 +1,11 @@
 """One place that turns a build's ONNX artifacts into warmed-up onnxruntime sessions (onnx-export.md §8.1, §8.4).
 
 Every session is created once, with `ORT_ENABLE_ALL`, intra-op threads = physical cores and one sequential inter-op
-thread, and is run once on zeros at start so the slow first call never counts as a navigation step. Providers come
+thread, and is run once on zeros at start so the slow first call never counts as a navigation step. Only the
+decoder's intra-op workers spin-wait between calls (`spinning`): it runs back to back, while every other session's
+spinning workers would steal the CPU from the one that is running - on 2 cores, spinning in all nine sessions made
+the tiny build's networks 2.2x slower (214 vs 97 ms a step), and turning it off for the decoder too made the demo's
+7 % slower (`make bench-loop`). Providers come
 from config as short names: "cpu", "cuda", "tensorrt" (fp16, engine cache in `trt_cache_dir`). A requested provider
 this onnxruntime build does not have raises `ConfigError` listing the available ones, unless `allow_fallback=True`,
 in which case it is dropped with a warning; `CPUExecutionProvider` is always the last resort inside ORT, and
@@ -195,6 +199,7 @@ class SessionFactory:
         threads: int | None = None,
         trt_cache_dir: Path | None = None,
         allow_fallback: bool = False,
+        spinning: Sequence[str] = ("decoder",),
     ) -> None:
         if isinstance(build, str | Path):
             from runtime.build.manifest import load_build
@@ -205,18 +210,20 @@ class SessionFactory:
         self.build = build
         self.threads = threads or physical_cores()
         self.providers = resolve_providers(providers, trt_cache_dir, allow_fallback)
+        self.spinning = frozenset(spinning)
         self._sessions: dict[str, ort.InferenceSession] = {}
         self._timings: dict[str, dict[str, float]] = {}
         self._lock = threading.Lock()
 
-    def options(self) -> ort.SessionOptions:
-        """The session options every artifact gets (onnx-export.md §8.1)."""
+    def options(self, name: str | None = None) -> ort.SessionOptions:
+        """The session options of artifact `name` (onnx-export.md §8.1); workers spin only for `self.spinning`."""
         so = ort.SessionOptions()
         so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         so.intra_op_num_threads = self.threads
         so.inter_op_num_threads = 1
         so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         so.log_severity_level = 3
+        so.add_session_config_entry("session.intra_op.allow_spinning", "1" if name in self.spinning else "0")
         return so
 
     def session(self, name: str) -> ort.InferenceSession:
@@ -234,7 +241,7 @@ class SessionFactory:
             raise SessionError(f"artifact {name!r}: {path} does not exist; re-export the build")
         t0 = time.perf_counter()
         try:
-            sess = ort.InferenceSession(str(path), self.options(), providers=self.providers)
+            sess = ort.InferenceSession(str(path), self.options(name), providers=self.providers)
         except Exception as exc:  # ORT raises its own exception types (Fail, InvalidGraph, ...)
             raise SessionError(f"onnxruntime cannot open {path} ({name}): {exc}") from exc
         t1 = time.perf_counter()

@@ -167,6 +167,8 @@ class McapRecording(FrameSource):
     `FrameError` naming the file, stamp and depth topic; the reader has moved past it, so the next `read` continues.
     """
 
+    decodes_in_read = True
+
     def __init__(self, path: Path, min_valid_depth: float = 0.0) -> None:
         self.path = Path(path)
         self.name = f"mcap:{self.path}"

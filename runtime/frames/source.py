@@ -16,6 +16,9 @@ class FrameSource(abc.ABC):
     """
 
     name: str = "source"
+    # True for file readers that decode in `read` and whose only state is their position (TUM, MCAP): the loop may
+    # decode their next frames ahead on a worker thread (`ReadAhead`)
+    decodes_in_read: bool = False
 
     @abc.abstractmethod
     def read(self, timeout_s: float = 1.0) -> Frame:

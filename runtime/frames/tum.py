@@ -62,6 +62,8 @@ class TumFolder(FrameSource):
     naming its depth file; the reader moves past it, so the next `read` continues.
     """
 
+    decodes_in_read = True
+
     def __init__(
         self,
         root: Path,

@@ -113,10 +113,13 @@ def _open_sim(args: argparse.Namespace, robot: RobotConfig, stack: Session) -> t
 
 
 def _open_recording(path: str) -> FrameSource:
-    """A recording as a frame source: MCAP file, TUM folder, RealSense .bag/.db3."""
+    """A recording as a frame source: MCAP file, TUM folder, RealSense .bag/.db3. File readers that decode in `read`
+    decode the next frames on a worker thread, as a live camera's reader thread does on the robot."""
     from runtime.frames.open import open_recording
+    from runtime.frames.read_ahead import ReadAhead
 
-    return open_recording(path)
+    source = open_recording(path)
+    return ReadAhead(source) if source.decodes_in_read else source
 
 
 def _open_live(robot: RobotConfig, args: argparse.Namespace, stack: Session) -> tuple[FrameSource, object]:

@@ -22,6 +22,9 @@ from runtime.perception.geometry import CropGeometry
 CLIP_MEAN = np.array([0.48145466, 0.4578275, 0.40821073], dtype=np.float32)
 CLIP_STD = np.array([0.26862954, 0.26130258, 0.27577711], dtype=np.float32)
 LETTERBOX_PAD = 114
+# the normalised value of each uint8 level per channel, computed with the same float32 operations as the per-pixel
+# formula (so the lookup is bit-identical to it and ~4x faster: 0.5 vs 2.0 ms at 336x336)
+_CLIP_LUT = ((np.arange(256, dtype=np.float32) / np.float32(255.0))[None, :] - CLIP_MEAN[:, None]) / CLIP_STD[:, None]
 
 
 def _check_rgb(rgb: np.ndarray) -> None:
@@ -46,9 +49,11 @@ def resize_and_crop(rgb: np.ndarray, geometry: CropGeometry | None = None, crop_
 def clip_pixel_values(crop_rgb: np.ndarray) -> np.ndarray:
     """[1, 3, S, S] float32 CLIP input from an already cropped RGB uint8 image: /255, mean/std, RGB channel order."""
     _check_rgb(crop_rgb)
-    x = crop_rgb.astype(np.float32) / np.float32(255.0)
-    x = (x - CLIP_MEAN) / CLIP_STD
-    return np.ascontiguousarray(x.transpose(2, 0, 1)[None])
+    chw = np.ascontiguousarray(crop_rgb.transpose(2, 0, 1))  # planar uint8 first: contiguous indices take fastest
+    out = np.empty((1, *chw.shape), dtype=np.float32)
+    for c in range(3):
+        np.take(_CLIP_LUT[c], chw[c], out=out[0, c])
+    return out
 
 
 @dataclass(frozen=True)

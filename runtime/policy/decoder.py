@@ -4,7 +4,8 @@ Contract (contracts.md, `decoder` artifact): `inputs_embeds [1,S,H]`, `attention
 `position_ids [1,S] int64`, `past_key_values.{i}.key/.value [1,kvh,P,hd]` -> `logits [1,1,V]` (the last input
 position only: greedy and constrained decoding read nothing else), `present.{i}.key/.value [1,kvh,P+S,hd]` (concat
 layout). The presents of one call are fed back as the next call's
-pasts through IOBinding as ORT-owned values, so the KV cache never round-trips through numpy.
+pasts as ORT-owned values (`run_with_ort_values`), so the KV cache never round-trips through numpy; that call also
+costs about a third of the Python time per call that rebinding ~60 IOBinding slots did (0.23 vs 0.77 ms).
 """
 
 from __future__ import annotations
@@ -17,6 +18,11 @@ import onnxruntime as ort
 from runtime.errors import ConfigError
 
 _FLOAT = {"tensor(float)": np.float32, "tensor(float16)": np.float16}
+
+
+def _ort_value(a: np.ndarray, dtype: type | None = None) -> ort.OrtValue:
+    """A CPU OrtValue over a C-contiguous copy of `a` in `dtype` (no copy when it already is one)."""
+    return ort.OrtValue.ortvalue_from_numpy(np.ascontiguousarray(a, dtype=dtype))
 
 
 class OrtDecoder:
@@ -41,7 +47,7 @@ class OrtDecoder:
         self._check_logits(session)
         self.embed_dtype = _FLOAT.get(inputs["inputs_embeds"].type, np.float32)
         self.kv_dtype = _FLOAT.get(inputs[self.past_names[0]].type, np.float32)
-        self._io = session.io_binding()
+        self._output_names = ["logits", *self.present_names]
         self._past: list | None = None  # OrtValues of the last call's presents
         self.past_len = 0
         self.calls = 0
@@ -54,6 +60,10 @@ class OrtDecoder:
         if logits is None or len(logits.shape) != 3 or list(logits.shape[:2]) != [1, 1]:
             raise ConfigError(f"the decoder graph's logits are {None if logits is None else logits.shape}, this "
                               "runtime needs [1, 1, V] (last position only); re-export the build with `dynam3d export`")
+
+    def _empty_past(self) -> list:
+        empty = _ort_value(np.zeros((1, self.num_kv_heads, 0, self.head_dim), dtype=self.kv_dtype))
+        return [empty] * len(self.past_names)
 
     def reset(self) -> None:
         """Forget the KV cache (a new prompt)."""
@@ -68,26 +78,13 @@ class OrtDecoder:
         s = embeds.shape[1]
         if self.past_len + s > self.max_context:
             raise ConfigError(f"{self.past_len + s} tokens exceed the decoder's context of {self.max_context}")
-        io = self._io
-        io.clear_binding_inputs()
-        io.clear_binding_outputs()
-        io.bind_cpu_input("inputs_embeds", np.ascontiguousarray(embeds, dtype=self.embed_dtype))
-        io.bind_cpu_input("attention_mask", np.ones((1, self.past_len + s), dtype=np.int64))
-        io.bind_cpu_input("position_ids", np.arange(self.past_len, self.past_len + s, dtype=np.int64)[None])
-        if self._past is None:
-            empty = np.zeros((1, self.num_kv_heads, 0, self.head_dim), dtype=self.kv_dtype)
-            for name in self.past_names:
-                io.bind_cpu_input(name, empty)
-        else:
-            for name, value in zip(self.past_names, self._past):
-                io.bind_ortvalue_input(name, value)
-        io.bind_output("logits", "cpu")
-        for name in self.present_names:
-            io.bind_output(name, "cpu")
+        feeds = dict(zip(self.past_names, self._past if self._past is not None else self._empty_past()))
+        feeds["inputs_embeds"] = _ort_value(embeds, self.embed_dtype)
+        feeds["attention_mask"] = _ort_value(np.ones((1, self.past_len + s), dtype=np.int64))
+        feeds["position_ids"] = _ort_value(np.arange(self.past_len, self.past_len + s, dtype=np.int64)[None])
         t0 = time.perf_counter()
-        self.session.run_with_iobinding(io)
+        outs = self.session.run_with_ort_values(self._output_names, feeds)
         self.call_ms.append((time.perf_counter() - t0) * 1e3)
-        outs = io.get_outputs()
         self._past = list(outs[1:])
         self.past_len += s
         self.calls += 1

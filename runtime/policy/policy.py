@@ -23,11 +23,11 @@ from runtime.policy.grammar import ActionGrammar, TokenTrie
 from runtime.policy.prompt import (
     ActionHistory,
     PromptBuilder,
+    assemble_embeds,
     choose_chat_format,
     load_tokenizer,
     nearest_first,
     plan_caps,
-    splice,
 )
 from runtime.policy.tokens import N_PATCH, TokenEncoder
 from runtime.policy.watchdog import StallWatchdog
@@ -136,7 +136,8 @@ class Policy:
         if self.trie.max_length() > self.config.max_new_tokens:
             raise ConfigError(f"the longest action takes {self.trie.max_length()} tokens but max_new_tokens is "
                               f"{self.config.max_new_tokens}; raise it or narrow the grammar")
-        self.embed_table = np.load(build.path("embed_tokens"), mmap_mode="r")
+        # a plain ndarray view of the mapped file: row lookups skip np.memmap's per-index Python overhead
+        self.embed_table = np.asarray(np.load(build.path("embed_tokens"), mmap_mode="r"))
         if self.embed_table.shape[1] != build.hidden_size:
             raise ConfigError(f"embed_tokens is {self.embed_table.shape[1]} wide, the build's LLM {build.hidden_size}")
         self.tokens = TokenEncoder(sessions, build.hidden_size, build.feature_dim)
@@ -175,8 +176,7 @@ class Policy:
         zone = self.tokens.zone_tokens(np.asarray(zone_f)[kz], np.asarray(zone_p)[kz])
         stats.tokens_ms = (time.perf_counter() - t0) * 1e3
         prompt = self.prompts.build(caps.instruction, history, N_PATCH, len(ki), len(kz))
-        text = np.asarray(self.embed_table[prompt.input_ids], dtype=np.float32)
-        embeds = splice(text, np.concatenate([patch, inst, zone]).astype(np.float32), prompt.offset)
+        embeds = assemble_embeds(self.embed_table, prompt.input_ids, [patch, inst, zone], prompt.offset)
         stats.prompt_tokens = len(prompt)
         stats.instance_tokens, stats.zone_tokens = len(ki), len(kz)
         stats.instance_cut, stats.zone_cut = caps.instance_cut, caps.zone_cut

@@ -161,7 +161,13 @@ class Prompt:
 
 
 class PromptBuilder:
-    """Writes the reference prompt with a tokenizer and a chat format, and splices token embeddings into it."""
+    """Writes the reference prompt with a tokenizer and a chat format, and splices token embeddings into it.
+
+    The placeholder is a special token, so the tokenizer cuts the text around it and a run of T placeholders encodes
+    as T copies of its id between the same pieces: the prompt is tokenised once with a single placeholder and the id
+    repeated (0.1 ms instead of ~2 ms for ~700 tokens). Whether that holds for the build's tokenizer is checked once
+    here against a full encode; if it does not, every prompt is encoded in full.
+    """
 
     def __init__(self, tokenizer, chat_format: ChatFormat) -> None:
         self.tokenizer = tokenizer
@@ -171,6 +177,10 @@ class PromptBuilder:
         if self.image_id is None or self.end_id is None:
             raise ConfigError(f"chat format {chat_format.name}: {chat_format.image_token!r} and {chat_format.end!r} "
                               "must each be a single token")
+        self._last: tuple[tuple, np.ndarray] | None = None  # (instruction, history) -> ids with one placeholder
+        sample = ("go to the kitchen", [HISTORY_PAD, "turn left 2 steps, move 3 steps.\n"])
+        self.expands_placeholders = True
+        self.expands_placeholders = np.array_equal(self._ids(*sample, 5), self._full_ids(*sample, 5))
 
     def _clean(self, text: str) -> str:
         for marker in self.format.markers():
@@ -183,13 +193,30 @@ class PromptBuilder:
         return (f.user + "\n" + f.image_token * n_3d + "\nInstruction:\n" + instruction + "\nHistory actions:\n"
                 + "".join(history) + f.end + "\n" + f.assistant + "\nNext action:\n")
 
+    def _full_ids(self, instruction: str, history: list[str], n_3d: int) -> np.ndarray:
+        return np.asarray(self.tokenizer.encode(self.text(instruction, history, n_3d)).ids, dtype=np.int64)
+
+    def _ids(self, instruction: str, history: list[str], n_3d: int) -> np.ndarray:
+        """Token ids of the prompt: one encode with a single placeholder per (instruction, history), expanded."""
+        if n_3d < 1 or not self.expands_placeholders:
+            return self._full_ids(instruction, history, n_3d)
+        key = (instruction, tuple(history))
+        if self._last is None or self._last[0] != key:
+            self._last = (key, self._full_ids(instruction, history, 1))
+        one = self._last[1]
+        at = np.flatnonzero(one == self.image_id)
+        if at.size != 1:  # the instruction or history tokenised into the placeholder id: no shortcut
+            return self._full_ids(instruction, history, n_3d)
+        i = int(at[0])
+        return np.concatenate([one[:i], np.full(n_3d, self.image_id, dtype=np.int64), one[i + 1 :]])
+
     def build(self, instruction: str, history: list[str], n_patch: int, n_instance: int = 0,
               n_zone: int = 0) -> Prompt:
         """Tokenise the prompt (with the tokenizer's own BOS handling) and check the splice fits."""
         instruction = self._clean(instruction)[:MAX_INSTRUCTION_CHARS]
         history = [self._clean(h) for h in history]
         n_3d = n_patch + n_instance + n_zone
-        ids = np.asarray(self.tokenizer.encode(self.text(instruction, history, n_3d)).ids, dtype=np.int64)
+        ids = self._ids(instruction, history, n_3d)
         off = self.format.splice_offset
         n_img = int(np.count_nonzero(ids == self.image_id))
         if n_img != n_3d or len(ids) < off + n_3d:
@@ -202,16 +229,37 @@ class PromptBuilder:
         return len(self.build(instruction, history, n_patch))
 
 
+def _check_splice(length: int, width: int, n: int, tokens_width: tuple, offset: int) -> None:
+    if length < offset + n:
+        raise ConfigError(f"cannot splice {n} 3D tokens at offset {offset} into a {length}-token prompt")
+    if tokens_width != (width,):
+        raise ConfigError(f"3D tokens of width {tokens_width} do not match the LLM width ({width},)")
+
+
 def splice(text_embeds: np.ndarray, tokens_3d: np.ndarray, offset: int = SPLICE_OFFSET) -> np.ndarray:
     """E' = E[0:offset] ++ tokens_3d ++ E[offset+T:], the length unchanged (POL:452-456)."""
     n = tokens_3d.shape[0]
-    if text_embeds.shape[0] < offset + n:
-        raise ConfigError(f"cannot splice {n} 3D tokens at offset {offset} into a {text_embeds.shape[0]}-token prompt")
-    if tokens_3d.shape[1:] != text_embeds.shape[1:]:
-        raise ConfigError(f"3D tokens of width {tokens_3d.shape[1:]} do not match the LLM width "
-                          f"{text_embeds.shape[1:]}")
+    _check_splice(text_embeds.shape[0], text_embeds.shape[1], n, tokens_3d.shape[1:], offset)
     out = text_embeds.copy()
     out[offset: offset + n] = tokens_3d
+    return out
+
+
+def assemble_embeds(embed_table: np.ndarray, input_ids: np.ndarray, parts: list[np.ndarray],
+                    offset: int = SPLICE_OFFSET) -> np.ndarray:
+    """`splice(embed_table[input_ids], concat(parts), offset)` as float32 in one buffer, without looking up the
+    rows the 3D tokens overwrite (the loop's hot path: ~600 of ~700 rows)."""
+    n = sum(int(p.shape[0]) for p in parts)
+    width = embed_table.shape[1]
+    for part in parts:
+        _check_splice(len(input_ids), width, n, part.shape[1:], offset)
+    out = np.empty((len(input_ids), width), dtype=np.float32)
+    out[:offset] = embed_table[input_ids[:offset]]
+    at = offset
+    for part in parts:
+        out[at : at + part.shape[0]] = part
+        at += part.shape[0]
+    out[at:] = embed_table[input_ids[at:]]
     return out
 
 
