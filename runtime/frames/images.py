@@ -4,48 +4,47 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
-from PIL import Image, UnidentifiedImageError
+from PIL import Image
 
 from runtime.errors import FrameError
 
 
-def _open(path: Path) -> Image.Image:
-    if not path.exists():
-        raise FrameError(f"{path}: image file not found; the index (rgb.txt/depth.txt) names a file that is missing")
+def _decode(path: Path, flags: int) -> np.ndarray:
+    """The decoded PNG. OpenCV decodes with the GIL released, so a read-ahead thread never stalls the loop's thread
+    (PIL holds it for the whole inflate: ~2 ms a frame of stalls at the start of every step)."""
     try:
-        im = Image.open(path)
-        im.load()
-    except (OSError, SyntaxError, UnidentifiedImageError, ValueError) as exc:
+        data = np.fromfile(path, dtype=np.uint8)
+    except FileNotFoundError:
+        raise FrameError(f"{path}: image file not found; the index (rgb.txt/depth.txt) names a file that is missing"
+                         ) from None
+    except OSError as exc:
+        raise FrameError(f"{path}: cannot read the image file ({exc})") from exc
+    img = cv2.imdecode(data, flags) if data.size else None
+    if img is None:
         raise FrameError(
-            f"{path}: cannot decode the PNG ({exc}); the file is truncated or damaged: re-export the recording "
-            "or delete this frame from the index"
-        ) from exc
-    return im
+            f"{path}: cannot decode the PNG ({data.size} bytes: not an image, or truncated); the file is truncated or "
+            "damaged: re-export the recording or delete this frame from the index"
+        )
+    return img
 
 
 def read_rgb(path: Path) -> np.ndarray:
-    """HxWx3 uint8 RGB of a colour PNG (grey or RGBA are converted)."""
-    im = _open(Path(path))
-    if im.mode != "RGB":
-        im = im.convert("RGB")
-    return np.asarray(im, dtype=np.uint8)
+    """HxWx3 uint8 RGB of a colour PNG (grey, palette or RGBA are converted)."""
+    return cv2.cvtColor(_decode(Path(path), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
 
 
 def read_u16(path: Path) -> np.ndarray:
     """HxW uint16 of a 16-bit PNG (depth in raw units, or instance ids); an 8-bit image is refused."""
     path = Path(path)
-    im = _open(path)
-    if im.mode not in ("I;16", "I;16B", "I;16L", "I"):
+    arr = _decode(path, cv2.IMREAD_UNCHANGED)
+    if arr.ndim != 2 or arr.dtype != np.uint16:
+        kind = f"{arr.dtype} with {1 if arr.ndim == 2 else arr.shape[2]} channel(s)"
         raise FrameError(
-            f"{path}: expected a 16-bit single-channel PNG, got mode {im.mode}; depth must be uint16 "
+            f"{path}: expected a 16-bit single-channel PNG, got {kind}; depth must be uint16 "
             "(TUM: 5000 units per metre), not 8-bit"
         )
-    arr = np.asarray(im)
-    if arr.dtype != np.uint16:
-        if arr.min() < 0 or arr.max() > 65535:
-            raise FrameError(f"{path}: values outside 0..65535")
-        arr = arr.astype(np.uint16)
     return arr
 
 

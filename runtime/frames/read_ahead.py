@@ -11,6 +11,7 @@ asks for the next frame, so a caller that stops at the first error leaves the so
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import threading
 from typing import Any
@@ -20,6 +21,16 @@ from runtime.frames.frame import Frame
 from runtime.frames.source import FrameSource
 
 log = logging.getLogger(__name__)
+
+
+def _lowest_cpu_priority() -> None:
+    """Run the calling thread only on otherwise idle CPU (Linux SCHED_IDLE): decoding ahead must never take a core
+    from the loop's thread or an onnxruntime worker. If the frame is not ready when the loop asks, the loop waits,
+    a core goes idle, and the decode finishes then - never later than decoding on the loop's thread would."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError) as exc:  # not Linux, or a sandbox that forbids it: plain priority then
+        log.debug("read-ahead keeps normal CPU priority (%s)", exc)
 
 
 class ReadAhead(FrameSource):
@@ -46,6 +57,7 @@ class ReadAhead(FrameSource):
         return False
 
     def _run(self) -> None:
+        _lowest_cpu_priority()
         while not self._stop.is_set():
             try:
                 item: tuple[Frame | None, BaseException | None] = (self.source.read(), None)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from runtime.half import to_float32
 from runtime.memory.layers import RowTable
 from runtime.memory.networks import MemoryNetworks
 from runtime.memory.proposals import ProposalIndex
@@ -36,23 +37,26 @@ def encode_point_sets(
     if not sets:
         return np.zeros((0, store.feature_dim), np.float32)
     sets = [_subsample(s, cap) for s in sets]
-    n_max = max(s.size for s in sets)
+    sizes = np.fromiter((s.size for s in sets), dtype=np.int64, count=len(sets))
+    n_max = int(sizes.max())
     b = len(sets)
     feats = np.zeros((b, n_max, store.feature_dim), np.float32)
     pos = np.zeros((b, n_max, 7), np.float32)
     mask = np.zeros((b, n_max), bool)
-    for i, s in enumerate(sets):
-        n = s.size
-        p = store.positions[s]
-        rel = p - centres[i]
-        feats[i, :n] = store.features[s]
-        pos[i, :n, :3] = rel
-        pos[i, :n, 3] = np.linalg.norm(p if norm_of_world_position else rel, axis=1)
-        th = store.theta[s]
-        pos[i, :n, 4] = np.sin(th)
-        pos[i, :n, 5] = np.cos(th)
-        pos[i, :n, 6] = store.scale[s]
-        mask[i, :n] = True
+    # every set's points at once: (row, col) is point `col` of set `row` in the padded batch
+    slots = np.concatenate(sets)
+    row = np.repeat(np.arange(b), sizes)
+    col = np.arange(slots.size) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    p = store.positions[slots]
+    rel = p - centres[row]
+    feats[row, col] = to_float32(store.features[slots])  # gather in float16, cast fast, scatter
+    pos[row, col, :3] = rel
+    pos[row, col, 3] = np.linalg.norm(p if norm_of_world_position else rel, axis=1)
+    th = store.theta[slots]
+    pos[row, col, 4] = np.sin(th)
+    pos[row, col, 5] = np.cos(th)
+    pos[row, col, 6] = store.scale[slots]
+    mask[row, col] = True
     out = np.asarray(networks.encode_instances(feats, pos, mask), dtype=np.float32)
     if out.shape != (b, store.feature_dim):
         raise ValueError(f"instance encoder returned {out.shape}, expected {(b, store.feature_dim)}")

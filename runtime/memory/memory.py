@@ -19,6 +19,7 @@ import numpy as np
 
 from runtime.errors import ConfigError, FrameError
 from runtime.frames.frame import Frame
+from runtime.half import to_float16
 from runtime.memory.config import MemoryConfig
 from runtime.memory.cull import frustum_cull_mask
 from runtime.memory.grid import CellGeometry, GridTransform, cell_geometry, heading_of, memory_pose
@@ -170,7 +171,7 @@ class Memory:
                 stats.evicted = int(evicted.size)
                 dirty_cells |= self._remove_points(evicted, stats)
         slots = self.store.insert(
-            geom.points_mem[keep], geom.theta[keep], geom.scale_m[keep], feats[keep].astype(np.float16),
+            geom.points_mem[keep], geom.theta[keep], geom.scale_m[keep], to_float16(feats[keep]),
             seq=self.frame_count,
         )
         positions = self.store.positions[slots]

@@ -23,7 +23,7 @@ CLIP_MEAN = np.array([0.48145466, 0.4578275, 0.40821073], dtype=np.float32)
 CLIP_STD = np.array([0.26862954, 0.26130258, 0.27577711], dtype=np.float32)
 LETTERBOX_PAD = 114
 # the normalised value of each uint8 level per channel, computed with the same float32 operations as the per-pixel
-# formula (so the lookup is bit-identical to it and ~4x faster: 0.5 vs 2.0 ms at 336x336)
+# formula (so the lookup is bit-identical to it; with OpenCV's LUT 0.17 vs 2.0 ms at 336x336)
 _CLIP_LUT = ((np.arange(256, dtype=np.float32) / np.float32(255.0))[None, :] - CLIP_MEAN[:, None]) / CLIP_STD[:, None]
 
 
@@ -49,10 +49,10 @@ def resize_and_crop(rgb: np.ndarray, geometry: CropGeometry | None = None, crop_
 def clip_pixel_values(crop_rgb: np.ndarray) -> np.ndarray:
     """[1, 3, S, S] float32 CLIP input from an already cropped RGB uint8 image: /255, mean/std, RGB channel order."""
     _check_rgb(crop_rgb)
-    chw = np.ascontiguousarray(crop_rgb.transpose(2, 0, 1))  # planar uint8 first: contiguous indices take fastest
-    out = np.empty((1, *chw.shape), dtype=np.float32)
-    for c in range(3):
-        np.take(_CLIP_LUT[c], chw[c], out=out[0, c])
+    h, w = crop_rgb.shape[:2]
+    out = np.empty((1, 3, h, w), dtype=np.float32)
+    for c, plane in enumerate(cv2.split(crop_rgb)):  # planar uint8, then each plane through its float32 table
+        cv2.LUT(plane, _CLIP_LUT[c].reshape(1, 256), dst=out[0, c])
     return out
 
 

@@ -20,6 +20,7 @@ import numpy as np
 from runtime.build.sessions import SessionFactory
 from runtime.errors import FrameError
 from runtime.frames.frame import Frame
+from runtime.half import to_float16
 from runtime.perception import fastsam
 from runtime.perception.geometry import CropGeometry
 from runtime.perception.preprocess import clip_pixel_values, fastsam_input, resize_and_crop
@@ -114,7 +115,7 @@ class Perception:
         if feats.shape[:2] != (1, GRID * GRID):
             raise FrameError(f"memory_clip returned {feats.shape}; expected [1, {GRID * GRID}, D]")
         result = PerceptionResult(
-            patch_features=feats[0].reshape(GRID, GRID, -1).astype(np.float16),
+            patch_features=to_float16(feats[0].reshape(GRID, GRID, -1)),
             segments=segments,
             vision_pixel_values=pixel_values,
             geometry=geometry,

@@ -88,7 +88,7 @@ def constrained(decoder: OrtDecoder, embed_table: np.ndarray, prompt_embeds: np.
                 # of them gives the only logits the decoder returns)
                 logits = decoder.step(_embed(embed_table, pending, decoder.embed_dtype))[-1]
                 pending = []
-            allowed = np.fromiter(node.children, dtype=np.int64)
+            allowed = node.allowed
             tok = int(allowed[int(np.argmax(logits[allowed]))])
         out.append(tok)
         pending.append(tok)

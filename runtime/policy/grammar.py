@@ -9,7 +9,10 @@ fully determined.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from runtime.errors import ConfigError
 
@@ -57,6 +60,11 @@ class TrieNode:
     @property
     def is_leaf(self) -> bool:
         return not self.children
+
+    @functools.cached_property
+    def allowed(self) -> np.ndarray:
+        """The children's token ids as int64, made once (constrained decoding reads it at every choice)."""
+        return np.fromiter(self.children, dtype=np.int64, count=len(self.children))
 
 
 class TokenTrie:

@@ -1,0 +1,44 @@
+"""The OpenCV half-precision casts give exactly numpy's bits (the memory's stored features depend on it)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from runtime.half import to_float16, to_float32
+
+
+def _bits_equal(a: np.ndarray, b: np.ndarray) -> None:
+    assert a.dtype == b.dtype and a.shape == b.shape
+    nan = np.isnan(a)
+    np.testing.assert_array_equal(nan, np.isnan(b))  # NaN payloads may differ; NaN stays NaN
+    view = np.uint16 if a.dtype == np.float16 else np.uint32
+    np.testing.assert_array_equal(a.view(view)[~nan], b.view(view)[~nan])
+
+
+def test_every_float16_round_trips_exactly() -> None:
+    import runtime.half
+
+    assert runtime.half._OPENCV, "this OpenCV fails the float16 probe: the casts fall back to numpy (8x slower)"
+    h = np.arange(2**16, dtype=np.uint32).astype(np.uint16).view(np.float16).reshape(256, 256)
+    _bits_equal(to_float32(h), h.astype(np.float32))
+
+
+@pytest.mark.filterwarnings("ignore:overflow")
+def test_random_float32_bit_patterns_round_like_numpy() -> None:
+    """Random bit patterns cover denormals, overflow to inf, NaN and ties (round to nearest even)."""
+    bits = np.random.default_rng(3).integers(0, 2**32, 1_000_000, dtype=np.uint64).astype(np.uint32)
+    x = bits.view(np.float32).reshape(1000, 1000)
+    _bits_equal(to_float16(x), x.astype(np.float16))
+    ties = (np.arange(1, 2049, dtype=np.float32) + np.float32(0.5)).reshape(-1, 1)  # exact halves above 1024
+    _bits_equal(to_float16(ties * 2), (ties * 2).astype(np.float16))
+
+
+@pytest.mark.parametrize("shape", [(7,), (24, 24, 512), (0, 512), (2, 3, 4, 5)])
+def test_shapes_and_views(shape: tuple) -> None:
+    x = np.random.default_rng(0).normal(size=shape).astype(np.float32)
+    _bits_equal(to_float16(x), x.astype(np.float16))
+    _bits_equal(to_float32(x.astype(np.float16)), x.astype(np.float16).astype(np.float32))
+    strided = np.random.default_rng(1).normal(size=(50, 40)).astype(np.float32)[:, ::3]
+    _bits_equal(to_float16(strided), strided.astype(np.float16))
+    assert to_float16(np.arange(4)).dtype == np.float16  # other dtypes go through numpy
