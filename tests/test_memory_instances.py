@@ -9,6 +9,7 @@ import pytest
 
 from runtime.errors import ConfigError, FrameError, PoseError
 from runtime.memory import Memory, MemoryConfig
+from runtime.memory.instances import SIZE_CLASS_RATIO, SMALL_SET_POINTS, size_classes
 from runtime.memory.zones import cell_codes
 from tests.test_memory_support import (
     Box,
@@ -73,17 +74,32 @@ def test_static_scene_instances_match_gt_objects_one_to_one(record_property):
         assert np.all(c[:2] >= np.array(box.lo[:2]) - 1e-3) and np.all(c[:2] <= np.array(box.hi[:2]) + 1e-3)
 
 
-def test_networks_are_called_batched_once_per_stage():
+def test_networks_are_called_batched_once_per_stage_and_size_class():
     nets = OracleNetworks(D)
     mem = Memory(nets, "paper", MemoryConfig(feature_dim=D))
     boxes = room_boxes()
     for i in range(6):
         before = dict(nets.calls)
+        first = len(nets.instance_batches)
         stats, _ = step(mem, boxes, pose_looking(0, 0, 1.0, yaw=math.pi / 4 + 0.5 * i, pitch_down=0.3), i)
         assert stats.segments >= 2
         calls = {k: nets.calls[k] - before[k] for k in nets.calls}
-        assert calls["encode_instances"] <= 3  # frame segments, merged re-encodings, partial-cull re-encodings
+        batches = nets.instance_batches[first:]
+        sizes = [n for _, ns in batches for n in ns]
+        # frame segments, merged re-encodings, partial-cull re-encodings: one call per stage and size class
+        assert calls["encode_instances"] <= 3 * len(size_classes(np.array(sizes)))
         assert calls["discriminate"] <= 1 and calls["encode_zones"] <= 1
+        for padded, ns in batches:  # no set is padded to more than twice its length (or the small-set floor)
+            assert padded == max(ns) and all(padded <= max(SIZE_CLASS_RATIO * n, SMALL_SET_POINTS) for n in ns)
+
+
+def test_size_classes_group_within_a_factor_of_two():
+    sizes = np.array([2096, 5, 800, 1100, 300, 40, 1, 150, 64])
+    classes = size_classes(sizes)
+    grouped = [sorted(sizes[c].tolist(), reverse=True) for c in classes]
+    assert grouped == [[2096, 1100], [800], [300, 150], [64, 40, 5, 1]]
+    assert sorted(np.concatenate(classes).tolist()) == list(range(len(sizes)))
+    assert [c.tolist() for c in size_classes(np.array([3, 3, 3]))] == [[0, 1, 2]]
 
 
 def test_dynamic_scene_moved_object_is_culled_discarded_and_found_at_new_place():

@@ -29,3 +29,27 @@ def test_onnx_networks_shapes_and_memory_updates(tiny_build):
     assert len(mem.instances) >= 1 and len(mem.zones) >= 1
     out = mem.readout()
     assert out.instance_features.shape[1] == d
+
+
+def test_size_classes_give_the_same_embeddings_as_one_padded_call(tiny_build):
+    """A masked padding key changes nothing in the real encoder: per-class calls, one padded call and each set alone
+    agree (measured bit-identical on the tiny and demo builds)."""
+    from runtime.memory.instances import _padded_batch, centre_of, encode_point_sets
+    from runtime.memory.store import PatchStore
+
+    build = load_build(tiny_build)
+    nets = OnnxMemoryNetworks.from_build(build)
+    d = nets.feature_dim
+    rng = np.random.default_rng(0)
+    store = PatchStore(d, 1000)
+    n = 3000
+    store.insert((rng.standard_normal((n, 3)) * 2).astype(np.float32), rng.uniform(-3, 3, n).astype(np.float32),
+                 rng.uniform(0, 1, n).astype(np.float32), rng.standard_normal((n, d)).astype(np.float16), seq=0)
+    sets = [rng.choice(n, k, replace=False) for k in (1200, 700, 260, 40, 7, 1)]
+    centres = np.stack([centre_of(store, s) for s in sets])
+    by_class = encode_point_sets(nets, store, sets, centres, True)
+    one_call = nets.encode_instances(*_padded_batch(store, sets, centres, True))
+    alone = np.stack([nets.encode_instances(*_padded_batch(store, [s], centres[i : i + 1], True))[0]
+                      for i, s in enumerate(sets)])
+    np.testing.assert_allclose(by_class, one_call, atol=1e-6)
+    np.testing.assert_allclose(by_class, alone, atol=1e-6)

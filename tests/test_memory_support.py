@@ -94,6 +94,7 @@ class OracleNetworks:
     def __init__(self, feature_dim: int = 32) -> None:
         self.feature_dim = feature_dim
         self.calls = {"encode_instances": 0, "encode_zones": 0, "discriminate": 0}
+        self.instance_batches: list[tuple[int, list[int]]] = []  # (padded length, set sizes) of each encoder call
 
     def fingerprint(self) -> str:
         return f"oracle-{self.feature_dim}"
@@ -105,6 +106,7 @@ class OracleNetworks:
 
     def encode_instances(self, features, pos_features, mask):
         self.calls["encode_instances"] += 1
+        self.instance_batches.append((mask.shape[1], mask.sum(axis=1).tolist()))
         assert pos_features.shape[-1] == 7 and mask.dtype == bool
         return self._mean(features, mask).astype(np.float32)
 

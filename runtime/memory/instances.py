@@ -22,24 +22,34 @@ def centre_of(store: PatchStore, slots: np.ndarray) -> np.ndarray:
     return store.positions[slots].astype(np.float64).mean(axis=0).astype(np.float32)
 
 
-def encode_point_sets(
-    networks: MemoryNetworks,
-    store: PatchStore,
-    sets: list[np.ndarray],
-    centres: np.ndarray,
-    norm_of_world_position: bool,
-    cap: int | None = None,
-) -> np.ndarray:
-    """One batched instance-encoder call for several point sets, padded with a mask (reference §4.2).
+# Sets whose sizes differ by more than SIZE_CLASS_RATIO go into separate encoder calls: the transformer's cost grows
+# with batch x padded length^2, so padding three instances to the 2096 points of the largest took 292 ms where the
+# size classes take 86 ms (tiny build, static fixture). Below SMALL_SET_POINTS padding is cheaper than another call.
+# A padded key is masked, so the embeddings are the same bits either way (tests/test_memory_instances.py).
+SIZE_CLASS_RATIO = 2.0
+SMALL_SET_POINTS = 64
 
-    Per point e_i = [p_i - c (3), ||p_i|| (or ||p_i - c||), sin theta_i, cos theta_i, s_i].
-    """
-    if not sets:
-        return np.zeros((0, store.feature_dim), np.float32)
-    sets = [_subsample(s, cap) for s in sets]
+
+def size_classes(sizes: np.ndarray, ratio: float = SIZE_CLASS_RATIO,
+                 small: int = SMALL_SET_POINTS) -> list[np.ndarray]:
+    """Indices of `sizes` grouped into encoder batches, largest first: a batch holds sizes within `ratio` of its
+    largest (or all sets when its largest has at most `small` points)."""
+    order = np.argsort(-np.asarray(sizes), kind="stable")
+    batches: list[list[int]] = []
+    top = 0
+    for i in order.tolist():
+        if not batches or (top > small and sizes[i] * ratio < top):
+            batches.append([])
+            top = int(sizes[i])
+        batches[-1].append(i)
+    return [np.asarray(b, dtype=np.int64) for b in batches]
+
+
+def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray, norm_of_world_position: bool
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """features [B,N,D], per-point codes [B,N,7] and mask [B,N] of point sets padded to the longest."""
     sizes = np.fromiter((s.size for s in sets), dtype=np.int64, count=len(sets))
-    n_max = int(sizes.max())
-    b = len(sets)
+    b, n_max = len(sets), int(sizes.max())
     feats = np.zeros((b, n_max, store.feature_dim), np.float32)
     pos = np.zeros((b, n_max, 7), np.float32)
     mask = np.zeros((b, n_max), bool)
@@ -57,9 +67,33 @@ def encode_point_sets(
     pos[row, col, 5] = np.cos(th)
     pos[row, col, 6] = store.scale[slots]
     mask[row, col] = True
-    out = np.asarray(networks.encode_instances(feats, pos, mask), dtype=np.float32)
-    if out.shape != (b, store.feature_dim):
-        raise ValueError(f"instance encoder returned {out.shape}, expected {(b, store.feature_dim)}")
+    return feats, pos, mask
+
+
+def encode_point_sets(
+    networks: MemoryNetworks,
+    store: PatchStore,
+    sets: list[np.ndarray],
+    centres: np.ndarray,
+    norm_of_world_position: bool,
+    cap: int | None = None,
+) -> np.ndarray:
+    """Instance-encoder embeddings [len(sets), D] of point sets, one padded, masked call per size class
+    (reference §4.2: the public code encodes each set alone, unpadded; a masked key changes nothing).
+
+    Per point e_i = [p_i - c (3), ||p_i|| (or ||p_i - c||), sin theta_i, cos theta_i, s_i].
+    """
+    if not sets:
+        return np.zeros((0, store.feature_dim), np.float32)
+    sets = [_subsample(s, cap) for s in sets]
+    sizes = np.fromiter((s.size for s in sets), dtype=np.int64, count=len(sets))
+    out = np.empty((len(sets), store.feature_dim), np.float32)
+    for idx in size_classes(sizes):
+        batch = _padded_batch(store, [sets[i] for i in idx], centres[idx], norm_of_world_position)
+        emb = np.asarray(networks.encode_instances(*batch), dtype=np.float32)
+        if emb.shape != (idx.size, store.feature_dim):
+            raise ValueError(f"instance encoder returned {emb.shape}, expected {(idx.size, store.feature_dim)}")
+        out[idx] = emb
     return out
 
 
