@@ -216,45 +216,48 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
     run = RunFolder(args.runs_dir, name=mode)
     timer = StageTimer()
     stop = StopRequest()
-    with Session() as stack:
-        pose_of = None
-        T_base_cam = robot.extrinsic.T_base_cam()
-        if sim:
-            source, base, (pose_of, T_base_cam) = _open_sim(args, robot, stack)
-        elif args.source == "realsense":
-            source, base = _open_live(robot, args, stack)
-            if base is None:
-                raise ConfigError("a live --dry-run has no odometry to place frames; drop --dry-run or replay a file")
-            pose_of = odometry_pose_join(base, T_base_cam)
-        else:
-            source = stack.enter_context(_open_recording(args.source))
-            base = None
-        recorder = None
-        if not args.no_record:
-            from runtime.frames.mcap_recording import McapWriter
+    # the handlers hold from before the base opens until the run is saved: a signal at any point is a clean stop
+    with stop:
+        with Session() as stack:
+            pose_of = None
+            T_base_cam = robot.extrinsic.T_base_cam()
+            if sim:
+                source, base, (pose_of, T_base_cam) = _open_sim(args, robot, stack)
+            elif args.source == "realsense":
+                source, base = _open_live(robot, args, stack)
+                if base is None:
+                    raise ConfigError("a live --dry-run has no odometry to place frames; drop --dry-run or replay a "
+                                      "file")
+                pose_of = odometry_pose_join(base, T_base_cam)
+            else:
+                source = stack.enter_context(_open_recording(args.source))
+                base = None
+            recorder = None
+            if not args.no_record:
+                from runtime.frames.mcap_recording import McapWriter
 
-            recorder = McapWriter(run.recording, T_base_cam=T_base_cam)
-            stack.callback(recorder.close)
-        gate = ObstacleGate(T_base_cam, GateConfig(robot_width_m=robot.safety.robot_width_m,
-                                                   robot_height_m=robot.safety.robot_height_m,
-                                                   stop_distance_m=robot.safety.stop_distance_m,
-                                                   floor_clearance_m=robot.safety.floor_clearance_m), MOVE_STEP_M)
-        viz = None
-        if args.viz:
-            from runtime.loop.viz import RerunViz
+                recorder = McapWriter(run.recording, T_base_cam=T_base_cam)
+                stack.callback(recorder.close)
+            gate = ObstacleGate(T_base_cam, GateConfig(robot_width_m=robot.safety.robot_width_m,
+                                                       robot_height_m=robot.safety.robot_height_m,
+                                                       stop_distance_m=robot.safety.stop_distance_m,
+                                                       floor_clearance_m=robot.safety.floor_clearance_m), MOVE_STEP_M)
+            viz = None
+            if args.viz:
+                from runtime.loop.viz import RerunViz
 
-            viz = RerunViz(run.path / "viz.rrd")
-            stack.callback(viz.close)
-        navigator = Navigator(
-            source, perception, memory, policy, gate, args.instruction, base=base, timer=timer, stop=stop,
-            pose_of=pose_of, recorder=recorder,
-            dry_run=args.dry_run or base is None, frame_timeout_s=robot.camera.frame_timeout_s,
-            on_step=_print_step, viz=viz, on_halt=interactive_reset(base),
-        )
-        print(f"episode: {args.instruction!r} on {build.preset} build ({profile.name} profile), "
-              f"source {args.source}, up to {max_steps} steps -> {run.path}", flush=True)
-        result = navigator.run(max_steps, stop_on_action=stop_on_action)
-    return _finish(result, run, timer, memory, args, mode)
+                viz = RerunViz(run.path / "viz.rrd")
+                stack.callback(viz.close)
+            navigator = Navigator(
+                source, perception, memory, policy, gate, args.instruction, base=base, timer=timer, stop=stop,
+                pose_of=pose_of, recorder=recorder,
+                dry_run=args.dry_run or base is None, frame_timeout_s=robot.camera.frame_timeout_s,
+                on_step=_print_step, viz=viz, on_halt=interactive_reset(base),
+            )
+            print(f"episode: {args.instruction!r} on {build.preset} build ({profile.name} profile), "
+                  f"source {args.source}, up to {max_steps} steps -> {run.path}", flush=True)
+            result = navigator.run(max_steps, stop_on_action=stop_on_action)
+        return _finish(result, run, timer, memory, args, mode)
 
 
 def _finish(result: EpisodeResult, run: RunFolder, timer: StageTimer, memory: object, args: argparse.Namespace,

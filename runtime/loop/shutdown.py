@@ -16,7 +16,8 @@ class StopRequest:
     """Installs handlers for SIGINT and SIGTERM while active; `requested` is set by the first signal.
 
     A second signal while shutting down restores the default handler's behaviour (KeyboardInterrupt for SIGINT),
-    so a hung shutdown can still be broken by pressing Ctrl-C twice.
+    so a hung shutdown can still be broken by pressing Ctrl-C twice. Re-entrant: the command holds it from before the
+    base is opened (a signal during start-up is a clean stop too), and the loop's own `with` inside changes nothing.
     """
 
     def __init__(self) -> None:
@@ -24,6 +25,7 @@ class StopRequest:
         self.signal_name: str | None = None
         self._previous: dict[int, object] = {}
         self._callbacks: list[Callable[[], None]] = []
+        self._depth = 0
 
     def on_request(self, callback: Callable[[], None]) -> None:
         """Run `callback` as soon as a stop is requested (the base's `stop()`: a running motion must not finish)."""
@@ -58,12 +60,16 @@ class StopRequest:
         self.request(name)
 
     def __enter__(self) -> StopRequest:
-        if threading.current_thread() is threading.main_thread():
+        self._depth += 1
+        if self._depth == 1 and threading.current_thread() is threading.main_thread():
             for signum in (signal.SIGINT, signal.SIGTERM):
                 self._previous[signum] = signal.signal(signum, self._handle)
         return self
 
     def __exit__(self, *exc: object) -> None:
+        self._depth -= 1
+        if self._depth > 0:
+            return
         for signum, handler in self._previous.items():
             signal.signal(signum, handler)
         self._previous.clear()
