@@ -41,6 +41,10 @@ def test_yaw_of_the_camera_turns_its_axis_left() -> None:
         ("[camera]\nfsp = 30\n", "fsp"),
         ("[cameras]\nfps = 30\n", "cameras"),
         ("[loop\n", "not valid TOML"),
+        ("[memory]\nmax_points = 100\n", r"\[memory\] max_points must be .* at least one frame of cells"),
+        ("[memory]\nmax_points_per_encoding = 0\n", r"\[memory\] max_points_per_encoding"),
+        ("[memory]\nmax_points = 1e6\n", "whole number"),
+        ("[memory]\nmax_point = 1000\n", "max_point"),
     ],
 )
 def test_bad_files_are_refused(tmp_path, text: str, match: str) -> None:
@@ -59,3 +63,19 @@ def test_limits_override_the_bridge_profile() -> None:
     cfg = load_robot_config("scout_mini_d435i")
     assert cfg.base.base_profile().max_linear_mps == 0.4
     assert load_robot_config("sim").base.base_profile().max_linear_mps != 0.4
+
+
+def test_memory_limits_reach_the_memory(tiny_build) -> None:
+    """The robot file's [memory] bounds are what the loop's memory runs with; no section = the reference's (none)."""
+    from runtime.build.manifest import load_build
+    from runtime.loop.app import load_models
+    from runtime.profiles import get_profile
+
+    scout = load_robot_config("scout_mini_d435i")
+    assert (scout.memory.max_points, scout.memory.max_points_per_encoding) == (500_000, 2048)
+    build = load_build(tiny_build)
+    models = load_models(build, get_profile(build.profile), memory_limits=scout.memory)
+    cfg = models.memory.config
+    assert (cfg.feature_dim, cfg.max_points, cfg.max_points_per_encoding) == (build.feature_dim, 500_000, 2048)
+    plain = load_robot_config("sim").memory
+    assert plain.memory_config(build.feature_dim).max_points is None

@@ -10,12 +10,16 @@ import math
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from firmware_bridge.errors import BridgeError
 from firmware_bridge.profiles import BaseProfile, get_base_profile
 from runtime.errors import ConfigError
+
+if TYPE_CHECKING:
+    from runtime.memory.config import MemoryConfig
 
 ROBOTS_DIR = Path(__file__).parent / "robots"
 
@@ -134,6 +138,37 @@ class LoopConfig:
 
 
 @dataclass(frozen=True)
+class MemoryLimits:
+    """Bounds for a long run; absent = the reference's behaviour (no bound). See `runtime.memory.MemoryConfig`.
+
+    `max_points` caps the stored patch points (oldest evicted first); `max_points_per_encoding` caps the member points
+    an instance re-encoding sees, so its encoder call stops growing with the instance (attention over N points).
+    """
+
+    max_points: int | None = None
+    max_points_per_encoding: int | None = None
+
+    def __post_init__(self) -> None:
+        from runtime.memory.config import MemoryConfig
+
+        for name in ("max_points", "max_points_per_encoding"):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int)):
+                raise ConfigError(f"[memory] {name} must be a whole number, got {value!r}")
+        try:
+            MemoryConfig(max_points=self.max_points, max_points_per_encoding=self.max_points_per_encoding)
+        except ConfigError as exc:
+            raise ConfigError(f"[memory] {str(exc).removeprefix('memory.')}") from None
+
+    def memory_config(self, feature_dim: int) -> MemoryConfig:
+        """The memory's configuration for a build of `feature_dim`, these limits applied."""
+        from runtime.memory.config import MemoryConfig
+
+        return MemoryConfig(feature_dim=feature_dim, max_points=self.max_points,
+                            max_points_per_encoding=self.max_points_per_encoding)
+
+
+@dataclass(frozen=True)
 class RobotConfig:
     """Everything the loop needs to know about one robot."""
 
@@ -143,10 +178,11 @@ class RobotConfig:
     base: BaseConfig = field(default_factory=BaseConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
+    memory: MemoryLimits = field(default_factory=MemoryLimits)
 
 
 _SECTIONS = {"camera": CameraConfig, "extrinsic": ExtrinsicConfig, "base": BaseConfig, "safety": SafetyConfig,
-             "loop": LoopConfig}
+             "loop": LoopConfig, "memory": MemoryLimits}
 
 
 def robot_config_from_dict(data: dict, where: str = "robot config") -> RobotConfig:

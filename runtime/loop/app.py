@@ -58,8 +58,11 @@ class Models:
 
 def load_models(build: Any, profile: CompatProfile, providers: str = "cpu", max_steps: int = 50,
                 llm_stall_s: float | None = None, memory_path: str | None = None,
-                keep_memory: bool = False) -> Models:
-    """Sessions, memory (optionally loaded from `memory_path`), perception and policy of a verified build."""
+                keep_memory: bool = False, memory_limits: Any = None) -> Models:
+    """Sessions, memory (optionally loaded from `memory_path`), perception and policy of a verified build.
+
+    `memory_limits` is the robot file's `[memory]` section (`MemoryLimits`); None keeps the reference's unbounded
+    memory."""
     from runtime.memory.memory import Memory
     from runtime.memory.onnx_networks import OnnxMemoryNetworks
     from runtime.perception.stage import Perception
@@ -67,7 +70,8 @@ def load_models(build: Any, profile: CompatProfile, providers: str = "cpu", max_
 
     sessions = SessionFactory(build, providers=[p.strip() for p in providers.split(",") if p.strip()])
     t0 = time.perf_counter()
-    memory = Memory(OnnxMemoryNetworks.from_build(build, sessions), profile)
+    config = memory_limits.memory_config(build.feature_dim) if memory_limits is not None else None
+    memory = Memory(OnnxMemoryNetworks.from_build(build, sessions), profile, config)
     if memory_path and Path(memory_path).exists():
         memory.load(memory_path)
         log.info("memory loaded from %s: %s", memory_path, memory.summary())
@@ -210,7 +214,7 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
     max_steps = args.max_steps or robot.loop.max_steps
 
     models = load_models(build, profile, args.providers, max_steps, robot.loop.llm_stall_s, args.memory,
-                         args.keep_memory)
+                         args.keep_memory, robot.memory)
     memory, perception, policy = models.memory, models.perception, models.policy
 
     run = RunFolder(args.runs_dir, name=mode)
