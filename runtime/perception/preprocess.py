@@ -41,9 +41,11 @@ def resize_and_crop(rgb: np.ndarray, geometry: CropGeometry | None = None, crop_
     if (g.width, g.height) != (w, h):
         raise FrameError(f"image is {w}x{h} but the crop geometry was made for {g.width}x{g.height}")
     rw, rh = g.resized_size
-    img = rgb if (rw, rh) == (w, h) else np.asarray(Image.fromarray(rgb).resize((rw, rh), Image.BICUBIC))
     left, top = g.offset_xy
-    return np.ascontiguousarray(img[top : top + g.crop_size, left : left + g.crop_size])
+    if (rw, rh) == (w, h):
+        return np.ascontiguousarray(rgb[top : top + g.crop_size, left : left + g.crop_size])
+    resized = Image.fromarray(rgb).resize((rw, rh), Image.BICUBIC)
+    return np.array(resized.crop((left, top, left + g.crop_size, top + g.crop_size)))  # crop, then one copy out
 
 
 def clip_pixel_values(crop_rgb: np.ndarray) -> np.ndarray:

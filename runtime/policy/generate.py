@@ -89,7 +89,7 @@ def constrained(decoder: OrtDecoder, embed_table: np.ndarray, prompt_embeds: np.
                 logits = decoder.step(_embed(embed_table, pending, decoder.embed_dtype))[-1]
                 pending = []
             allowed = node.allowed
-            tok = int(allowed[int(np.argmax(logits[allowed]))])
+            tok = int(allowed[int(np.argmax(logits.take(allowed)))])
         out.append(tok)
         pending.append(tok)
         node = node.children[tok]

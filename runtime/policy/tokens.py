@@ -69,7 +69,10 @@ class TokenEncoder:
         t2 = time.perf_counter()
         self.times.vision_ms += (t1 - t0) * 1e3
         self.times.patch_pos_ms += (t2 - t1) * 1e3
-        return img + code
+        if img.shape != code.shape:
+            raise ConfigError(f"vlm_vision gives {list(img.shape)} but patch_position_head {list(code.shape)}; the "
+                              "build's heads do not match its vision tower")
+        return np.add(img, code, out=img) if img.flags.writeable else img + code  # the output is ours: no new buffer
 
     def _head(self, name: str, features: np.ndarray, positions: np.ndarray) -> np.ndarray:
         feats = _f32(features, (self.feature_dim,), f"{name} features")
