@@ -251,7 +251,7 @@ def assemble_embeds(embed_table: np.ndarray, input_ids: np.ndarray, parts: list[
     rows the 3D tokens overwrite (the loop's hot path: ~600 of ~700 rows)."""
     n = sum(int(p.shape[0]) for p in parts)
     width = embed_table.shape[1]
-    for part in parts:
+    for part in parts:  # every part must be as wide as the LLM; the total must fit after `offset`
         _check_splice(len(input_ids), width, n, part.shape[1:], offset)
     out = np.empty((len(input_ids), width), dtype=np.float32)
     out[:offset] = embed_table[input_ids[:offset]]
