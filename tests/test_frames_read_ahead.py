@@ -111,3 +111,29 @@ def test_reads_ahead_no_further_than_its_depth() -> None:
     # one returned, two queued, at most one more in the worker's hands waiting for room
     assert gated.count <= 4
     ahead.close()
+
+
+def test_an_mcap_recording_reads_the_same_ahead(tmp_path: Path) -> None:
+    """The loop's other replay format: frames of an MCAP written from the fixture come back identical."""
+    from runtime.frames.mcap_recording import McapRecording, McapWriter
+
+    path = tmp_path / "run.mcap"
+    with McapWriter(path) as writer:
+        for frame in list(TumFolder(STATIC))[:6]:
+            writer.write_frame(frame)
+    assert McapRecording.decodes_in_read and TumFolder.decodes_in_read
+    want = _outcomes(McapRecording(path), 8)
+    with ReadAhead(McapRecording(path)) as ahead:
+        got = _outcomes(ahead, 8)
+    _same(got, want)
+    assert [g[0] for g in got] == ["frame"] * 6 + ["error"] * 2
+
+
+def test_replays_of_file_readers_read_ahead_and_realsense_files_do_not(real_d435_bag: Path) -> None:
+    """`dynam3d run --source` wraps TUM folders and MCAP files; a .bag has its own playback thread and pacing."""
+    from runtime.loop.app import _open_recording
+
+    with _open_recording(str(STATIC)) as tum:
+        assert isinstance(tum, ReadAhead) and tum.read(5.0).index == 0
+    with _open_recording(str(real_d435_bag)) as bag:
+        assert not isinstance(bag, ReadAhead)
