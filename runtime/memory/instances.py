@@ -50,23 +50,27 @@ def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray
     """features [B,N,D], per-point codes [B,N,7] and mask [B,N] of point sets padded to the longest."""
     sizes = np.fromiter((s.size for s in sets), dtype=np.int64, count=len(sets))
     b, n_max = len(sets), int(sizes.max())
+    # every set's points at once, in set order; then one slice copy per set into its padded row
+    slots = np.concatenate(sets)
+    p = store.positions[slots]
+    rel = p - np.repeat(centres, sizes, axis=0)
+    codes = np.empty((slots.size, 7), np.float32)
+    codes[:, :3] = rel
+    codes[:, 3] = np.linalg.norm(p if norm_of_world_position else rel, axis=1)
+    th = store.theta[slots]
+    codes[:, 4] = np.sin(th)
+    codes[:, 5] = np.cos(th)
+    codes[:, 6] = store.scale[slots]
+    flat = to_float32(store.features[slots])  # gather in float16, cast fast
     feats = np.zeros((b, n_max, store.feature_dim), np.float32)
     pos = np.zeros((b, n_max, 7), np.float32)
     mask = np.zeros((b, n_max), bool)
-    # every set's points at once: (row, col) is point `col` of set `row` in the padded batch
-    slots = np.concatenate(sets)
-    row = np.repeat(np.arange(b), sizes)
-    col = np.arange(slots.size) - np.repeat(np.cumsum(sizes) - sizes, sizes)
-    p = store.positions[slots]
-    rel = p - centres[row]
-    feats[row, col] = to_float32(store.features[slots])  # gather in float16, cast fast, scatter
-    pos[row, col, :3] = rel
-    pos[row, col, 3] = np.linalg.norm(p if norm_of_world_position else rel, axis=1)
-    th = store.theta[slots]
-    pos[row, col, 4] = np.sin(th)
-    pos[row, col, 5] = np.cos(th)
-    pos[row, col, 6] = store.scale[slots]
-    mask[row, col] = True
+    start = 0
+    for i, n in enumerate(sizes.tolist()):
+        feats[i, :n] = flat[start : start + n]
+        pos[i, :n] = codes[start : start + n]
+        mask[i, :n] = True
+        start += n
     return feats, pos, mask
 
 
