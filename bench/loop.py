@@ -4,7 +4,8 @@
 memory bookkeeping (cull, insert, K-NN, zones), read-out, prompt and splice, decoding glue, the safety gate. It is
 the step's wall time minus the time spent inside onnxruntime `run*` calls (timed by a proxy around every session)
 minus the segmenter, with perception run sequentially so the parts add up. The fixture is read as `dynam3d run
---source` reads a recording: decoded ahead on an idle-priority thread, as a camera's reader thread does live. The
+--source` reads a recording: decoded, and its CLIP input made, ahead on an idle-priority thread, as the camera's
+reader threads do live (`ReadAhead`, `BackgroundReader`; `preprocess` is then the time to find it made). The
 networks are the in-run baseline: the overhead is reported as a share of the step as well as in milliseconds.
 Goal: `overhead_ms_p50` <= 10.
 
@@ -89,7 +90,8 @@ def bench_build(preset: str, steps: int) -> dict:
         per_step.append({"wall_ms": (now - marks["t"]) * 1e3, "network_ms": net * 1e3})
         marks["t"], marks["net"] = now, counter["network_s"]
 
-    with ReadAhead(open_recording(FIXTURE)) as source:  # as `dynam3d run/profile --source` replays it
+    # as `dynam3d run/profile --source` replays it: decoded and the CLIP input made ahead, at idle priority
+    with ReadAhead(open_recording(FIXTURE), prepare=perception.prepare) as source:
         gate = ObstacleGate(robot.extrinsic.T_base_cam(), step_m=0.25)
         nav = Navigator(source, perception, memory, policy, gate, "go to the table", timer=timer, dry_run=True,
                         on_step=on_step)

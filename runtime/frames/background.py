@@ -3,6 +3,11 @@
 `read(timeout_s)` returns only a frame newer than the last one returned and raises `FrameTimeout` otherwise (never a
 stale frame). When the producer raises or delivers nothing for `reconnect_after_s`, `reconnect()` is called and the
 thread keeps going: a camera that stops sending never kills the loop, and frames flow again once it is back.
+
+With `prepare`, a second thread at idle CPU priority runs `prepare(frame)` on the newest frame (it attaches model
+inputs to `frame.prepared`, `Perception.prepare`), so the step that reads the frame finds them made. It never delays
+a frame: `read` returns the newest frame whether or not it is prepared yet, and frames that arrive while one is being
+prepared are skipped by the preparer, not queued.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from collections.abc import Callable
 
 from runtime.errors import FrameTimeout
 from runtime.frames.frame import Frame
+from runtime.frames.idle_priority import run_at_idle_priority
 
 log = logging.getLogger(__name__)
 
@@ -28,6 +34,7 @@ class BackgroundReader:
         reconnect: Callable[[], None] | None = None,
         reconnect_after_s: float = 2.0,
         poll_s: float = 0.1,
+        prepare: Callable[[Frame], object] | None = None,
     ) -> None:
         self.name = name
         self._grab = grab
@@ -41,8 +48,29 @@ class BackgroundReader:
         self.reconnects = 0
         self.last_error: str | None = None
         self._stop = threading.Event()
+        self.prepare = prepare
         self._thread = threading.Thread(target=self._run, name=f"frames:{name}", daemon=True)
         self._thread.start()
+        self.prepare_errors = 0
+        self._preparer: threading.Thread | None = None
+        if prepare is not None:
+            self._preparer = threading.Thread(target=self._prepare_newest, name=f"frames:{name}:prepare", daemon=True)
+            self._preparer.start()
+
+    def _prepare_newest(self) -> None:
+        run_at_idle_priority()
+        done = 0
+        while not self._stop.is_set():
+            with self._cond:
+                if self._seq == done:
+                    self._cond.wait(self.poll_s)
+                    continue
+                frame, done = self._latest, self._seq
+            try:
+                self.prepare(frame)  # type: ignore[misc]
+            except Exception as exc:  # the loop's thread redoes it and raises it in its place
+                self.prepare_errors += 1
+                log.debug("%s: frame left unprepared (%s: %s)", self.name, type(exc).__name__, exc)
 
     def _run(self) -> None:
         last_frame_t = time.monotonic()
@@ -91,3 +119,5 @@ class BackgroundReader:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)
+        if self._preparer is not None:
+            self._preparer.join(timeout=2.0)

@@ -16,7 +16,8 @@ class Frame:
     `depth_m` is metric z-depth (0 = invalid, never NaN after construction); `depth_scale_m` is the metres per raw unit
     of the source (0.001 for a D435, 1/5000 for TUM), kept so a recording can be written back losslessly.
     `T_world_cam` is None until the pose join has run. `instance_mask` holds ground-truth instance ids where a
-    simulator or fixture provides them (0 = background).
+    simulator or fixture provides them (0 = background). `prepared` holds model inputs a reader thread computed
+    ahead of the step; it is never recorded.
     """
 
     rgb: np.ndarray
@@ -29,6 +30,9 @@ class Frame:
     source: str = ""
     instance_mask: np.ndarray | None = None
     extras: dict = field(default_factory=dict)
+    # model inputs computed from this frame ahead of its step by a reader thread (`Perception.prepare`), keyed by
+    # what made them; a consumer checks they were made from this frame's `rgb` before using them
+    prepared: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         where = self.source or "frame"

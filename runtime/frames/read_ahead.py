@@ -11,35 +11,32 @@ asks for the next frame, so a caller that stops at the first error leaves the so
 from __future__ import annotations
 
 import logging
-import os
 import queue
 import threading
+from collections.abc import Callable
 from typing import Any
 
 from runtime.errors import FrameTimeout
 from runtime.frames.frame import Frame
+from runtime.frames.idle_priority import run_at_idle_priority
 from runtime.frames.source import FrameSource
 
 log = logging.getLogger(__name__)
 
 
-def _lowest_cpu_priority() -> None:
-    """Run the calling thread only on otherwise idle CPU (Linux SCHED_IDLE): decoding ahead must never take a core
-    from the loop's thread or an onnxruntime worker. If the frame is not ready when the loop asks, the loop waits,
-    a core goes idle, and the decode finishes then - never later than decoding on the loop's thread would."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-    except (AttributeError, OSError) as exc:  # not Linux, or a sandbox that forbids it: plain priority then
-        log.debug("read-ahead keeps normal CPU priority (%s)", exc)
-
-
 class ReadAhead(FrameSource):
-    """Wraps a recording source; up to `depth` frames are decoded ahead. Attributes are the wrapped source's."""
+    """Wraps a recording source; up to `depth` frames are decoded ahead. Attributes are the wrapped source's.
 
-    def __init__(self, source: FrameSource, depth: int = 2) -> None:
+    `prepare(frame)`, when given, runs on the worker after each read: it attaches model inputs to `frame.prepared`
+    (`Perception.prepare`). If it raises, the frame is delivered unprepared and the loop's thread meets the same
+    error where it would have without read-ahead."""
+
+    def __init__(self, source: FrameSource, depth: int = 2,
+                 prepare: Callable[[Frame], Any] | None = None) -> None:
         if depth < 1:
             raise ValueError(f"read-ahead depth must be >= 1, got {depth}")
         self.source = source
+        self.prepare = prepare
         self.name = f"{getattr(source, 'name', 'source')} (read-ahead)"
         self._queue: queue.Queue[tuple[Frame | None, BaseException | None]] = queue.Queue(maxsize=depth)
         self._stop = threading.Event()
@@ -56,11 +53,19 @@ class ReadAhead(FrameSource):
                 continue
         return False
 
+    def _prepared(self, frame: Frame) -> Frame:
+        if self.prepare is not None:
+            try:
+                self.prepare(frame)
+            except Exception as exc:  # the loop's thread redoes it and raises it in its place
+                log.debug("%s: frame %d left unprepared (%s: %s)", self.name, frame.index, type(exc).__name__, exc)
+        return frame
+
     def _run(self) -> None:
-        _lowest_cpu_priority()
+        run_at_idle_priority()
         while not self._stop.is_set():
             try:
-                item: tuple[Frame | None, BaseException | None] = (self.source.read(), None)
+                item: tuple[Frame | None, BaseException | None] = (self._prepared(self.source.read()), None)
             except BaseException as exc:  # every error is the caller's to see, in order, where it happened
                 item = (None, exc)
             if not self._put(item):

@@ -1,7 +1,8 @@
 """`RealSenseCamera`: a live D435/D435i as a FrameSource (colour + depth aligned to colour, background reader).
 
 Depth scale comes from the device and intrinsics from the colour stream profile (never hard-coded). The pipeline runs
-in a `BackgroundReader`, which reconnects after `reconnect_after_s` without frames. pyrealsense2 is imported only
+in a `BackgroundReader`, which reconnects after `reconnect_after_s` without frames and, given `prepare`, makes the
+newest frame's model input at idle CPU priority before the loop asks for it. pyrealsense2 is imported only
 here, when a camera is opened, so the product imports without it.
 """
 
@@ -9,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -38,6 +40,7 @@ class RealSenseCamera(FrameSource):
         depth_height: int = 480,
         serial: str | None = None,
         reconnect_after_s: float = 2.0,
+        prepare: Callable[[Frame], object] | None = None,
     ) -> None:
         self._rs = rs = import_rs()
         self.width, self.height, self.fps = width, height, fps
@@ -56,7 +59,8 @@ class RealSenseCamera(FrameSource):
         self._pipe = None
         self._start()
         self._index = 0
-        self._reader = BackgroundReader(self.name, self._grab, self._restart, reconnect_after_s=reconnect_after_s)
+        self._reader = BackgroundReader(self.name, self._grab, self._restart, reconnect_after_s=reconnect_after_s,
+                                        prepare=prepare)
 
     def _start(self) -> None:
         rs = self._rs

@@ -13,6 +13,7 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -116,22 +117,25 @@ def _open_sim(args: argparse.Namespace, robot: RobotConfig, stack: Session) -> t
     return source, base, (pose_of, world.T_base_cam)
 
 
-def _open_recording(path: str) -> FrameSource:
+def _open_recording(path: str, prepare: Callable[[Frame], object] | None = None) -> FrameSource:
     """A recording as a frame source: MCAP file, TUM folder, RealSense .bag/.db3. File readers that decode in `read`
-    decode the next frames on a worker thread, as a live camera's reader thread does on the robot."""
+    decode the next frames on a worker thread, as a live camera's reader thread does on the robot, and `prepare`
+    (the perception's) makes each frame's model input there too."""
     from runtime.frames.open import open_recording
     from runtime.frames.read_ahead import ReadAhead
 
     source = open_recording(path)
-    return ReadAhead(source) if source.decodes_in_read else source
+    return ReadAhead(source, prepare=prepare) if source.decodes_in_read else source
 
 
-def _open_live(robot: RobotConfig, args: argparse.Namespace, stack: Session) -> tuple[FrameSource, object]:
+def _open_live(robot: RobotConfig, args: argparse.Namespace, stack: Session,
+               prepare: Callable[[Frame], object] | None = None) -> tuple[FrameSource, object]:
     from runtime.frames.realsense_camera import RealSenseCamera
 
     source = stack.enter_context(RealSenseCamera(
         serial=robot.camera.serial or None, width=robot.camera.color_width, height=robot.camera.color_height,
         depth_width=robot.camera.depth_width, depth_height=robot.camera.depth_height, fps=robot.camera.fps,
+        prepare=prepare,
     ))
     base = None
     if not args.dry_run:
@@ -228,13 +232,13 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
             if sim:
                 source, base, (pose_of, T_base_cam) = _open_sim(args, robot, stack)
             elif args.source == "realsense":
-                source, base = _open_live(robot, args, stack)
+                source, base = _open_live(robot, args, stack, perception.prepare)
                 if base is None:
                     raise ConfigError("a live --dry-run has no odometry to place frames; drop --dry-run or replay a "
                                       "file")
                 pose_of = odometry_pose_join(base, T_base_cam)
             else:
-                source = stack.enter_context(_open_recording(args.source))
+                source = stack.enter_context(_open_recording(args.source, perception.prepare))
                 base = None
             recorder = None
             if not args.no_record:

@@ -22,15 +22,15 @@ from runtime.errors import FrameError
 from runtime.frames.frame import Frame
 from runtime.half import to_float16
 from runtime.perception import fastsam
+from runtime.perception.clip_input import CROP, GRID, make_clip_input, prepare_clip_input, prepared_clip_input
 from runtime.perception.geometry import CropGeometry
-from runtime.perception.preprocess import clip_pixel_values, fastsam_input, resize_and_crop
+from runtime.perception.preprocess import fastsam_input
 from runtime.perception.segmenter import DepthColorSegmenter
 from runtime.profiles import CompatProfile
 
 log = logging.getLogger(__name__)
 
-CROP = 336
-GRID = 24
+__all__ = ["CROP", "GRID", "Perception", "PerceptionResult"]
 
 
 @dataclass
@@ -94,11 +94,15 @@ class Perception:
         (emb,) = self._vision.run(["patch_embeds"], {"pixel_values": pixel_values})
         return emb[0], (time.perf_counter() - t0) * 1e3
 
+    @staticmethod
+    def prepare(frame: Frame) -> Frame:
+        """Make the frame's CLIP input ahead of its step (for a reader thread; see `clip_input`)."""
+        return prepare_clip_input(frame)
+
     def __call__(self, frame: Frame) -> PerceptionResult:
         t0 = time.perf_counter()
-        geometry = CropGeometry.for_image(frame.width, frame.height, CROP, GRID)
-        crop = resize_and_crop(frame.rgb, geometry)
-        pixel_values = clip_pixel_values(crop)
+        made = prepared_clip_input(frame) or make_clip_input(frame.rgb)
+        geometry, crop, pixel_values = made.geometry, made.crop, made.pixel_values
         t_pre = time.perf_counter()
         seg_f: Future | None = None
         vis_f: Future | None = None
