@@ -12,7 +12,7 @@ from runtime.build.manifest import load_build
 from runtime.build.sessions import SessionFactory
 from runtime.errors import ConfigError
 from runtime.policy.actions import is_grammatical
-from runtime.policy.generate import greedy
+from runtime.policy.generate import TokenEmbeds, constrained, greedy
 from runtime.policy.policy import Policy, PolicyConfig, PolicyInput, StepStats
 
 LOGIT_TOL = 1e-3  # the export refuses a decoder over 1e-2; fp32 ORT vs torch on a ~600-token prompt
@@ -97,6 +97,25 @@ def test_constrained_steps_parse_and_count_calls(build, sessions) -> None:
         assert step.stats.prefill_ms > 0 and step.stats.total_ms >= step.stats.prefill_ms
     assert policy.history.entries[-1] == step.text + "\n"
     assert policy.step_index == 6
+
+
+def test_cached_token_runs_decode_exactly_as_fresh_lookups(build, sessions) -> None:
+    """The policy's kept `TokenEmbeds` gives the same tokens and call counts as looking the rows up every time."""
+    policy = Policy(build, sessions, PolicyConfig(constrained=True))
+    rng = np.random.default_rng(5)
+    for k in range(5):
+        _, embeds = policy.build_embeds(random_input(rng, build.feature_dim, 4, 2), StepStats())
+        kept = constrained(policy.decoder, policy.embed_table, embeds, policy.trie, token_embeds=policy.token_embeds)
+        fresh = constrained(policy.decoder, policy.embed_table, embeds, policy.trie)
+        assert kept.token_ids == fresh.token_ids, f"prompt {k}"
+        assert (kept.decode_calls, kept.forced_tokens) == (fresh.decode_calls, fresh.forced_tokens)
+    for run, rows in policy.token_embeds._rows.items():
+        np.testing.assert_array_equal(rows, policy.embed_table[list(run)])
+        assert not rows.flags.writeable, "a kept row must not be changed by a caller"
+    small = TokenEmbeds(policy.embed_table, np.float32, max_entries=1)
+    small([1]), small([2, 3])
+    assert list(small._rows) == [(1,)], "the cache stops growing at max_entries"
+    np.testing.assert_array_equal(small([2, 3]), policy.embed_table[[2, 3]])
 
 
 def test_step_limit_stops_episode(build, sessions) -> None:

@@ -62,6 +62,8 @@ def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray
     codes[:, 5] = np.cos(th)
     codes[:, 6] = store.scale[slots]
     flat = to_float32(store.features[slots])  # gather in float16, cast fast
+    if b == 1:  # one set needs no padding: the gathered rows are the batch (often a large re-encoded instance)
+        return flat[None], codes[None], np.ones((1, n_max), bool)
     feats = np.zeros((b, n_max, store.feature_dim), np.float32)
     pos = np.zeros((b, n_max, 7), np.float32)
     mask = np.zeros((b, n_max), bool)

@@ -48,6 +48,10 @@ class OrtDecoder:
         self.embed_dtype = _FLOAT.get(inputs["inputs_embeds"].type, np.float32)
         self.kv_dtype = _FLOAT.get(inputs[self.past_names[0]].type, np.float32)
         self._output_names = ["logits", *self.present_names]
+        # every call's attention mask and position ids are views of these: no new arrays right after a decoder run,
+        # where each numpy call meets cold caches (20-50 us each on this machine)
+        self._ones = np.ones((1, self.max_context), dtype=np.int64)
+        self._positions = np.arange(self.max_context, dtype=np.int64)[None]
         self._past: list | None = None  # OrtValues of the last call's presents
         self.past_len = 0
         self.calls = 0
@@ -80,8 +84,8 @@ class OrtDecoder:
             raise ConfigError(f"{self.past_len + s} tokens exceed the decoder's context of {self.max_context}")
         feeds = dict(zip(self.past_names, self._past if self._past is not None else self._empty_past()))
         feeds["inputs_embeds"] = _ort_value(embeds, self.embed_dtype)
-        feeds["attention_mask"] = _ort_value(np.ones((1, self.past_len + s), dtype=np.int64))
-        feeds["position_ids"] = _ort_value(np.arange(self.past_len, self.past_len + s, dtype=np.int64)[None])
+        feeds["attention_mask"] = ort.OrtValue.ortvalue_from_numpy(self._ones[:, : self.past_len + s])
+        feeds["position_ids"] = ort.OrtValue.ortvalue_from_numpy(self._positions[:, self.past_len : self.past_len + s])
         t0 = time.perf_counter()
         outs = self.session.run_with_ort_values(self._output_names, feeds)
         self.call_ms.append((time.perf_counter() - t0) * 1e3)

@@ -45,6 +45,28 @@ def _embed(table: np.ndarray, ids: list[int], dtype) -> np.ndarray:
     return np.asarray(table[np.asarray(ids, dtype=np.int64)], dtype=dtype)
 
 
+class TokenEmbeds:
+    """Embedding rows of the token runs constrained decoding feeds, looked up once per run and kept.
+
+    The grammar has few distinct runs (a decision plus the tokens it forces), so after the first steps feeding one
+    is a dict lookup instead of a table gather, a cast and a copy right after each decoder call, where every numpy
+    call meets cold caches. `max_entries` bounds the cache for grammars with many runs."""
+
+    def __init__(self, table: np.ndarray, dtype, max_entries: int = 4096) -> None:
+        self.table, self.dtype, self.max_entries = table, dtype, max_entries
+        self._rows: dict[tuple[int, ...], np.ndarray] = {}
+
+    def __call__(self, ids: list[int]) -> np.ndarray:
+        key = tuple(ids)
+        rows = self._rows.get(key)
+        if rows is None:
+            rows = np.ascontiguousarray(_embed(self.table, ids, self.dtype))
+            rows.flags.writeable = False
+            if len(self._rows) < self.max_entries:
+                self._rows[key] = rows
+        return rows
+
+
 def greedy(decoder: OrtDecoder, embed_table: np.ndarray, prompt_embeds: np.ndarray, max_new_tokens: int,
            stop_ids: set[int], keep_prompt_logits: bool = False, prefix: tuple | None = None) -> Generation:
     """Unconstrained greedy decoding (the reference's `generate(do_sample=False)`): stop at a stop id or the cap."""
@@ -68,8 +90,12 @@ def greedy(decoder: OrtDecoder, embed_table: np.ndarray, prompt_embeds: np.ndarr
 
 
 def constrained(decoder: OrtDecoder, embed_table: np.ndarray, prompt_embeds: np.ndarray, trie: TokenTrie,
-                keep_prompt_logits: bool = False, prefix: tuple | None = None) -> Generation:
-    """Greedy decoding restricted to the trie, with fast-forward of forced tokens and early stop."""
+                keep_prompt_logits: bool = False, prefix: tuple | None = None,
+                token_embeds: TokenEmbeds | None = None) -> Generation:
+    """Greedy decoding restricted to the trie, with fast-forward of forced tokens and early stop. `token_embeds`
+    (kept by the caller across steps) caches the rows of the token runs fed; None looks them up each time."""
+    if token_embeds is None or token_embeds.table is not embed_table or token_embeds.dtype != decoder.embed_dtype:
+        token_embeds = TokenEmbeds(embed_table, decoder.embed_dtype)
     t0 = time.perf_counter()
     logits = _prefill(decoder, prompt_embeds, prefix)
     prefill_ms = (time.perf_counter() - t0) * 1e3
@@ -86,7 +112,7 @@ def constrained(decoder: OrtDecoder, embed_table: np.ndarray, prompt_embeds: np.
         else:
             if pending:  # the logits for this choice need every token appended since the last call (the last
                 # of them gives the only logits the decoder returns)
-                logits = decoder.step(_embed(embed_table, pending, decoder.embed_dtype))[-1]
+                logits = decoder.step(token_embeds(pending))[-1]
                 pending = []
             allowed = node.allowed
             tok = int(allowed[int(np.argmax(logits.take(allowed)))])

@@ -18,7 +18,7 @@ import numpy as np
 from runtime.errors import ConfigError
 from runtime.policy.actions import DEFAULT_STEP_LIMIT, Action, apply_step_limit, is_grammatical, try_parse_action
 from runtime.policy.decoder import OrtDecoder
-from runtime.policy.generate import Generation, constrained, greedy
+from runtime.policy.generate import Generation, TokenEmbeds, constrained, greedy
 from runtime.policy.grammar import ActionGrammar, TokenTrie
 from runtime.policy.prompt import (
     ActionHistory,
@@ -142,6 +142,7 @@ class Policy:
             raise ConfigError(f"embed_tokens is {self.embed_table.shape[1]} wide, the build's LLM {build.hidden_size}")
         self.tokens = TokenEncoder(sessions, build.hidden_size, build.feature_dim)
         self.decoder = OrtDecoder(sessions.session("decoder"), self.decoder_info)
+        self.token_embeds = TokenEmbeds(self.embed_table, self.decoder.embed_dtype)  # rows of the trie's token runs
         self.history = ActionHistory(self.config.history_length)
         self.watchdog = StallWatchdog(self.config.stall_bound_s, on_stall)
         self.step_index = 0
@@ -191,7 +192,8 @@ class Policy:
         """
         use_trie = self.config.constrained if constrained_mode is None else constrained_mode
         if use_trie:
-            return constrained(self.decoder, self.embed_table, embeds, self.trie, prefix=prefix)
+            return constrained(self.decoder, self.embed_table, embeds, self.trie, prefix=prefix,
+                               token_embeds=self.token_embeds)
         return greedy(self.decoder, self.embed_table, embeds, self.config.max_new_tokens, self.stop_ids,
                       prefix=prefix)
 
