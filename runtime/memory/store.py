@@ -77,13 +77,16 @@ class PatchStore:
         """Write n points into fresh slots and record them as one age batch; returns the slots."""
         n = positions.shape[0]
         slots = self.allocate(n)
-        self.positions[slots] = positions
-        self.theta[slots] = theta
-        self.scale[slots] = scale
-        self.features[slots] = features
-        self.instance[slots] = -1
-        self.seq[slots] = seq
-        self.alive[slots] = True
+        at: np.ndarray | slice = slots
+        if n and int(slots[-1]) - int(slots[0]) == n - 1 and bool((np.diff(slots) == 1).all()):
+            at = slice(int(slots[0]), int(slots[0]) + n)  # one ascending run (the usual case): slice writes
+        self.positions[at] = positions
+        self.theta[at] = theta
+        self.scale[at] = scale
+        self.features[at] = features
+        self.instance[at] = -1
+        self.seq[at] = seq
+        self.alive[at] = True
         self.n_alive += n
         if n:
             self.batches.append((seq, slots))

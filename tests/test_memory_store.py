@@ -1,0 +1,40 @@
+"""`PatchStore.insert` writes every point to the slot it returns, whether the free slots form one run or not."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from runtime.memory.store import PatchStore
+
+
+def _insert(store: PatchStore, n: int, seq: int, rng: np.random.Generator) -> tuple[np.ndarray, tuple]:
+    data = (rng.normal(size=(n, 3)).astype(np.float32), rng.uniform(0, 6, n).astype(np.float32),
+            rng.uniform(0, 1, n).astype(np.float32), rng.normal(size=(n, store.feature_dim)).astype(np.float16))
+    return store.insert(*data, seq=seq), data
+
+
+def _check(store: PatchStore, slots: np.ndarray, data: tuple, seq: int) -> None:
+    positions, theta, scale, features = data
+    np.testing.assert_array_equal(store.positions[slots], positions)
+    np.testing.assert_array_equal(store.theta[slots], theta)
+    np.testing.assert_array_equal(store.scale[slots], scale)
+    np.testing.assert_array_equal(store.features[slots], features)
+    assert (store.seq[slots] == seq).all() and store.alive[slots].all() and (store.instance[slots] == -1).all()
+
+
+def test_insert_into_one_run_and_into_interleaved_free_slots() -> None:
+    rng = np.random.default_rng(0)
+    store = PatchStore(8, capacity=16)
+    first, data = _insert(store, 10, 0, rng)
+    assert (np.diff(first) == 1).all(), "a fresh store hands out one ascending run"
+    _check(store, first, data, 0)
+    store.release(np.array([4, 6]))
+    store.release(np.array([3, 5]))  # the free stack's top is now 3, 5, 4, 6: a run of slots, but not in order
+    again, data2 = _insert(store, 4, 1, rng)
+    assert sorted(again.tolist()) == [3, 4, 5, 6] and again.tolist() != [3, 4, 5, 6]
+    _check(store, again, data2, 1)
+    keep = np.setdiff1d(first, again)
+    _check(store, keep, tuple(a[np.searchsorted(first, keep)] for a in data), 0)
+    more, data3 = _insert(store, 12, 2, rng)  # grows the buffers
+    _check(store, more, data3, 2)
+    assert store.n_alive == 10 + 12
