@@ -128,6 +128,30 @@ def test_proposals_equal_brute_force_through_creates_deletes_moves_and_rebuilds(
     assert index.rebuilds < 30
 
 
+@pytest.mark.parametrize("brute_force_below", [0, 30])
+def test_proposals_equal_brute_force_with_tied_distances_as_the_map_grows(brute_force_below):
+    """Several rows at the same place: the tree alone picks among them arbitrarily; the answer must still be the
+    lowest rows (0 = the tree from the first row on, 30 = brute force until the map outgrows it)."""
+    rng = np.random.default_rng(4)
+    table = RowTable(4)
+    index = ProposalIndex(min_rebuild=8, rebuild_fraction=0.1, brute_force_below=brute_force_below)
+    spot = rng.uniform(-5, 5, 3)
+    for step in range(70):  # from 1 row past 30 (the tree takes over) with deletes, moves and tied positions
+        where = spot if step % 7 == 0 else rng.uniform(-5, 5, 3)  # every 7th row at the same place: distance ties
+        table.create(np.zeros(4), where, np.zeros(0, np.int64), 0)
+        live = np.flatnonzero(table.alive)
+        if step % 5 == 4:
+            table.delete(int(rng.choice(live)))
+        if step % 3 == 2:
+            r = int(rng.choice(np.flatnonzero(table.alive)))
+            table.positions[r] += rng.normal(0, 1, 3).astype(np.float32)
+            table.mark_moved([r])
+        q = np.vstack([rng.uniform(-6, 6, (4, 3)), spot[None]])
+        for k in (1, 2, 4):
+            np.testing.assert_array_equal(index.query(table, q, k), _brute_knn(table, q, k), err_msg=f"step {step}")
+    assert len(table) > 30
+
+
 def test_members_stay_exact_when_a_cull_touches_many_instances():
     nets = OracleNetworks(8)
     mem = Memory(nets, "reference", MemoryConfig(feature_dim=8))

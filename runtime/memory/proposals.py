@@ -3,7 +3,8 @@
 Rebuilding a tree over every instance on every frame makes the instance step grow with the whole map. Here the tree
 is built over a snapshot of the instance centres and reused; rows created, deleted or moved since (the table's
 `changed` set) are left out of the tree's answers and searched by brute force at their current positions. The
-tree is rebuilt once that set outgrows `rebuild_fraction` of the snapshot (amortised O(log N) per query).
+tree is rebuilt once that set outgrows `rebuild_fraction` of the snapshot (amortised O(log N) per query). Up to
+`brute_force_below` live rows every row is ranked directly (the tree's bookkeeping costs more than that).
 Candidates from both parts are ranked by the same float64 squared distance, ties broken by row id, so the answer
 equals a brute-force K-NN over all live instances.
 """
@@ -19,7 +20,8 @@ from runtime.memory.layers import RowTable
 class ProposalIndex:
     """K nearest live rows of a `RowTable` to query points, exact, with a tree reused across frames."""
 
-    def __init__(self, min_rebuild: int = 256, rebuild_fraction: float = 0.1) -> None:
+    def __init__(self, min_rebuild: int = 256, rebuild_fraction: float = 0.1, brute_force_below: int = 64) -> None:
+        self.brute_force_below = int(brute_force_below)  # up to this many live rows, every row is a candidate
         self.min_rebuild = int(min_rebuild)
         self.rebuild_fraction = float(rebuild_fraction)
         self._tree: cKDTree | None = None
@@ -50,6 +52,8 @@ class ProposalIndex:
         if k_eff == 0 or g == 0:
             return np.zeros((g, k_eff), np.int64)
         q = np.asarray(points, np.float64)
+        if n_live <= self.brute_force_below:  # a small map: ranking every live row is cheaper than the tree
+            return self._nearest(table, q, np.broadcast_to(np.flatnonzero(table.alive), (g, n_live)), k_eff)
         dirty = np.fromiter(self._dirty, np.int64, len(self._dirty))
         dirty_live = np.sort(dirty[table.alive[dirty]])
         parts = [np.broadcast_to(dirty_live, (g, dirty_live.size))]
@@ -58,12 +62,38 @@ class ProposalIndex:
             stale = dirty[dirty < self._in_snap.size]
             n_stale = int(self._in_snap[stale].sum())
             k_tree = min(self._rows.size, k_eff + n_stale)
-            _, nn = self._tree.query(q, k=k_tree)
-            rows = self._rows[np.asarray(nn).reshape(g, k_tree)]
+            rows = self._tree_candidates(q, k_tree)
             if n_stale:
                 rows = np.where(np.isin(rows, stale), -1, rows)
             parts.append(rows)
-        cand = np.concatenate(parts, axis=1)
+        return self._nearest(table, q, np.concatenate(parts, axis=1), k_eff)
+
+    def _tree_candidates(self, q: np.ndarray, k_tree: int) -> np.ndarray:
+        """[G, >= k_tree] snapshot rows (-1 = padding): the tree's k_tree nearest, and for a query whose k_tree-th
+        distance is tied with the next one (within rounding), every row at that distance, so that the final ranking
+        by row id among equal distances sees all of them (the tree picks among ties arbitrarily)."""
+        g = q.shape[0]
+        k_ask = min(self._rows.size, k_tree + 1)
+        dist, nn = self._tree.query(q, k=k_ask)
+        dist, nn = np.asarray(dist).reshape(g, k_ask), np.asarray(nn).reshape(g, k_ask)
+        if k_ask == k_tree:  # every snapshot row was returned
+            return self._rows[nn]
+        edge = dist[:, k_tree - 1]
+        reach = edge + edge * 1e-9 + 1e-12
+        tied = np.flatnonzero(dist[:, k_tree] <= reach)
+        if tied.size == 0:
+            return self._rows[nn[:, :k_tree]]
+        balls = {int(i): self._tree.query_ball_point(q[i], float(reach[i])) for i in tied.tolist()}
+        out = np.full((g, max(k_tree, *(len(b) for b in balls.values()))), -1, np.int64)
+        out[:, :k_tree] = self._rows[nn[:, :k_tree]]
+        for i, ball in balls.items():
+            out[i] = -1
+            out[i, : len(ball)] = self._rows[np.asarray(ball, np.int64)]
+        return out
+
+    @staticmethod
+    def _nearest(table: RowTable, q: np.ndarray, cand: np.ndarray, k_eff: int) -> np.ndarray:
+        """The k_eff candidates (rows, -1 = none) nearest each query: float64 squared distance, then row id."""
         safe = np.maximum(cand, 0)
         diff = table.positions[safe].astype(np.float64) - q[:, None, :]
         d2 = np.where(cand >= 0, np.einsum("gcj,gcj->gc", diff, diff), np.inf)
