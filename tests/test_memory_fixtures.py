@@ -29,7 +29,7 @@ from runtime.profiles import CompatProfile, get_profile
 from sim.scenarios import build_scenario
 from sim.world import SimWorld
 from tests.conftest import DATA
-from tests.test_memory_support import TorchNetworks
+from tests.test_memory_support import TorchNetworks, assert_same_state
 
 W = 64  # feature width of the torch networks (the memory logic does not depend on it)
 MIN_CELLS = 2  # an object is "visible" when it covers at least this many labelled cells in some frame
@@ -301,14 +301,6 @@ def test_dynamic_fixture_removed_object_culled_and_moved_object_relocated(torch_
     half = np.asarray(moved.size) / 2 + BOX_MARGIN_M
     assert np.all(np.abs(centre[:2] - moved_to[:2]) <= half[:2]), f"instance at {centre}, moved to {moved_to}"
     assert removed.id not in instance_labels(mem, oracle).values()
-
-
-def assert_same_state(a: Memory, b: Memory) -> None:
-    sa, sb = a.state(), b.state()
-    assert sa.keys() == sb.keys()
-    for k in sa:
-        assert sa[k].dtype == sb[k].dtype and sa[k].shape == sb[k].shape, k
-        np.testing.assert_array_equal(sa[k], sb[k], err_msg=k)
 
 
 @pytest.mark.parametrize("profile", ["paper", "reference"])

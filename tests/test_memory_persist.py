@@ -10,7 +10,15 @@ import pytest
 
 from runtime.memory import Memory, MemoryConfig, MemoryFileError
 from runtime.memory.persist import read_header
-from tests.test_memory_support import OracleNetworks, TorchNetworks, cell_labels, make_frame, pose_looking, room_boxes
+from tests.test_memory_support import (
+    OracleNetworks,
+    TorchNetworks,
+    assert_same_state,
+    cell_labels,
+    make_frame,
+    pose_looking,
+    room_boxes,
+)
 
 W = 64
 
@@ -23,14 +31,6 @@ def drive(mem: Memory, frames: range, boxes=None) -> None:
         T = pose_looking(0.3 * math.cos(i), 0.3 * math.sin(i), 1.0, yaw=0.45 * i, pitch_down=0.25)
         frame = make_frame(boxes, T, i)
         mem.update(frame, feats[i], cell_labels(frame))
-
-
-def assert_same_state(a: Memory, b: Memory) -> None:
-    sa, sb = a.state(), b.state()
-    assert sa.keys() == sb.keys()
-    for k in sa:
-        assert sa[k].dtype == sb[k].dtype and sa[k].shape == sb[k].shape, k
-        np.testing.assert_array_equal(sa[k], sb[k], err_msg=k)
 
 
 @pytest.fixture(scope="module")

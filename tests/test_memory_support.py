@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from runtime.frames.frame import Frame
+from runtime.memory.memory import Memory
 
 
 @dataclass
@@ -168,3 +169,12 @@ def room_boxes() -> list[Box]:
         Box(13, (-2.0, -2.1, 0), (-1.4, -1.5, 1.0)),
         Box(14, (1.6, -2.2, 0), (2.2, -1.6, 0.7)),
     ]
+
+
+def assert_same_state(a: Memory, b: Memory) -> None:
+    """Two memories hold the same arrays, bit for bit (dtype and shape included)."""
+    sa, sb = a.state(), b.state()
+    assert sa.keys() == sb.keys()
+    for k in sa:
+        assert sa[k].dtype == sb[k].dtype and sa[k].shape == sb[k].shape, k
+        np.testing.assert_array_equal(sa[k], sb[k], err_msg=k)

@@ -22,15 +22,13 @@ from runtime.errors import FrameError
 from runtime.frames.frame import Frame
 from runtime.half import to_float16
 from runtime.perception import fastsam
-from runtime.perception.clip_input import CROP, GRID, make_clip_input, prepare_clip_input, prepared_clip_input
+from runtime.perception.clip_input import GRID, make_clip_input, prepare_clip_input, prepared_clip_input
 from runtime.perception.geometry import CropGeometry
 from runtime.perception.preprocess import fastsam_input
 from runtime.perception.segmenter import DepthColorSegmenter
 from runtime.profiles import CompatProfile
 
 log = logging.getLogger(__name__)
-
-__all__ = ["CROP", "GRID", "Perception", "PerceptionResult"]
 
 
 @dataclass
