@@ -4,8 +4,9 @@
 memory bookkeeping (cull, insert, K-NN, zones), read-out, prompt and splice, decoding glue, the safety gate. It is
 the step's wall time minus the time spent inside onnxruntime `run*` calls (timed by a proxy around every session)
 minus the segmenter, with perception run sequentially so the parts add up. The fixture is read as `dynam3d run
---source` reads a recording: decoded, and its CLIP input made, ahead on an idle-priority thread, as the camera's
-reader threads do live (`ReadAhead`, `BackgroundReader`; `preprocess` is then the time to find it made). The
+--source` reads a recording: decoded, and its CLIP input and cell geometry made, ahead on an idle-priority thread,
+as the camera's reader threads do live (`ReadAhead`, `BackgroundReader`; `preprocess` is then the time to find it
+made; live, the cell geometry waits for the odometry pose and is made in the step). The
 networks are the in-run baseline: the overhead is reported as a share of the step as well as in milliseconds.
 Goal: `overhead_ms_p50` <= 10.
 
@@ -30,27 +31,39 @@ OUT = REPO / "bench" / "results" / "loop.json"
 
 
 class TimedSession:
-    """Wraps an InferenceSession; adds the wall time of each `run`/`run_with_*` call to a shared counter."""
+    """Wraps an InferenceSession; adds the wall time of each `run`/`run_with_*` call to a shared counter.
+
+    With `calls`, each call's (start, end) `perf_counter` interval is appended too, so the overhead can be split by
+    stage (`overhead_by_stage`). The timed methods are made once here, so the proxy adds as little as it can to the
+    overhead it measures: an attribute lookup and two clock reads per call.
+    """
 
     TIMED = ("run", "run_with_iobinding", "run_with_ort_values")
 
-    def __init__(self, session: Any, counter: dict[str, float]) -> None:
+    def __init__(self, session: Any, counter: dict[str, float], calls: list[tuple[float, float]] | None = None) -> None:
         self._session = session
-        self._counter = counter
+        for name in self.TIMED:
+            if hasattr(session, name):
+                setattr(self, name, self._timed(getattr(session, name), counter, calls))
 
-    def __getattr__(self, name: str) -> Any:
-        attr = getattr(self._session, name)
-        if name not in self.TIMED:
-            return attr
+    @staticmethod
+    def _timed(method: Any, counter: dict[str, float], calls: list[tuple[float, float]] | None) -> Any:
+        clock = time.perf_counter
 
         def timed(*args: Any, **kwargs: Any) -> Any:
-            t0 = time.perf_counter()
+            t0 = clock()
             try:
-                return attr(*args, **kwargs)
+                return method(*args, **kwargs)
             finally:
-                self._counter["network_s"] += time.perf_counter() - t0
+                t1 = clock()
+                counter["network_s"] += t1 - t0
+                if calls is not None:
+                    calls.append((t0, t1))
 
         return timed
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._session, name)
 
 
 def bench_build(preset: str, steps: int) -> dict:
@@ -60,6 +73,7 @@ def bench_build(preset: str, steps: int) -> dict:
     from runtime.build.sessions import SessionFactory
     from runtime.config.robot import load_robot_config
     from runtime.frames import open_recording
+    from runtime.frames.prepare import chain_prepares
     from runtime.frames.read_ahead import ReadAhead
     from runtime.loop.navigator import Navigator
     from runtime.loop.safety_gate import ObstacleGate
@@ -74,13 +88,15 @@ def bench_build(preset: str, steps: int) -> dict:
     profile = get_profile(build.profile)
     sessions = SessionFactory(build)
     counter = {"network_s": 0.0}
+    calls: list[tuple[float, float]] = []
     plain = sessions.session
-    sessions.session = lambda name: TimedSession(plain(name), counter)  # type: ignore[method-assign]
+    sessions.session = lambda name: TimedSession(plain(name), counter, calls)  # type: ignore[method-assign]
     memory = Memory(OnnxMemoryNetworks.from_build(build, sessions), profile)
     perception = Perception(sessions, profile, overlap=False)
     policy = Policy(build, sessions, PolicyConfig(step_limit=10_000))
     robot = load_robot_config("sim")
     timer = StageTimer()
+    origin_s = time.perf_counter() - timer.now_s()
     per_step: list[dict] = []
     marks = {"t": time.perf_counter(), "net": 0.0}
 
@@ -90,8 +106,10 @@ def bench_build(preset: str, steps: int) -> dict:
         per_step.append({"wall_ms": (now - marks["t"]) * 1e3, "network_ms": net * 1e3})
         marks["t"], marks["net"] = now, counter["network_s"]
 
-    # as `dynam3d run/profile --source` replays it: decoded and the CLIP input made ahead, at idle priority
-    with ReadAhead(open_recording(FIXTURE), prepare=perception.prepare) as source:
+    # as `dynam3d run/profile --source` replays it: decoded, the CLIP input and cell geometry made ahead, at idle
+    # priority
+    prepare = chain_prepares(perception.prepare, memory.prepare)
+    with ReadAhead(open_recording(FIXTURE), prepare=prepare) as source:
         gate = ObstacleGate(robot.extrinsic.T_base_cam(), step_m=0.25)
         nav = Navigator(source, perception, memory, policy, gate, "go to the table", timer=timer, dry_run=True,
                         on_step=on_step)
@@ -104,6 +122,9 @@ def bench_build(preset: str, steps: int) -> dict:
     net = np.array([r["network_ms"] for r in rows])
     seg = np.asarray(segment[1 : len(per_step)])
     overhead = wall - net - seg
+    by_stage = overhead_by_stage(timer.spans, calls, origin_s, skip_steps=1, steps=len(rows))
+    by_stage["between_stages"] = overhead - sum((v for k, v in by_stage.items() if k != "segment"), np.zeros(len(rows)))
+    by_stage.pop("segment", None)
     return {
         "steps": len(rows),
         "ended_by": result.ended_by,
@@ -115,8 +136,29 @@ def bench_build(preset: str, steps: int) -> dict:
         "overhead_ms_p50": float(np.percentile(overhead, 50)),
         "overhead_ms_p95": float(np.percentile(overhead, 95)),
         "overhead_share_p50": float(np.percentile(overhead / wall, 50)),
+        "overhead_by_stage_ms_p50": {k: float(np.percentile(v, 50)) for k, v in by_stage.items()},
         "prompt_tokens_p50": float(np.percentile([s.policy["prompt_tokens"] for s in result.steps[1:]], 50)),
     }
+
+
+def overhead_by_stage(spans: list[Any], calls: list[tuple[float, float]], origin_s: float, skip_steps: int,
+                      steps: int) -> dict[str, np.ndarray]:
+    """Per stage and step, the span's time outside network calls (ms): where the overhead is spent.
+
+    `calls` are `perf_counter` intervals; spans start at `origin_s` + `start_s`. A stage run twice in a step is
+    summed. Time between the stages (the loop's own glue) is what remains of the step's overhead.
+    """
+    starts = np.array([c[0] for c in calls]) - origin_s
+    ends = np.array([c[1] for c in calls]) - origin_s
+    out: dict[str, np.ndarray] = {}
+    for span in spans:
+        row = span.step - skip_steps
+        if not 0 <= row < steps:
+            continue
+        lo, hi = span.start_s, span.start_s + span.duration_s
+        inside = np.clip(np.minimum(ends, hi) - np.maximum(starts, lo), 0.0, None).sum() if calls else 0.0
+        out.setdefault(span.stage, np.zeros(steps))[row] += (span.duration_s - inside) * 1e3
+    return out
 
 
 def _load() -> float:
@@ -142,6 +184,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{preset}: step p50 {r['step_ms_p50']:.0f} ms, networks {r['network_ms_p50']:.0f} ms, segmenter "
               f"{r['segmenter_ms_p50']:.1f} ms, overhead p50 {r['overhead_ms_p50']:.1f} ms "
               f"({r['overhead_share_p50']:.1%}) [{time.perf_counter() - t0:.0f} s]", flush=True)
+        parts = sorted(r["overhead_by_stage_ms_p50"].items(), key=lambda kv: -kv[1])
+        print("  overhead by stage, p50 ms: " + ", ".join(f"{k} {v:.2f}" for k, v in parts if v >= 0.05), flush=True)
     results["machine"]["load_after"] = _load()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2) + "\n")
