@@ -8,6 +8,17 @@ import numpy as np
 
 from runtime.errors import FrameError
 
+DEPTH_STATS_KEY = "depth_stats"
+
+
+@dataclass(frozen=True)
+class DepthStats:
+    """Summary of one depth image: the share of valid (> 0) pixels and the largest depth (0 when none)."""
+
+    depth_m: np.ndarray  # the array they were computed from (a reference, to check they are still current)
+    valid_fraction: float
+    max_m: float
+
 
 @dataclass
 class Frame:
@@ -69,7 +80,22 @@ class Frame:
     @property
     def valid_depth_fraction(self) -> float:
         """Share of pixels with usable depth (> 0)."""
-        return float(np.count_nonzero(self.depth_m > 0)) / self.depth_m.size
+        return self.depth_stats().valid_fraction
+
+    def depth_stats(self) -> DepthStats:
+        """Valid share and farthest depth of `depth_m`, computed once per depth array and kept in `prepared`.
+
+        Readers that check the valid share, and reader threads that prepare frames, compute them off the loop's
+        thread; the loop's `require_depth` and the memory's cull bound then only look them up. A new `depth_m`
+        array (not one written in place) makes them be computed again."""
+        made = self.prepared.get(DEPTH_STATS_KEY)
+        if isinstance(made, DepthStats) and made.depth_m is self.depth_m:
+            return made
+        depth = self.depth_m
+        made = DepthStats(depth, float(np.count_nonzero(depth > 0)) / depth.size,
+                          float(depth.max()) if depth.size else 0.0)
+        self.prepared[DEPTH_STATS_KEY] = made
+        return made
 
     def require_depth(self, min_fraction: float = 0.01) -> None:
         """Raise `FrameError` when too little of the depth is valid for the memory to use (all-zero or NaN frames)."""

@@ -26,6 +26,7 @@ from runtime.build.sessions import SessionFactory
 from runtime.config.robot import RobotConfig, load_robot_config
 from runtime.errors import ConfigError
 from runtime.frames import Frame, FrameSource
+from runtime.frames.prepare import chain_prepares
 from runtime.loop.navigator import EpisodeResult, Navigator, StepRecord
 from runtime.loop.run_folder import RunFolder, atomic_write_json
 from runtime.loop.safety_gate import GateConfig, ObstacleGate
@@ -221,6 +222,8 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
                          args.keep_memory, robot.memory)
     memory, perception, policy = models.memory, models.perception, models.policy
 
+    # what a reader thread makes ahead of each step: the CLIP input and the memory's cell geometry
+    prepare = chain_prepares(perception.prepare, memory.prepare)
     run = RunFolder(args.runs_dir, name=mode)
     timer = StageTimer()
     stop = StopRequest()
@@ -232,13 +235,13 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
             if sim:
                 source, base, (pose_of, T_base_cam) = _open_sim(args, robot, stack)
             elif args.source == "realsense":
-                source, base = _open_live(robot, args, stack, perception.prepare)
+                source, base = _open_live(robot, args, stack, prepare)
                 if base is None:
                     raise ConfigError("a live --dry-run has no odometry to place frames; drop --dry-run or replay a "
                                       "file")
                 pose_of = odometry_pose_join(base, T_base_cam)
             else:
-                source = stack.enter_context(_open_recording(args.source, perception.prepare))
+                source = stack.enter_context(_open_recording(args.source, prepare))
                 base = None
             recorder = None
             if not args.no_record:

@@ -21,7 +21,7 @@ for any K and pose:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -138,13 +138,20 @@ class CellGeometry:
     theta_rel: np.ndarray  # float32 [C] theta - heading, [0, 2pi)
     scale_m: np.ndarray  # float32 [C]
     heading: float  # camera heading (reference convention)
+    _patch_pos: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def patch_pos_features(self) -> np.ndarray:
-        """The VLM's 6-d patch input [x right, y forward, z up, sin theta_rel, cos theta_rel, s] (reference §7.2)."""
-        p = self.points_cam
-        return np.stack(
-            [p[:, 0], p[:, 2], -p[:, 1], np.sin(self.theta_rel), np.cos(self.theta_rel), self.scale_m], axis=1
-        ).astype(np.float32)
+        """The VLM's 6-d patch input [x right, y forward, z up, sin theta_rel, cos theta_rel, s] (reference §7.2).
+
+        Computed once per geometry and returned read-only (a reader thread may have made it ahead of the step)."""
+        if self._patch_pos is None:
+            p = self.points_cam
+            pos = np.stack(
+                [p[:, 0], p[:, 2], -p[:, 1], np.sin(self.theta_rel), np.cos(self.theta_rel), self.scale_m], axis=1
+            ).astype(np.float32)
+            pos.flags.writeable = False
+            self._patch_pos = pos
+        return self._patch_pos
 
 
 def memory_pose(frame: Frame, profile: CompatProfile, floor_z_m: float = 0.0) -> np.ndarray:

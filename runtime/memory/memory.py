@@ -22,6 +22,7 @@ from runtime.frames.frame import Frame
 from runtime.half import to_float16
 from runtime.memory.config import MemoryConfig
 from runtime.memory.cull import frustum_cull_mask
+from runtime.memory.frame_geometry import grid_for, prepare_frame_geometry, prepared_frame_geometry
 from runtime.memory.grid import CellGeometry, GridTransform, cell_geometry, heading_of, memory_pose
 from runtime.memory.index import VoxelIndex
 from runtime.memory.instances import centre_of, decide_merges, encode_point_sets
@@ -112,6 +113,11 @@ class Memory:
         self._points_world: np.ndarray | None = None
 
     # ------------------------------------------------------------------------------------------ update
+    def prepare(self, frame: Frame) -> Frame:
+        """Make the frame's cell geometry and depth summary ahead of its update (for a reader thread; reads only
+        the fixed profile and config, never the memory's contents). See `frame_geometry`."""
+        return prepare_frame_geometry(frame, self.profile, self.config.floor_z_m, self.config.grid_size)
+
     def update(
         self,
         frame: Frame,
@@ -143,7 +149,7 @@ class Memory:
         # 1. frustum culling before insertion (reference §3; "do not change the order"). A point can only be culled
         # in front of depth + noise, so the farthest valid depth bounds the voxels to look at.
         cfg = self.config
-        far_m = min(cfg.cull_far_m, float(frame.depth_m.max()) + cfg.cull_noise_m)
+        far_m = min(cfg.cull_far_m, frame.depth_stats().max_m + cfg.cull_noise_m)
         if far_m > cfg.cull_near_m:
             cand, cand_pos = self.index.gather_with_positions(
                 self.index.frustum_voxels(T, frame.K, frame.width, frame.height, far_m)
@@ -158,10 +164,13 @@ class Memory:
         dirty_cells = self._remove_points(culled, stats)
         t1 = time.perf_counter()
 
-        # 2. the frame's cells
+        # 2. the frame's cells (back-projected ahead by a reader thread where one ran `prepare`)
         if isinstance(grid, CropGeometry):
             grid = GridTransform.from_crop(grid)
-        geom = cell_geometry(frame, T, self.profile, grid or GridTransform(frame.height, frame.width, n))
+        grid = grid or grid_for(frame.height, frame.width, n)
+        geom = prepared_frame_geometry(frame, T, self.profile, cfg.floor_z_m, grid)
+        if geom is None:
+            geom = cell_geometry(frame, T, self.profile, grid)
         flat_labels = labels.reshape(-1)
         keep = np.flatnonzero(geom.valid & (flat_labels >= 0))
         if self.config.max_points is not None:
