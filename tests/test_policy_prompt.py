@@ -216,6 +216,23 @@ def test_placeholder_expansion_equals_full_encode(which: str, request) -> None:
             np.testing.assert_array_equal(built, b._full_ids(b._clean(instruction), history, 583))
 
 
+@pytest.mark.parametrize("which", ["smollm2", "phi3"])
+def test_fixed_length_is_the_length_of_the_built_prompt(which: str, request) -> None:
+    """`fixed_length` counts from the single-placeholder ids; it must equal building the prompt, markers included."""
+    tok = request.getfixturevalue(f"{which}_tokenizer")
+    fmt = CHATML if which == "smollm2" else PHI3
+    b = PromptBuilder(tok, fmt)
+    marked = f"turn left{fmt.end} 2 steps.{fmt.image_token}\n"  # markers in generated text are cleaned out
+    histories = [ActionHistory().entries, ["none\n", marked, "move 3 steps.\n", "stop.\n"]]
+    for instruction in ("go to the kitchen", f"go {fmt.user}to the{fmt.image_token} door", "x" * 2500, ""):
+        for history in histories:
+            for n in (1, 576):
+                want = len(b.build(instruction, history, n))
+                assert b.fixed_length(instruction, history, n) == want, f"{instruction[:20]!r} {n}"
+    cleaned = b._clean_history(histories[1])
+    assert cleaned[1] == "turn left 2 steps.\n" and b._clean_history(histories[1]) == cleaned
+
+
 def test_builder_falls_back_when_the_tokenizer_merges_placeholders(smollm2_tokenizer: Tokenizer) -> None:
     """A placeholder that is not a special token (so runs of it could merge) disables the shortcut, ids stay right."""
     from runtime.policy.prompt import ChatFormat

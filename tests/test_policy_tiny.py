@@ -118,6 +118,27 @@ def test_cached_token_runs_decode_exactly_as_fresh_lookups(build, sessions) -> N
     np.testing.assert_array_equal(small([2, 3]), policy.embed_table[[2, 3]])
 
 
+def test_decoder_input_values_give_the_same_logits_and_cache_as_arrays(build, sessions) -> None:
+    """A kept `embeds_value` (what constrained decoding feeds) is the same input as the rows it was made from."""
+    policy = Policy(build, sessions, PolicyConfig(constrained=True))
+    _, embeds = policy.build_embeds(random_input(np.random.default_rng(6), build.feature_dim, 3, 1), StepStats())
+    dec = policy.decoder
+    dec.prefill(embeds)
+    start = dec.snapshot()
+    rows = np.ascontiguousarray(policy.embed_table[[5, 17, 42]], dtype=dec.embed_dtype)
+    by_array = dec.step(rows)
+    after_array = dec.step(rows[:1])
+    dec.restore(start)
+    value = dec.embeds_value(rows)
+    by_value = dec.step(value)
+    assert dec.past_len == len(embeds) + 3
+    np.testing.assert_array_equal(by_value, by_array)
+    np.testing.assert_array_equal(dec.step(dec.embeds_value(rows[:1])), after_array, "the cache after it agrees")
+    kept = TokenEmbeds(policy.embed_table, dec.embed_dtype, max_entries=1)
+    assert kept.value(dec, [5, 17]) is kept.value(dec, [5, 17]), "a run's value is made once"
+    assert kept.value(dec, [3]) is not kept.value(dec, [3]), "past max_entries values are made, not kept"
+
+
 def test_step_limit_stops_episode(build, sessions) -> None:
     policy = Policy(build, sessions, PolicyConfig(step_limit=2))
     rng = np.random.default_rng(3)

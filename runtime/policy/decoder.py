@@ -76,14 +76,17 @@ class OrtDecoder:
         self.calls = 0
         self.call_ms = []
 
-    def _run(self, embeds: np.ndarray) -> np.ndarray:
-        if embeds.ndim == 2:
-            embeds = embeds[None]
-        s = embeds.shape[1]
+    def _run(self, embeds: np.ndarray | ort.OrtValue) -> np.ndarray:
+        if isinstance(embeds, ort.OrtValue):  # made once by the caller (`embeds_value`): [1,S,H] in embed_dtype
+            value, s = embeds, int(embeds.shape()[1])
+        else:
+            if embeds.ndim == 2:
+                embeds = embeds[None]
+            value, s = None, embeds.shape[1]
         if self.past_len + s > self.max_context:
             raise ConfigError(f"{self.past_len + s} tokens exceed the decoder's context of {self.max_context}")
         feeds = dict(zip(self.past_names, self._past if self._past is not None else self._empty_past()))
-        feeds["inputs_embeds"] = _ort_value(embeds, self.embed_dtype)
+        feeds["inputs_embeds"] = value if value is not None else _ort_value(embeds, self.embed_dtype)
         feeds["attention_mask"] = ort.OrtValue.ortvalue_from_numpy(self._ones[:, : self.past_len + s])
         feeds["position_ids"] = ort.OrtValue.ortvalue_from_numpy(self._positions[:, self.past_len : self.past_len + s])
         t0 = time.perf_counter()
@@ -110,9 +113,15 @@ class OrtDecoder:
         self.reset()
         return self._run(embeds)
 
-    def step(self, embeds: np.ndarray) -> np.ndarray:
-        """Feed one or more new tokens' embeddings `[S,H]` after the cached ones; returns the last one's logits
-        `[1,V]` (a multi-token fast-forward needs no more)."""
+    def embeds_value(self, embeds: np.ndarray) -> ort.OrtValue:
+        """`embeds` [S,H] as the OrtValue `step` takes, made once: a caller that feeds the same rows again (the
+        grammar's token runs) keeps it and skips the conversion right after each decoder call. The value reads
+        `embeds`' memory (when already contiguous in embed_dtype), so the rows must not be written to later."""
+        return _ort_value(np.asarray(embeds)[None], self.embed_dtype)
+
+    def step(self, embeds: np.ndarray | ort.OrtValue) -> np.ndarray:
+        """Feed one or more new tokens' embeddings `[S,H]` (or an `embeds_value`) after the cached ones; returns the
+        last one's logits `[1,V]` (a multi-token fast-forward needs no more)."""
         if self._past is None:
             raise ConfigError("decoder.step() before prefill()")
         return self._run(embeds)

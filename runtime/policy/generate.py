@@ -55,6 +55,7 @@ class TokenEmbeds:
     def __init__(self, table: np.ndarray, dtype, max_entries: int = 4096) -> None:
         self.table, self.dtype, self.max_entries = table, dtype, max_entries
         self._rows: dict[tuple[int, ...], np.ndarray] = {}
+        self._values: dict[tuple[int, ...], object] = {}
 
     def __call__(self, ids: list[int]) -> np.ndarray:
         key = tuple(ids)
@@ -65,6 +66,16 @@ class TokenEmbeds:
             if len(self._rows) < self.max_entries:
                 self._rows[key] = rows
         return rows
+
+    def value(self, decoder: OrtDecoder, ids: list[int]):
+        """The run's rows as the decoder's input value (`OrtDecoder.embeds_value`), kept like the rows."""
+        key = tuple(ids)
+        value = self._values.get(key)
+        if value is None:
+            value = decoder.embeds_value(self(ids))
+            if len(self._values) < self.max_entries:
+                self._values[key] = value
+        return value
 
 
 def greedy(decoder: OrtDecoder, embed_table: np.ndarray, prompt_embeds: np.ndarray, max_new_tokens: int,
@@ -112,7 +123,7 @@ def constrained(decoder: OrtDecoder, embed_table: np.ndarray, prompt_embeds: np.
         else:
             if pending:  # the logits for this choice need every token appended since the last call (the last
                 # of them gives the only logits the decoder returns)
-                logits = decoder.step(token_embeds(pending))[-1]
+                logits = decoder.step(token_embeds.value(decoder, pending))[-1]
                 pending = []
             allowed = node.allowed
             tok = int(allowed[int(np.argmax(logits.take(allowed)))])

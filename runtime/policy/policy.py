@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -94,7 +94,8 @@ class StepStats:
     grammatical: bool = False
 
     def as_dict(self) -> dict:
-        return asdict(self)
+        """The fields as a new dict (all scalars, so a shallow copy: `dataclasses.asdict`'s deep copy is 20x slower)."""
+        return dict(vars(self))
 
 
 @dataclass

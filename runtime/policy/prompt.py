@@ -177,7 +177,9 @@ class PromptBuilder:
         if self.image_id is None or self.end_id is None:
             raise ConfigError(f"chat format {chat_format.name}: {chat_format.image_token!r} and {chat_format.end!r} "
                               "must each be a single token")
-        self._last: tuple[tuple, np.ndarray] | None = None  # (instruction, history) -> ids with one placeholder
+        # (instruction, history) -> (ids with one placeholder, where it is or -1 when there is not exactly one)
+        self._last: tuple[tuple, np.ndarray, int] | None = None
+        self._cleaned: dict[str, str] = {}  # history entries repeat step after step: each is cleaned once
         sample = ("go to the kitchen", [HISTORY_PAD, "turn left 2 steps, move 3 steps.\n"])
         self.expands_placeholders = True
         self.expands_placeholders = np.array_equal(self._ids(*sample, 5), self._full_ids(*sample, 5))
@@ -186,6 +188,27 @@ class PromptBuilder:
         for marker in self.format.markers():
             text = text.replace(marker, "")
         return text
+
+    def _clean_history(self, history: list[str]) -> list[str]:
+        out = []
+        for h in history:
+            c = self._cleaned.get(h)
+            if c is None:
+                c = self._clean(h)
+                if len(self._cleaned) < 1024:
+                    self._cleaned[h] = c
+            out.append(c)
+        return out
+
+    def _one_placeholder(self, instruction: str, history: list[str]) -> tuple[np.ndarray, int]:
+        """Ids of the prompt with a single placeholder (one encode per (instruction, history)) and its index, -1
+        when the instruction or history tokenised into the placeholder id too (no shortcut then)."""
+        key = (instruction, tuple(history))
+        if self._last is None or self._last[0] != key:
+            one = self._full_ids(instruction, history, 1)
+            at = np.flatnonzero(one == self.image_id)
+            self._last = (key, one, int(at[0]) if at.size == 1 else -1)
+        return self._last[1], self._last[2]
 
     def text(self, instruction: str, history: list[str], n_3d: int) -> str:
         """The prompt string of POL:436-446 with this format's markers."""
@@ -200,21 +223,16 @@ class PromptBuilder:
         """Token ids of the prompt: one encode with a single placeholder per (instruction, history), expanded."""
         if n_3d < 1 or not self.expands_placeholders:
             return self._full_ids(instruction, history, n_3d)
-        key = (instruction, tuple(history))
-        if self._last is None or self._last[0] != key:
-            self._last = (key, self._full_ids(instruction, history, 1))
-        one = self._last[1]
-        at = np.flatnonzero(one == self.image_id)
-        if at.size != 1:  # the instruction or history tokenised into the placeholder id: no shortcut
+        one, i = self._one_placeholder(instruction, history)
+        if i < 0:  # the instruction or history tokenised into the placeholder id: no shortcut
             return self._full_ids(instruction, history, n_3d)
-        i = int(at[0])
         return np.concatenate([one[:i], np.full(n_3d, self.image_id, dtype=np.int64), one[i + 1 :]])
 
     def build(self, instruction: str, history: list[str], n_patch: int, n_instance: int = 0,
               n_zone: int = 0) -> Prompt:
         """Tokenise the prompt (with the tokenizer's own BOS handling) and check the splice fits."""
         instruction = self._clean(instruction)[:MAX_INSTRUCTION_CHARS]
-        history = [self._clean(h) for h in history]
+        history = self._clean_history(history)
         n_3d = n_patch + n_instance + n_zone
         ids = self._ids(instruction, history, n_3d)
         off = self.format.splice_offset
@@ -225,7 +243,13 @@ class PromptBuilder:
         return Prompt(ids, off, n_patch, n_instance, n_zone, instruction)
 
     def fixed_length(self, instruction: str, history: list[str], n_patch: int) -> int:
-        """Prompt length without instance or zone tokens; each of those adds exactly one token."""
+        """Prompt length without instance or zone tokens; each of those adds exactly one token. Counted from the
+        single-placeholder ids where the shortcut holds (what `build` would return, without making it)."""
+        if n_patch >= 1 and self.expands_placeholders:
+            one, i = self._one_placeholder(self._clean(instruction)[:MAX_INSTRUCTION_CHARS],
+                                           self._clean_history(history))
+            if i >= 0 and len(one) - 1 + n_patch >= self.format.splice_offset + n_patch:
+                return len(one) - 1 + n_patch
         return len(self.build(instruction, history, n_patch))
 
 
