@@ -262,3 +262,11 @@ def test_assemble_embeds_equals_lookup_then_splice(smollm2_tokenizer: Tokenizer)
         assemble_embeds(table, p.input_ids, [parts[0][:, :4]], p.offset)
     with pytest.raises(ConfigError, match="cannot splice"):
         assemble_embeds(table, p.input_ids[:100], parts, p.offset)
+    # the patch tokens as their two terms, summed where they go: the same rows as summing first
+    img, code = (rng.normal(size=(576, 8)).astype(np.float32) for _ in range(2))
+    img_before = img.copy()
+    summed = assemble_embeds(table, p.input_ids, [img + code, *parts[1:]], p.offset)
+    np.testing.assert_array_equal(assemble_embeds(table, p.input_ids, [(img, code), *parts[1:]], p.offset), summed)
+    np.testing.assert_array_equal(img, img_before, "the terms are read, not written")
+    with pytest.raises(ConfigError, match="two terms"):
+        assemble_embeds(table, p.input_ids, [(img, code[:5]), *parts[1:]], p.offset)

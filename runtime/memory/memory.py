@@ -223,10 +223,12 @@ class Memory:
         a = encode_point_sets(self.networks, self.store, sets, centres, prof.norm_of_world_position)
         targets = decide_merges(self.networks, self.instances, a, centres, prof.num_merge_proposals, self.proposals)
         touched: list[int] = []
+        codes = cell_codes(centres, cfg.zone_size_m)  # every centre's zone cell in one call
+        cells = codes.tolist()
         for g, s in enumerate(sets):
             t = int(targets[g])
             if t < 0:
-                r = self.instances.create(a[g], centres[g], s, int(cell_codes(centres[g][None], cfg.zone_size_m)[0]))
+                r = self.instances.create(a[g], centres[g], s, cells[g])
                 self.store.instance[s] = r
                 stats.created += 1
             else:
@@ -236,7 +238,7 @@ class Memory:
                     touched.append(t)
                 stats.merged += 1
         self._reencode(touched)
-        return np.unique(cell_codes(centres, cfg.zone_size_m))
+        return np.unique(codes)
 
     def _reencode(self, rows: list[int]) -> list[int]:
         """Re-centre and re-encode instances from all their member points (one batched call); returns old cells."""

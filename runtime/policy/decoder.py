@@ -53,6 +53,7 @@ class OrtDecoder:
         self._ones = np.ones((1, self.max_context), dtype=np.int64)
         self._positions = np.arange(self.max_context, dtype=np.int64)[None]
         self._past: list | None = None  # OrtValues of the last call's presents
+        self._empty: list | None = None
         self.past_len = 0
         self.calls = 0
         self.call_ms: list[float] = []
@@ -66,8 +67,11 @@ class OrtDecoder:
                               "runtime needs [1, 1, V] (last position only); re-export the build with `dynam3d export`")
 
     def _empty_past(self) -> list:
-        empty = _ort_value(np.zeros((1, self.num_kv_heads, 0, self.head_dim), dtype=self.kv_dtype))
-        return [empty] * len(self.past_names)
+        """The zero-length pasts of a prefill, made once (an input value is never written to by ORT)."""
+        if self._empty is None:
+            empty = _ort_value(np.zeros((1, self.num_kv_heads, 0, self.head_dim), dtype=self.kv_dtype))
+            self._empty = [empty] * len(self.past_names)
+        return self._empty
 
     def reset(self) -> None:
         """Forget the KV cache (a new prompt)."""

@@ -173,7 +173,7 @@ class Policy:
         ki = nearest_first(np.asarray(inst_p, np.float32).reshape(-1, 3), caps.n_instance)
         kz = nearest_first(np.asarray(zone_p, np.float32).reshape(-1, 3), caps.n_zone)
         t0 = time.perf_counter()
-        patch = self.tokens.patch_tokens(inp.pixel_values, inp.patch_pos)
+        patch = self.tokens.patch_token_parts(inp.pixel_values, inp.patch_pos)  # summed into the prompt's rows
         inst = self.tokens.instance_tokens(np.asarray(inst_f)[ki], np.asarray(inst_p)[ki])
         zone = self.tokens.zone_tokens(np.asarray(zone_f)[kz], np.asarray(zone_p)[kz])
         stats.tokens_ms = (time.perf_counter() - t0) * 1e3

@@ -269,20 +269,33 @@ def splice(text_embeds: np.ndarray, tokens_3d: np.ndarray, offset: int = SPLICE_
     return out
 
 
-def assemble_embeds(embed_table: np.ndarray, input_ids: np.ndarray, parts: list[np.ndarray],
-                    offset: int = SPLICE_OFFSET) -> np.ndarray:
+def assemble_embeds(embed_table: np.ndarray, input_ids: np.ndarray,
+                    parts: list[np.ndarray | tuple[np.ndarray, np.ndarray]], offset: int = SPLICE_OFFSET) -> np.ndarray:
     """`splice(embed_table[input_ids], concat(parts), offset)` as float32 in one buffer, without looking up the
-    rows the 3D tokens overwrite (the loop's hot path: ~600 of ~700 rows)."""
-    n = sum(int(p.shape[0]) for p in parts)
+    rows the 3D tokens overwrite (the loop's hot path: ~600 of ~700 rows). A part given as a pair (a, b) is a + b,
+    added straight into its rows (the patch tokens' two terms: no summed copy first)."""
+    shapes = []
+    for part in parts:
+        if isinstance(part, tuple):
+            a, b = part
+            if a.shape != b.shape:
+                raise ConfigError(f"the two terms of a 3D-token part differ in shape: {a.shape} and {b.shape}")
+            part = a
+        shapes.append(part.shape)
+    n = sum(int(sh[0]) for sh in shapes)
     width = embed_table.shape[1]
-    for part in parts:  # every part must be as wide as the LLM; the total must fit after `offset`
-        _check_splice(len(input_ids), width, n, part.shape[1:], offset)
+    for sh in shapes:  # every part must be as wide as the LLM; the total must fit after `offset`
+        _check_splice(len(input_ids), width, n, sh[1:], offset)
     out = np.empty((len(input_ids), width), dtype=np.float32)
     out[:offset] = embed_table[input_ids[:offset]]
     at = offset
-    for part in parts:
-        out[at : at + part.shape[0]] = part
-        at += part.shape[0]
+    for part, sh in zip(parts, shapes):
+        rows = out[at : at + sh[0]]
+        if isinstance(part, tuple):
+            np.add(part[0], part[1], out=rows)
+        else:
+            rows[...] = part
+        at += sh[0]
     out[at:] = embed_table[input_ids[at:]]
     return out
 

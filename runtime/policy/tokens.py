@@ -54,6 +54,12 @@ class TokenEncoder:
 
     def patch_tokens(self, pixel_values: np.ndarray, patch_pos: np.ndarray) -> np.ndarray:
         """[576, H] patch tokens of the current view: LLaVA image tokens + the 6-d position code."""
+        img, code = self.patch_token_parts(pixel_values, patch_pos)
+        return np.add(img, code, out=img) if img.flags.writeable else img + code  # the output is ours: no new buffer
+
+    def patch_token_parts(self, pixel_values: np.ndarray, patch_pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The two [576, H] terms of the patch tokens, (image tokens, position code), for a caller that adds them
+        where the tokens go (`assemble_embeds` writes the sum straight into the prompt: one pass, not two)."""
         pv = np.asarray(pixel_values, dtype=np.float32)
         if pv.ndim == 3:
             pv = pv[None]
@@ -72,7 +78,7 @@ class TokenEncoder:
         if img.shape != code.shape:
             raise ConfigError(f"vlm_vision gives {list(img.shape)} but patch_position_head {list(code.shape)}; the "
                               "build's heads do not match its vision tower")
-        return np.add(img, code, out=img) if img.flags.writeable else img + code  # the output is ours: no new buffer
+        return img, code
 
     def _head(self, name: str, features: np.ndarray, positions: np.ndarray) -> np.ndarray:
         feats = _f32(features, (self.feature_dim,), f"{name} features")
