@@ -233,6 +233,24 @@ def test_fixed_length_is_the_length_of_the_built_prompt(which: str, request) -> 
     assert cleaned[1] == "turn left 2 steps.\n" and b._clean_history(histories[1]) == cleaned
 
 
+def test_kept_encodes_are_bounded_and_give_the_full_encode(smollm2_tokenizer: Tokenizer) -> None:
+    """Repeated histories reuse their encode; the cache keeps only the most recent keys and never changes ids."""
+    from runtime.policy.prompt import PROMPT_CACHE_SIZE
+
+    b = PromptBuilder(smollm2_tokenizer, CHATML)
+    histories = [["none\n", "none\n", f"turn left {i % 13} steps, move {i % 12 + 1} steps.\n", "stop.\n"]
+                 for i in range(PROMPT_CACHE_SIZE + 20)]
+    for rep in range(2):
+        for h in histories:
+            got = b.build("go to the kitchen", h, 576, 2, 1).input_ids
+            np.testing.assert_array_equal(got, b._full_ids("go to the kitchen", h, 579), err_msg=f"pass {rep}")
+    assert len(b._encoded) == PROMPT_CACHE_SIZE
+    assert all(not one.flags.writeable for one, _ in b._encoded.values())
+    kept = b._encoded[("go to the kitchen", tuple(histories[-1]))]
+    b.build("go to the kitchen", histories[-1], 576)
+    assert b._encoded[("go to the kitchen", tuple(histories[-1]))] is kept, "a repeated key is not re-encoded"
+
+
 def test_builder_falls_back_when_the_tokenizer_merges_placeholders(smollm2_tokenizer: Tokenizer) -> None:
     """A placeholder that is not a special token (so runs of it could merge) disables the shortcut, ids stay right."""
     from runtime.policy.prompt import ChatFormat

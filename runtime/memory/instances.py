@@ -9,6 +9,7 @@ from runtime.memory.layers import RowTable
 from runtime.memory.networks import MemoryNetworks
 from runtime.memory.proposals import ProposalIndex
 from runtime.memory.store import PatchStore
+from runtime.norms import row_norms
 
 
 def _subsample(slots: np.ndarray, cap: int | None) -> np.ndarray:
@@ -48,18 +49,18 @@ def size_classes(sizes: np.ndarray, ratio: float = SIZE_CLASS_RATIO,
 def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray, norm_of_world_position: bool
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """features [B,N,D], per-point codes [B,N,7] and mask [B,N] of point sets padded to the longest."""
-    sizes = np.fromiter((s.size for s in sets), dtype=np.int64, count=len(sets))
-    b, n_max = len(sets), int(sizes.max())
-    # every set's points at once, in set order; then one slice copy per set into its padded row
-    slots = np.concatenate(sets)
+    sizes = [s.size for s in sets]
+    b, n_max = len(sets), max(sizes)
+    # every set's points at once, in set order; then one slice copy per set into its padded row. Each column is
+    # written in place by its ufunc (fewer numpy calls: each one is slow right after a network run)
+    slots = np.concatenate(sets) if b > 1 else sets[0]
     p = store.positions[slots]
-    rel = p - np.repeat(centres, sizes, axis=0)
     codes = np.empty((slots.size, 7), np.float32)
-    codes[:, :3] = rel
-    codes[:, 3] = np.linalg.norm(p if norm_of_world_position else rel, axis=1)
+    rel = np.subtract(p, np.repeat(centres, sizes, axis=0), out=codes[:, :3])
+    codes[:, 3] = row_norms(p if norm_of_world_position else rel)
     th = store.theta[slots]
-    codes[:, 4] = np.sin(th)
-    codes[:, 5] = np.cos(th)
+    np.sin(th, out=codes[:, 4])
+    np.cos(th, out=codes[:, 5])
     codes[:, 6] = store.scale[slots]
     flat = to_float32(store.features[slots])  # gather in float16, cast fast
     if b == 1:  # one set needs no padding: the gathered rows are the batch (often a large re-encoded instance)
@@ -68,7 +69,7 @@ def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray
     pos = np.zeros((b, n_max, 7), np.float32)
     mask = np.zeros((b, n_max), bool)
     start = 0
-    for i, n in enumerate(sizes.tolist()):
+    for i, n in enumerate(sizes):
         feats[i, :n] = flat[start : start + n]
         pos[i, :n] = codes[start : start + n]
         mask[i, :n] = True

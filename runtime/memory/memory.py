@@ -31,6 +31,7 @@ from runtime.memory.networks import MemoryNetworks, network_fingerprint
 from runtime.memory.proposals import ProposalIndex
 from runtime.memory.store import PatchStore
 from runtime.memory.zones import cell_centres, cell_codes, encode_zones
+from runtime.norms import row_norms
 from runtime.perception.geometry import CropGeometry
 from runtime.profiles import CompatProfile, get_profile
 
@@ -376,7 +377,7 @@ class Memory:
         for table, radius in ((self.instances, self.config.instance_radius_m), (self.zones, self.config.zone_radius_m)):
             rows = table.live_rows()
             rel = agent_frame(table.positions[rows], T) if rows.size else np.zeros((0, 3), np.float32)
-            near = np.linalg.norm(rel, axis=1) <= radius
+            near = row_norms(rel) <= radius
             out += [rows[near], table.features[rows[near]].copy(), rel[near]]
         return Readout(*out)
 

@@ -7,6 +7,7 @@ import numpy as np
 from runtime.memory.index import decode_voxel_codes, voxel_codes
 from runtime.memory.layers import RowTable
 from runtime.memory.networks import MemoryNetworks
+from runtime.norms import row_norms
 
 
 def cell_codes(positions: np.ndarray, zone_m: float) -> np.ndarray:
@@ -44,7 +45,7 @@ def encode_zones(
         rel = p - centres[i]
         feats[i, : m.size] = instances.features[m]
         pos[i, : m.size, :3] = rel
-        pos[i, : m.size, 3] = np.linalg.norm(p if norm_of_world_position else rel, axis=1)
+        pos[i, : m.size, 3] = row_norms(p if norm_of_world_position else rel)
         mask[i, : m.size] = True
     out = np.asarray(networks.encode_zones(feats, pos, mask), dtype=np.float32)
     if out.shape != (b, instances.feature_dim):

@@ -96,7 +96,7 @@ class OrtDecoder:
         t0 = time.perf_counter()
         outs = self.session.run_with_ort_values(self._output_names, feeds)
         self.call_ms.append((time.perf_counter() - t0) * 1e3)
-        self._past = list(outs[1:])
+        self._past = outs[1:]  # a new list (ORT returns one): never aliased by a snapshot
         self.past_len += s
         self.calls += 1
         return outs[0].numpy()[0]  # [1, V]: the last input position

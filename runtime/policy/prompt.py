@@ -14,13 +14,14 @@ from __future__ import annotations
 
 import json
 import logging
-from collections import deque
+from collections import OrderedDict, deque
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from runtime.errors import ConfigError
+from runtime.norms import row_norms
 
 log = logging.getLogger(__name__)
 
@@ -28,6 +29,7 @@ SPLICE_OFFSET = 2  # POL:452-456: E[0:2] ++ 3D tokens ++ E[2+T:]
 HISTORY_LENGTH = 4
 HISTORY_PAD = "none\n"
 MAX_INSTRUCTION_CHARS = 2000  # iter_train.yaml:42
+PROMPT_CACHE_SIZE = 64  # (instruction, history) encodes kept by a PromptBuilder
 
 
 @dataclass(frozen=True)
@@ -177,8 +179,10 @@ class PromptBuilder:
         if self.image_id is None or self.end_id is None:
             raise ConfigError(f"chat format {chat_format.name}: {chat_format.image_token!r} and {chat_format.end!r} "
                               "must each be a single token")
-        # (instruction, history) -> (ids with one placeholder, where it is or -1 when there is not exactly one)
-        self._last: tuple[tuple, np.ndarray, int] | None = None
+        # (instruction, history) -> (ids with one placeholder, where it is or -1 when there is not exactly one), for
+        # the most recent `PROMPT_CACHE_SIZE` keys: the history is the last four actions, and a run repeats them
+        # (a corridor is "move 3 steps." again and again), so most steps skip the tokenizer's 0.1-0.3 ms encode
+        self._encoded: OrderedDict[tuple, tuple[np.ndarray, int]] = OrderedDict()
         self._cleaned: dict[str, str] = {}  # history entries repeat step after step: each is cleaned once
         sample = ("go to the kitchen", [HISTORY_PAD, "turn left 2 steps, move 3 steps.\n"])
         self.expands_placeholders = True
@@ -204,11 +208,18 @@ class PromptBuilder:
         """Ids of the prompt with a single placeholder (one encode per (instruction, history)) and its index, -1
         when the instruction or history tokenised into the placeholder id too (no shortcut then)."""
         key = (instruction, tuple(history))
-        if self._last is None or self._last[0] != key:
+        made = self._encoded.get(key)
+        if made is None:
             one = self._full_ids(instruction, history, 1)
+            one.flags.writeable = False
             at = np.flatnonzero(one == self.image_id)
-            self._last = (key, one, int(at[0]) if at.size == 1 else -1)
-        return self._last[1], self._last[2]
+            made = (one, int(at[0]) if at.size == 1 else -1)
+            self._encoded[key] = made
+            if len(self._encoded) > PROMPT_CACHE_SIZE:
+                self._encoded.popitem(last=False)
+        else:
+            self._encoded.move_to_end(key)
+        return made
 
     def text(self, instruction: str, history: list[str], n_3d: int) -> str:
         """The prompt string of POL:436-446 with this format's markers."""
@@ -310,7 +321,7 @@ def nearest_first(positions: np.ndarray, k: int) -> np.ndarray:
         return np.arange(n)
     if k <= 0:
         return np.zeros(0, dtype=np.int64)
-    d = np.linalg.norm(positions, axis=1)
+    d = row_norms(np.asarray(positions))
     keep = np.argsort(d, kind="stable")[:k]
     return np.sort(keep)
 
