@@ -60,3 +60,16 @@ def test_trie_rejects_ambiguity() -> None:
         TokenTrie({"a": [1, 2], "b": [1, 2, 3]})
     with pytest.raises(ConfigError, match="no string"):
         TokenTrie({})
+
+
+def test_every_node_lists_the_same_ids_as_ints_and_as_an_array(smollm2_tokenizer: Tokenizer) -> None:  # noqa: F811
+    """Constrained decoding indexes `allowed_ids` with the argmax over `allowed`: the two must agree in order."""
+    trie = TokenTrie.from_tokenizer(smollm2_tokenizer, ActionGrammar(), 2, context=CHATML.answer_context)
+    stack, seen = [trie.root], 0
+    while stack:
+        node = stack.pop()
+        assert node.allowed_ids == tuple(node.allowed.tolist())
+        assert all(type(i) is int for i in node.allowed_ids)
+        stack.extend(node.children.values())
+        seen += 1
+    assert seen > 300

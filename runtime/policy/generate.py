@@ -125,8 +125,7 @@ def constrained(decoder: OrtDecoder, embed_table: np.ndarray, prompt_embeds: np.
                 # of them gives the only logits the decoder returns)
                 logits = decoder.step(token_embeds.value(decoder, pending))[-1]
                 pending = []
-            allowed = node.allowed
-            tok = int(allowed[int(np.argmax(logits.take(allowed)))])
+            tok = node.allowed_ids[int(logits.take(node.allowed).argmax())]  # first of equal maxima, as np.argmax
         out.append(tok)
         pending.append(tok)
         node = node.children[tok]

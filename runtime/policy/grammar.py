@@ -66,6 +66,11 @@ class TrieNode:
         """The children's token ids as int64, made once (constrained decoding reads it at every choice)."""
         return np.fromiter(self.children, dtype=np.int64, count=len(self.children))
 
+    @functools.cached_property
+    def allowed_ids(self) -> tuple[int, ...]:
+        """The same ids as Python ints, in the same order (picking one needs no numpy scalar)."""
+        return tuple(self.children)
+
 
 class TokenTrie:
     """Trie over the token ids of every action string + end token, with the facts constrained decoding needs."""
