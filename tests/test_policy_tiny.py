@@ -139,6 +139,31 @@ def test_decoder_input_values_give_the_same_logits_and_cache_as_arrays(build, se
     assert kept.value(dec, [3]) is not kept.value(dec, [3]), "past max_entries values are made, not kept"
 
 
+def test_step_reports_where_its_parts_ran_in_order(build, sessions) -> None:
+    """The trace's policy spans are the real intervals: text side around the token heads, then prefill, decode."""
+    import time
+
+    from runtime.profiling import StageTimer
+
+    policy = Policy(build, sessions, PolicyConfig(constrained=True))
+    timer = StageTimer()
+    t_before = time.perf_counter()
+    step = policy.step(random_input(np.random.default_rng(8), build.feature_dim, 3, 2))
+    t_after = time.perf_counter()
+    spans = step.stats.spans_s
+    assert [name for name, _, _ in spans] == ["prompt", "tokens", "prompt", "prefill", "decode"]
+    for (_, a0, a1), (_, b0, _) in zip(spans, spans[1:]):
+        assert a0 <= a1 <= b0 + 1e-6, spans
+    assert t_before <= spans[0][1] and spans[-1][2] <= t_after
+    assert spans[1][2] - spans[1][1] == pytest.approx(step.stats.tokens_ms / 1e3)
+    assert spans[3][2] - spans[3][1] == pytest.approx(step.stats.prefill_ms / 1e3)
+    assert "spans_s" not in step.stats.as_dict(), "perf_counter readings are not part of the recorded stats"
+    for name, t0, t1 in spans:
+        timer.add_interval(name, t0, t1)
+    assert timer.spans[0].start_s == pytest.approx(spans[0][1] - (time.perf_counter() - timer.now_s()), abs=1e-3)
+    assert set(timer.summary()) == {"prompt", "tokens", "prefill", "decode"}
+
+
 def test_step_limit_stops_episode(build, sessions) -> None:
     policy = Policy(build, sessions, PolicyConfig(step_limit=2))
     rng = np.random.default_rng(3)

@@ -181,7 +181,11 @@ class Navigator:
         start = timer.now_s()
         decided = self.policy.step(policy_input)
         ps = decided.stats
-        _add_parts(timer, start, {"tokens": ps.tokens_ms, "prefill": ps.prefill_ms, "decode": ps.decode_ms}, "")
+        if ps.spans_s:  # where the parts really ran (the prompt's text side sits around the token heads)
+            for name, t_begin, t_end in ps.spans_s:
+                timer.add_interval(name, t_begin, t_end)
+        else:
+            _add_parts(timer, start, {"tokens": ps.tokens_ms, "prefill": ps.prefill_ms, "decode": ps.decode_ms}, "")
         action = decided.action
         record = StepRecord(
             step=index,

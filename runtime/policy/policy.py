@@ -92,10 +92,16 @@ class StepStats:
     total_ms: float = 0.0
     stalled: bool = False
     grammatical: bool = False
+    # (stage, start, end) in `time.perf_counter` seconds: where the step's parts really ran, for the profiler's
+    # trace ("prompt" is the text side: caps, tokenising and the splice, around the token heads). Not recorded.
+    spans_s: list[tuple[str, float, float]] = field(default_factory=list, repr=False)
 
     def as_dict(self) -> dict:
-        """The fields as a new dict (all scalars, so a shallow copy: `dataclasses.asdict`'s deep copy is 20x slower)."""
-        return dict(vars(self))
+        """The recorded fields as a new dict (scalars, so a shallow copy: `dataclasses.asdict`'s deep copy is 20x
+        slower); `spans_s` is left out."""
+        out = dict(vars(self))
+        del out["spans_s"]
+        return out
 
 
 @dataclass
@@ -160,6 +166,7 @@ class Policy:
 
     def build_embeds(self, inp: PolicyInput, stats: StepStats) -> tuple[np.ndarray, np.ndarray]:
         """Prompt ids and spliced `inputs_embeds` [L,H] for one step, with the caps applied."""
+        t_start = time.perf_counter()
         cfg = self.config
         d = self.build.feature_dim
         inst_f = np.zeros((0, d), np.float32) if inp.instance_features is None else inp.instance_features
@@ -176,9 +183,11 @@ class Policy:
         patch = self.tokens.patch_token_parts(inp.pixel_values, inp.patch_pos)  # summed into the prompt's rows
         inst = self.tokens.instance_tokens(np.asarray(inst_f)[ki], np.asarray(inst_p)[ki])
         zone = self.tokens.zone_tokens(np.asarray(zone_f)[kz], np.asarray(zone_p)[kz])
-        stats.tokens_ms = (time.perf_counter() - t0) * 1e3
+        t1 = time.perf_counter()
+        stats.tokens_ms = (t1 - t0) * 1e3
         prompt = self.prompts.build(caps.instruction, history, N_PATCH, len(ki), len(kz))
         embeds = assemble_embeds(self.embed_table, prompt.input_ids, [patch, inst, zone], prompt.offset)
+        stats.spans_s += [("prompt", t_start, t0), ("tokens", t0, t1), ("prompt", t1, time.perf_counter())]
         stats.prompt_tokens = len(prompt)
         stats.instance_tokens, stats.zone_tokens = len(ki), len(kz)
         stats.instance_cut, stats.zone_cut = caps.instance_cut, caps.zone_cut
@@ -207,8 +216,12 @@ class Policy:
         t0 = time.perf_counter()
         stats = StepStats()
         _, embeds = self.build_embeds(inp, stats)
+        t_gen = time.perf_counter()
         with self.watchdog:
             gen = self.generate(embeds)
+        t_prefilled = t_gen + gen.prefill_ms / 1e3
+        stats.spans_s += [("prefill", t_gen, t_prefilled),
+                          ("decode", t_prefilled, t_prefilled + gen.decode_ms / 1e3)]
         stats.stalled = self.stalled
         stats.llm_ms = self.watchdog.elapsed_s * 1e3
         text = self.decode_text(gen.token_ids)

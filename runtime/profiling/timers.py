@@ -60,6 +60,10 @@ class StageTimer:
         """Seconds since the timer's origin, the time base of `add`'s `start_s`."""
         return time.perf_counter() - self._origin
 
+    def add_interval(self, name: str, start_perf_s: float, end_perf_s: float) -> None:
+        """Record a span measured elsewhere with `time.perf_counter` readings (the policy's parts)."""
+        self.add(name, start_perf_s - self._origin, end_perf_s - start_perf_s)
+
     def add(self, name: str, start_s: float, duration_s: float) -> None:
         """Record a span measured elsewhere (for example inside a worker thread)."""
         span = Span(self.step, name, start_s, duration_s, threading.get_ident())
