@@ -164,6 +164,20 @@ def test_step_reports_where_its_parts_ran_in_order(build, sessions) -> None:
     assert set(timer.summary()) == {"prompt", "tokens", "prefill", "decode"}
 
 
+def test_kept_action_readings_equal_fresh_ones(build, sessions) -> None:
+    """Decoded text, parsed action and grammar check are kept per id sequence and equal reading them afresh."""
+    from runtime.policy.actions import try_parse_action
+
+    policy = Policy(build, sessions, PolicyConfig(constrained=True))
+    sequences = list(policy.trie.sequences.values())[::37] + [[policy.end_id], [5, 6, 7]]
+    for ids in sequences:
+        first = policy._read_action(ids)
+        text = policy.decode_text(ids)
+        assert first == (text, try_parse_action(text), is_grammatical(text))
+        assert policy._read_action(list(ids)) is first, "read once per id sequence"
+    assert policy._read_action([5, 6, 7])[2] is False
+
+
 def test_step_limit_stops_episode(build, sessions) -> None:
     policy = Policy(build, sessions, PolicyConfig(step_limit=2))
     rng = np.random.default_rng(3)

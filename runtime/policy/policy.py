@@ -152,6 +152,7 @@ class Policy:
         self.token_embeds = TokenEmbeds(self.embed_table, self.decoder.embed_dtype)  # rows of the trie's token runs
         self.history = ActionHistory(self.config.history_length)
         self.watchdog = StallWatchdog(self.config.stall_bound_s, on_stall)
+        self._read: dict[tuple[int, ...], tuple[str, Action, bool]] = {}  # generated ids -> text, action, grammatical
         self.step_index = 0
 
     @property
@@ -211,6 +212,18 @@ class Policy:
         """Generated ids -> text cut at the end marker, as the reference does (batch_decode, keep specials)."""
         return cut_at_end(self.tokenizer.decode(ids, skip_special_tokens=False), self.format.end)
 
+    def _read_action(self, ids: list[int]) -> tuple[str, Action, bool]:
+        """(text, parsed action, grammatical) of generated ids, kept per id sequence: constrained decoding yields
+        one of a few hundred strings, and decoding, parsing and checking one costs ~0.2 ms a step cold."""
+        key = tuple(ids)
+        made = self._read.get(key)
+        if made is None:
+            text = self.decode_text(ids)
+            made = (text, try_parse_action(text), is_grammatical(text))
+            if len(self._read) < 4096:
+                self._read[key] = made
+        return made
+
     def step(self, inp: PolicyInput) -> PolicyStep:
         """Decide one action and advance the history and step counter."""
         t0 = time.perf_counter()
@@ -224,14 +237,14 @@ class Policy:
                           ("decode", t_prefilled, t_prefilled + gen.decode_ms / 1e3)]
         stats.stalled = self.stalled
         stats.llm_ms = self.watchdog.elapsed_s * 1e3
-        text = self.decode_text(gen.token_ids)
-        action = apply_step_limit(try_parse_action(text), self.step_index, self.config.step_limit)
+        text, parsed, grammatical = self._read_action(gen.token_ids)
+        action = apply_step_limit(parsed, self.step_index, self.config.step_limit)
         self.history.push(text)
         self.step_index += 1
         stats.prefill_ms, stats.decode_ms = gen.prefill_ms, gen.decode_ms
         stats.decode_calls, stats.forced_tokens, stats.new_tokens = gen.decode_calls, gen.forced_tokens, len(
             gen.token_ids)
-        stats.grammatical = is_grammatical(text)
+        stats.grammatical = grammatical
         stats.total_ms = (time.perf_counter() - t0) * 1e3
         log.debug("policy step %d: %r -> %s (%s)", self.step_index - 1, text, action.describe(), stats)
         return PolicyStep(action, text, gen.token_ids, stats)

@@ -12,8 +12,8 @@ import time
 from collections import defaultdict
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -26,9 +26,10 @@ PALETTE_BGR = [
 ]
 
 
-@dataclass(frozen=True)
-class Span:
-    """One timed stage: which step, which stage, start (monotonic s, relative to the timer's origin), duration."""
+class Span(NamedTuple):
+    """One timed stage: which step, which stage, start (monotonic s, relative to the timer's origin), duration.
+
+    A named tuple: the loop records about fifteen a step, and a frozen dataclass costs several times more to make."""
 
     step: int
     stage: str
