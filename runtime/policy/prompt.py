@@ -193,6 +193,10 @@ class PromptBuilder:
             text = text.replace(marker, "")
         return text
 
+    def _clean_inputs(self, instruction: str, history: list[str]) -> tuple[str, list[str]]:
+        """The instruction and history as the prompt holds them: markers removed, the instruction capped."""
+        return self._clean(instruction)[:MAX_INSTRUCTION_CHARS], self._clean_history(history)
+
     def _clean_history(self, history: list[str]) -> list[str]:
         out = []
         for h in history:
@@ -242,8 +246,7 @@ class PromptBuilder:
     def build(self, instruction: str, history: list[str], n_patch: int, n_instance: int = 0,
               n_zone: int = 0) -> Prompt:
         """Tokenise the prompt (with the tokenizer's own BOS handling) and check the splice fits."""
-        instruction = self._clean(instruction)[:MAX_INSTRUCTION_CHARS]
-        history = self._clean_history(history)
+        instruction, history = self._clean_inputs(instruction, history)
         n_3d = n_patch + n_instance + n_zone
         ids = self._ids(instruction, history, n_3d)
         off = self.format.splice_offset
@@ -257,9 +260,8 @@ class PromptBuilder:
         """Prompt length without instance or zone tokens; each of those adds exactly one token. Counted from the
         single-placeholder ids where the shortcut holds (what `build` would return, without making it)."""
         if n_patch >= 1 and self.expands_placeholders:
-            one, i = self._one_placeholder(self._clean(instruction)[:MAX_INSTRUCTION_CHARS],
-                                           self._clean_history(history))
-            if i >= 0 and len(one) - 1 + n_patch >= self.format.splice_offset + n_patch:
+            one, i = self._one_placeholder(*self._clean_inputs(instruction, history))
+            if i >= 0 and len(one) - 1 >= self.format.splice_offset:  # the splice fits, as `build` checks
                 return len(one) - 1 + n_patch
         return len(self.build(instruction, history, n_patch))
 
