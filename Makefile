@@ -50,7 +50,7 @@ $(BUILD)/demo/manifest.json: $(STAMP)
 	$(VENV)/bin/dynam3d export --preset demo --quant $(DEMO_QUANT) --out $(BUILD)/demo --force
 
 fixtures: setup  ## regenerate tests/data from the sim (see tests/data/README.md)
-	$(PY) -m sim.make_fixtures --out tests/data
+	$(PY) -m tools.make_fixtures --out tests/data
 
 bench: bench-memory bench-export bench-perception bench-policy bench-bridge bench-loop bench-sim  ## every benchmark
 

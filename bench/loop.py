@@ -68,24 +68,24 @@ class TimedSession:
 
 def bench_build(preset: str, steps: int) -> dict:
     """Run `steps` dry-run steps (plus one warm-up) of the real loop over the static fixture."""
-    from export.cache import cached_build
-    from runtime.build.manifest import load_build
-    from runtime.build.sessions import SessionFactory
+    from runtime.artifacts.manifest import load_build
+    from runtime.artifacts.sessions import SessionFactory
+    from runtime.compat import get_compat
     from runtime.config.robot import load_robot_config
     from runtime.frames import open_recording
     from runtime.frames.prepare import chain_prepares
     from runtime.frames.read_ahead import ReadAhead
     from runtime.loop.navigator import Navigator
-    from runtime.loop.safety_gate import ObstacleGate
     from runtime.memory.memory import Memory
     from runtime.memory.onnx_networks import OnnxMemoryNetworks
     from runtime.perception.stage import Perception
     from runtime.policy.policy import Policy, PolicyConfig
-    from runtime.profiles import get_profile
     from runtime.profiling import StageTimer
+    from runtime.safety.gate import ObstacleGate
+    from tools.build_cache import cached_build
 
     build = load_build(cached_build(preset))
-    profile = get_profile(build.profile)
+    profile = get_compat(build.compat)
     sessions = SessionFactory(build)
     counter = {"network_s": 0.0}
     calls: list[tuple[float, float]] = []

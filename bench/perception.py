@@ -73,8 +73,8 @@ def bench_segmenter(views, repeats: int) -> dict:
 
 def _build(preset: str, export_missing: bool) -> Path | None:
     """The fp32 build of `preset` from the shared test/bench cache (exported when missing and allowed)."""
-    from export.cache import CACHE_DIR, cached_build
-    from runtime.build.manifest import BuildError, load_build
+    from runtime.artifacts.manifest import BuildError, load_build
+    from tools.build_cache import CACHE_DIR, cached_build
 
     if not export_missing:
         try:
@@ -85,16 +85,16 @@ def _build(preset: str, export_missing: bool) -> Path | None:
 
 
 def bench_build(root: Path, views, repeats: int) -> dict:
-    from runtime.build.manifest import load_build
-    from runtime.build.sessions import SessionFactory
+    from runtime.artifacts.manifest import load_build
+    from runtime.artifacts.sessions import SessionFactory
+    from runtime.compat import get_compat
     from runtime.frames.frame import Frame
     from runtime.perception.preprocess import clip_pixel_values, resize_and_crop
     from runtime.perception.stage import Perception
-    from runtime.profiles import get_profile
 
     build = load_build(root)
     f = SessionFactory(build)
-    prof = get_profile(build.profile)
+    prof = get_compat(build.compat)
     rgb, depth, _, K = views[0]
     K = K if K is not None else np.array([[600.0, 0, 319.5], [0, 600.0, 239.5], [0, 0, 1]])
     frame = Frame(rgb=rgb, depth_m=depth, K=K, stamp_s=0.0, depth_scale_m=0.001)
@@ -123,7 +123,7 @@ def bench_paper_clip(repeats: int) -> dict:
     """Random-weight ViT-L/14@336 (303 M params), exported once into build/bench-cache, fp32 and int8 per-channel."""
     import onnxruntime as ort
 
-    from runtime.build.sessions import physical_cores
+    from runtime.artifacts.sessions import physical_cores
 
     fp32 = CACHE / "paper-clip" / "memory_clip.fp32.onnx"
     int8 = CACHE / "paper-clip" / "memory_clip.int8.onnx"

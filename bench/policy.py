@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from bench.common import cpu_snapshot, others_share
-from runtime.build.manifest import load_build
-from runtime.build.sessions import SessionFactory
+from runtime.artifacts.manifest import load_build
+from runtime.artifacts.sessions import SessionFactory
 from runtime.policy.actions import is_grammatical
 from runtime.policy.decoder import OrtDecoder
 from runtime.policy.policy import Policy, PolicyInput, StepStats
@@ -40,7 +40,7 @@ WORDS = ["go", "to", "the", "kitchen", "turn", "left", "right", "walk", "past", 
 
 
 def get_build(preset: str, quant: str):
-    from export.cache import cached_build
+    from tools.build_cache import cached_build
 
     return load_build(cached_build(preset, quant))
 

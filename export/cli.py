@@ -19,7 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="decoder precision (int8/int4 = MatMulNBits block 32); int8/int4 also make CLIP int8")
     parser.add_argument("--out", type=Path, required=True, help="output folder, e.g. build/demo")
     parser.add_argument("--force", action="store_true", help="replace --out if it exists")
-    parser.add_argument("--profile", choices=["reference", "paper"], default="reference",
+    parser.add_argument("--compat", choices=["reference", "paper"], default="reference",
                         help="compat profile recorded in the manifest")
     parser.add_argument("--dynam3d-ckpt", type=Path, help="dynam3d.pth or a VLN/pre-training checkpoint")
     parser.add_argument("--clip", type=Path, help="OpenAI ViT-L-14-336px.pt or an HF clip-vit-large-patch14-336 folder")
@@ -61,7 +61,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"[{len(rows):2d}] {name:<20} {info['size_bytes'] / 1e6:9.2f} MB {info['seconds']:6.1f} s  "
               f"{rows[-1][3]}", flush=True)
 
-    out = export_build(preset=args.preset, out=args.out, quant=args.quant, force=args.force, profile=args.profile,
+    out = export_build(preset=args.preset, out=args.out, quant=args.quant, force=args.force, profile=args.compat,
                        random_init=args.random_init, llm_layers=args.llm_layers, progress=progress,
                        dynam3d_ckpt=args.dynam3d_ckpt, clip=args.clip, vln_ckpt=args.vln_ckpt, llm=args.llm,
                        fastsam_onnx=args.fastsam_onnx)

@@ -38,7 +38,7 @@ log = logging.getLogger(__name__)
 
 QUANTS = ("fp32", "int8", "int4")
 # 2: the decoder returns logits [1,1,V] of the last input position only (1 returned [1,S,V]); the runtime's
-# runtime.build.manifest.FORMAT_VERSION must say the same
+# runtime.artifacts.manifest.FORMAT_VERSION must say the same
 FORMAT_VERSION = 2
 PROJECT_VERSION = "0.1.0"
 REPO = Path(__file__).resolve().parents[1]

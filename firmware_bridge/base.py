@@ -1,6 +1,6 @@
 """`MotionBase`: the motion interface every backend implements, with the shared control loop.
 
-The loop runs in its own thread at the profile's control period. It executes discrete motions closed-loop on the
+The loop runs in its own thread at the limits's control period. It executes discrete motions closed-loop on the
 backend's feedback, applies the safety layer on every tick, and sends the velocity command itself (never a kernel
 periodic task), so a hung or killed host lets the base's own command timeout fire. Backends only move bytes:
 `_open`, `_close`, `_enable`, `_clear_errors`, `_write_velocity` and `_feedback`.
@@ -16,8 +16,8 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 from firmware_bridge.errors import BridgeError, LinkError, ResetRefused
+from firmware_bridge.limits import BaseLimits, get_base_limits
 from firmware_bridge.motion import DiscreteMotion, MotionProfile, nominal_duration_s
-from firmware_bridge.profiles import BaseProfile, get_base_profile
 from firmware_bridge.safety import SafetyLayer
 from firmware_bridge.types import LATCHING_REASONS, BaseStatus, Feedback, LinkHealth, MotionResult, Reason
 
@@ -44,9 +44,9 @@ class MotionBase(ABC):
 
     backend_name = "abstract"
 
-    def __init__(self, profile: str | BaseProfile = "test") -> None:
-        self.profile = get_base_profile(profile)
-        self.safety = SafetyLayer(self.profile)
+    def __init__(self, limits: str | BaseLimits = "test") -> None:
+        self.limits = get_base_limits(limits)
+        self.safety = SafetyLayer(self.limits)
         self.health = LinkHealth()
         self._cv = threading.Condition()
         self._wire_lock = threading.Lock()
@@ -105,7 +105,7 @@ class MotionBase(ABC):
         if self._running:
             try:
                 self.stop()
-                time.sleep(self.profile.control_period_s * (ZERO_TICKS_AFTER_STOP + 1))
+                time.sleep(self.limits.control_period_s * (ZERO_TICKS_AFTER_STOP + 1))
             finally:
                 self._running = False
                 with self._cv:
@@ -186,7 +186,7 @@ class MotionBase(ABC):
         """Clear a latched stop after checking its cause is gone; clear base errors and re-enable command mode."""
         fb = self._feedback()
         now = time.monotonic()
-        if fb is None or now - fb.stamp_s > self.profile.feedback_stale_s:
+        if fb is None or now - fb.stamp_s > self.limits.feedback_stale_s:
             raise ResetRefused(f"{self.backend_name}: no fresh feedback from the base; check the link before reset()")
         if fb.estop:
             raise ResetRefused(f"{self.backend_name}: the base's e-stop is engaged; release it, then reset()")
@@ -195,15 +195,15 @@ class MotionBase(ABC):
         with self._wire_lock:
             self._clear_errors()
             self._enable()
-        deadline = now + self.profile.ready_timeout_s
+        deadline = now + self.limits.ready_timeout_s
         while time.monotonic() < deadline:
             fb = self._feedback()
-            if fb is not None and fb.ready and not fb.rc_override and not fb.error_code & self.profile.error_mask:
+            if fb is not None and fb.ready and not fb.rc_override and not fb.error_code & self.limits.error_mask:
                 break
-            time.sleep(self.profile.control_period_s)
+            time.sleep(self.limits.control_period_s)
         else:
             raise ResetRefused(
-                f"{self.backend_name}: the base did not return to command mode within {self.profile.ready_timeout_s}"
+                f"{self.backend_name}: the base did not return to command mode within {self.limits.ready_timeout_s}"
                 " s (RC transmitter still in control, or an error code persists)"
             )
         self.safety.release()
@@ -221,7 +221,7 @@ class MotionBase(ABC):
         fb = self._feedback()
         now = time.monotonic()
         self.health.feedback_age_s = float("inf") if fb is None else now - fb.stamp_s
-        self.health.up = self.health.feedback_age_s <= self.profile.feedback_stale_s
+        self.health.up = self.health.feedback_age_s <= self.limits.feedback_stale_s
         with self._cv:
             moving = self._job is not None or self._velocity is not None
         return BaseStatus(
@@ -247,7 +247,7 @@ class MotionBase(ABC):
         achieved = self._progress(job, fb) if (fb is not None and job.motion is not None) else 0.0
         ok = reason == Reason.DONE and not job.clipped
         if reason == Reason.DONE and job.clipped:
-            reason, detail = Reason.LIMIT, f"clipped from {job.requested:.4f} to the profile limit {job.commanded:.4f}"
+            reason, detail = Reason.LIMIT, f"clipped from {job.requested:.4f} to the limits limit {job.commanded:.4f}"
         job.result = MotionResult(
             ok, reason, job.kind, job.requested, job.commanded, achieved, now - job.created_s,
             measured=True, clipped=job.clipped, detail=detail,
@@ -266,7 +266,7 @@ class MotionBase(ABC):
         return value - job.start_progress
 
     def _axis(self, kind: str) -> MotionProfile:
-        p = self.profile
+        p = self.limits
         if kind == "forward":
             return MotionProfile(p.max_linear_mps, p.max_linear_accel_mps2, p.min_linear_mps, p.distance_tol_m)
         return MotionProfile(p.max_angular_radps, p.max_angular_accel_radps2, p.min_angular_radps, p.angle_tol_rad)
@@ -287,12 +287,12 @@ class MotionBase(ABC):
                 fault = self.safety.check_feedback(fb, now)
                 if fb is not None and fault is None and fb.ready:
                     axis = self._axis(job.kind)
-                    timeout = self.profile.timeout_factor * nominal_duration_s(job.commanded, axis.v_max, axis.a_max)
+                    timeout = self.limits.timeout_factor * nominal_duration_s(job.commanded, axis.v_max, axis.a_max)
                     job.motion = DiscreteMotion(
-                        job.commanded, axis, timeout + self.profile.timeout_margin_s, self.profile.stall_window_s, now
+                        job.commanded, axis, timeout + self.limits.timeout_margin_s, self.limits.stall_window_s, now
                     )
                     job.start_progress = fb.distance_m if job.kind == "forward" else fb.yaw_rad
-                elif now - job.created_s > self.profile.ready_timeout_s:
+                elif now - job.created_s > self.limits.ready_timeout_s:
                     reason, detail = fault if fault else (Reason.NOT_READY, f"base mode {fb.mode if fb else '?'}")
                     self._finish_locked(job, reason, now, fb, detail)
                     return 0.0, 0.0
@@ -302,7 +302,7 @@ class MotionBase(ABC):
             if fault is not None:
                 self._finish_locked(job, fault[0], now, fb, fault[1])
                 return 0.0, 0.0
-            if now - self._intent_s > self.profile.command_timeout_s:
+            if now - self._intent_s > self.limits.command_timeout_s:
                 self.deadman_trips += 1
                 self._finish_locked(job, Reason.DEADMAN, now, fb, "host intent not renewed")
                 return 0.0, 0.0
@@ -320,7 +320,7 @@ class MotionBase(ABC):
                 self._velocity = None
                 self._zero_ticks = ZERO_TICKS_AFTER_STOP
                 return 0.0, 0.0
-            if now - self._intent_s > self.profile.command_timeout_s:
+            if now - self._intent_s > self.limits.command_timeout_s:
                 self.deadman_trips += 1
                 log.warning("%s: deadman, no intent for %.0f ms: zero, then silent",
                             self.backend_name, (now - self._intent_s) * 1000)  # fmt: skip
@@ -348,7 +348,7 @@ class MotionBase(ABC):
             return False
 
     def _loop(self) -> None:
-        period = self.profile.control_period_s
+        period = self.limits.control_period_s
         next_t = time.monotonic()
         last = next_t
         while self._running:

@@ -12,9 +12,9 @@ import sys
 from contextlib import ExitStack
 
 from firmware_bridge.errors import BridgeConfigError
-from firmware_bridge.factory import BACKENDS, DEFAULT_PROFILE, open_base
+from firmware_bridge.factory import BACKENDS, DEFAULT_LIMITS, open_base
+from firmware_bridge.limits import BASE_LIMITS, get_base_limits
 from firmware_bridge.motion import nominal_duration_s
-from firmware_bridge.profiles import PROFILES, get_base_profile
 
 HELP = "bring-up of a real base: status, forward, turn, stop (with --dry-run)"
 ACTIONS = ("status", "forward", "turn", "stop")
@@ -30,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--interface", choices=("socketcan", "virtual", "slcan"), default=None,
         help="python-can interface for agilex (default socketcan)",
     )  # fmt: skip
-    parser.add_argument("--profile", choices=sorted(PROFILES), default=None, help="limits profile of the base")
+    parser.add_argument("--limits", choices=sorted(BASE_LIMITS), default=None, help="named limits of the base")
     parser.add_argument("--dry-run", action="store_true", help="print the frames that would be sent; open nothing")
     parser.add_argument("--sim", action="store_true", help="run against the simulated firmware in this process")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON line")
@@ -49,18 +49,18 @@ def _amount(args: argparse.Namespace) -> float:
 
 
 def _dry_run(args: argparse.Namespace, amount: float) -> dict:
-    profile = get_base_profile(args.profile or DEFAULT_PROFILE[args.backend])
+    limits = get_base_limits(args.limits or DEFAULT_LIMITS[args.backend])
     frames: list[dict] = []
-    out: dict = {"dry_run": True, "backend": args.backend, "action": args.action, "profile": profile.name}
+    out: dict = {"dry_run": True, "backend": args.backend, "action": args.action, "limits": limits.name}
     v = w = 0.0
     if args.action in ("forward", "turn"):
         from firmware_bridge.safety import SafetyLayer
 
-        commanded, clipped = SafetyLayer(profile).clip_request(args.action, amount)
+        commanded, clipped = SafetyLayer(limits).clip_request(args.action, amount)
         vmax, amax = (
-            (profile.max_linear_mps, profile.max_linear_accel_mps2)
+            (limits.max_linear_mps, limits.max_linear_accel_mps2)
             if args.action == "forward"
-            else (profile.max_angular_radps, profile.max_angular_accel_radps2)
+            else (limits.max_angular_radps, limits.max_angular_accel_radps2)
         )
         out.update(requested=amount, commanded=commanded, clipped=clipped,
                    nominal_duration_s=nominal_duration_s(commanded, vmax, amax), peak_speed=vmax)  # fmt: skip
@@ -72,7 +72,7 @@ def _dry_run(args: argparse.Namespace, amount: float) -> dict:
         frames.append({"id": "0x421", "data": bytes(codec.control_mode_config(codec.MODE_CAN).data).hex()})
         if args.action != "status":
             msg = codec.motion_command(v, w)
-            frames.append({"id": "0x111", "data": bytes(msg.data).hex(), "every_s": profile.control_period_s,
+            frames.append({"id": "0x111", "data": bytes(msg.data).hex(), "every_s": limits.control_period_s,
                            "note": "cruise command" if args.action != "stop" else "zero"})  # fmt: skip
     else:
         from firmware_bridge.kobuki import protocol as kp
@@ -103,11 +103,11 @@ def main(args: argparse.Namespace) -> int:
                 channel = stack.enter_context(KobukiSimFirmware()).port
         if channel is None:
             raise BridgeConfigError("--channel is required (for example can0, /dev/ttyACM0 or /dev/ttyUSB0), or --sim")
-        base = stack.enter_context(open_base(args.backend, channel=channel, interface=interface, profile=args.profile))
+        base = stack.enter_context(open_base(args.backend, channel=channel, interface=interface, limits=args.limits))
         if args.action == "status":
             import time
 
-            time.sleep(3 * base.profile.control_period_s + 0.1)  # let feedback arrive
+            time.sleep(3 * base.limits.control_period_s + 0.1)  # let feedback arrive
             status = base.status().as_dict()
             print(json.dumps(status, default=str) if args.json else "\n".join(f"{k}: {v}" for k, v in status.items()))
             return 0 if status["link"]["up"] else 1

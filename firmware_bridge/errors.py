@@ -10,7 +10,7 @@ class BridgeError(Exception):
 
 
 class BridgeConfigError(BridgeError, ValueError):
-    """A base profile, backend name or argument is invalid; the message says what to change."""
+    """A base limits, backend name or argument is invalid; the message says what to change."""
 
 
 class LinkError(BridgeError):

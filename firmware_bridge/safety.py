@@ -8,7 +8,7 @@ import math
 import threading
 
 from firmware_bridge.errors import BridgeConfigError
-from firmware_bridge.profiles import BaseProfile
+from firmware_bridge.limits import BaseLimits
 from firmware_bridge.types import Feedback, Reason
 
 log = logging.getLogger(__name__)
@@ -17,8 +17,8 @@ log = logging.getLogger(__name__)
 class SafetyLayer:
     """Limits and latched stop for one base. Thread-safe: the caller's thread and the control loop both use it."""
 
-    def __init__(self, profile: BaseProfile) -> None:
-        self.profile = profile
+    def __init__(self, limits: BaseLimits) -> None:
+        self.limits = limits
         self._lock = threading.Lock()
         self._latched: str | None = None
         self._latch_detail = ""
@@ -30,21 +30,21 @@ class SafetyLayer:
         """Clip a forward distance (m) or turn angle (rad) to the per-command limit; return (commanded, clipped)."""
         if not isinstance(amount, (int, float)) or not math.isfinite(amount):
             raise BridgeConfigError(f"{kind}: amount must be a finite number, got {amount!r}")
-        limit = self.profile.max_distance_m if kind == "forward" else self.profile.max_angle_rad
+        limit = self.limits.max_distance_m if kind == "forward" else self.limits.max_angle_rad
         if abs(amount) <= limit:
             return float(amount), False
         clipped = math.copysign(limit, amount)
         with self._lock:
             self.clip_count += 1
-        log.warning("%s %.4f clipped to %.4f (profile %s limit)", kind, amount, clipped, self.profile.name)
+        log.warning("%s %.4f clipped to %.4f (limits %s limit)", kind, amount, clipped, self.limits.name)
         return clipped, True
 
     def clamp_velocity(self, linear_mps: float, angular_radps: float) -> tuple[float, float]:
-        """The last line before the wire: clamp to the profile's speed limits; non-finite values become zero."""
+        """The last line before the wire: clamp to the limits's speed limits; non-finite values become zero."""
         v = linear_mps if math.isfinite(linear_mps) else 0.0
         w = angular_radps if math.isfinite(angular_radps) else 0.0
-        vc = max(-self.profile.max_linear_mps, min(self.profile.max_linear_mps, v))
-        wc = max(-self.profile.max_angular_radps, min(self.profile.max_angular_radps, w))
+        vc = max(-self.limits.max_linear_mps, min(self.limits.max_linear_mps, v))
+        wc = max(-self.limits.max_angular_radps, min(self.limits.max_angular_radps, w))
         if vc != linear_mps or wc != angular_radps:
             with self._lock:
                 self.clamp_count += 1
@@ -79,7 +79,7 @@ class SafetyLayer:
         if fb is None:
             return Reason.FEEDBACK_STALE, "no feedback received yet"
         age = now_s - fb.stamp_s
-        if age > self.profile.feedback_stale_s:
+        if age > self.limits.feedback_stale_s:
             return Reason.FEEDBACK_STALE, f"newest feedback is {age * 1000:.0f} ms old"
         if fb.estop:
             return Reason.ESTOP, "the base reports an e-stop"
@@ -89,6 +89,6 @@ class SafetyLayer:
             return Reason.BUMPER, "bumper pressed"
         if fb.hazard:
             return Reason.HAZARD, "cliff or wheel drop"
-        if fb.error_code & self.profile.error_mask:
+        if fb.error_code & self.limits.error_mask:
             return Reason.BASE_ERROR, f"base error code 0x{fb.error_code:04x}"
         return None

@@ -45,16 +45,6 @@ def make_T_base_cam(height_m: float = 1.25, forward_m: float = 0.0, pitch_down_r
     return T
 
 
-def T_world_base_from_pose(x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
-    """Planar base pose (x, y, yaw about z) as a 4x4 transform."""
-    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    T = np.eye(4)
-    T[:2, :2] = [[c, -s], [s, c]]
-    T[0, 3] = x_m
-    T[1, 3] = y_m
-    return T
-
-
 def gl_view_matrix(T_world_cam: np.ndarray) -> list[float]:
     """Column-major OpenGL view matrix (world -> GL camera) for an optical-frame camera pose."""
     T_world_gl = np.asarray(T_world_cam, dtype=np.float64) @ T_OPTICAL_GL

@@ -1,7 +1,7 @@
 """`SimFrameSource`: the sim as a `FrameSource`, driven by a scripted scenario or by an external base pose.
 
 Frames carry `T_world_cam`, the ground-truth `instance_mask`, `depth_scale_m = 0.001` (depth is quantised to 1 mm),
-a sim-time `stamp_s`, and `extras` with `T_world_base`, `T_base_cam`, `base_pose` (world), `odom_pose` (what a
+a sim-time `stamp_s`, `T_world_base`, and `extras` with `T_base_cam`, `base_pose` (world), `odom_pose` (what a
 pose provider returned, when it has an origin) and the world edits applied just before the frame (`edits`).
 A scenario ends with `EndOfStream`; a pose-driven source runs until `num_frames` (or forever).
 """
@@ -159,11 +159,11 @@ class SimFrameSource(FrameSource):
             stamp_s=stamp_s,
             depth_scale_m=self.world.depth_scale_m,
             T_world_cam=T_world_cam,
+            T_world_base=T_world_base,
             index=step,
             source=self.name,
             instance_mask=mask,
             extras={
-                "T_world_base": T_world_base,
                 "T_base_cam": self.world.T_base_cam.copy(),
                 "base_pose": pose,
                 "edits": edits,

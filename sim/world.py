@@ -14,9 +14,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from runtime.errors import ConfigError
+from runtime.geometry.transforms import T_from_xy_yaw
 from sim._pybullet import load_pybullet
 from sim.camera import (
-    T_world_base_from_pose,
     d435i_K,
     gl_projection_matrix,
     gl_view_matrix,
@@ -254,7 +254,7 @@ class SimWorld:
 
     @property
     def T_world_base(self) -> np.ndarray:
-        return T_world_base_from_pose(*self._base_pose)
+        return T_from_xy_yaw(*self._base_pose)
 
     @property
     def T_world_cam(self) -> np.ndarray:

@@ -26,7 +26,7 @@ def real_d435_bag() -> Path:
 @pytest.fixture(scope="session")
 def tiny_build() -> Path:
     """The `tiny` build (random weights, small widths), exported from scratch on first use."""
-    from export.cache import cached_build  # tests may import export; the runtime may not
+    from tools.build_cache import cached_build
 
     return cached_build("tiny", "fp32")
 
@@ -34,6 +34,6 @@ def tiny_build() -> Path:
 @pytest.fixture(scope="session")
 def demo_build() -> Path:
     """The `demo` build (real SmolLM2-135M LLM, small random encoders) at fp32."""
-    from export.cache import cached_build
+    from tools.build_cache import cached_build
 
     return cached_build("demo", "fp32")

@@ -27,7 +27,7 @@ def test_dry_run_prints_frames_and_clipping_without_a_link() -> None:
 
 
 def test_sim_forward_and_status() -> None:
-    out = _base("forward", "0.2", "--sim", "--profile", "test", "--json")
+    out = _base("forward", "0.2", "--sim", "--limits", "test", "--json")
     assert out.returncode == 0, out.stderr
     r = json.loads(out.stdout.strip().splitlines()[-1])
     assert r["ok"] and abs(r["achieved"] - 0.2) <= 0.005

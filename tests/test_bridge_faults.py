@@ -168,10 +168,10 @@ def test_kobuki_sim_as_a_separate_process() -> None:
     )  # fmt: skip
     try:
         port = json.loads(proc.stdout.readline())["channel"]
-        with open_base("kobuki", channel=port, profile="test") as base:
+        with open_base("kobuki", channel=port, limits="test") as base:
             r = base.forward(0.3)
             with pytest.raises(BridgeError, match="exclusive|holds the port"):
-                open_base("kobuki", channel=port, profile="test")  # exclusive open: one runtime per base
+                open_base("kobuki", channel=port, limits="test")  # exclusive open: one runtime per base
         proc.stdin.write("state\n")
         proc.stdin.flush()
         state = json.loads(proc.stdout.readline())

@@ -12,7 +12,7 @@ import pytest
 
 from firmware_bridge.errors import BridgeConfigError, BridgeError
 from firmware_bridge.factory import open_base
-from firmware_bridge.profiles import BaseProfile, get_base_profile
+from firmware_bridge.limits import BaseLimits, get_base_limits
 from firmware_bridge.sim.agilex import AgilexSimFirmware
 from firmware_bridge.sim.kobuki import KobukiSimFirmware
 
@@ -26,10 +26,10 @@ def rig(request):
     """(simulated firmware, started base) for each backend, with the short-motion test profile."""
     if request.param == "agilex":
         sim = AgilexSimFirmware(channel=f"motion-{next(_ids)}", track_m=0.5).start()
-        base = open_base("agilex", channel=sim.channel, interface="virtual", profile="test")
+        base = open_base("agilex", channel=sim.channel, interface="virtual", limits="test")
     else:
         sim = KobukiSimFirmware().start()
-        base = open_base("kobuki", channel=sim.port, profile="test")
+        base = open_base("kobuki", channel=sim.port, limits="test")
     yield sim, base
     base.close()
     sim.stop()
@@ -62,7 +62,7 @@ def test_backwards_motion(rig) -> None:
 
 def test_over_limit_is_clipped_and_reported(rig) -> None:
     sim, base = rig
-    base.safety.profile = base.profile = base.profile.with_(max_distance_m=0.3)
+    base.safety.limits = base.limits = base.limits.with_(max_distance_m=0.3)
     r = base.forward(1.0)
     assert not r.ok and r.reason == "limit" and r.clipped
     assert r.requested == 1.0 and r.commanded == pytest.approx(0.3)
@@ -83,7 +83,7 @@ def test_stop_latches_until_reset(rig) -> None:
 
 def test_new_command_preempts_running_motion() -> None:
     with AgilexSimFirmware(channel=f"motion-{next(_ids)}") as sim:
-        with open_base("agilex", channel=sim.channel, interface="virtual", profile="test") as base:
+        with open_base("agilex", channel=sim.channel, interface="virtual", limits="test") as base:
             results = {}
             t = threading.Thread(target=lambda: results.setdefault("first", base.forward(1.5)))
             t.start()
@@ -97,19 +97,19 @@ def test_new_command_preempts_running_motion() -> None:
 
 def test_bad_arguments_raise_clear_errors() -> None:
     with AgilexSimFirmware(channel=f"motion-{next(_ids)}") as sim:
-        with open_base("agilex", channel=sim.channel, interface="virtual", profile="test") as base:
+        with open_base("agilex", channel=sim.channel, interface="virtual", limits="test") as base:
             with pytest.raises(BridgeConfigError, match="finite"):
                 base.forward(float("nan"))
             with pytest.raises(BridgeConfigError, match="finite"):
                 base.turn(float("inf"))
     with pytest.raises(BridgeConfigError, match="unknown base backend"):
         open_base("roomba")
-    with pytest.raises(BridgeConfigError, match="unknown base profile"):
-        get_base_profile("warp")
+    with pytest.raises(BridgeConfigError, match="unknown base limits"):
+        get_base_limits("warp")
     with pytest.raises(BridgeConfigError, match="max_linear_mps"):
-        BaseProfile("bad", -1.0, 1.0, 1.0, 1.0)
+        BaseLimits("bad", -1.0, 1.0, 1.0, 1.0)
     with pytest.raises(BridgeConfigError, match="interface"):
         open_base("agilex", channel="x", interface="pcan")
     with pytest.raises(BridgeError, match="not started"):
-        open_base("agilex", channel="unused", interface="virtual", profile="test", start=False).forward(0.1)
+        open_base("agilex", channel="unused", interface="virtual", limits="test", start=False).forward(0.1)
     assert BridgeError.user_facing is True

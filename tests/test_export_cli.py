@@ -64,7 +64,7 @@ def test_failure_with_force_keeps_the_previous_build(tmp_path: Path, monkeypatch
 
 
 def test_tiny_int4_export_from_scratch_through_the_cli(tmp_path: Path, capsys) -> None:
-    from runtime.build.manifest import load_build
+    from runtime.artifacts.manifest import load_build
 
     out = tmp_path / "tiny-int4"
     assert cli_main(["export", "--preset", "tiny", "--quant", "int4", "--out", str(out)]) == 0

@@ -13,7 +13,7 @@ from tokenizers import Tokenizer
 
 from export.decoder import export_decoder
 from models.llm import load_llm_gguf, random_llama, smollm2_gguf_path
-from runtime.build.manifest import load_build
+from runtime.artifacts.manifest import load_build
 
 
 def _ort_step(sess, embeds: np.ndarray, past: list[np.ndarray], layers: int) -> tuple[np.ndarray, list[np.ndarray]]:

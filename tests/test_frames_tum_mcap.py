@@ -38,7 +38,7 @@ def _frames(n: int = 5, seed: int = 0) -> list[Frame]:
         out.append(Frame(
             rgb=rng.integers(0, 256, (H, W, 3), dtype=np.uint8), depth_m=raw / 1000.0, K=K, stamp_s=100.0 + i / 30,
             depth_scale_m=0.001, T_world_cam=_pose(0.3 * i, 0.1 * i), index=i, source="test",
-            instance_mask=rng.integers(0, 40000, (H, W)).astype(np.uint16), extras={"T_world_base": _pose(0.3 * i, 0)},
+            instance_mask=rng.integers(0, 40000, (H, W)).astype(np.uint16), T_world_base=_pose(0.3 * i, 0),
         ))
     return out
 
@@ -71,7 +71,7 @@ def test_mcap_round_trip_and_json_topic(tmp_path: Path) -> None:
     for a, b in zip(got, frames):
         _same(a, b, exact_stamp=False)
         assert np.allclose(a.T_world_cam, b.T_world_cam, atol=1e-12)
-        assert np.allclose(a.extras["T_world_base"], b.extras["T_world_base"], atol=1e-12)
+        assert np.allclose(a.T_world_base, b.T_world_base, atol=1e-12)
     assert [(t, s, r) for t, s, r in McapRecording(path).iter_json("/base/command")] == [
         ("/base/command", 100.05, {"action": "forward", "distance_m": 0.25})]
     # a generic reader sees zstd chunks and the ros2 profile
@@ -95,7 +95,7 @@ def test_mcap_to_tum_is_bit_exact(tmp_path: Path) -> None:
     for a, b in zip(from_tum, from_mcap, strict=True):
         _same(a, b)
         assert np.array_equal(a.T_world_cam, b.T_world_cam)
-        assert np.array_equal(a.extras["T_world_base"], b.extras["T_world_base"])
+        assert np.array_equal(a.T_world_base, b.T_world_base)
 
 
 def test_tum_layout_is_plain_tum(tmp_path: Path) -> None:

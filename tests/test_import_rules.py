@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import json
 import subprocess
 import sys
@@ -12,7 +13,7 @@ from tests.conftest import REPO
 
 # room -> modules that must never appear in sys.modules after importing every module of the room
 FORBIDDEN = {
-    "runtime": ["torch", "transformers", "models", "export"],
+    "runtime": ["torch", "transformers", "models", "export", "sim", "pybullet"],
     "firmware_bridge": ["torch", "transformers", "models", "export", "runtime"],
     "models": ["runtime", "firmware_bridge"],
     "export": ["runtime"],
@@ -48,6 +49,35 @@ def test_room_never_loads_forbidden_modules(room: str) -> None:
     loaded = set(result["modules"])
     leaks = [m for m in FORBIDDEN[room] if m in loaded or any(x.startswith(m + ".") for x in loaded)]
     assert not leaks, f"{room} loaded {leaks}; see the import rules in architecture.md"
+
+
+def _imported_names(path) -> set[str]:
+    """Every module an `import` statement names anywhere in the file, lazy imports inside functions included."""
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+    return names
+
+
+@pytest.mark.parametrize("room", sorted(FORBIDDEN))
+def test_no_import_statement_names_a_forbidden_module(room: str) -> None:
+    """The probe sees what importing a room loads; lazy imports inside functions are checked in the source."""
+    offenders = []
+    for path in sorted((REPO / room).rglob("*.py")):
+        for name in _imported_names(path):
+            if any(name == m or name.startswith(m + ".") for m in FORBIDDEN[room]):
+                offenders.append(f"{path.relative_to(REPO)}: {name}")
+    assert not offenders, f"{room} imports what architecture.md forbids: {offenders}"
+
+
+def test_source_scan_sees_lazy_imports(tmp_path) -> None:
+    """The scan itself must be able to fail: an import inside a function is found."""
+    f = tmp_path / "m.py"
+    f.write_text("def f():\n    from sim.world import SimWorld\n    import torch.nn\n")
+    assert {"sim.world", "torch.nn"} <= _imported_names(f)
 
 
 def test_probe_detects_a_leak(tmp_path) -> None:

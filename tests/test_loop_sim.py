@@ -19,17 +19,19 @@ import pytest
 
 from firmware_bridge.factory import open_base
 from firmware_bridge.sim.agilex import AgilexSimFirmware
-from runtime.build.manifest import load_build
+from runtime.artifacts.manifest import load_build
+from runtime.compat import get_compat
 from runtime.errors import FrameTimeout
 from runtime.frames import FrameSource
-from runtime.loop.app import T_from_xy_yaw, load_models, odometry_pose_join
+from runtime.frames.odometry_join import odometry_pose_join
+from runtime.geometry.transforms import T_from_xy_yaw
+from runtime.loop.app import load_models
 from runtime.loop.navigator import Navigator
-from runtime.loop.safety_gate import GateConfig, ObstacleGate
 from runtime.memory.memory import Memory
 from runtime.memory.onnx_networks import OnnxMemoryNetworks
 from runtime.policy.actions import Action
 from runtime.policy.policy import PolicyStep, StepStats
-from runtime.profiles import get_profile
+from runtime.safety.gate import GateConfig, ObstacleGate
 from sim.source import SimFrameSource
 from sim.world import SimWorld
 
@@ -68,14 +70,14 @@ class GappySource(FrameSource):
 @pytest.fixture(scope="module")
 def loaded(tiny_build):
     build = load_build(tiny_build)
-    return build, load_models(build, get_profile(build.profile), max_steps=50)
+    return build, load_models(build, get_compat(build.compat), max_steps=50)
 
 
 @pytest.fixture()
 def models(loaded):
     """The module's sessions and perception with a fresh, empty memory for each test."""
     build, models = loaded
-    memory = Memory(OnnxMemoryNetworks.from_build(build, models.sessions), get_profile(build.profile))
+    memory = Memory(OnnxMemoryNetworks.from_build(build, models.sessions), get_compat(build.compat))
     return replace(models, memory=memory)
 
 
@@ -87,7 +89,7 @@ def closed_loop():
         channel = f"loop-test-{os.getpid()}-{time.monotonic_ns()}"
         firmware = AgilexSimFirmware(channel=channel, interface="virtual").start()
         stack.callback(firmware.stop)
-        base = stack.enter_context(open_base("agilex", channel=channel, interface="virtual", profile="test"))
+        base = stack.enter_context(open_base("agilex", channel=channel, interface="virtual", limits="test"))
         T_world_odom = T_from_xy_yaw(*world.start_pose)
         source = SimFrameSource.from_pose_provider(world, firmware.true_pose, origin_pose=world.start_pose)
 
@@ -168,7 +170,7 @@ def test_gate_stops_short_of_a_box_in_the_way(models, closed_loop) -> None:
 def test_llm_stall_is_reported_and_the_base_stays_at_rest(tiny_build, closed_loop) -> None:
     world, firmware, base, source, _ = closed_loop
     build = load_build(tiny_build)
-    models = load_models(build, get_profile(build.profile), llm_stall_s=1e-4)
+    models = load_models(build, get_compat(build.compat), llm_stall_s=1e-4)
     moving_during_llm = []
     models.policy.watchdog.on_stall = lambda elapsed: moving_during_llm.append(firmware.true_velocity())
     result = _navigator(models, closed_loop, models.policy).run(max_steps=1)

@@ -22,10 +22,10 @@ import dataclasses
 import numpy as np
 import pytest
 
+from runtime.compat import CompatProfile, get_compat
 from runtime.frames import TumFolder
+from runtime.geometry.crop import CropGeometry
 from runtime.memory import Memory, MemoryConfig
-from runtime.perception.geometry import CropGeometry
-from runtime.profiles import CompatProfile, get_profile
 from sim.scenarios import build_scenario
 from sim.world import SimWorld
 from tests.conftest import DATA
@@ -214,7 +214,7 @@ def test_static_fixture_reference_profile_bounded_over_segmentation(static_runs,
     assert len(majority) <= 1.3 * len(visible)
     assert mean_cov >= 0.8
     # the cause is the first-row depth: the same run with centre-pixel depth is one-to-one again
-    fixed = dataclasses.replace(get_profile("reference"), depth24_from_first_row=False)
+    fixed = dataclasses.replace(get_compat("reference"), depth24_from_first_row=False)
     mem, oracle, _ = run_static(torch_nets, fixed)
     assert sorted(purity_coverage(mem, oracle)[2].values()) == sorted(visible)
 

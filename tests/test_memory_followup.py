@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
+from runtime.compat import get_compat
 from runtime.frames.frame import Frame
+from runtime.geometry.crop import CropGeometry
 from runtime.memory import Memory, MemoryConfig
 from runtime.memory.grid import GridTransform, cell_geometry, memory_pose
 from runtime.memory.layers import RowTable
 from runtime.memory.proposals import ProposalIndex
-from runtime.perception.geometry import CropGeometry
-from runtime.profiles import get_profile
 from tests.test_memory_support import OracleNetworks, cell_labels, make_frame, onehot_features, pose_looking, room_boxes
 
 
@@ -40,7 +40,7 @@ def test_memory_cells_are_the_crop_geometry_cells(size):
     K = np.array([[0.8 * w, 0, w / 2 - 0.3], [0, 0.8 * w, h / 2 + 0.2], [0, 0, 1]])
     frame = Frame(rgb=np.zeros((h, w, 3), np.uint8), depth_m=depth, K=K, stamp_s=0, depth_scale_m=0.001,
                   T_world_cam=np.eye(4))
-    prof = get_profile("paper")
+    prof = get_compat("paper")
     geom = cell_geometry(frame, memory_pose(frame, prof), prof, grid)
     p = geom.points_cam.astype(np.float64) @ crop.grid_K(K).T
     np.testing.assert_allclose(p[:, 0] / p[:, 2], cc.reshape(-1), atol=1e-4)

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from runtime.compat import get_compat
 from runtime.frames.frame import Frame
 from runtime.memory.grid import GridTransform, cell_geometry, grid_depth, memory_pose
-from runtime.profiles import get_profile
 from tests.test_memory_support import pose_looking
 
 
@@ -42,7 +42,7 @@ def test_reference_profile_reproduces_first_row_depth_and_dropped_height():
     depth[0, 64] = 0.0  # a hole on row 0: replaced by the max of the samples (POL:171-186)
     h = 0.7
     frame = habitat_frame(depth, 1.0, -2.0, 1.25, h)
-    prof = get_profile("reference")
+    prof = get_compat("reference")
     T = memory_pose(frame, prof)
     assert T[2, 3] == 0.0  # camera put at floor height (§2.1)
     geom = cell_geometry(frame, T, prof)
@@ -67,7 +67,7 @@ def test_paper_profile_uses_per_cell_depth_real_height_and_any_intrinsics():
     T = pose_looking(0.3, 0.4, 1.1, yaw=2.0, pitch_down=0.2)
     frame = Frame(rgb=np.zeros((H, W, 3), np.uint8), depth_m=depth, K=K, stamp_s=0, depth_scale_m=0.001,
                   T_world_cam=T)
-    prof = get_profile("paper")
+    prof = get_compat("paper")
     geom = cell_geometry(frame, memory_pose(frame, prof), prof)
     # independent: crop x in [80, 560), 20 px cells; centre pixel (80 + 20c + 10, 20r + 10); ray through u = 80+20c+9.5
     for r, c in [(0, 0), (5, 17), (23, 23), (12, 3)]:
@@ -88,7 +88,7 @@ def test_paper_grid_depth_falls_back_to_block_median_then_invalid():
     depth[0:2, 0:2] = [[0.0, 1.0], [3.0, 2.0]]  # cell (0,0): centre pixel (1,1) = 2.0 is valid
     depth[2:4, 2:4] = [[4.0, 6.0], [5.0, 0.0]]  # cell (1,1): centre (3,3) is a hole -> median of 4,5,6
     g = GridTransform(48, 48)
-    d = grid_depth(depth, g, get_profile("paper")).reshape(24, 24)
+    d = grid_depth(depth, g, get_compat("paper")).reshape(24, 24)
     assert d[0, 0] == 2.0
     assert d[1, 1] == 5.0
     assert d[5, 5] == 0.0  # no valid pixel: the cell is invalid and will not be stored
@@ -105,7 +105,7 @@ def test_grid_crop_is_centred_square():
 def test_patch_pos_features_are_camera_relative():
     depth = np.full((256, 256), 2.0, np.float32)
     frame = habitat_frame(depth, 5.0, 5.0, 1.25, 1.0)
-    prof = get_profile("paper")
+    prof = get_compat("paper")
     feats = cell_geometry(frame, memory_pose(frame, prof), prof).patch_pos_features()
     assert feats.shape == (576, 6)
     np.testing.assert_allclose(feats[:, 1], 2.0, rtol=1e-6)  # forward = planar depth, whatever the pose

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from runtime.build.manifest import load_build
+from runtime.artifacts.manifest import load_build
 from runtime.memory import Memory, MemoryConfig
 from runtime.memory.onnx_networks import OnnxMemoryNetworks
 from tests.test_memory_support import cell_labels, make_frame, pose_looking, room_boxes
@@ -22,7 +22,7 @@ def test_onnx_networks_shapes_and_memory_updates(tiny_build):
     assert emb.shape == (2, d) and np.isfinite(emb).all()
     assert nets.discriminate(emb, emb[::-1], np.zeros((2, 3))).shape == (2, 2)
     assert nets.fingerprint().startswith("sha256:")
-    mem = Memory(nets, build.profile, MemoryConfig(feature_dim=d, max_points_per_encoding=64))
+    mem = Memory(nets, build.compat, MemoryConfig(feature_dim=d, max_points_per_encoding=64))
     for i in range(3):
         frame = make_frame(room_boxes(), pose_looking(0, 0, 1.0, yaw=0.6 * i + math.pi / 4, pitch_down=0.3), i)
         mem.update(frame, rng.standard_normal((576, d)).astype(np.float16), cell_labels(frame))

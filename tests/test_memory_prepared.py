@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from runtime.compat import get_compat
 from runtime.errors import FrameError
 from runtime.frames.frame import DEPTH_STATS_KEY, Frame
 from runtime.frames.prepare import chain_prepares
@@ -17,7 +18,6 @@ from runtime.memory.frame_geometry import KEY, grid_for, prepared_frame_geometry
 from runtime.memory.grid import cell_geometry, memory_pose
 from runtime.memory.memory import Memory
 from runtime.perception.clip_input import prepare_clip_input, prepared_clip_input
-from runtime.profiles import get_profile
 from tests.conftest import REPO
 from tests.test_memory_support import (
     OracleNetworks,
@@ -57,7 +57,7 @@ def test_prepared_geometry_gives_the_same_memory(profile: str) -> None:
 
 
 def test_geometry_made_for_another_depth_pose_or_intrinsics_is_not_used() -> None:
-    profile = get_profile("reference")
+    profile = get_compat("reference")
     memory = Memory(OracleNetworks(32), profile)
     frame = memory.prepare(_walk(2)[1])
     grid = grid_for(frame.height, frame.width, 24)
@@ -70,7 +70,7 @@ def test_geometry_made_for_another_depth_pose_or_intrinsics_is_not_used() -> Non
     assert prepared_frame_geometry(redepth, T, profile, 0.0, grid) is None
     rescaled = replace(frame, K=frame.K * np.array([[1.1], [1.1], [1.0]]))
     assert prepared_frame_geometry(rescaled, T, profile, 0.0, grid) is None
-    assert prepared_frame_geometry(frame, T, get_profile("paper"), 0.0, grid) is None
+    assert prepared_frame_geometry(frame, T, get_compat("paper"), 0.0, grid) is None
     assert prepared_frame_geometry(frame, T, profile, 0.0, grid_for(frame.height, frame.width, 12)) is None
 
     # a memory fed the moved frame back-projects it with its own pose, as if nothing had been prepared
@@ -138,8 +138,8 @@ def test_replay_prepares_clip_input_and_memory_geometry_together() -> None:
     for f in frames:
         assert prepared_clip_input(f) is not None
         grid = grid_for(f.height, f.width, 24)
-        cells = prepared_frame_geometry(f, memory_pose(f, memory.profile), memory.profile, 0.0, grid)
+        cells = prepared_frame_geometry(f, memory_pose(f, memory.compat), memory.compat, 0.0, grid)
         assert cells is not None, f"frame {f.index} has no memory geometry"
-        want = cell_geometry(f, memory_pose(f, memory.profile), memory.profile, grid)
+        want = cell_geometry(f, memory_pose(f, memory.compat), memory.compat, grid)
         np.testing.assert_array_equal(cells.points_mem, want.points_mem)
         np.testing.assert_array_equal(cells.valid, want.valid)

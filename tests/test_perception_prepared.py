@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runtime.build.manifest import load_build
-from runtime.build.sessions import SessionFactory
+from runtime.artifacts.manifest import load_build
+from runtime.artifacts.sessions import SessionFactory
+from runtime.compat import get_compat
 from runtime.errors import FrameError
 from runtime.frames.background import BackgroundReader
 from runtime.frames.frame import Frame
@@ -21,7 +22,6 @@ from runtime.loop.app import _open_recording
 from runtime.perception.clip_input import KEY, prepare_clip_input, prepared_clip_input
 from runtime.perception.preprocess import clip_pixel_values, resize_and_crop
 from runtime.perception.stage import Perception
-from runtime.profiles import get_profile
 from tests.conftest import REPO
 
 STATIC = REPO / "tests" / "data" / "static"
@@ -51,7 +51,7 @@ def test_prepared_input_is_the_one_the_step_makes() -> None:
 
 def test_perception_gives_the_same_result_with_or_without_the_prepared_input(sessions: SessionFactory) -> None:
     plain, ahead = _frame(3), prepare_clip_input(_frame(3))
-    with Perception(sessions, get_profile("reference"), overlap=False) as perc:
+    with Perception(sessions, get_compat("reference"), overlap=False) as perc:
         a, b = perc(plain), perc(ahead)
     assert KEY not in plain.prepared, "a step does not attach anything to the frame"
     np.testing.assert_array_equal(a.vision_pixel_values, b.vision_pixel_values)
@@ -66,7 +66,7 @@ def test_an_input_made_from_another_image_is_not_used(sessions: SessionFactory) 
     assert prepared_clip_input(other) is None
     frame.rgb = frame.rgb.copy()  # equal pixels, but not the array it was made from
     assert prepared_clip_input(frame) is None
-    with Perception(sessions, get_profile("reference"), overlap=False) as perc:
+    with Perception(sessions, get_compat("reference"), overlap=False) as perc:
         out = perc(other)
     np.testing.assert_array_equal(out.vision_pixel_values, clip_pixel_values(resize_and_crop(other.rgb)))
 

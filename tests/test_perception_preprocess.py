@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from runtime.errors import ConfigError, FrameError
-from runtime.perception.geometry import CropGeometry
+from runtime.geometry.crop import CropGeometry
 from runtime.perception.preprocess import clip_pixel_values, fastsam_input, resize_and_crop
 
 MEAN = (0.48145466, 0.4578275, 0.40821073)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from runtime.errors import ConfigError, FrameError
-from runtime.perception.geometry import CropGeometry
+from runtime.geometry.crop import CropGeometry
 from runtime.perception.segmenter import (
     DepthColorSegmenter,
     SegmenterConfig,

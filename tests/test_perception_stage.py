@@ -10,12 +10,12 @@ import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
-from runtime.build.manifest import load_build
-from runtime.build.sessions import SessionFactory
+from runtime.artifacts.manifest import load_build
+from runtime.artifacts.sessions import SessionFactory
+from runtime.compat import get_compat
 from runtime.frames.frame import Frame
 from runtime.perception.preprocess import clip_pixel_values, resize_and_crop
 from runtime.perception.stage import Perception
-from runtime.profiles import get_profile
 
 
 def _frame(rgb: np.ndarray | None = None) -> Frame:
@@ -35,7 +35,7 @@ def sessions(tiny_build: Path) -> SessionFactory:
 
 def test_features_segments_and_tower_input(sessions: SessionFactory) -> None:
     frame = _frame()
-    with Perception(sessions, get_profile("reference"), run_vision_tower=True) as perc:
+    with Perception(sessions, get_compat("reference"), run_vision_tower=True) as perc:
         out = perc(frame)
     d = sessions.build.feature_dim
     assert out.patch_features.shape == (24, 24, d) and out.patch_features.dtype == np.float16
@@ -51,7 +51,7 @@ def test_features_segments_and_tower_input(sessions: SessionFactory) -> None:
 
 def test_profile_picks_the_clip_output(sessions: SessionFactory) -> None:
     frame = _frame()
-    no_ln = replace(get_profile("paper"), clip_ln_post=False)
+    no_ln = replace(get_compat("paper"), clip_ln_post=False)
     with Perception(sessions, no_ln) as perc:
         out = perc(frame)
     (ref,) = sessions.session("memory_clip").run(["patch_features_no_ln"], {"pixel_values": out.vision_pixel_values})
@@ -60,7 +60,7 @@ def test_profile_picks_the_clip_output(sessions: SessionFactory) -> None:
 
 def test_overlap_gives_the_same_result_as_sequential(sessions: SessionFactory) -> None:
     frame = _frame()
-    prof = get_profile("reference")
+    prof = get_compat("reference")
     with Perception(sessions, prof, overlap=True) as a, Perception(sessions, prof, overlap=False) as b:
         ra, rb = a(frame), b(frame)
     np.testing.assert_array_equal(ra.patch_features, rb.patch_features)
@@ -131,12 +131,12 @@ def test_fastsam_channel_order_follows_the_profile(tiny_build: Path, tmp_path: P
     red = np.zeros((480, 640, 3), np.uint8)
     red[..., 0] = 255
     f = SessionFactory(build)
-    with Perception(f, get_profile("paper")) as perc:
+    with Perception(f, get_compat("paper")) as perc:
         out = perc(_frame(red))
     assert out.segment_source == "fastsam"
     want = np.zeros((24, 24), np.int32)
     want[:, :12] = 1
     np.testing.assert_array_equal(out.segments, want)
-    with Perception(f, get_profile("reference")) as perc:
+    with Perception(f, get_compat("reference")) as perc:
         out = perc(_frame(red))
     np.testing.assert_array_equal(out.segments, np.zeros((24, 24), np.int32))

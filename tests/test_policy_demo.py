@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from bench.policy import shared_prefix_groups
-from runtime.build.manifest import load_build
-from runtime.build.sessions import SessionFactory
+from runtime.artifacts.manifest import load_build
+from runtime.artifacts.sessions import SessionFactory
 from runtime.policy.actions import is_grammatical, try_parse_action
 from runtime.policy.policy import Policy, PolicyConfig
 

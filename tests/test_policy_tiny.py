@@ -8,8 +8,8 @@ import threading
 import numpy as np
 import pytest
 
-from runtime.build.manifest import load_build
-from runtime.build.sessions import SessionFactory
+from runtime.artifacts.manifest import load_build
+from runtime.artifacts.sessions import SessionFactory
 from runtime.errors import ConfigError
 from runtime.policy.actions import is_grammatical
 from runtime.policy.generate import TokenEmbeds, constrained, greedy

@@ -57,7 +57,7 @@ def test_join_applies_T_base_cam_and_refuses_frames_outside() -> None:
     poses = PoseSource([(0.0, _T(0.0, 0.0)), (1.0, _T(0.0, 1.0))])
     joined = PoseJoin(_Stamps([0.5, 3.0]), poses, T_base_cam)
     f = joined.read()
-    assert np.allclose(f.extras["T_world_base"][:3, 3], [0.5, 0, 0])
+    assert np.allclose(f.T_world_base[:3, 3], [0.5, 0, 0])
     # the optical axis (camera z) points along world x, from 0.6 m ahead of the origin at 1.2 m height
     assert np.allclose(f.T_world_cam[:3, 3], [0.6, 0, 1.2])
     assert np.allclose(f.T_world_cam[:3, 2], [1, 0, 0])

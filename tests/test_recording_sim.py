@@ -40,7 +40,7 @@ def test_record_export_read_is_bit_exact(tmp_path: Path, capsys: pytest.CaptureF
             assert np.array_equal(f.K, s.K)
             assert abs(f.stamp_s - s.stamp_s) < 1e-9
             assert np.allclose(f.T_world_cam, s.T_world_cam, atol=1e-12)
-            assert np.allclose(f.extras["T_world_base"], s.extras["T_world_base"], atol=1e-12)
+            assert np.allclose(f.T_world_base, s.T_world_base, atol=1e-12)
         assert np.array_equal(a.depth_m, b.depth_m)  # MCAP and TUM readers: bit-identical float32 metres
         assert a.stamp_s == b.stamp_s
         assert np.array_equal(a.T_world_cam, b.T_world_cam)
@@ -57,6 +57,6 @@ def test_committed_fixtures_read_with_the_real_reader(name: str) -> None:
     frames = list(src)
     assert len(frames) >= 30
     assert all(f.T_world_cam is not None and f.instance_mask is not None for f in frames)
-    assert all("T_world_base" in f.extras for f in frames)
+    assert all(f.T_world_base is not None for f in frames)
     assert len({int(i) for f in frames for i in np.unique(f.instance_mask)} - {0}) >= 4
     assert frames[0].depth_scale_m == 0.001

@@ -13,7 +13,7 @@ from runtime.errors import ConfigError
 def test_shipped_configs_load(name: str) -> None:
     cfg = load_robot_config(name)
     assert cfg.base.backend == "agilex"
-    assert cfg.base.base_profile().max_linear_mps > 0
+    assert cfg.base.base_limits().max_linear_mps > 0
 
 
 def test_default_extrinsic_looks_forward_from_the_mast() -> None:
@@ -37,7 +37,7 @@ def test_yaw_of_the_camera_turns_its_axis_left() -> None:
         ("[base]\nbackend = 'roomba'\n", "backend"),
         ("[base]\nlimits = { max_linear_mps = -1 }\n", "max_linear_mps"),
         ("[base]\nlimits = { top_speed = 1 }\n", "top_speed"),
-        ("[base]\nprofile = 'tank'\n", "tank"),
+        ("[base]\nlimits_preset = 'tank'\n", "tank"),
         ("[camera]\nfsp = 30\n", "fsp"),
         ("[cameras]\nfps = 30\n", "cameras"),
         ("[loop\n", "not valid TOML"),
@@ -61,20 +61,20 @@ def test_missing_file_lists_shipped_configs(tmp_path) -> None:
 
 def test_limits_override_the_bridge_profile() -> None:
     cfg = load_robot_config("scout_mini_d435i")
-    assert cfg.base.base_profile().max_linear_mps == 0.4
-    assert load_robot_config("sim").base.base_profile().max_linear_mps != 0.4
+    assert cfg.base.base_limits().max_linear_mps == 0.4
+    assert load_robot_config("sim").base.base_limits().max_linear_mps != 0.4
 
 
 def test_memory_limits_reach_the_memory(tiny_build) -> None:
     """The robot file's [memory] bounds are what the loop's memory runs with; no section = the reference's (none)."""
-    from runtime.build.manifest import load_build
+    from runtime.artifacts.manifest import load_build
+    from runtime.compat import get_compat
     from runtime.loop.app import load_models
-    from runtime.profiles import get_profile
 
     scout = load_robot_config("scout_mini_d435i")
     assert (scout.memory.max_points, scout.memory.max_points_per_encoding) == (500_000, 2048)
     build = load_build(tiny_build)
-    models = load_models(build, get_profile(build.profile), memory_limits=scout.memory)
+    models = load_models(build, get_compat(build.compat), memory_limits=scout.memory)
     cfg = models.memory.config
     assert (cfg.feature_dim, cfg.max_points, cfg.max_points_per_encoding) == (build.feature_dim, 500_000, 2048)
     plain = load_robot_config("sim").memory

@@ -7,7 +7,7 @@ import pytest
 
 from runtime.errors import ConfigError
 from runtime.frames import Frame
-from runtime.loop.safety_gate import GateConfig, ObstacleGate
+from runtime.safety.gate import GateConfig, ObstacleGate
 
 # camera 1.0 m above the base origin, looking forward: optical z = base x, optical x = -base y, optical y = -base z
 T_BASE_CAM = np.array([[0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 1.0], [0, 0, 0, 1]], dtype=float)

@@ -12,7 +12,7 @@ import onnxruntime as ort
 import pytest
 from onnx import TensorProto, helper
 
-from runtime.build.sessions import SessionError, SessionFactory, _eval_dim, physical_cores, warmup_feeds
+from runtime.artifacts.sessions import SessionError, SessionFactory, _eval_dim, physical_cores, warmup_feeds
 from runtime.errors import ConfigError
 
 
@@ -173,7 +173,7 @@ def test_unknown_and_unavailable_providers(scale_build: FolderBuild, caplog: pyt
         return
     with pytest.raises(ConfigError, match="tensorrt.*not in this onnxruntime build"):
         SessionFactory(scale_build, providers=("tensorrt",))
-    with caplog.at_level(logging.WARNING, logger="runtime.build.sessions"):
+    with caplog.at_level(logging.WARNING, logger="runtime.artifacts.sessions"):
         f = SessionFactory(scale_build, providers=("tensorrt", "cpu"), allow_fallback=True)
     assert f.provider("scale") == "CPUExecutionProvider"
     assert any("falling back" in r.message for r in caplog.records)

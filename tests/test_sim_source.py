@@ -7,7 +7,7 @@ import pytest
 
 from runtime.errors import ConfigError, EndOfStream
 from runtime.frames import Frame, FrameSource
-from sim.camera import T_world_base_from_pose
+from runtime.geometry.transforms import T_from_xy_yaw as T_world_base_from_pose
 from sim.source import SimFrameSource
 from sim.world import SimWorld
 
@@ -35,7 +35,7 @@ def test_scenario_frames_carry_everything_and_end_with_end_of_stream() -> None:
         assert f.depth_scale_m == 0.001
         np.testing.assert_allclose(f.K, src.K)
         assert f.valid_depth_fraction > 0.9
-        T_wb = f.extras["T_world_base"]
+        T_wb = f.T_world_base
         np.testing.assert_allclose(T_wb, T_world_base_from_pose(*f.extras["base_pose"]))
         np.testing.assert_allclose(f.T_world_cam, T_wb @ f.extras["T_base_cam"])
         assert f.T_world_cam[2, 3] == pytest.approx(1.25)

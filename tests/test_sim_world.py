@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from runtime.errors import ConfigError
-from sim.camera import T_world_base_from_pose, d435i_K, deproject, make_T_base_cam
+from runtime.geometry.transforms import T_from_xy_yaw as T_world_base_from_pose
+from sim.camera import d435i_K, deproject, make_T_base_cam
 from sim.layout import make_layout
 from sim.world import SimWorld
 from tests.conftest import REPO

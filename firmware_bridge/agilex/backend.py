@@ -13,7 +13,7 @@ import can
 from firmware_bridge.agilex import codec
 from firmware_bridge.base import MotionBase
 from firmware_bridge.errors import BridgeConfigError, LinkError
-from firmware_bridge.profiles import BaseProfile
+from firmware_bridge.limits import BaseLimits
 from firmware_bridge.types import Feedback
 
 log = logging.getLogger(__name__)
@@ -72,15 +72,15 @@ class AgilexV2Base(MotionBase):
         self,
         channel: str = "can0",
         interface: str = "socketcan",
-        profile: str | BaseProfile = "scout_mini",
+        limits: str | BaseLimits = "scout_mini",
         bus: can.BusABC | None = None,
     ) -> None:
-        super().__init__(profile)
+        super().__init__(limits)
         self.channel = channel
         self.interface = interface
         self._bus = bus
         self._notifier: can.Notifier | None = None
-        self._state = _State(self.profile.track_m)
+        self._state = _State(self.limits.track_m)
         self._rx_fault: str | None = None
 
     # --- link ---------------------------------------------------------------------------------------------------

@@ -14,7 +14,7 @@ import serial
 from firmware_bridge.base import MotionBase
 from firmware_bridge.errors import LinkError
 from firmware_bridge.kobuki import protocol as kp
-from firmware_bridge.profiles import BaseProfile
+from firmware_bridge.limits import BaseLimits
 from firmware_bridge.types import Feedback
 
 log = logging.getLogger(__name__)
@@ -29,8 +29,8 @@ class KobukiBase(MotionBase):
 
     backend_name = "kobuki"
 
-    def __init__(self, port: str = "/dev/kobuki", profile: str | BaseProfile = "kobuki") -> None:
-        super().__init__(profile)
+    def __init__(self, port: str = "/dev/kobuki", limits: str | BaseLimits = "kobuki") -> None:
+        super().__init__(limits)
         self.port = port
         self._serial: serial.Serial | None = None
         self._parser = kp.StreamParser()

@@ -27,19 +27,19 @@ _ids = itertools.count()
 REPO = Path(__file__).resolve().parents[2]
 
 
-def agilex_rig(profile: str = "test"):
+def agilex_rig(limits: str = "test"):
     """(sim, started base) on a fresh virtual channel."""
     sim = AgilexSimFirmware(channel=f"scenario-{os.getpid()}-{next(_ids)}").start()
-    return sim, open_base("agilex", channel=sim.channel, interface="virtual", profile=profile)
+    return sim, open_base("agilex", channel=sim.channel, interface="virtual", limits=limits)
 
 
-def kobuki_rig(profile: str = "test"):
+def kobuki_rig(limits: str = "test"):
     sim = KobukiSimFirmware().start()
-    return sim, open_base("kobuki", channel=sim.port, profile=profile)
+    return sim, open_base("kobuki", channel=sim.port, limits=limits)
 
 
-def rig(backend: str, profile: str = "test"):
-    return agilex_rig(profile) if backend == "agilex" else kobuki_rig(profile)
+def rig(backend: str, limits: str = "test"):
+    return agilex_rig(limits) if backend == "agilex" else kobuki_rig(limits)
 
 
 def _wait_moving(sim, min_speed: float = 0.2, timeout_s: float = 5.0) -> None:
@@ -175,7 +175,7 @@ def kill_host(distance_m: float = 1.5, python: str = sys.executable) -> dict:
 
         host = subprocess.Popen(
             [python, "-m", "firmware_bridge.cli", "forward", str(distance_m), "--backend", "agilex",
-             "--interface", "slcan", "--channel", channel, "--profile", "test"],
+             "--interface", "slcan", "--channel", channel, "--limits", "test"],
             cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         )  # fmt: skip
         deadline = time.monotonic() + 20

@@ -21,7 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("recording", type=Path, help="a TUM RGB-D folder or an MCAP recording with poses")
     parser.add_argument("--save", type=Path, required=True, help="where to write the memory (.d3m)")
     parser.add_argument("--build", type=Path, default=Path("build/demo"), help="build folder (default %(default)s)")
-    parser.add_argument("--profile", default=None, help="compat profile (default: the build's)")
+    parser.add_argument("--compat", default=None, help="compat profile (default: the build's)")
     parser.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     parser.add_argument("--stride", type=int, default=1, help="use every N-th frame (default 1)")
     parser.add_argument("--save-every", type=int, default=0, help="also save every N frames (0 = only at the end)")
@@ -29,12 +29,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from runtime.build.manifest import load_build
-    from runtime.build.sessions import SessionFactory
+    from runtime.artifacts.manifest import load_build
+    from runtime.artifacts.sessions import SessionFactory
+    from runtime.compat import get_compat
     from runtime.memory import Memory, MemoryConfig
     from runtime.memory.onnx_networks import OnnxMemoryNetworks
     from runtime.perception.stage import Perception
-    from runtime.profiles import get_profile
 
     try:
         from runtime.frames import open_recording  # provided by the frames room
@@ -46,7 +46,7 @@ def main(args: argparse.Namespace) -> int:
     if args.stride < 1:
         raise Dynam3DError(f"--stride must be >= 1, got {args.stride}")
     build = load_build(args.build)
-    profile = get_profile(args.profile or build.profile)
+    profile = get_compat(args.compat or build.compat)
     sessions = SessionFactory(build)
     nets = OnnxMemoryNetworks.from_build(build, sessions)
     mem = Memory(nets, profile, MemoryConfig(feature_dim=build.feature_dim, max_points=args.max_points))

@@ -27,7 +27,7 @@ def add_loop_arguments(parser: argparse.ArgumentParser, build_required: bool = T
     parser.add_argument("--memory", default=None, help="start from a saved memory (.d3m, see `dynam3d explore`)")
     parser.add_argument("--keep-memory", action="store_true",
                         help="keep the memory across episodes of one scene: save it back to --memory at the end")
-    parser.add_argument("--profile", dest="compat_profile", default=None, choices=("reference", "paper"),
+    parser.add_argument("--compat", dest="compat", default=None, choices=("reference", "paper"),
                         help="compat profile (default: the build's)")
     parser.add_argument("--providers", default="cpu",
                         help="onnxruntime providers in order of preference, comma separated: cpu, cuda, tensorrt")

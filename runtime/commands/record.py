@@ -30,16 +30,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from runtime.frames.mcap_recording import McapWriter
-    from runtime.frames.open import open_source
+    from runtime.frames.open import is_recording_spec, open_source
+    from runtime.frames.registry import SourceOptions
 
     if args.frames is not None and args.frames < 1:
         raise ConfigError(f"--frames must be >= 1, got {args.frames}")
     if args.out.suffix.lower() != ".mcap":
         raise ConfigError(f"--out {args.out}: the recording format is MCAP; name the file *.mcap")
-    sim = args.source == "sim"
+    plugin = args.source != "realsense" and not is_recording_spec(args.source)
     limit = args.frames if args.frames is not None else (300 if args.source == "realsense" else None)
-    source = open_source(args.source, scenario=args.scenario, seed=args.seed, width=args.width, height=args.height,
-                         num_frames=args.frames if sim else None)
+    source = open_source(args.source, SourceOptions(scenario=args.scenario, seed=args.seed, width=args.width,
+                                                    height=args.height, num_frames=args.frames if plugin else None))
     T_base_cam = getattr(source, "T_base_cam", None)
     if T_base_cam is None and getattr(source, "calibration", None) is not None:
         T_base_cam = getattr(source.calibration, "T_base_cam", None)
@@ -57,8 +58,8 @@ def main(args: argparse.Namespace) -> int:
                 timeouts += 1
                 log.warning("%s (%d timeouts so far); still recording", exc, timeouts)
                 continue
-            if frame.T_world_cam is None and T_base_cam is not None and "T_world_base" in frame.extras:
-                frame.T_world_cam = np.asarray(frame.extras["T_world_base"]) @ np.asarray(T_base_cam)
+            if frame.T_world_cam is None and T_base_cam is not None and frame.T_world_base is not None:
+                frame.T_world_cam = frame.T_world_base @ np.asarray(T_base_cam)
             writer.write_frame(frame)
             for edit in frame.extras.get("edits", []) or []:
                 writer.write_json("/sim/edits", frame.stamp_s, dict(edit))

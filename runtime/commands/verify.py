@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from runtime.build.manifest import BuildError, load_build, verify_build
+from runtime.artifacts.manifest import BuildError, load_build, verify_build
 
 HELP = "check a build's hashes and signatures and print its parity table"
 
@@ -55,7 +55,7 @@ def main(args: argparse.Namespace) -> int:
     """Print one row per artifact: check result, sizes, parity; exit 1 on any mismatch."""
     results = verify_build(args.build)
     build = load_build(args.build, verify=False)
-    print(f"build {build.root}: preset {build.preset}, profile {build.profile}, quant {build.quant}, "
+    print(f"build {build.root}: preset {build.preset}, profile {build.compat}, quant {build.quant}, "
           f"D={build.feature_dim}, H={build.hidden_size}")
     if build.has("decoder"):
         d, outs = build.decoder, build.artifact("decoder").get("outputs", [])

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from firmware_bridge.errors import BridgeError
-from firmware_bridge.profiles import BaseProfile, get_base_profile
+from firmware_bridge.limits import BaseLimits, get_base_limits
 from runtime.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -81,15 +81,15 @@ class ExtrinsicConfig:
 
 @dataclass(frozen=True)
 class BaseConfig:
-    """Which wire the base speaks and which bridge profile (limits, timing) applies; `limits` overrides its fields.
+    """Which wire the base speaks and which named limits (speeds, timing) apply; `limits` overrides its fields.
 
-    Limits live in one place, `firmware_bridge.profiles`: the bridge clips to them and reports every clip.
+    Limits live in one place, `firmware_bridge.limits`: the bridge clips to them and reports every clip.
     """
 
     backend: str = "agilex"  # agilex (CAN) | kobuki (serial)
     interface: str = "socketcan"  # python-can interface for CAN backends: socketcan | slcan | virtual; serial: kobuki
     channel: str = "can0"  # CAN channel or serial device
-    profile: str = "scout_mini"  # a firmware_bridge base profile: scout_mini, scout2, tracer, kobuki, test
+    limits_preset: str = "scout_mini"  # firmware_bridge.limits: scout_mini, scout2, tracer, kobuki, test
     limits: dict = field(default_factory=dict)  # e.g. {max_linear_mps = 0.4}
 
     def __post_init__(self) -> None:
@@ -97,13 +97,13 @@ class BaseConfig:
             raise ConfigError(f"[base] backend must be 'agilex' or 'kobuki', got {self.backend!r}")
         if self.interface not in ("socketcan", "slcan", "virtual", "serial"):
             raise ConfigError(f"[base] interface must be socketcan, slcan, virtual or serial, got {self.interface!r}")
-        self.base_profile()  # validates the name and the overrides now, before anything moves
+        self.base_limits()  # validates the name and the overrides now, before anything moves
 
-    def base_profile(self) -> BaseProfile:
-        """The bridge profile with this robot's overrides applied."""
+    def base_limits(self) -> BaseLimits:
+        """The named limits with this robot's overrides applied."""
         try:
-            profile = get_base_profile(self.profile)
-            return profile.with_(**self.limits) if self.limits else profile
+            named = get_base_limits(self.limits_preset)
+            return named.with_(**self.limits) if self.limits else named
         except BridgeError as exc:
             raise ConfigError(f"[base] {exc}") from None
         except TypeError as exc:
@@ -112,7 +112,7 @@ class BaseConfig:
 
 @dataclass(frozen=True)
 class SafetyConfig:
-    """Corridor gate geometry (metres); see runtime/loop/safety_gate.py."""
+    """Corridor gate geometry (metres); see runtime/safety/gate.py."""
 
     robot_width_m: float = 0.6
     robot_height_m: float = 1.4
@@ -129,12 +129,12 @@ class LoopConfig:
 
     max_steps: int = 50
     llm_stall_s: float = 60.0
-    profile: str = "reference"
+    compat: str = "reference"
 
     def __post_init__(self) -> None:
         _check_positive("loop", self, "max_steps", "llm_stall_s")
-        if self.profile not in ("reference", "paper"):
-            raise ConfigError(f"[loop] profile must be 'reference' or 'paper', got {self.profile!r}")
+        if self.compat not in ("reference", "paper"):
+            raise ConfigError(f"[loop] compat must be 'reference' or 'paper', got {self.compat!r}")
 
 
 @dataclass(frozen=True)

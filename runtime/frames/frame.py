@@ -26,7 +26,8 @@ class Frame:
 
     `depth_m` is metric z-depth (0 = invalid, never NaN after construction); `depth_scale_m` is the metres per raw unit
     of the source (0.001 for a D435, 1/5000 for TUM), kept so a recording can be written back losslessly.
-    `T_world_cam` is None until the pose join has run. `instance_mask` holds ground-truth instance ids where a
+    `T_world_cam` is None until the pose join has run; `T_world_base` is the base pose it was joined with (None when
+    the source knows only the camera pose). `instance_mask` holds ground-truth instance ids where a
     simulator or fixture provides them (0 = background). `prepared` holds model inputs a reader thread computed
     ahead of the step; it is never recorded.
     """
@@ -37,6 +38,7 @@ class Frame:
     stamp_s: float
     depth_scale_m: float
     T_world_cam: np.ndarray | None = None
+    T_world_base: np.ndarray | None = None
     index: int = 0
     source: str = ""
     instance_mask: np.ndarray | None = None
@@ -68,6 +70,10 @@ class Frame:
             self.T_world_cam = np.asarray(self.T_world_cam, dtype=np.float64)
             if self.T_world_cam.shape != (4, 4):
                 raise FrameError(f"{where}: T_world_cam must be 4x4, got {self.T_world_cam.shape}")
+        if self.T_world_base is not None:
+            self.T_world_base = np.asarray(self.T_world_base, dtype=np.float64)
+            if self.T_world_base.shape != (4, 4):
+                raise FrameError(f"{where}: T_world_base must be 4x4, got {self.T_world_base.shape}")
 
     @property
     def height(self) -> int:

@@ -24,7 +24,7 @@ from runtime.frames.depth_units import depth_m_to_raw, raw_to_depth_m
 from runtime.frames.frame import Frame
 from runtime.frames.source import FrameSource
 from runtime.frames.stamps import from_ns, to_ns
-from runtime.frames.transforms import pose_tq_with_hint, tq_to_pose
+from runtime.geometry.transforms import pose_tq_with_hint, tq_to_pose
 
 log = logging.getLogger(__name__)
 
@@ -123,7 +123,7 @@ class McapWriter:
             t, q = pose_tq_with_hint(frame.T_world_cam, frame.extras.get("pose_tq", {}).get("T_world_cam"))
             self._put(CAM_POSE_TOPIC, "geometry_msgs/msg/PoseStamped", ns, ros2_msgs.encode_pose_stamped(ns, "world",
                                                                                                       t, q))
-        T_world_base = frame.extras.get("T_world_base")
+        T_world_base = frame.T_world_base
         if T_world_base is not None:
             t, q = pose_tq_with_hint(np.asarray(T_world_base), frame.extras.get("pose_tq", {}).get("T_world_base"))
             self._put(BASE_POSE_TOPIC, "geometry_msgs/msg/PoseStamped", ns,
@@ -274,6 +274,7 @@ class McapRecording(FrameSource):
             extras["pose_tq"]["T_world_cam"] = _tq(g[CAM_POSE_TOPIC])
         mask = _image_array(g[MASK_TOPIC], f"{where} {MASK_TOPIC}") if MASK_TOPIC in g else None
         frame = Frame(
+            T_world_base=extras.pop("T_world_base", None),
             rgb=rgb,
             depth_m=depth_m,
             K=np.asarray(info.k, dtype=np.float64).reshape(3, 3),

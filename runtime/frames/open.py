@@ -1,11 +1,14 @@
-"""Open a frame source from a command-line spec: `sim`, `realsense`, or a path (.mcap, .bag, .db3, TUM folder)."""
+"""Open a frame source from a command-line spec: `realsense`, a plugin name (e.g. `sim`), or a recording path."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from runtime.errors import ConfigError, RecordingError
+from runtime.errors import RecordingError
+from runtime.frames.registry import SourceOptions, source_plugin
 from runtime.frames.source import FrameSource
+
+RECORDING_SUFFIXES = (".mcap", ".bag", ".db3")
 
 
 def open_recording(path: Path, min_valid_depth: float = 0.0) -> FrameSource:
@@ -29,23 +32,18 @@ def open_recording(path: Path, min_valid_depth: float = 0.0) -> FrameSource:
     raise RecordingError(f"{path}: unknown recording type {suffix!r}; give an .mcap, .bag, .db3 or a TUM folder")
 
 
-def open_source(
-    spec: str,
-    scenario: str = "static",
-    seed: int = 0,
-    width: int = 640,
-    height: int = 480,
-    num_frames: int | None = None,
-) -> FrameSource:
-    """A `FrameSource` for `spec`; the sim and RealSense are imported only when chosen."""
-    if spec == "sim":
-        try:
-            from sim.source import SimFrameSource
-        except ModuleNotFoundError as exc:
-            raise ConfigError(f"--source sim needs the [sim] extra (pybullet): {exc}") from exc
-        return SimFrameSource(scenario=scenario, seed=seed, width=width, height=height, num_frames=num_frames)
+def is_recording_spec(spec: str) -> bool:
+    """True when `spec` names a file or folder rather than a live or plugin source."""
+    return Path(spec).suffix.lower() in RECORDING_SUFFIXES or Path(spec).exists() or "/" in spec
+
+
+def open_source(spec: str, options: SourceOptions | None = None) -> FrameSource:
+    """A `FrameSource` for `spec`; RealSense and plugins are imported only when chosen."""
+    options = options or SourceOptions()
     if spec == "realsense":
         from runtime.frames.realsense_camera import RealSenseCamera
 
-        return RealSenseCamera(width=width, height=height)
-    return open_recording(Path(spec))
+        return RealSenseCamera(width=options.width, height=options.height)
+    if is_recording_spec(spec):
+        return open_recording(Path(spec))
+    return source_plugin(spec).open_frames(options)

@@ -18,7 +18,7 @@ import numpy as np
 from runtime.errors import PoseError
 from runtime.frames.frame import Frame
 from runtime.frames.source import FrameSource
-from runtime.frames.transforms import interpolate_pose, pose_tq_with_hint, tq_to_pose
+from runtime.geometry.transforms import interpolate_pose, pose_tq_with_hint, tq_to_pose
 
 
 class PoseSource:
@@ -99,7 +99,7 @@ class PoseJoin(FrameSource):
     def read(self, timeout_s: float = 1.0) -> Frame:
         frame = self.source.read(timeout_s)
         T_world_base = self.poses.pose_at(frame.stamp_s)
-        frame.extras["T_world_base"] = T_world_base
+        frame.T_world_base = T_world_base
         frame.T_world_cam = T_world_base @ self.T_base_cam
         return frame
 

@@ -161,6 +161,7 @@ class TumFolder(FrameSource):
         if self.odometry is not None:
             extras["T_world_base"] = self.odometry.pose_at(stamp_s)
         frame = Frame(
+            T_world_base=extras.pop("T_world_base", None),
             rgb=rgb,
             depth_m=raw_to_depth_m(raw, TUM_DEPTH_SCALE_M),
             K=cal.K.copy(),
@@ -238,7 +239,7 @@ class TumWriter:
         if frame.T_world_cam is not None:
             self._append("groundtruth.txt", "timestamp tx ty tz qx qy qz qw (camera in world)",
                          format_pose_line(stamp, frame.T_world_cam, frame.extras.get("pose_tq", {}).get("T_world_cam")))
-        T_world_base = frame.extras.get("T_world_base")
+        T_world_base = frame.T_world_base
         if T_world_base is not None:
             self._append("odometry.txt", "timestamp tx ty tz qx qy qz qw (base in world)",
                          format_pose_line(stamp, np.asarray(T_world_base),

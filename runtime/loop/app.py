@@ -9,8 +9,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
-import math
-import os
 import sys
 import time
 from collections.abc import Callable
@@ -18,35 +16,25 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from firmware_bridge.errors import BridgeError
-from runtime.build.manifest import load_build
-from runtime.build.sessions import SessionFactory
+from runtime.artifacts.manifest import load_build
+from runtime.artifacts.sessions import SessionFactory
+from runtime.compat import CompatProfile, get_compat
 from runtime.config.robot import RobotConfig, load_robot_config
 from runtime.errors import ConfigError
 from runtime.frames import Frame, FrameSource
+from runtime.frames.odometry_join import odometry_pose_join
+from runtime.frames.open import is_recording_spec
 from runtime.frames.prepare import chain_prepares
+from runtime.frames.registry import SourceOptions, source_plugin
 from runtime.loop.navigator import EpisodeResult, Navigator, StepRecord
 from runtime.loop.run_folder import RunFolder, atomic_write_json
-from runtime.loop.safety_gate import GateConfig, ObstacleGate
 from runtime.loop.shutdown import StopRequest
-from runtime.profiles import CompatProfile, get_profile
+from runtime.policy.actions import MOVE_STEP_M
 from runtime.profiling import StageTimer
+from runtime.safety.gate import GateConfig, ObstacleGate
 
 log = logging.getLogger(__name__)
-
-MOVE_STEP_M = 0.25  # the policy's forward unit; the gate rounds shortened motions down to whole steps
-
-
-def T_from_xy_yaw(x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
-    """Planar pose (z up) as a 4x4 transform."""
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    T = np.eye(4)
-    T[:2, :2] = [[c, -s], [s, c]]
-    T[:2, 3] = [x_m, y_m]
-    return T
-
 
 @dataclass
 class Models:
@@ -86,36 +74,7 @@ def load_models(build: Any, profile: CompatProfile, providers: str = "cpu", max_
 
 
 class Session(contextlib.ExitStack):
-    """Owns everything opened for one run (sim world, firmware, base, source) and closes it in reverse order."""
-
-
-def _open_sim(args: argparse.Namespace, robot: RobotConfig, stack: Session) -> tuple[FrameSource, object, object]:
-    """Closed loop: sim world + AgilexSimFirmware on a virtual CAN bus + the real AgileX backend over it."""
-    from firmware_bridge.factory import open_base
-    from firmware_bridge.sim.agilex import AgilexSimFirmware
-    from sim.source import SimFrameSource
-    from sim.world import SimWorld
-
-    world = stack.enter_context(SimWorld(seed=args.seed, width=robot.camera.color_width,
-                                         height=robot.camera.color_height))
-    channel = f"dynam3d-sim-{os.getpid()}"
-    firmware = AgilexSimFirmware(channel=channel, interface="virtual").start()
-    stack.callback(firmware.stop)
-    base = None
-    if not args.dry_run:
-        base = stack.enter_context(open_base("agilex", channel=firmware.host_channel, interface="virtual",
-                                             profile=robot.base.base_profile()))
-    origin = world.start_pose
-    T_world_odom = T_from_xy_yaw(*origin)
-
-    def true_pose() -> tuple[float, float, float]:
-        return firmware.true_pose()
-
-    source = SimFrameSource.from_pose_provider(world, true_pose, origin_pose=origin, clock_fn=time.monotonic)
-    stack.callback(source.close)
-
-    pose_of = odometry_pose_join(base, world.T_base_cam, T_world_odom) if base is not None else None
-    return source, base, (pose_of, world.T_base_cam)
+    """Owns everything opened for one run (source, base, a plugin's world and firmware); closes it in reverse."""
 
 
 def _open_recording(path: str, prepare: Callable[[Frame], object] | None = None) -> FrameSource:
@@ -143,33 +102,8 @@ def _open_live(robot: RobotConfig, args: argparse.Namespace, stack: Session,
         from firmware_bridge.factory import open_base
 
         base = stack.enter_context(open_base(robot.base.backend, channel=robot.base.channel,
-                                             interface=robot.base.interface, profile=robot.base.base_profile()))
+                                             interface=robot.base.interface, limits=robot.base.base_limits()))
     return source, base
-
-
-def odometry_pose_join(base: Any, T_base_cam: np.ndarray, T_world_odom: np.ndarray | None = None,
-                       wait_s: float = 1.0):
-    """Pose join for stop-and-go: the base is at rest when a frame is read, so its latest odometry is the frame's
-    pose. `T_world_odom` places the odometry origin in the world (identity on a robot). Waits up to `wait_s` for
-    the first odometry message after start-up."""
-    T_world_odom = np.eye(4) if T_world_odom is None else T_world_odom
-
-    def join(frame: Frame) -> Frame:
-        deadline = time.monotonic() + wait_s
-        while True:
-            try:
-                x, y, yaw, _ = base.pose()
-                break
-            except BridgeError:
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.02)
-        T_world_base = T_world_odom @ T_from_xy_yaw(x, y, yaw)
-        frame.T_world_cam = T_world_base @ T_base_cam
-        frame.extras["T_world_base"] = T_world_base
-        return frame
-
-    return join
 
 
 def interactive_reset(base: Any) -> Any:
@@ -205,15 +139,14 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
         hint = "make build-demo" if mode == "demo" else "dynam3d export --preset demo --out build/demo"
         raise ConfigError(f"no build at {build_dir} (manifest.json missing); create it with `{hint}`")
     build = load_build(build_dir)
-    profile_name = args.compat_profile or build.profile
-    if profile_name != build.profile:
+    profile_name = args.compat or build.compat
+    if profile_name != build.compat:
         raise ConfigError(
-            f"build {build_dir} was exported for the '{build.profile}' profile, not '{profile_name}': its networks "
-            f"expect that profile's inputs; re-export with --profile {profile_name} or drop --profile"
+            f"build {build_dir} was exported for the '{build.compat}' profile, not '{profile_name}': its networks "
+            f"expect that profile's inputs; re-export with --compat {profile_name} or drop --compat"
         )
-    profile = get_profile(profile_name)
-    sim = args.source == "sim"
-    if args.robot is None and not sim and args.source == "realsense":
+    profile = get_compat(profile_name)
+    if args.robot is None and args.source == "realsense":
         raise ConfigError("live runs need --robot ROBOT.toml (camera, T_base_cam, base link); see runtime/config/")
     robot = load_robot_config(args.robot or "sim")
     max_steps = args.max_steps or robot.loop.max_steps
@@ -232,17 +165,21 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
         with Session() as stack:
             pose_of = None
             T_base_cam = robot.extrinsic.T_base_cam()
-            if sim:
-                source, base, (pose_of, T_base_cam) = _open_sim(args, robot, stack)
-            elif args.source == "realsense":
+            if args.source == "realsense":
                 source, base = _open_live(robot, args, stack, prepare)
                 if base is None:
                     raise ConfigError("a live --dry-run has no odometry to place frames; drop --dry-run or replay a "
                                       "file")
                 pose_of = odometry_pose_join(base, T_base_cam)
-            else:
+            elif is_recording_spec(args.source):
                 source = stack.enter_context(_open_recording(args.source, prepare))
                 base = None
+            else:  # a plugin that simulates the robot too (the sim)
+                options = SourceOptions(scenario=getattr(args, "scenario", "static"), seed=args.seed,
+                                        width=robot.camera.color_width, height=robot.camera.color_height)
+                rig = source_plugin(args.source).open_closed_loop(options, robot.base.base_limits(), args.dry_run,
+                                                                  stack)
+                source, base, pose_of, T_base_cam = rig.source, rig.base, rig.pose_of, rig.T_base_cam
             recorder = None
             if not args.no_record:
                 from runtime.frames.mcap_recording import McapWriter

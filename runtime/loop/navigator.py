@@ -19,9 +19,9 @@ import numpy as np
 
 from runtime.errors import EndOfStream, FrameError, FrameTimeout
 from runtime.frames import Frame, FrameSource
-from runtime.loop.safety_gate import ObstacleGate
 from runtime.loop.shutdown import StopRequest
 from runtime.profiling import StageTimer
+from runtime.safety.gate import ObstacleGate
 
 log = logging.getLogger(__name__)
 
@@ -237,7 +237,7 @@ class Navigator:
 
     @staticmethod
     def _T_world_base(frame: Frame) -> np.ndarray | None:
-        return frame.extras.get("T_world_base")
+        return frame.T_world_base
 
     # ------------------------------------------------------------------------------------------------ episode
     def run(self, max_steps: int, stop_on_action: bool = True) -> EpisodeResult:

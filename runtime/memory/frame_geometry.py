@@ -14,9 +14,9 @@ from functools import lru_cache
 
 import numpy as np
 
+from runtime.compat import CompatProfile
 from runtime.frames.frame import Frame
 from runtime.memory.grid import CellGeometry, GridTransform, cell_geometry, memory_pose
-from runtime.profiles import CompatProfile
 
 KEY = "memory_geometry"
 

@@ -1,6 +1,6 @@
 """The 24x24 patch grid on a real camera frame, as the memory reads it: depth per cell and the ray of each cell.
 
-There is ONE definition of which full-resolution pixels make grid cell (r, c): `runtime.perception.geometry.
+There is ONE definition of which full-resolution pixels make grid cell (r, c): `runtime.geometry.crop.
 CropGeometry` (CLIP's shortest-side resize to 336 then centre crop, 14 px cells). `GridTransform` only derives what
 the memory needs from it, so the CLIP tokens, the segment map and the memory's 3D points always describe the same
 pixels (at 640x480 the crop is columns 80..559, 20 px per cell). Geometry per cell follows reference §2.2, written
@@ -26,10 +26,10 @@ from functools import cached_property
 
 import numpy as np
 
+from runtime.compat import CompatProfile
 from runtime.errors import FrameError
 from runtime.frames.frame import Frame
-from runtime.perception.geometry import CropGeometry
-from runtime.profiles import CompatProfile
+from runtime.geometry.crop import CropGeometry
 
 TWO_PI = 2.0 * math.pi
 _EPS_PX = 1e-9  # floor() guard for pixel boundaries computed through a float scale
@@ -157,7 +157,7 @@ class CellGeometry:
 def memory_pose(frame: Frame, profile: CompatProfile, floor_z_m: float = 0.0) -> np.ndarray:
     """T_mem_cam: the camera pose the memory uses. `drop_camera_height` puts the camera at floor height (§2.1, §11.11).
 
-    The floor height is `frame.extras["T_world_base"]`'s z where the loop provides the base pose, else `floor_z_m`.
+    The floor height is `frame.T_world_base`'s z where the loop provides the base pose, else `floor_z_m`.
     """
     if frame.T_world_cam is None:
         from runtime.errors import PoseError
@@ -165,7 +165,7 @@ def memory_pose(frame: Frame, profile: CompatProfile, floor_z_m: float = 0.0) ->
         raise PoseError(f"{frame.source or 'frame'} #{frame.index}: no pose (T_world_cam is None); join poses first")
     T = np.array(frame.T_world_cam, dtype=np.float64)
     if profile.drop_camera_height:
-        base = frame.extras.get("T_world_base")
+        base = frame.T_world_base
         T[2, 3] = float(np.asarray(base)[2, 3]) if base is not None else floor_z_m
     return T
 

@@ -17,8 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
+from runtime.compat import CompatProfile, get_compat
 from runtime.errors import ConfigError, FrameError
 from runtime.frames.frame import Frame
+from runtime.geometry.crop import CropGeometry
 from runtime.half import to_float16
 from runtime.memory.config import MemoryConfig
 from runtime.memory.cull import frustum_cull_mask
@@ -32,8 +34,6 @@ from runtime.memory.proposals import ProposalIndex
 from runtime.memory.store import PatchStore
 from runtime.memory.zones import cell_centres, cell_codes, encode_zones
 from runtime.norms import row_norms
-from runtime.perception.geometry import CropGeometry
-from runtime.profiles import CompatProfile, get_profile
 
 log = logging.getLogger(__name__)
 
@@ -88,7 +88,7 @@ class Memory:
         config: MemoryConfig | None = None,
     ) -> None:
         self.networks = networks
-        self.profile = get_profile(profile) if isinstance(profile, str) else profile
+        self.compat = get_compat(profile) if isinstance(profile, str) else profile
         self.config = config or MemoryConfig(feature_dim=int(networks.feature_dim))
         if int(networks.feature_dim) != self.config.feature_dim:
             raise ConfigError(
@@ -117,7 +117,7 @@ class Memory:
     def prepare(self, frame: Frame) -> Frame:
         """Make the frame's cell geometry and depth summary ahead of its update (for a reader thread; reads only
         the fixed profile and config, never the memory's contents). See `frame_geometry`."""
-        return prepare_frame_geometry(frame, self.profile, self.config.floor_z_m, self.config.grid_size)
+        return prepare_frame_geometry(frame, self.compat, self.config.floor_z_m, self.config.grid_size)
 
     def update(
         self,
@@ -143,7 +143,7 @@ class Memory:
         labels = np.asarray(segments)
         if labels.shape != (n, n) or not np.issubdtype(labels.dtype, np.integer):
             raise FrameError(f"segment map must be an integer [{n},{n}] array, got {labels.dtype} {labels.shape}")
-        T = memory_pose(frame, self.profile, self.config.floor_z_m)
+        T = memory_pose(frame, self.compat, self.config.floor_z_m)
         stats = UpdateStats()
         t0 = time.perf_counter()
 
@@ -169,9 +169,9 @@ class Memory:
         if isinstance(grid, CropGeometry):
             grid = GridTransform.from_crop(grid)
         grid = grid or grid_for(frame.height, frame.width, n)
-        geom = prepared_frame_geometry(frame, T, self.profile, cfg.floor_z_m, grid)
+        geom = prepared_frame_geometry(frame, T, self.compat, cfg.floor_z_m, grid)
         if geom is None:
-            geom = cell_geometry(frame, T, self.profile, grid)
+            geom = cell_geometry(frame, T, self.compat, grid)
         flat_labels = labels.reshape(-1)
         keep = np.flatnonzero(geom.valid & (flat_labels >= 0))
         if self.config.max_points is not None:
@@ -220,7 +220,7 @@ class Memory:
         sets = [slots[order[bounds[g] : bounds[g + 1]]] for g in range(uniq.size)]
         centres = np.stack([centre_of(self.store, s) for s in sets])
         stats.segments = len(sets)
-        prof, cfg = self.profile, self.config
+        prof, cfg = self.compat, self.config
         a = encode_point_sets(self.networks, self.store, sets, centres, prof.norm_of_world_position)
         targets = decide_merges(self.networks, self.instances, a, centres, prof.num_merge_proposals, self.proposals)
         touched: list[int] = []
@@ -249,7 +249,7 @@ class Memory:
         sets = [inst.members[r] for r in rows]
         centres = np.stack([centre_of(self.store, s) for s in sets])
         feats = encode_point_sets(
-            self.networks, self.store, sets, centres, self.profile.norm_of_world_position,
+            self.networks, self.store, sets, centres, self.compat.norm_of_world_position,
             self.config.max_points_per_encoding,
         )
         old_cells = [int(inst.cell[r]) for r in rows]
@@ -285,11 +285,11 @@ class Memory:
                 self.zones.members[z] = zm[zm != r]
                 if self.zones.members[z].size == 0:
                     self._delete_zone(cell, stats)
-                elif self.profile.reencode_on_partial_cull:
+                elif self.compat.reencode_on_partial_cull:
                     dirty.add(cell)
             inst.delete(r)
             stats.discarded += 1
-        if self.profile.reencode_on_partial_cull and partial.size:
+        if self.compat.reencode_on_partial_cull and partial.size:
             rows = partial.tolist()
             old_cells = self._reencode(rows)
             dirty.update(old_cells)
@@ -319,7 +319,7 @@ class Memory:
                 if exists:
                     self._delete_zone(cell, stats)
                 continue
-            if exists and self.profile.snap_zone_centres:
+            if exists and self.compat.snap_zone_centres:
                 centre = centres_of_cells[i]
                 positions = np.repeat(centre[None], members.size, axis=0)  # quantised member positions (§5)
             else:
@@ -330,7 +330,7 @@ class Memory:
             return
         feats = encode_zones(
             self.networks, inst, [t[1] for t in todo], [t[2] for t in todo], np.stack([t[3] for t in todo]),
-            self.profile.norm_of_world_position,
+            self.compat.norm_of_world_position,
         )
         for i, (cell, members, _, centre) in enumerate(todo):
             z = self.zone_of_cell.get(cell)
@@ -368,7 +368,7 @@ class Memory:
         The agent is the camera of `frame` (mapped into the memory frame) or, by default, of the last update.
         """
         if frame is not None:
-            T = memory_pose(frame, self.profile, self.config.floor_z_m)
+            T = memory_pose(frame, self.compat, self.config.floor_z_m)
         elif self.last_pose is not None:
             T = self.last_pose
         else:
@@ -386,7 +386,7 @@ class Memory:
         """What a saved memory must match to be loaded into this one."""
         return {
             "feature_dim": self.config.feature_dim,
-            "profile": self.profile.fingerprint(),
+            "profile": self.compat.fingerprint(),
             "config": self.config.fingerprint(),
             "networks": network_fingerprint(self.networks),
         }
@@ -447,7 +447,7 @@ class Memory:
             "zones": len(self.zones),
             "bounds_min_m": pos.min(axis=0).tolist() if live.size else None,
             "bounds_max_m": pos.max(axis=0).tolist() if live.size else None,
-            "profile": self.profile.name,
+            "profile": self.compat.name,
         }
 
     def save(self, path: str | Path) -> Path:

@@ -27,7 +27,7 @@ class OnnxMemoryNetworks:
 
     @classmethod
     def from_build(cls, build: Any, factory: Any = None) -> OnnxMemoryNetworks:
-        """Sessions from `factory.session(name)` (runtime.build.sessions.SessionFactory) or plain ORT sessions."""
+        """Sessions from `factory.session(name)` (runtime.artifacts.sessions.SessionFactory) or plain ORT sessions."""
         sessions = {}
         for name in ARTIFACTS:
             if not build.has(name):

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from runtime.frames.frame import Frame
-from runtime.perception.geometry import CropGeometry
+from runtime.geometry.crop import CropGeometry
 from runtime.perception.preprocess import clip_pixel_values, resize_and_crop
 
 CROP = 336

@@ -17,7 +17,7 @@ import numpy as np
 from PIL import Image
 
 from runtime.errors import FrameError
-from runtime.perception.geometry import CropGeometry
+from runtime.geometry.crop import CropGeometry
 
 CLIP_MEAN = np.array([0.48145466, 0.4578275, 0.40821073], dtype=np.float32)
 CLIP_STD = np.array([0.26862954, 0.26130258, 0.27577711], dtype=np.float32)

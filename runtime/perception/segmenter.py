@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from runtime.errors import ConfigError, FrameError
-from runtime.perception.geometry import CropGeometry
+from runtime.geometry.crop import CropGeometry
 
 
 @dataclass(frozen=True)

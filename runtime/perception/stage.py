@@ -17,16 +17,16 @@ from typing import Any
 
 import numpy as np
 
-from runtime.build.sessions import SessionFactory
+from runtime.artifacts.sessions import SessionFactory
+from runtime.compat import CompatProfile
 from runtime.errors import FrameError
 from runtime.frames.frame import Frame
+from runtime.geometry.crop import CropGeometry
 from runtime.half import to_float16
 from runtime.perception import fastsam
 from runtime.perception.clip_input import GRID, make_clip_input, prepare_clip_input, prepared_clip_input
-from runtime.perception.geometry import CropGeometry
 from runtime.perception.preprocess import fastsam_input
 from runtime.perception.segmenter import DepthColorSegmenter
-from runtime.profiles import CompatProfile
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +61,7 @@ class Perception:
         run_vision_tower: bool = False,
     ) -> None:
         self.sessions = sessions
-        self.profile = profile
+        self.compat = profile
         build = sessions.build
         self.use_fastsam = build.has("fastsam") if use_fastsam is None else bool(use_fastsam)
         self.segmenter = segmenter or DepthColorSegmenter()
@@ -80,7 +80,7 @@ class Perception:
     def _segment(self, frame: Frame, crop: np.ndarray, geometry: CropGeometry) -> tuple[np.ndarray, float]:
         t0 = time.perf_counter()
         if self._fastsam is not None:
-            x, lb = fastsam_input(crop, self._fastsam_size, bgr=self.profile.fastsam_bgr)
+            x, lb = fastsam_input(crop, self._fastsam_size, bgr=self.compat.fastsam_bgr)
             out0, out1 = self._fastsam.run(["output0", "output1"], {"images": x})
             grid = fastsam.segment_grid(fastsam.postprocess(out0, out1, lb), GRID)
         else:

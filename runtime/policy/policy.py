@@ -127,7 +127,7 @@ class Policy:
         self.build = build
         self.config = config or PolicyConfig()
         if sessions is None:
-            from runtime.build.sessions import SessionFactory
+            from runtime.artifacts.sessions import SessionFactory
 
             sessions = SessionFactory(build)
         self.sessions = sessions

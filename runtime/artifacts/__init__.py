@@ -1,5 +1,5 @@
 """Build folders: the manifest loader that refuses a build whose files do not match (and, later, ORT sessions)."""
 
-from runtime.build.manifest import Build, BuildError, load_build
+from runtime.artifacts.manifest import Build, BuildError, load_build
 
 __all__ = ["Build", "BuildError", "load_build"]

@@ -14,7 +14,7 @@ CACHE_DIR = Path(__file__).resolve().parents[1] / "build" / "test-cache"
 def cached_build(preset: str, quant: str = "fp32", cache_dir: Path = CACHE_DIR) -> Path:
     """Path of a verified `preset`/`quant` build, exporting it on first use."""
     from export.pipeline import export_build
-    from runtime.build.manifest import BuildError, load_build
+    from runtime.artifacts.manifest import BuildError, load_build
 
     out = Path(cache_dir) / f"{preset}-{quant}"
     if out.exists():

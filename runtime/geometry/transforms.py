@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -84,3 +86,12 @@ def pose_tq_with_hint(T: np.ndarray, hint: tuple | None) -> tuple[np.ndarray, np
         if np.array_equal(tq_to_pose(t, q), np.asarray(T, dtype=np.float64)):
             return t, q
     return pose_to_tq(T)
+
+
+def T_from_xy_yaw(x_m: float, y_m: float, yaw_rad: float) -> np.ndarray:
+    """Planar pose (x, y, yaw about z up) as a 4x4 transform `T_parent_child`."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:2, 3] = [x_m, y_m]
+    return T

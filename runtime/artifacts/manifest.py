@@ -12,7 +12,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from runtime.build.onnx_header import OnnxHeaderError, read_signature
+from runtime.artifacts.onnx_header import OnnxHeaderError, read_signature
 from runtime.errors import Dynam3DError
 
 MANIFEST_NAME = "manifest.json"
@@ -61,7 +61,7 @@ class Build:
         return self.manifest["preset"]
 
     @property
-    def profile(self) -> str:
+    def compat(self) -> str:
         return self.manifest["profile"]
 
     @property

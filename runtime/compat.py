@@ -31,7 +31,7 @@ class CompatProfile:
         return asdict(self)
 
 
-PROFILES: dict[str, CompatProfile] = {
+COMPAT_PROFILES: dict[str, CompatProfile] = {
     "reference": CompatProfile(
         name="reference",
         depth24_from_first_row=True,
@@ -55,12 +55,12 @@ PROFILES: dict[str, CompatProfile] = {
 }
 
 
-def get_profile(name: str) -> CompatProfile:
+def get_compat(name: str) -> CompatProfile:
     """Look a profile up by name, with an error that lists the valid names."""
     try:
-        return PROFILES[name]
+        return COMPAT_PROFILES[name]
     except KeyError:
-        raise ConfigError(f"unknown compat profile {name!r}; choose one of {sorted(PROFILES)}") from None
+        raise ConfigError(f"unknown compat profile {name!r}; choose one of {sorted(COMPAT_PROFILES)}") from None
 
 
-PROFILE_FLAGS = [f.name for f in fields(CompatProfile) if f.name != "name"]
+COMPAT_FLAGS = [f.name for f in fields(CompatProfile) if f.name != "name"]

@@ -188,7 +188,7 @@ def warmup_feeds(session: ort.InferenceSession, artifact: dict | None = None, de
 class SessionFactory:
     """Creates, warms up and caches one onnxruntime session per build artifact.
 
-    `build` is a `runtime.build.manifest.Build` (anything with `.path(name)`, `.artifact(name)`, `.has(name)` and
+    `build` is a `runtime.artifacts.manifest.Build` (anything with `.path(name)`, `.artifact(name)`, `.has(name)` and
     optionally `.decoder`), or a build folder path, which is loaded with `load_build`.
     """
 
@@ -202,7 +202,7 @@ class SessionFactory:
         spinning: Sequence[str] = ("decoder",),
     ) -> None:
         if isinstance(build, str | Path):
-            from runtime.build.manifest import load_build
+            from runtime.artifacts.manifest import load_build
 
             build = load_build(Path(build))
         if threads is not None and threads < 1:

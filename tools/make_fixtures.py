@@ -1,6 +1,7 @@
 """Regenerate the recorded fixtures in tests/data with the product's own `record` and `export-tum` commands.
 
-`python -m sim.make_fixtures --out tests/data` (what `make fixtures` runs) records the static and dynamic sim scenarios
+`python -m tools.make_fixtures --out tests/data` (what `make fixtures` runs) records the static and dynamic sim
+scenarios
 at 320x240 into MCAP, converts each into a TUM folder and removes the MCAP.
 """
 
@@ -31,7 +32,7 @@ def make(out: Path, width: int = 320, height: int = 240, seed: int = 0) -> None:
 
 
 def cli(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m sim.make_fixtures", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m tools.make_fixtures", description=__doc__)
     parser.add_argument("--out", type=Path, default=Path("tests/data"), help="folder for static/ and dynamic/")
     parser.add_argument("--width", type=int, default=320, help="image width")
     parser.add_argument("--height", type=int, default=240, help="image height")

@@ -9,7 +9,7 @@ from firmware_bridge.errors import BridgeConfigError
 
 
 @dataclass(frozen=True)
-class BaseProfile:
+class BaseLimits:
     """Limits (SI units) and timing for one base. Validated on construction; messages say which field to change."""
 
     name: str
@@ -22,7 +22,7 @@ class BaseProfile:
     track_m: float = 0.5  # wheel separation used for odometry yaw (AgileX) and the sims
     distance_tol_m: float = 0.005
     angle_tol_rad: float = math.radians(1.0)
-    min_linear_mps: float = 0.02  # creep speed near the goal so the profile never stalls short of it
+    min_linear_mps: float = 0.02  # creep speed near the goal so the motion never stalls short of it
     min_angular_radps: float = 0.05
     command_timeout_s: float = 0.5  # host deadman: intent must be renewed within this
     feedback_stale_s: float = 0.2  # abort when the newest feedback is older than this
@@ -42,39 +42,39 @@ class BaseProfile:
         for key in positive:
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise BridgeConfigError(f"base profile {self.name!r}: {key} must be a finite number > 0, got {value!r}")
+                raise BridgeConfigError(f"base limits {self.name!r}: {key} must be a finite number > 0, got {value!r}")
         if self.min_linear_mps >= self.max_linear_mps:
-            raise BridgeConfigError(f"base profile {self.name!r}: min_linear_mps must be below max_linear_mps")
+            raise BridgeConfigError(f"base limits {self.name!r}: min_linear_mps must be below max_linear_mps")
         if self.min_angular_radps >= self.max_angular_radps:
-            raise BridgeConfigError(f"base profile {self.name!r}: min_angular_radps must be below max_angular_radps")
+            raise BridgeConfigError(f"base limits {self.name!r}: min_angular_radps must be below max_angular_radps")
         if self.feedback_stale_s <= 2 * self.control_period_s:
             raise BridgeConfigError(
-                f"base profile {self.name!r}: feedback_stale_s ({self.feedback_stale_s}) must exceed two control "
+                f"base limits {self.name!r}: feedback_stale_s ({self.feedback_stale_s}) must exceed two control "
                 f"periods ({2 * self.control_period_s}); raise it or shorten control_period_s"
             )
 
-    def with_(self, **changes: float) -> BaseProfile:
+    def with_(self, **changes: float) -> BaseLimits:
         """A copy with some fields changed (validated again)."""
         return replace(self, **changes)
 
 
-PROFILES: dict[str, BaseProfile] = {
+BASE_LIMITS: dict[str, BaseLimits] = {
     # AgileX Scout Mini: 0.58 m track; speeds kept well below the base's maxima for indoor navigation.
-    "scout_mini": BaseProfile("scout_mini", 0.8, 1.5, 0.8, 2.0, track_m=0.58),
-    "scout2": BaseProfile("scout2", 1.0, 1.5, 0.8, 2.0, track_m=0.582),
-    "tracer": BaseProfile("tracer", 0.8, 1.5, 0.8, 2.0, track_m=0.555),
+    "scout_mini": BaseLimits("scout_mini", 0.8, 1.5, 0.8, 2.0, track_m=0.58),
+    "scout2": BaseLimits("scout2", 1.0, 1.5, 0.8, 2.0, track_m=0.582),
+    "tracer": BaseLimits("tracer", 0.8, 1.5, 0.8, 2.0, track_m=0.555),
     # Kobuki: 0.7 m/s and 180 deg/s are the robot's own maxima; 0.230 m wheelbase from the protocol appendix.
-    "kobuki": BaseProfile("kobuki", 0.5, 2.0, 0.8, 3.0, track_m=0.230),
+    "kobuki": BaseLimits("kobuki", 0.5, 2.0, 0.8, 3.0, track_m=0.230),
     # Short test motions: forward 0.5 m or turn 45 deg take about 1-2 s.
-    "test": BaseProfile("test", 0.5, 1.5, 1.0, 3.0, track_m=0.5),
+    "test": BaseLimits("test", 0.5, 1.5, 1.0, 3.0, track_m=0.5),
 }
 
 
-def get_base_profile(name: str | BaseProfile) -> BaseProfile:
-    """A named profile (or the profile itself when given one)."""
-    if isinstance(name, BaseProfile):
+def get_base_limits(name: str | BaseLimits) -> BaseLimits:
+    """Named limits (or the limits themselves when given a `BaseLimits`)."""
+    if isinstance(name, BaseLimits):
         return name
     try:
-        return PROFILES[name]
+        return BASE_LIMITS[name]
     except KeyError:
-        raise BridgeConfigError(f"unknown base profile {name!r}; choose one of {sorted(PROFILES)}") from None
+        raise BridgeConfigError(f"unknown base limits {name!r}; choose one of {sorted(BASE_LIMITS)}") from None

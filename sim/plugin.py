@@ -1,0 +1,66 @@
+"""The sim as a `dynam3d.sources` plugin: scripted scenarios for `record`, a closed loop with a simulated base.
+
+Registered by the entry point in pyproject.toml, so the runtime opens `--source sim` without importing this package by
+name. pybullet is imported only when a source is opened.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import time
+from typing import Any
+
+from runtime.errors import ConfigError
+from runtime.frames.registry import ClosedLoop, SourceOptions
+from runtime.frames.source import FrameSource
+
+
+def _needs_pybullet(exc: ModuleNotFoundError) -> ConfigError:
+    return ConfigError(f"--source sim needs the [sim] extra (pip install '.[sim]'): {exc}")
+
+
+class SimSourcePlugin:
+    """`--source sim`: the pybullet world rendered from a scenario's poses or from a simulated AgileX base."""
+
+    name = "sim"
+
+    def open_frames(self, options: SourceOptions) -> FrameSource:
+        try:
+            from sim.source import SimFrameSource
+        except ModuleNotFoundError as exc:
+            raise _needs_pybullet(exc) from exc
+        return SimFrameSource(scenario=options.scenario, seed=options.seed, width=options.width,
+                              height=options.height, num_frames=options.num_frames)
+
+    def open_closed_loop(self, options: SourceOptions, limits: Any, dry_run: bool,
+                         stack: contextlib.ExitStack) -> ClosedLoop:
+        """Sim world + AgilexSimFirmware on a virtual CAN bus + the real AgileX backend over it."""
+        try:
+            from sim.source import SimFrameSource
+            from sim.world import SimWorld
+        except ModuleNotFoundError as exc:
+            raise _needs_pybullet(exc) from exc
+        from firmware_bridge.factory import open_base
+        from firmware_bridge.sim.agilex import AgilexSimFirmware
+        from runtime.frames.odometry_join import odometry_pose_join
+        from runtime.geometry.transforms import T_from_xy_yaw
+
+        world = stack.enter_context(SimWorld(seed=options.seed, width=options.width, height=options.height))
+        firmware = AgilexSimFirmware(channel=f"dynam3d-sim-{os.getpid()}", interface="virtual").start()
+        stack.callback(firmware.stop)
+        base = None
+        if not dry_run:
+            base = stack.enter_context(open_base("agilex", channel=firmware.host_channel, interface="virtual",
+                                                 limits=limits))
+        origin = world.start_pose
+        source = SimFrameSource.from_pose_provider(world, firmware.true_pose, origin_pose=origin,
+                                                   clock_fn=time.monotonic)
+        stack.callback(source.close)
+        pose_of = None
+        if base is not None:
+            pose_of = odometry_pose_join(base, world.T_base_cam, T_from_xy_yaw(*origin))
+        return ClosedLoop(source, base, pose_of, world.T_base_cam)
+
+
+plugin = SimSourcePlugin()
