@@ -1,45 +1,33 @@
-"""`MotionBase`: the motion interface every backend implements, with the shared control loop.
+"""`MotionBase`: the motion interface every backend implements, with the shared guarded control loop.
 
-The loop runs in its own thread at the limits's control period. It executes discrete motions closed-loop on the
-backend's feedback, applies the safety layer on every tick, and sends the velocity command itself (never a kernel
-periodic task), so a hung or killed host lets the base's own command timeout fire. Backends only move bytes:
-`_open`, `_close`, `_enable`, `_clear_errors`, `_write_velocity` and `_feedback`.
+The loop (`firmware_bridge.control`) runs in its own thread at the limits's control period. It executes discrete
+motions closed-loop on the backend's feedback, reads the latch and applies the safety layer on every tick, and sends
+the velocity command itself (never a kernel periodic task), so a hung or killed host lets the base's own command
+timeout fire. Backends only move bytes: `_open`, `_close`, `_enable`, `_clear_errors`, `_write_velocity`, `_feedback`.
+
+Signal handlers call `request_stop()`, which only bumps a counter that the control loop acts on; `stop()` also sends
+zero itself when the wire is free. After either, no non-zero command reaches the wire until `reset()`.
 """
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import threading
 import time
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
 
-from firmware_bridge.errors import BridgeError, LinkError, ResetRefused
+from firmware_bridge.control import ZERO_TICKS_AFTER_STOP, ControlLoop, Job
+from firmware_bridge.errors import BridgeError, ResetRefused
 from firmware_bridge.limits import BaseLimits, get_base_limits
-from firmware_bridge.motion import DiscreteMotion, MotionProfile, nominal_duration_s
 from firmware_bridge.safety import SafetyLayer
-from firmware_bridge.types import LATCHING_REASONS, BaseStatus, Feedback, LinkHealth, MotionResult, Reason
+from firmware_bridge.types import BaseStatus, Feedback, LinkHealth, MotionResult, Reason
 
 log = logging.getLogger(__name__)
 
-ZERO_TICKS_AFTER_STOP = 5  # zero commands sent after a motion ends or a stop, before the bridge goes silent
 
-
-@dataclass
-class _Job:
-    kind: str
-    requested: float
-    commanded: float
-    clipped: bool
-    created_s: float
-    done: threading.Event
-    motion: DiscreteMotion | None = None
-    start_progress: float = 0.0
-    result: MotionResult | None = None
-
-
-class MotionBase(ABC):
+class MotionBase(ControlLoop, ABC):
     """Turn, forward, stop, reset, pose and status of a mobile base; a context manager whose exit stops the base."""
 
     backend_name = "abstract"
@@ -48,15 +36,23 @@ class MotionBase(ABC):
         self.limits = get_base_limits(limits)
         self.safety = SafetyLayer(self.limits)
         self.health = LinkHealth()
-        self._cv = threading.Condition()
+        self._cv = threading.Condition()  # an RLock inside: a signal handler in a thread holding it can re-enter
         self._wire_lock = threading.Lock()
-        self._job: _Job | None = None
+        self._job: Job | None = None
         self._velocity: tuple[float, float] | None = None
         self._intent_s = time.monotonic()
         self._zero_ticks = 0
+        self._latch_seen = False
+        self._stop_counter = itertools.count(1)  # next() is atomic: safe from a signal handler and any thread
+        self._stops = 0  # the newest stop request
+        self._stops_handled = 0  # the newest one the control loop has latched
+        self._last_arrival_s: float | None = None
+        self._arrival_gap_s = 0.0
         self._running = False
         self._thread: threading.Thread | None = None
         self.deadman_trips = 0
+        self.freezes = 0
+        self.internal_faults = 0
         self.last_command: tuple[float, float] | None = None
 
     # --- backend hooks ------------------------------------------------------------------------------------------
@@ -98,6 +94,9 @@ class MotionBase(ABC):
         self._running = True
         self._thread = threading.Thread(target=self._loop, name=f"{self.backend_name}-control", daemon=True)
         self._thread.start()
+        deadline = time.monotonic() + self.limits.ready_timeout_s
+        while self._safe_feedback() is None and time.monotonic() < deadline:  # drive() right after start() works
+            time.sleep(self.limits.control_period_s / 2)
         return self
 
     def close(self) -> None:
@@ -134,31 +133,42 @@ class MotionBase(ABC):
         if not self._running:
             raise BridgeError(f"{self.backend_name}: the base is not started; use it as a context manager")
         now = time.monotonic()
-        job = _Job(kind, float(amount), commanded, clipped, now, threading.Event())
+        job = Job(kind, float(amount), commanded, clipped, now, threading.Event())
         with self._cv:
-            if self.safety.latched is not None:
+            if self.safety.latched is not None or self._stops != self._stops_handled:
+                latched = self.safety.latched or Reason.STOPPED
                 return MotionResult(
                     False, Reason.LATCHED, kind, float(amount), commanded, 0.0, 0.0,
-                    clipped=clipped, detail=f"latched by {self.safety.latched}; call reset()",
+                    clipped=clipped, detail=f"latched by {latched}; call reset()",
                 )  # fmt: skip
             self._preempt_locked(now)
             self._velocity = None
             self._job = job
             self._intent_s = now
             self._cv.notify_all()
-        # the waiting caller is the live intent: it renews the deadman while it waits
+        # A stop landing anywhere after the check above is seen by the next tick, which reads the latch first.
+        # The waiting caller renews intent while it waits, so for discrete motions the host deadman only proves this
+        # process's caller thread is alive; freezes, a dead loop and a dead host are caught by the other layers
+        # (docs/bridge-safety.md). The wait is bounded and checks that the control thread is alive.
+        deadline = now + self._wait_bound_s(job)
         while not job.done.wait(0.05):
             self.renew()
+            alive = self._thread is not None and self._thread.is_alive()
+            if not alive or time.monotonic() > deadline:
+                why = "the control thread died" if not alive else f"no result within {self._wait_bound_s(job):.1f} s"
+                self._internal_fault(RuntimeError(why), where="caller's wait")
+                break
         assert job.result is not None
         return job.result
 
     # --- velocity mode ------------------------------------------------------------------------------------------
     def drive(self, linear_mps: float, angular_radps: float) -> tuple[float, float]:
         """Hold a velocity until the next call; it lapses (zero, then silence) unless renewed within
-        `command_timeout_s`. Returns the clamped command. Raises BridgeError while a stop is latched."""
-        v, w = self.safety.clamp_velocity(float(linear_mps), float(angular_radps))
+        `command_timeout_s`. Returns the clamped command (clamps are counted in `status()`). Raises BridgeConfigError
+        for a non-finite value and BridgeError while a stop is latched."""
+        v, w = self.safety.check_velocity(linear_mps, angular_radps)
         with self._cv:
-            if self.safety.latched is not None:
+            if self.safety.latched is not None or self._stops != self._stops_handled:
                 raise BridgeError(f"{self.backend_name}: latched by {self.safety.latched}; call reset() first")
             now = time.monotonic()
             self._preempt_locked(now)
@@ -171,20 +181,34 @@ class MotionBase(ABC):
         self._intent_s = time.monotonic()
 
     # --- stop / reset -------------------------------------------------------------------------------------------
+    def request_stop(self) -> None:
+        """Signal-handler safe: only records the request; the control loop latches `stopped` and sends zero on its
+        next tick (within one control period), and no non-zero command decided before it reaches the wire."""
+        self._stops = next(self._stop_counter)
+
     def stop(self) -> None:
         """Cancel any motion, send zero now and for a few periods, and latch until `reset()`."""
-        with self._cv:
-            now = time.monotonic()
-            self.safety.latch(Reason.STOPPED, "stop() called")
-            self._preempt_locked(now)
-            self._velocity = None
-            self._zero_ticks = ZERO_TICKS_AFTER_STOP
+        self._stops = next(self._stop_counter)
+        self.safety.latch(Reason.STOPPED, "stop() called")
+        if self._cv.acquire(timeout=0.1):
+            try:
+                self._preempt_locked(time.monotonic(), Reason.STOPPED, "stop() called")
+                self._velocity = None
+                self._zero_ticks = ZERO_TICKS_AFTER_STOP
+                self._latch_seen = True
+            finally:
+                self._cv.release()
         if self._running:
-            self._send(0.0, 0.0)
+            self._send_zero_quietly(lock_timeout_s=2 * self.limits.control_period_s)
 
     def reset(self) -> None:
-        """Clear a latched stop after checking its cause is gone; clear base errors and re-enable command mode."""
-        fb = self._feedback()
+        """Clear a latched stop after checking its cause is gone; clear base errors and link faults, re-enable
+        command mode. A stop requested while reset() runs wins: the latch stays and ResetRefused is raised."""
+        stops0 = self._stops
+        if not self._running or self._thread is None or not self._thread.is_alive():
+            raise ResetRefused(f"{self.backend_name}: the control loop is not running; close and open the base")
+        self._clear_link_fault()
+        fb = self._safe_feedback()
         now = time.monotonic()
         if fb is None or now - fb.stamp_s > self.limits.feedback_stale_s:
             raise ResetRefused(f"{self.backend_name}: no fresh feedback from the base; check the link before reset()")
@@ -192,12 +216,16 @@ class MotionBase(ABC):
             raise ResetRefused(f"{self.backend_name}: the base's e-stop is engaged; release it, then reset()")
         if fb.bumper or fb.hazard:
             raise ResetRefused(f"{self.backend_name}: bumper, cliff or wheel-drop still active; clear it, then reset()")
-        with self._wire_lock:
+        if not self._wire_lock.acquire(timeout=1.0):
+            raise ResetRefused(f"{self.backend_name}: the wire is busy; try reset() again")
+        try:
             self._clear_errors()
             self._enable()
+        finally:
+            self._wire_lock.release()
         deadline = now + self.limits.ready_timeout_s
         while time.monotonic() < deadline:
-            fb = self._feedback()
+            fb = self._safe_feedback()
             if fb is not None and fb.ready and not fb.rc_override and not fb.error_code & self.limits.error_mask:
                 break
             time.sleep(self.limits.control_period_s)
@@ -206,8 +234,20 @@ class MotionBase(ABC):
                 f"{self.backend_name}: the base did not return to command mode within {self.limits.ready_timeout_s}"
                 " s (RC transmitter still in control, or an error code persists)"
             )
-        self.safety.release()
+        if self._link_fault() is not None:
+            raise ResetRefused(f"{self.backend_name}: the link fault persists: {self._link_fault()}")
+        with self._cv:
+            self._stops_handled = self._stops
+            self.safety.release()
+            self._latch_seen = False
+            self._arrival_gap_s = 0.0
+            if self._stops != stops0:  # re-checked after the release: a stop in between is never lost
+                self.safety.latch(Reason.STOPPED, "stop requested during reset()")
+                raise ResetRefused(f"{self.backend_name}: a stop was requested during reset(); reset() again")
         log.info("%s: latch released by reset()", self.backend_name)
+
+    def _clear_link_fault(self) -> None:
+        """Forget a stored receive-side fault so that reset() can check whether the link works now (backends)."""
 
     # --- readouts -----------------------------------------------------------------------------------------------
     def pose(self) -> tuple[float, float, float, float]:
@@ -236,137 +276,9 @@ class MotionBase(ABC):
             latched=self.safety.latched,
             moving=moving,
             link=self.health,
+            latch_detail=self.safety.latch_detail,
+            clips=self.safety.clip_count,
+            clamps=self.safety.clamp_count,
+            last_clamp=self.safety.last_clamp,
+            heading_source=fb.heading_source if fb else "",
         )
-
-    # --- the control loop ---------------------------------------------------------------------------------------
-    def _preempt_locked(self, now: float) -> None:
-        if self._job is not None:
-            self._finish_locked(self._job, Reason.PREEMPTED, now, self._feedback(), "a new command or stop()")
-
-    def _finish_locked(self, job: _Job, reason: str, now: float, fb: Feedback | None, detail: str = "") -> None:
-        achieved = self._progress(job, fb) if (fb is not None and job.motion is not None) else 0.0
-        ok = reason == Reason.DONE and not job.clipped
-        if reason == Reason.DONE and job.clipped:
-            reason, detail = Reason.LIMIT, f"clipped from {job.requested:.4f} to the limits limit {job.commanded:.4f}"
-        job.result = MotionResult(
-            ok, reason, job.kind, job.requested, job.commanded, achieved, now - job.created_s,
-            measured=True, clipped=job.clipped, detail=detail,
-        )  # fmt: skip
-        if reason in LATCHING_REASONS:
-            self.safety.latch(reason, detail)
-        if self._job is job:
-            self._job = None
-        self._zero_ticks = ZERO_TICKS_AFTER_STOP
-        job.done.set()
-        log.debug("%s %s: %s", self.backend_name, job.kind, job.result.as_dict())
-
-    @staticmethod
-    def _progress(job: _Job, fb: Feedback) -> float:
-        value = fb.distance_m if job.kind == "forward" else fb.yaw_rad
-        return value - job.start_progress
-
-    def _axis(self, kind: str) -> MotionProfile:
-        p = self.limits
-        if kind == "forward":
-            return MotionProfile(p.max_linear_mps, p.max_linear_accel_mps2, p.min_linear_mps, p.distance_tol_m)
-        return MotionProfile(p.max_angular_radps, p.max_angular_accel_radps2, p.min_angular_radps, p.angle_tol_rad)
-
-    def _tick(self, now: float, dt: float) -> tuple[float, float] | None:
-        """One control period: decide the command (None = stay silent). Called with self._cv held."""
-        fb = self._feedback()
-        job = self._job
-        link_fault = self._link_fault()
-        if link_fault is not None and (job is not None or self._velocity is not None):
-            if job is not None:
-                self._finish_locked(job, Reason.LINK_DOWN, now, fb, link_fault)
-            self.safety.latch(Reason.LINK_DOWN, link_fault)
-            self._velocity = None
-            return 0.0, 0.0
-        if job is not None:
-            if job.motion is None:  # waiting for the base to report command mode
-                fault = self.safety.check_feedback(fb, now)
-                if fb is not None and fault is None and fb.ready:
-                    axis = self._axis(job.kind)
-                    timeout = self.limits.timeout_factor * nominal_duration_s(job.commanded, axis.v_max, axis.a_max)
-                    job.motion = DiscreteMotion(
-                        job.commanded, axis, timeout + self.limits.timeout_margin_s, self.limits.stall_window_s, now
-                    )
-                    job.start_progress = fb.distance_m if job.kind == "forward" else fb.yaw_rad
-                elif now - job.created_s > self.limits.ready_timeout_s:
-                    reason, detail = fault if fault else (Reason.NOT_READY, f"base mode {fb.mode if fb else '?'}")
-                    self._finish_locked(job, reason, now, fb, detail)
-                    return 0.0, 0.0
-                else:
-                    return None
-            fault = self.safety.check_feedback(fb, now)
-            if fault is not None:
-                self._finish_locked(job, fault[0], now, fb, fault[1])
-                return 0.0, 0.0
-            if now - self._intent_s > self.limits.command_timeout_s:
-                self.deadman_trips += 1
-                self._finish_locked(job, Reason.DEADMAN, now, fb, "host intent not renewed")
-                return 0.0, 0.0
-            assert fb is not None
-            speed_fb = fb.linear_mps if job.kind == "forward" else fb.angular_radps
-            cmd, outcome = job.motion.step(self._progress(job, fb), speed_fb, now, dt)
-            if outcome is not None:
-                self._finish_locked(job, outcome, now, fb)
-                return 0.0, 0.0
-            return (cmd, 0.0) if job.kind == "forward" else (0.0, cmd)
-        if self._velocity is not None:
-            fault = self.safety.check_feedback(fb, now)
-            if fault is not None:
-                self.safety.latch(*fault)
-                self._velocity = None
-                self._zero_ticks = ZERO_TICKS_AFTER_STOP
-                return 0.0, 0.0
-            if now - self._intent_s > self.limits.command_timeout_s:
-                self.deadman_trips += 1
-                log.warning("%s: deadman, no intent for %.0f ms: zero, then silent",
-                            self.backend_name, (now - self._intent_s) * 1000)  # fmt: skip
-                self._velocity = None
-                self._zero_ticks = ZERO_TICKS_AFTER_STOP
-                return 0.0, 0.0
-            return self._velocity
-        if self._zero_ticks > 0:
-            self._zero_ticks -= 1
-            return 0.0, 0.0
-        return None
-
-    def _send(self, v: float, w: float) -> bool:
-        v, w = self.safety.clamp_velocity(v, w)
-        try:
-            with self._wire_lock:
-                self._write_velocity(v, w)
-            self.health.frames_tx += 1
-            self.last_command = (v, w)
-            return True
-        except LinkError as exc:
-            self.health.send_errors += 1
-            self.health.last_error = str(exc)
-            log.error("%s: send failed: %s", self.backend_name, exc)
-            return False
-
-    def _loop(self) -> None:
-        period = self.limits.control_period_s
-        next_t = time.monotonic()
-        last = next_t
-        while self._running:
-            now = time.monotonic()
-            with self._cv:
-                cmd = self._tick(now, max(now - last, 1e-3))
-            last = now
-            if cmd is not None and not self._send(*cmd):
-                with self._cv:  # never spin on send: abort, latch, go silent
-                    if self._job is not None:
-                        self._finish_locked(self._job, Reason.LINK_DOWN, now, self._feedback(), self.health.last_error)
-                    self._velocity = None
-                    self._zero_ticks = 0
-                    self.safety.latch(Reason.LINK_DOWN, self.health.last_error)
-            next_t += period
-            delay = next_t - time.monotonic()
-            if delay < -period:  # fell behind (loaded machine): re-anchor instead of bursting
-                next_t = time.monotonic()
-                delay = 0.0
-            if delay > 0:
-                time.sleep(delay)

@@ -19,11 +19,12 @@ class SafetyLayer:
 
     def __init__(self, limits: BaseLimits) -> None:
         self.limits = limits
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()  # re-entrant: stop() may run in a signal handler of a thread holding it
         self._latched: str | None = None
         self._latch_detail = ""
         self.clip_count = 0
         self.clamp_count = 0
+        self.last_clamp = ""
 
     # --- limits -------------------------------------------------------------------------------------------------
     def clip_request(self, kind: str, amount: float) -> tuple[float, bool]:
@@ -39,8 +40,16 @@ class SafetyLayer:
         log.warning("%s %.4f clipped to %.4f (limits %s limit)", kind, amount, clipped, self.limits.name)
         return clipped, True
 
+    def check_velocity(self, linear_mps: float, angular_radps: float) -> tuple[float, float]:
+        """A `drive()` request: non-finite values are refused (never silently zeroed); returns the clamped command."""
+        for name, value in (("linear_mps", linear_mps), ("angular_radps", angular_radps)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise BridgeConfigError(f"drive(): {name} must be a finite number, got {value!r}")
+        return self.clamp_velocity(float(linear_mps), float(angular_radps))
+
     def clamp_velocity(self, linear_mps: float, angular_radps: float) -> tuple[float, float]:
-        """The last line before the wire: clamp to the limits's speed limits; non-finite values become zero."""
+        """The last line before the wire: clamp to the limits's speed limits; non-finite values become zero.
+        Every clamp is counted and kept for `status()`; the log is rate-limited (1st, 10th, 100th, ...)."""
         v = linear_mps if math.isfinite(linear_mps) else 0.0
         w = angular_radps if math.isfinite(angular_radps) else 0.0
         vc = max(-self.limits.max_linear_mps, min(self.limits.max_linear_mps, v))
@@ -48,6 +57,10 @@ class SafetyLayer:
         if vc != linear_mps or wc != angular_radps:
             with self._lock:
                 self.clamp_count += 1
+                self.last_clamp = f"({linear_mps:.3f}, {angular_radps:.3f}) -> ({vc:.3f}, {wc:.3f})"
+                n = self.clamp_count
+            if n in (1, 10, 100, 1000) or n % 10000 == 0:
+                log.warning("velocity clamped to the %s limits: %s (%d clamps)", self.limits.name, self.last_clamp, n)
         return vc, wc
 
     # --- latched stop -------------------------------------------------------------------------------------------
@@ -69,6 +82,7 @@ class SafetyLayer:
                 log.log(level, "motion latched: %s %s", reason, detail)
 
     def release(self) -> None:
+        """Clear the latch (only `MotionBase.reset()` calls this, after checking the cause is gone)."""
         with self._lock:
             self._latched = None
             self._latch_detail = ""

@@ -24,6 +24,8 @@ class Reason:
     STOPPED = "stopped"  # latched by stop()
     LATCHED = "latched"  # refused: a previous stop is latched until reset()
     NOT_READY = "not_ready"  # the base never entered command mode
+    INTERNAL = "internal"  # an exception in the control loop (named in the detail), or the loop died
+    HOST_STALLED = "host_stalled"  # the host froze: a control-loop or feedback-arrival gap beyond the staleness bound
 
 
 # Reasons after which nothing moves again until reset(). DONE, LIMIT and PREEMPTED-by-a-new-command do not latch.
@@ -40,6 +42,8 @@ LATCHING_REASONS = frozenset(
         Reason.BASE_ERROR,
         Reason.DEADMAN,
         Reason.NOT_READY,
+        Reason.INTERNAL,
+        Reason.HOST_STALLED,
     }
 )
 
@@ -90,8 +94,10 @@ class LinkHealth:
 
     frames_rx: int = 0
     frames_tx: int = 0
-    bad_frames: int = 0
+    bad_frames: int = 0  # wrong length, CAN-FD, undecodable, malformed SLCAN line, bad checksum
     unknown_frames: int = 0
+    implausible: int = 0  # decoded but rejected: odometry jumps beyond what the base can do in one period
+    counter_errors: int = 0  # 0x211 rolling counter stuck (a repeated count is stale feedback) or skipping
     send_errors: int = 0
     feedback_age_s: float = float("inf")
     up: bool = False
@@ -113,6 +119,11 @@ class BaseStatus:
     latched: str | None  # the reason of the latched stop, None when free to move
     moving: bool
     link: LinkHealth = field(default_factory=LinkHealth)
+    latch_detail: str = ""
+    clips: int = 0  # forward/turn requests clipped to the per-command limit
+    clamps: int = 0  # velocity commands clamped to the speed limits (drive() or the last line before the wire)
+    last_clamp: str = ""
+    heading_source: str = ""
 
     def as_dict(self) -> dict:
         d = dict(self.__dict__)
@@ -143,3 +154,4 @@ class Feedback:
     battery_v: float = float("nan")
     error_code: int = 0
     ready: bool = True  # the base accepts motion commands (AgileX: in CAN command mode)
+    heading_source: str = ""  # where yaw_rad comes from: base_rate | gyro | wheels

@@ -9,6 +9,7 @@ prints {"channel": "/dev/pts/N"} and answers `state` / `bumper` / `release_bumpe
 from __future__ import annotations
 
 import argparse
+import collections
 import fcntl
 import logging
 import math
@@ -47,6 +48,7 @@ class KobukiSimFirmware:
         self.wheel_drop = 0
         self.commands_rx = 0
         self.last_command_s = -math.inf
+        self.commands: collections.deque = collections.deque(maxlen=2000)  # (t, v, w) of every Base Control
         self.dropped_tx = 0
         self._t0 = time.monotonic()
 
@@ -149,6 +151,7 @@ class KobukiSimFirmware:
                     self._target = kp.speed_radius_to_velocity(speed, radius)
                     self.commands_rx += 1
                     self.last_command_s = time.monotonic()
+                    self.commands.append((self.last_command_s, *self._target))
 
     def _feedback_packet(self) -> bytes:
         d = self.drive
