@@ -141,6 +141,7 @@ class AgilexV2Base(MotionBase):
             log.debug("agilex: bad frame 0x%03x %s: %s", msg.arbitration_id, bytes(msg.data).hex(), exc)
             return
         self.health.frames_rx += 1
+        self._note_arrival(now)
         st = self._state
         with st.lock:
             if msg.arbitration_id == codec.SYSTEM_STATE_ID:

@@ -135,6 +135,7 @@ class KobukiBase(MotionBase):
         if basic is None and inertial is None:
             return
         self.health.frames_rx += 1
+        self._note_arrival(now)
         with self._lock:
             if inertial is not None:
                 if self._heading_raw is not None:

@@ -58,6 +58,7 @@ class AgilexSimFirmware:
         self._target = (0.0, 0.0)
         self._count = 0
         self.last_command_s = -math.inf
+        self.last_nonzero_command_s = -math.inf
         self.last_feedback_s = -math.inf
         self.timeouts = 0
         self.stopped_by_timeout_s: float | None = None  # monotonic time the 500 ms timeout zeroed a moving base
@@ -164,6 +165,7 @@ class AgilexSimFirmware:
                 "linear_mps": self.drive.linear_mps, "angular_radps": self.drive.angular_radps,
                 "mode": self.mode, "vehicle_state": self.vehicle_state, "timeouts": self.timeouts,
                 "stopped_by_timeout_s": self.stopped_by_timeout_s, "last_command_s": self.last_command_s,
+                "last_nonzero_command_s": self.last_nonzero_command_s,
                 "now_s": time.monotonic(), "ignored_commands": self.ignored_commands, "bad_frames": self.bad_frames,
             }  # fmt: skip
 
@@ -191,6 +193,8 @@ class AgilexSimFirmware:
                     return
                 self._target = (float(values["linear_velocity"]), float(values["angular_velocity"]))
                 self.last_command_s = now
+                if self._target != (0.0, 0.0):
+                    self.last_nonzero_command_s = now
                 self.commands.append((now, *self._target))
 
     def _tick(self, now: float, dt: float) -> list[can.Message]:
