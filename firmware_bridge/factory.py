@@ -4,10 +4,21 @@ from __future__ import annotations
 
 from firmware_bridge.base import MotionBase
 from firmware_bridge.errors import BridgeConfigError
-from firmware_bridge.limits import BaseLimits
+from firmware_bridge.limits import BaseLimits, get_base_limits
 
 BACKENDS = ("agilex", "kobuki")
 DEFAULT_LIMITS = {"agilex": "scout_mini", "kobuki": "kobuki"}
+
+
+def check_limits(backend: str, limits: str | BaseLimits) -> BaseLimits:
+    """The limits, validated for `backend`'s wire encoding too (AgileX: the 0x111 DBC ranges); raises
+    BridgeConfigError naming the key. Opens nothing, so a robot file can be checked before anything moves."""
+    resolved = get_base_limits(limits)
+    if backend == "agilex":
+        from firmware_bridge.agilex.backend import check_encodable
+
+        check_encodable(resolved)
+    return resolved
 
 
 def open_base(
@@ -21,7 +32,7 @@ def open_base(
     can0) or `kobuki` over serial (channel e.g. /dev/ttyUSB0). Use the result as a context manager."""
     if backend not in BACKENDS:
         raise BridgeConfigError(f"unknown base backend {backend!r}; choose one of {BACKENDS}")
-    prof = limits if limits is not None else DEFAULT_LIMITS[backend]
+    prof = check_limits(backend, limits if limits is not None else DEFAULT_LIMITS[backend])
     if backend == "agilex":
         from firmware_bridge.agilex.backend import AgilexV2Base
 

@@ -1,11 +1,33 @@
-"""Per-base limits and timing: what the safety layer enforces before anything reaches the wire."""
+"""Per-base limits and timing: what the safety layer enforces before anything reaches the wire.
+
+Every preset says where its numbers come from (`track_source`). Values are validated when built, also when a robot
+file overrides them: non-finite, out of range or physically absurd for these bases is a `BridgeConfigError` naming the
+key. Backends check in addition that the speeds fit their wire encoding (AgileX: the DBC's 0x111 signal ranges).
+"""
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 from firmware_bridge.errors import BridgeConfigError
+
+HEADING_SOURCES = ("base_rate", "gyro", "wheels")
+_TEXT = ("name", "track_source", "heading_source")
+_ZERO_OK = ("min_linear_mps", "min_angular_radps", "timeout_margin_s", "error_mask")
+_ABSURD = " (physically absurd for these indoor bases)"
+_RANGES = {  # (exclusive low, inclusive high)
+    "max_linear_mps": (0.0, 3.0), "max_angular_radps": (0.0, 2 * math.pi),
+    "max_linear_accel_mps2": (0.0, 10.0), "max_angular_accel_radps2": (0.0, 20.0),
+    "max_distance_m": (0.0, 10.0), "max_angle_rad": (0.0, 2 * math.pi), "track_m": (0.05, 2.0),
+    "min_linear_mps": (0.0, 3.0), "min_angular_radps": (0.0, 2 * math.pi), "distance_tol_m": (0.0, 0.5),
+    "angle_tol_rad": (0.0, 0.5), "command_timeout_s": (0.0, 5.0), "feedback_stale_s": (0.0, 2.0),
+    "control_period_s": (0.0, 0.2), "timeout_factor": (1.0, 20.0), "timeout_margin_s": (0.0, 10.0),
+    "stall_window_s": (0.0, 10.0), "ready_timeout_s": (0.0, 10.0), "error_mask": (0, 0xFFFF),
+    "max_odom_jump_m": (0.0, 1.0),
+}  # fmt: skip
+_WHY = {k: _ABSURD for k in ("max_linear_mps", "max_angular_radps", "max_linear_accel_mps2",
+                             "max_angular_accel_radps2", "track_m")}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -19,7 +41,9 @@ class BaseLimits:
     max_angular_accel_radps2: float
     max_distance_m: float = 2.0  # per forward() command
     max_angle_rad: float = math.pi  # per turn() command
-    track_m: float = 0.5  # wheel separation used for odometry yaw (AgileX) and the sims
+    track_m: float = 0.5  # wheel separation; only the `wheels` heading fallback uses it
+    track_source: str = "not a real base: the simulated firmware's default"  # where track_m comes from
+    heading_source: str = "base_rate"  # base_rate: the base's own rate/gyro | gyro: fed by feed_gyro() | wheels
     distance_tol_m: float = 0.005
     angle_tol_rad: float = math.radians(1.0)
     min_linear_mps: float = 0.02  # creep speed near the goal so the motion never stalls short of it
@@ -32,17 +56,26 @@ class BaseLimits:
     stall_window_s: float = 0.6  # commanded motion with no progress over this window aborts as stalled
     ready_timeout_s: float = 1.0  # how long to wait for the base to report command mode
     error_mask: int = 0xFFFF  # which base error-code bits abort a motion
+    max_odom_jump_m: float = 0.05  # feedback whose wheel travel jumps more than this beyond max speed x gap is rejected
 
     def __post_init__(self) -> None:
-        positive = (
-            "max_linear_mps", "max_angular_radps", "max_linear_accel_mps2", "max_angular_accel_radps2",
-            "max_distance_m", "max_angle_rad", "track_m", "distance_tol_m", "angle_tol_rad", "command_timeout_s",
-            "feedback_stale_s", "control_period_s", "timeout_factor", "stall_window_s", "ready_timeout_s",
-        )  # fmt: skip
-        for key in positive:
-            value = getattr(self, key)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise BridgeConfigError(f"base limits {self.name!r}: {key} must be a finite number > 0, got {value!r}")
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name in _TEXT:
+                if not isinstance(value, str):
+                    raise BridgeConfigError(f"base limits {self.name!r}: {f.name} must be text, got {value!r}")
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise BridgeConfigError(f"base limits {self.name!r}: {f.name} must be a finite number, got {value!r}")
+            low, high = _RANGES.get(f.name, (0.0, math.inf))
+            if not (low < value <= high) and not (f.name in _ZERO_OK and value == 0):
+                raise BridgeConfigError(
+                    f"base limits {self.name!r}: {f.name} = {value!r} is outside ({low}, {high}]"
+                    f"{_WHY.get(f.name, '')}; change {f.name}"
+                )
+        if self.heading_source not in HEADING_SOURCES:
+            raise BridgeConfigError(f"base limits {self.name!r}: heading_source must be one of {HEADING_SOURCES}, "
+                                    f"got {self.heading_source!r}")  # fmt: skip
         if self.min_linear_mps >= self.max_linear_mps:
             raise BridgeConfigError(f"base limits {self.name!r}: min_linear_mps must be below max_linear_mps")
         if self.min_angular_radps >= self.max_angular_radps:
@@ -53,21 +86,37 @@ class BaseLimits:
                 f"periods ({2 * self.control_period_s}); raise it or shorten control_period_s"
             )
 
-    def with_(self, **changes: float) -> BaseLimits:
+    def with_(self, **changes: float | str) -> BaseLimits:
         """A copy with some fields changed (validated again)."""
         return replace(self, **changes)
 
 
+_UNCITED = ("unverified: carried over from an earlier version of this file, not from a manual; measure the "
+            "wheel separation (docs/bridge-safety.md) before using heading_source = 'wheels'")  # fmt: skip
+
 BASE_LIMITS: dict[str, BaseLimits] = {
-    # AgileX Scout Mini: 0.58 m track; speeds kept well below the base's maxima for indoor navigation.
-    "scout_mini": BaseLimits("scout_mini", 0.8, 1.5, 0.8, 2.0, track_m=0.58),
-    "scout2": BaseLimits("scout2", 1.0, 1.5, 0.8, 2.0, track_m=0.582),
-    "tracer": BaseLimits("tracer", 0.8, 1.5, 0.8, 2.0, track_m=0.555),
-    # Kobuki: 0.7 m/s and 180 deg/s are the robot's own maxima; 0.230 m wheelbase from the protocol appendix.
-    "kobuki": BaseLimits("kobuki", 0.5, 2.0, 0.8, 3.0, track_m=0.230),
+    # AgileX: speeds kept well below the bases' maxima for indoor navigation; heading from the base's 0x221 rate.
+    "scout_mini": BaseLimits("scout_mini", 0.8, 1.5, 0.8, 2.0, track_m=0.58, track_source=_UNCITED),
+    "scout2": BaseLimits("scout2", 1.0, 1.5, 0.8, 2.0, track_m=0.582, track_source=_UNCITED),
+    "tracer": BaseLimits("tracer", 0.8, 1.5, 0.8, 2.0, track_m=0.555, track_source=_UNCITED),
+    # Kobuki: 0.7 m/s and 180 deg/s are the robot's own maxima; heading from its factory-calibrated gyro.
+    "kobuki": BaseLimits("kobuki", 0.5, 2.0, 0.8, 3.0, track_m=0.230,
+                         track_source="kobuki_core protocol appendix: 230 mm between the wheel centres"),
     # Short test motions: forward 0.5 m or turn 45 deg take about 1-2 s.
     "test": BaseLimits("test", 0.5, 1.5, 1.0, 3.0, track_m=0.5),
 }
+
+GENTLE = {"max_linear_mps": 0.2, "max_angular_radps": 0.5, "max_linear_accel_mps2": 0.4,
+          "max_angular_accel_radps2": 1.0, "max_distance_m": 1.0, "max_angle_rad": math.pi / 2}  # fmt: skip
+
+
+def gentle(limits: BaseLimits) -> BaseLimits:
+    """Bring-up limits: the given limits with speeds, accelerations and per-command amounts capped (`dynam3d base`
+    uses them unless told `--full-speed`), so a first motion on a new robot is slow and short."""
+    capped = {k: min(getattr(limits, k), v) for k, v in GENTLE.items()}
+    capped["min_linear_mps"] = min(limits.min_linear_mps, 0.5 * capped["max_linear_mps"])
+    capped["min_angular_radps"] = min(limits.min_angular_radps, 0.5 * capped["max_angular_radps"])
+    return replace(limits, name=f"{limits.name}+gentle", **capped)
 
 
 def get_base_limits(name: str | BaseLimits) -> BaseLimits:

@@ -1,25 +1,30 @@
 """`AgilexV2Base`: the AgileX protocol V2 backend over python-can (SocketCAN on the robot, `virtual` in-process,
-SLCAN over a serial port or pty). Feedback is decoded on python-can's Notifier thread into one locked state."""
+SLCAN over a serial port or pty). A receive thread of its own decodes feedback into one locked state
+(`agilex.feedback`); a malformed line from an SLCAN adapter is a bad frame and a link fault that `reset()` clears, and
+receive errors are logged rate-limited. SLCAN writes go straight to the port's descriptor (`wire.write_all`), so a
+busy host never turns a completed write into a false timeout."""
 
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 
 import can
 
 from firmware_bridge.agilex import codec
+from firmware_bridge.agilex.feedback import AgilexState
 from firmware_bridge.base import MotionBase
 from firmware_bridge.errors import BridgeConfigError, LinkError
 from firmware_bridge.limits import BaseLimits
 from firmware_bridge.types import Feedback
+from firmware_bridge.wire import RateLimitedLog, write_all
 
 log = logging.getLogger(__name__)
 
 INTERFACES = ("socketcan", "virtual", "slcan")
 BITRATE = 500_000
+WRITE_TIMEOUT_S = 0.05  # a real timeout: bytes still unsent after this
 
 
 def open_can_bus(interface: str, channel: str) -> can.BusABC:
@@ -41,26 +46,17 @@ def open_can_bus(interface: str, channel: str) -> can.BusABC:
         raise LinkError(f"cannot open CAN {interface} channel {channel!r}: {exc}; {hint}") from exc
 
 
-class _State:
-    """Decoded feedback, written by the Notifier thread and read by the control loop under one lock."""
-
-    def __init__(self, track_m: float) -> None:
-        self.lock = threading.Lock()
-        self.track_m = track_m
-        self.sys_stamp = -math.inf
-        self.odom_stamp = -math.inf
-        self.vehicle_state = 0
-        self.control_mode = codec.MODE_STANDBY
-        self.battery_v = math.nan
-        self.error_code = 0
-        self.linear = 0.0
-        self.angular = 0.0
-        self.wheels: tuple[float, float] | None = None
-        self.distance = 0.0
-        self.yaw = 0.0
-        self.x = 0.0
-        self.y = 0.0
-        self.seen_can_mode = False  # since the last enable: leaving CAN mode after this is an RC override
+def check_encodable(limits: BaseLimits) -> None:
+    """The limits' speeds must fit 0x111's signal ranges in the DBC, or the encoder would raise mid-motion."""
+    msg = codec.database().get_message_by_frame_id(codec.MOTION_COMMAND_ID)
+    for key, signal in (("max_linear_mps", "linear_velocity"), ("max_angular_radps", "angular_velocity")):
+        sig = msg.get_signal_by_name(signal)
+        value = getattr(limits, key)
+        if value > sig.maximum or -value < sig.minimum:
+            raise BridgeConfigError(
+                f"base limits {limits.name!r}: {key} = {value} is above what the AgileX 0x111 frame can carry "
+                f"({sig.name} range [{sig.minimum}, {sig.maximum}]); lower {key}"
+            )
 
 
 class AgilexV2Base(MotionBase):
@@ -76,23 +72,30 @@ class AgilexV2Base(MotionBase):
         bus: can.BusABC | None = None,
     ) -> None:
         super().__init__(limits)
+        check_encodable(self.limits)
         self.channel = channel
         self.interface = interface
         self._bus = bus
-        self._notifier: can.Notifier | None = None
-        self._state = _State(self.limits.track_m)
+        self._state = AgilexState(self.limits, self.health)
         self._rx_fault: str | None = None
+        self._rx_thread: threading.Thread | None = None
+        self._rx_running = False
+        self._rx_log = RateLimitedLog(log)
+        self._bad_log = RateLimitedLog(log, logging.WARNING)
 
     # --- link ---------------------------------------------------------------------------------------------------
     def _open(self) -> None:
         if self._bus is None:
             self._bus = open_can_bus(self.interface, self.channel)
-        self._notifier = can.Notifier(self._bus, [_Listener(self)], timeout=0.05)
+        self._rx_running = True
+        self._rx_thread = threading.Thread(target=self._rx_loop, name="agilex-rx", daemon=True)
+        self._rx_thread.start()
 
     def _close(self) -> None:
-        if self._notifier is not None:
-            self._notifier.stop(timeout=1.0)
-            self._notifier = None
+        self._rx_running = False
+        if self._rx_thread is not None:
+            self._rx_thread.join(timeout=1.0)
+            self._rx_thread = None
         if self._bus is not None:
             try:
                 self._bus.shutdown()
@@ -101,10 +104,16 @@ class AgilexV2Base(MotionBase):
             self._bus = None
 
     def _put(self, msg: can.Message) -> None:
-        if self._bus is None:
+        bus = self._bus
+        if bus is None:
             raise LinkError("agilex: the CAN bus is closed")
+        port = getattr(bus, "serialPortOrig", None)  # python-can's slcan bus
+        if port is not None and getattr(port, "fd", None) is not None:
+            line = f"t{msg.arbitration_id:03X}{msg.dlc:d}{bytes(msg.data).hex().upper()}\r".encode()
+            write_all(port.fd, line, WRITE_TIMEOUT_S, f"agilex: SLCAN send of 0x{msg.arbitration_id:03x}")
+            return
         try:
-            self._bus.send(msg, timeout=0.01)
+            bus.send(msg, timeout=WRITE_TIMEOUT_S)
         except (can.CanError, OSError) as exc:  # ENOBUFS, bus-off, closed bus: report, never retry in a loop
             raise LinkError(f"agilex: CAN send of 0x{msg.arbitration_id:03x} failed: {exc}") from exc
 
@@ -122,84 +131,68 @@ class AgilexV2Base(MotionBase):
     def _link_fault(self) -> str | None:
         return self._rx_fault
 
+    def _clear_link_fault(self) -> None:
+        if self._rx_thread is not None and self._rx_thread.is_alive():
+            self._rx_fault = None  # the next receive error sets it again; reset() then checks fresh feedback
+
+    def feed_gyro(self, stamp_s: float, z_rate_radps: float) -> None:
+        """A gyro sample (rad/s about the base's z axis, host monotonic stamp) for `heading_source = 'gyro'`."""
+        self._state.on_gyro(stamp_s, z_rate_radps)
+
+    def headings(self) -> dict[str, float]:
+        """Every heading estimate the backend keeps (base_rate, gyro, wheels), in radians."""
+        return self._state.headings()
+
     # --- feedback -----------------------------------------------------------------------------------------------
+    def _rx_loop(self) -> None:
+        while self._rx_running:
+            bus = self._bus
+            if bus is None:
+                return
+            try:
+                msg = bus.recv(timeout=0.05)
+            except (ValueError, IndexError, KeyError, UnicodeDecodeError) as exc:  # a malformed adapter line
+                self.health.bad_frames += 1
+                self._fault(f"agilex: malformed frame from the CAN adapter ({type(exc).__name__}: {exc})")
+                continue
+            except Exception as exc:  # the port or bus failed: report, keep trying at a slow pace
+                self._fault(f"agilex: CAN receive failed: {exc}")
+                time.sleep(0.05)
+                continue
+            if msg is not None:
+                self._on_frame(msg)
+
+    def _fault(self, text: str) -> None:
+        self._rx_fault = text
+        self.health.last_error = text
+        self._rx_log(text)
+
     def _on_frame(self, msg: can.Message) -> None:
         now = time.monotonic()
         if msg.is_error_frame:
             self.health.bad_frames += 1
-            if self.health.bad_frames in (1, 10, 100, 1000, 10000):  # logged, but never a flood
-                log.warning("agilex: CAN error frame 0x%08x (%d bad frames so far)", msg.arbitration_id,
-                            self.health.bad_frames)  # fmt: skip
+            self._bad_log(f"agilex: CAN error frame 0x{msg.arbitration_id:08x}")
             return
         if msg.arbitration_id not in codec.FEEDBACK_IDS or msg.is_extended_id or msg.is_remote_frame:
             self.health.unknown_frames += 1
             return
+        if msg.is_fd or msg.dlc != 8 or len(msg.data) != 8:  # the V2 feedback frames are classic 8-byte frames
+            self.health.bad_frames += 1
+            return
         try:
             values = codec.decode(msg)
-        except Exception as exc:  # wrong DLC or undecodable: count and ignore
+        except Exception as exc:  # undecodable: count and ignore
             self.health.bad_frames += 1
             log.debug("agilex: bad frame 0x%03x %s: %s", msg.arbitration_id, bytes(msg.data).hex(), exc)
             return
         self.health.frames_rx += 1
         self._note_arrival(now)
-        st = self._state
-        with st.lock:
-            if msg.arbitration_id == codec.SYSTEM_STATE_ID:
-                st.vehicle_state = int(values["vehicle_state"])
-                st.control_mode = int(values["control_mode"])
-                st.battery_v = float(values["battery_voltage"])
-                st.error_code = int(values["error_code"])
-                if st.control_mode == codec.MODE_CAN:
-                    st.seen_can_mode = True
-                st.sys_stamp = now
-            elif msg.arbitration_id == codec.MOTION_STATE_ID:
-                st.linear = float(values["linear_velocity"])
-                st.angular = float(values["angular_velocity"])
-            else:
-                left, right = float(values["left_wheel"]), float(values["right_wheel"])
-                if st.wheels is not None:
-                    dl, dr = left - st.wheels[0], right - st.wheels[1]
-                    d = 0.5 * (dl + dr)
-                    dyaw = (dr - dl) / st.track_m
-                    mid = st.yaw + 0.5 * dyaw
-                    st.x += d * math.cos(mid)
-                    st.y += d * math.sin(mid)
-                    st.distance += d
-                    st.yaw += dyaw
-                st.wheels = (left, right)
-                st.odom_stamp = now
+        if msg.arbitration_id == codec.SYSTEM_STATE_ID:
+            self._state.on_system(values, now)
+        elif msg.arbitration_id == codec.MOTION_STATE_ID:
+            self._state.on_motion(values, now)
+        else:
+            self._state.on_odometry(values, now)
 
     def _feedback(self) -> Feedback | None:
-        st = self._state
-        with st.lock:
-            if st.wheels is None or st.sys_stamp == -math.inf:
-                return None
-            mode = st.control_mode
-            return Feedback(
-                stamp_s=min(st.sys_stamp, st.odom_stamp),
-                distance_m=st.distance,
-                yaw_rad=st.yaw,
-                x_m=st.x,
-                y_m=st.y,
-                linear_mps=st.linear,
-                angular_radps=st.angular,
-                mode=codec.MODE_NAMES.get(mode, f"0x{mode:02x}"),
-                estop=st.vehicle_state == codec.VEHICLE_ESTOP,
-                rc_override=st.seen_can_mode and mode != codec.MODE_CAN,
-                battery_v=st.battery_v,
-                error_code=st.error_code | (0x8000 if st.vehicle_state == codec.VEHICLE_EXCEPTION else 0),
-                ready=mode == codec.MODE_CAN,
-            )
-
-
-class _Listener(can.Listener):
-    def __init__(self, base: AgilexV2Base) -> None:
-        self.base = base
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self.base._on_frame(msg)
-
-    def on_error(self, exc: Exception) -> None:
-        self.base._rx_fault = f"agilex: CAN receive failed: {exc}"
-        self.base.health.last_error = self.base._rx_fault
-        log.error("%s", self.base._rx_fault)
+        return self._state.feedback()

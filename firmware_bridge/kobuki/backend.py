@@ -16,6 +16,7 @@ from firmware_bridge.errors import LinkError
 from firmware_bridge.kobuki import protocol as kp
 from firmware_bridge.limits import BaseLimits
 from firmware_bridge.types import Feedback
+from firmware_bridge.wire import RateLimitedLog, write_all
 
 log = logging.getLogger(__name__)
 
@@ -25,7 +26,8 @@ def _wrap16(delta: int) -> int:
 
 
 class KobukiBase(MotionBase):
-    """Kobuki over serial. Distance from the wheel encoders, heading from the factory-calibrated gyro."""
+    """Kobuki over serial. Distance from the wheel encoders, heading from the factory-calibrated gyro (the base's
+    own; `heading_source` base_rate or gyro), or from encoder differencing over `track_m` with `wheels`."""
 
     backend_name = "kobuki"
 
@@ -43,7 +45,9 @@ class KobukiBase(MotionBase):
         self._stamp = -math.inf
         self._ts_ms: int | None = None
         self._distance = 0.0
-        self._yaw = 0.0
+        self._yaw = 0.0  # the gyro's (the base's own) heading
+        self._yaw_wheels = 0.0  # the documented fallback: encoder differencing over track_m
+        self._rx_log = RateLimitedLog(log)
         self._x = 0.0
         self._y = 0.0
         self._linear = 0.0
@@ -86,13 +90,14 @@ class KobukiBase(MotionBase):
         if self._serial is None:
             raise LinkError("kobuki: the serial port is closed")
         speed, radius = kp.velocity_to_speed_radius(linear_mps, angular_radps)
-        try:
-            self._serial.write(kp.packet(kp.base_control(speed, radius)))
-        except (serial.SerialException, serial.SerialTimeoutException, OSError) as exc:
-            raise LinkError(f"kobuki: serial write failed: {exc}") from exc
+        write_all(self._serial.fd, kp.packet(kp.base_control(speed, radius)), 0.05, "kobuki: serial")
 
     def _link_fault(self) -> str | None:
         return self._rx_fault
+
+    def _clear_link_fault(self) -> None:
+        if self._reader is not None and self._reader.is_alive():
+            self._rx_fault = None
 
     def _read_loop(self) -> None:
         assert self._serial is not None
@@ -103,7 +108,7 @@ class KobukiBase(MotionBase):
                 if self._reading:
                     self._rx_fault = f"kobuki: serial read failed (unplugged?): {exc}"
                     self.health.last_error = self._rx_fault
-                    log.error("%s", self._rx_fault)
+                    self._rx_log(self._rx_fault)
                 return
             if not data:
                 continue
@@ -149,15 +154,20 @@ class KobukiBase(MotionBase):
                     dl = _wrap16(basic.left_encoder - self._enc[0]) / kp.TICKS_PER_M
                     dr = _wrap16(basic.right_encoder - self._enc[1]) / kp.TICKS_PER_M
                     d = 0.5 * (dl + dr)
+                    self._yaw_wheels += (dr - dl) / self.limits.track_m
                     dt = ((basic.timestamp_ms - self._ts_ms) & 0xFFFF) / 1000.0
                     self._linear = d / dt if dt > 0 else self._linear
-                    self._x += d * math.cos(self._yaw)
-                    self._y += d * math.sin(self._yaw)
+                    yaw = self._heading()
+                    self._x += d * math.cos(yaw)
+                    self._y += d * math.sin(yaw)
                     self._distance += d
                 self._enc = (basic.left_encoder, basic.right_encoder)
                 self._ts_ms = basic.timestamp_ms
                 self._sensors = basic
                 self._stamp = now
+
+    def _heading(self) -> float:
+        return self._yaw_wheels if self.limits.heading_source == "wheels" else self._yaw
 
     def _feedback(self) -> Feedback | None:
         with self._lock:
@@ -167,7 +177,7 @@ class KobukiBase(MotionBase):
             return Feedback(
                 stamp_s=self._stamp,
                 distance_m=self._distance,
-                yaw_rad=self._yaw,
+                yaw_rad=self._heading(),
                 x_m=self._x,
                 y_m=self._y,
                 linear_mps=self._linear,
@@ -178,4 +188,5 @@ class KobukiBase(MotionBase):
                 battery_v=s.battery_dv / 10.0,
                 error_code=s.overcurrent,
                 ready=True,
+                heading_source="wheels" if self.limits.heading_source == "wheels" else "base_rate",
             )

@@ -1,5 +1,8 @@
 """A simulated AgileX protocol V2 base firmware: standby until 0x421, a 500 ms command timeout, injectable e-stop,
 RC override, error codes, slip and odometry noise, 50 Hz feedback (0x211, 0x221, 0x311), diff-drive ground truth.
+Not ideal on purpose: its true track may differ from the host's, turns slip (`set_slip`), wheel travel and the reported
+rate are noisy (`set_noise`), feedback timing jitters (`jitter_s`). Its 0x221 angular rate is the body's rate (slip
+included), as a base that measures its own rotation reports it; check a real base with a measured turn.
 
 In-process: `AgilexSimFirmware(channel="dynam3d-sim", interface="virtual").start()`. As its own process, reachable over
 SLCAN on a pty: `python -m firmware_bridge.sim.agilex` prints {"channel": "/dev/pts/N"} and answers JSON commands on
@@ -12,6 +15,7 @@ import argparse
 import collections
 import logging
 import math
+import random
 import sys
 import threading
 import time
@@ -37,6 +41,8 @@ class AgilexSimFirmware:
         period_s: float = 0.02,
         command_timeout_s: float = 0.5,
         battery_v: float = 25.2,
+        jitter_s: float = 0.0,
+        seed: int = 0,
     ) -> None:
         if interface not in ("virtual", "slcan-pty"):
             raise ValueError(f"AgilexSimFirmware: interface must be 'virtual' or 'slcan-pty', got {interface!r}")
@@ -45,7 +51,9 @@ class AgilexSimFirmware:
         self.period_s = period_s
         self.command_timeout_s = command_timeout_s
         self.battery_v = battery_v
-        self.drive = DiffDrive(track_m)
+        self.drive = DiffDrive(track_m, rng=random.Random(seed))
+        self.jitter_s = jitter_s  # each feedback interval is period_s +- uniform(jitter_s)
+        self._jitter_rng = random.Random(seed + 1)
         self._lock = threading.RLock()
         self._bus: can.BusABC | SlcanPtyBus | None = None
         self._thread: threading.Thread | None = None
@@ -128,9 +136,11 @@ class AgilexSimFirmware:
         with self._lock:
             self.drive.slip_linear, self.drive.slip_angular = linear, angular
 
-    def set_noise(self, odom_noise_m: float) -> None:
+    def set_noise(self, odom_noise_m: float, rate_noise_radps: float = 0.0) -> None:
+        """Per-step wheel-travel noise (std, m) and noise on the reported body rate (std, rad/s)."""
         with self._lock:
             self.drive.odom_noise_m = odom_noise_m
+            self.drive.rate_noise_radps = rate_noise_radps
 
     def set_blocked(self, blocked: bool = True) -> None:
         """Wheels blocked (stall): nothing turns, odometry stands still."""
@@ -214,7 +224,7 @@ class AgilexSimFirmware:
             self.last_feedback_s = now
             return [
                 codec.system_state(self.vehicle_state, self.mode, self.battery_v, self.error_code, self._count),
-                codec.motion_state(self.drive.linear_mps, self.drive.angular_radps),
+                codec.motion_state(self.drive.linear_mps, self.drive.body_rate_radps),
                 codec.odometry(self.drive.left_m, self.drive.right_m),
             ]
 
@@ -240,14 +250,19 @@ class AgilexSimFirmware:
             next_t += self.period_s
             if next_t < now:
                 next_t = now + self.period_s
+            if self.jitter_s > 0:
+                next_t += self._jitter_rng.uniform(-self.jitter_s, self.jitter_s)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the simulated base in this process behind an SLCAN pty; JSON commands on stdin, replies on stdout."""
     parser = argparse.ArgumentParser(description="simulated AgileX V2 base behind an SLCAN pty")
     parser.add_argument("--track-m", type=float, default=0.5, help="wheel separation of the simulated base")
+    parser.add_argument("--slip-angular", type=float, default=0.0, help="fraction of commanded rotation lost")
+    parser.add_argument("--jitter-s", type=float, default=0.0, help="feedback timing jitter (+- seconds)")
     args = parser.parse_args(argv)
-    sim = AgilexSimFirmware(interface="slcan-pty", track_m=args.track_m).start()
+    sim = AgilexSimFirmware(interface="slcan-pty", track_m=args.track_m, jitter_s=args.jitter_s).start()
+    sim.set_slip(angular=args.slip_angular)
     actions = {
         "estop": lambda: sim.inject_estop(True),
         "release_estop": lambda: sim.inject_estop(False),

@@ -9,8 +9,9 @@ from dataclasses import dataclass, field
 
 @dataclass
 class DiffDrive:
-    """Integrates commanded body velocities. Wheels turn as commanded (odometry sees that); the body moves by the
-    commanded amount times (1 - slip); a blocked base neither turns its wheels nor moves."""
+    """Integrates commanded body velocities. Wheels turn as commanded over the TRUE `track_m` (odometry sees that; a
+    host that assumes another track mis-measures turns); the body moves by the commanded amount times (1 - slip), so
+    wheel differencing over-estimates rotation by 1 / (1 - slip_angular); a blocked base neither turns nor moves."""
 
     track_m: float
     x_m: float = 0.0
@@ -23,6 +24,7 @@ class DiffDrive:
     slip_linear: float = 0.0
     slip_angular: float = 0.0
     odom_noise_m: float = 0.0  # std of per-step wheel-travel noise
+    rate_noise_radps: float = 0.0  # std of the noise on the body rate the base reports (its gyro / 0x221)
     blocked: bool = False
     rng: random.Random = field(default_factory=lambda: random.Random(0))
 
@@ -43,6 +45,12 @@ class DiffDrive:
         self.x_m += v_true * dt_s * math.cos(mid)
         self.y_m += v_true * dt_s * math.sin(mid)
         self.yaw_rad += w_true * dt_s
+
+    @property
+    def body_rate_radps(self) -> float:
+        """The rotation rate the body really has (wheel rate less slip), as the base's own rate sensor reports it."""
+        w = 0.0 if self.blocked else self.angular_radps * (1.0 - self.slip_angular)
+        return w + (self.rng.gauss(0.0, self.rate_noise_radps) if self.rate_noise_radps > 0 else 0.0)
 
     def pose(self) -> tuple[float, float, float]:
         """(x_m, y_m, yaw_rad) with yaw unwrapped (accumulated), so tests can compare turns beyond +-pi."""

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from firmware_bridge.errors import BridgeError
+from firmware_bridge.factory import check_limits
 from firmware_bridge.limits import BaseLimits, get_base_limits
 from runtime.errors import ConfigError
 
@@ -103,7 +104,7 @@ class BaseConfig:
         """The named limits with this robot's overrides applied."""
         try:
             named = get_base_limits(self.limits_preset)
-            return named.with_(**self.limits) if self.limits else named
+            return check_limits(self.backend, named.with_(**self.limits) if self.limits else named)
         except BridgeError as exc:
             raise ConfigError(f"[base] {exc}") from None
         except TypeError as exc:
