@@ -14,6 +14,7 @@ import can
 
 from firmware_bridge.agilex import codec
 from firmware_bridge.agilex.feedback import AgilexState
+from firmware_bridge.agilex.slcan import SlcanReader
 from firmware_bridge.base import MotionBase
 from firmware_bridge.errors import BridgeConfigError, LinkError
 from firmware_bridge.limits import BaseLimits
@@ -145,22 +146,26 @@ class AgilexV2Base(MotionBase):
 
     # --- feedback -----------------------------------------------------------------------------------------------
     def _rx_loop(self) -> None:
+        port = getattr(self._bus, "serialPortOrig", None)
+        reader = SlcanReader(port.fd) if port is not None and getattr(port, "fd", None) is not None else None
         while self._rx_running:
             bus = self._bus
             if bus is None:
                 return
             try:
-                msg = bus.recv(timeout=0.05)
-            except (ValueError, IndexError, KeyError, UnicodeDecodeError) as exc:  # a malformed adapter line
-                self.health.bad_frames += 1
-                self._fault(f"agilex: malformed frame from the CAN adapter ({type(exc).__name__}: {exc})")
-                continue
+                items = reader.poll(0.05) if reader is not None else [bus.recv(timeout=0.05)]
+            except (ValueError, IndexError, KeyError, UnicodeDecodeError) as exc:  # python-can's parser
+                items = [ValueError(f"{type(exc).__name__}: {exc}")]
             except Exception as exc:  # the port or bus failed: report, keep trying at a slow pace
                 self._fault(f"agilex: CAN receive failed: {exc}")
                 time.sleep(0.05)
                 continue
-            if msg is not None:
-                self._on_frame(msg)
+            for item in items:
+                if isinstance(item, ValueError):  # a malformed adapter line: the byte stream cannot be trusted
+                    self.health.bad_frames += 1
+                    self._fault(f"agilex: malformed frame from the CAN adapter ({item})")
+                elif item is not None:
+                    self._on_frame(item)
 
     def _fault(self, text: str) -> None:
         self._rx_fault = text
