@@ -1,6 +1,10 @@
 """`dynam3d base`: bring-up of a real base. `status` prints mode, e-stop, battery, errors and link health;
-`forward METRES`, `turn DEGREES` run one closed-loop motion; `stop` sends zero and latches. `--dry-run` prints the
-frames that would go on the wire without opening it; `--sim` runs against the simulated firmware in this process."""
+`forward METRES`, `turn DEGREES` run one closed-loop motion; `stop` sends zero and latches; `reset` clears the base's
+error codes and re-enables command mode after checking that e-stop, bumpers and RC are clear. Motions use gentle
+bring-up limits (`limits.gentle`: 0.2 m/s, 0.5 rad/s, 1 m or 90 degrees per command) unless `--full-speed`.
+`--dry-run` prints the frames that would go on the wire without opening it; `--sim` runs against the simulated
+firmware in this process. The runtime's wrapper (`runtime.commands.base`) adds `--robot R.toml` and passes that
+file's limits in as `BaseLimits`; this module never reads robot files."""
 
 from __future__ import annotations
 
@@ -12,25 +16,28 @@ import sys
 from contextlib import ExitStack
 
 from firmware_bridge.errors import BridgeConfigError
-from firmware_bridge.factory import BACKENDS, DEFAULT_LIMITS, open_base
-from firmware_bridge.limits import BASE_LIMITS, get_base_limits
+from firmware_bridge.factory import BACKENDS, DEFAULT_LIMITS, check_limits, open_base
+from firmware_bridge.limits import BASE_LIMITS, BaseLimits, gentle, get_base_limits
 from firmware_bridge.motion import nominal_duration_s
 
-HELP = "bring-up of a real base: status, forward, turn, stop (with --dry-run)"
-ACTIONS = ("status", "forward", "turn", "stop")
+HELP = "bring-up of a base: status, forward, turn, stop, reset (gentle limits)"
+ACTIONS = ("status", "forward", "turn", "stop", "reset")
 log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("action", choices=ACTIONS, help="status | forward METRES | turn DEGREES (ccw +) | stop")
+    parser.add_argument("action", choices=ACTIONS,
+                        help="status | forward METRES | turn DEGREES (ccw +) | stop | reset")  # fmt: skip
     parser.add_argument("amount", nargs="?", type=float, default=None, help="metres for forward, degrees for turn")
-    parser.add_argument("--backend", choices=BACKENDS, default="agilex", help="wire protocol (default agilex)")
+    parser.add_argument("--backend", choices=BACKENDS, default=None, help="wire protocol (default agilex)")
     parser.add_argument("--channel", default=None, help="CAN channel (can0, an SLCAN tty) or serial port")
     parser.add_argument(
         "--interface", choices=("socketcan", "virtual", "slcan"), default=None,
         help="python-can interface for agilex (default socketcan)",
     )  # fmt: skip
     parser.add_argument("--limits", choices=sorted(BASE_LIMITS), default=None, help="named limits of the base")
+    parser.add_argument("--full-speed", action="store_true",
+                        help="use the limits as they are, not the gentle bring-up caps")  # fmt: skip
     parser.add_argument("--dry-run", action="store_true", help="print the frames that would be sent; open nothing")
     parser.add_argument("--sim", action="store_true", help="run against the simulated firmware in this process")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON line")
@@ -48,8 +55,16 @@ def _amount(args: argparse.Namespace) -> float:
     return 0.0
 
 
-def _dry_run(args: argparse.Namespace, amount: float) -> dict:
-    limits = get_base_limits(args.limits or DEFAULT_LIMITS[args.backend])
+def resolve_limits(args: argparse.Namespace, limits: BaseLimits | None = None) -> BaseLimits:
+    """`limits` (a robot file's, from the runtime) or `--limits NAME` or the backend's default, capped to the gentle
+    bring-up limits unless `--full-speed`; validated for the backend's wire encoding."""
+    if limits is not None and args.limits is not None:
+        raise BridgeConfigError("give --robot or --limits, not both (the robot file names its limits)")
+    chosen = limits if limits is not None else get_base_limits(args.limits or DEFAULT_LIMITS[args.backend])
+    return check_limits(args.backend, chosen if args.full_speed else gentle(chosen))
+
+
+def _dry_run(args: argparse.Namespace, amount: float, limits: BaseLimits) -> dict:
     frames: list[dict] = []
     out: dict = {"dry_run": True, "backend": args.backend, "action": args.action, "limits": limits.name}
     v = w = 0.0
@@ -83,10 +98,13 @@ def _dry_run(args: argparse.Namespace, amount: float) -> dict:
     return out
 
 
-def main(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace, limits: BaseLimits | None = None) -> int:
+    """Run the action; `limits` (from a robot file) replaces `--limits`."""
+    args.backend = args.backend or "agilex"
     amount = _amount(args)
+    limits = resolve_limits(args, limits)
     if args.dry_run:
-        result = _dry_run(args, amount)
+        result = _dry_run(args, amount, limits)
         print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
         return 0
     channel, interface = args.channel, args.interface
@@ -103,7 +121,7 @@ def main(args: argparse.Namespace) -> int:
                 channel = stack.enter_context(KobukiSimFirmware()).port
         if channel is None:
             raise BridgeConfigError("--channel is required (for example can0, /dev/ttyACM0 or /dev/ttyUSB0), or --sim")
-        base = stack.enter_context(open_base(args.backend, channel=channel, interface=interface, limits=args.limits))
+        base = stack.enter_context(open_base(args.backend, channel=channel, interface=interface, limits=limits))
         if args.action == "status":
             import time
 
@@ -114,6 +132,12 @@ def main(args: argparse.Namespace) -> int:
         if args.action == "stop":
             base.stop()
             print(json.dumps({"stopped": True}) if args.json else "stopped (latched until reset)")
+            return 0
+        if args.action == "reset":
+            base.reset()  # ResetRefused (a BridgeError) names what is still engaged
+            status = base.status().as_dict()
+            print(json.dumps({"reset": True, "status": status}, default=str) if args.json
+                  else "reset: errors cleared, command mode enabled")  # fmt: skip
             return 0
         result = base.forward(amount) if args.action == "forward" else base.turn(amount)
         d = result.as_dict()

@@ -27,7 +27,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "memory": ("runtime.commands.memory", "inspect a saved memory: counts, bounds, top-down PNG"),
     "export": ("export.cli", "export checkpoints into a verified ONNX build (needs the [export] extra)"),
     "verify": ("runtime.commands.verify", "check a build's hashes and signatures and print its parity table"),
-    "base": ("firmware_bridge.cli", "bring-up of a real base: status, forward, turn, stop (with --dry-run)"),
+    "base": ("runtime.commands.base", "bring-up of a base: status, forward, turn, stop, reset (gentle limits)"),
 }
 
 log = logging.getLogger("dynam3d")

@@ -175,7 +175,7 @@ def kill_host(distance_m: float = 1.5, python: str = sys.executable) -> dict:
 
         host = subprocess.Popen(
             [python, "-m", "firmware_bridge.cli", "forward", str(distance_m), "--backend", "agilex",
-             "--interface", "slcan", "--channel", channel, "--limits", "test"],
+             "--interface", "slcan", "--channel", channel, "--limits", "test", "--full-speed"],
             cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         )  # fmt: skip
         deadline = time.monotonic() + 20
