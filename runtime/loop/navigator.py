@@ -116,7 +116,8 @@ class Navigator:
         self.recorder = recorder
         self.dry_run = dry_run or base is None
         if not self.dry_run:
-            self.stop.on_request(base.stop)  # a signal mid-motion stops the base now, not after the motion
+            # a signal mid-motion stops the base now, not after the motion; the handler only sets the bridge's flag
+            self.stop.on_request(getattr(base, "request_stop", base.stop))
         self.frame_timeout_s = frame_timeout_s
         self.max_frame_timeouts = max_frame_timeouts
         self.on_step = on_step
