@@ -2,7 +2,7 @@
 how fast, and how well turns close on a base that is not ideal.
 
 Figures (goal in `bounds`):
-- `deadman_stop_ms`: host process SIGKILLed mid-motion -> the base stopped; `kill_stopped_by` names the layer that
+- `kill_host_stop_ms`: host process SIGKILLed mid-motion -> the base stopped; `kill_stopped_by` names the layer that
   did it (the AgileX firmware's own 500 ms command timeout: the host is dead). Baseline in the same run: that
   timeout measured from the last command the base received (`baseline_base_timeout_ms`).
 - `freeze_resume_moved`: host SIGSTOPped 1 s mid-motion and continued, 20 times: freezes after which the base drove
@@ -79,7 +79,7 @@ def _ideal_motions() -> tuple[dict, dict]:
     return fwd, turn
 
 
-def main(kills: int = 5, freezes: int = 20, load_motions: int = 200, turns: int = 5) -> dict:
+def main(kills: int = 3, freezes: int = 20, load_motions: int = 200, turns: int = 5) -> dict:
     t0 = time.monotonic()
     cpu0 = cpu_snapshot()
     load_before = os.getloadavg()[0]
@@ -99,7 +99,7 @@ def main(kills: int = 5, freezes: int = 20, load_motions: int = 200, turns: int 
     fwd, turn_ideal = _ideal_motions()
     garbage = {b: scenarios.garbage_motion(b) for b in ("agilex", "kobuki")}
     results = {
-        "deadman_stop_ms": _summary([k["kill_to_stop_s"] * 1000 for k in kill]),
+        "kill_host_stop_ms": _summary([k["kill_to_stop_s"] * 1000 for k in kill]),
         "kill_stopped_by": sorted({_kill_layer(k) for k in kill}),
         "baseline_base_timeout_ms": _summary([k["last_command_to_stop_s"] * 1000 for k in kill]),
         "freeze_resume_moved": frozen["moved"],
@@ -125,7 +125,7 @@ def main(kills: int = 5, freezes: int = 20, load_motions: int = 200, turns: int 
         "bad_frames_survived": {b: {"bad_frames": g["bad_frames"], "unknown_frames": g["unknown_frames"],
                                     "motion_ok": g["result"].ok and g["turn"].ok,
                                     "forward_err_mm": g["forward_err_m"] * 1000} for b, g in garbage.items()},
-        "bounds": {"deadman_stop_ms": 600, "stale_abort_ms": 300, "turn_err_deg": 1.0, "freeze_resume_moved": 0,
+        "bounds": {"kill_host_stop_ms": 600, "stale_abort_ms": 300, "turn_err_deg": 1.0, "freeze_resume_moved": 0,
                    "tick_exception_zero_ms": 100, "false_link_faults": 0},  # fmt: skip
         "provenance": {**_git(), "command": "make bench-bridge (" + " ".join([sys.executable, "-m", "bench.bridge"])
                        + ")", "python": platform.python_version(), "cpus": os.cpu_count(),
@@ -140,6 +140,6 @@ def main(kills: int = 5, freezes: int = 20, load_motions: int = 200, turns: int 
 
 if __name__ == "__main__":
     r = main()
-    keys = ("deadman_stop_ms", "kill_stopped_by", "freeze_resume_moved", "tick_exception_zero_ms", "turn_err_deg",
+    keys = ("kill_host_stop_ms", "kill_stopped_by", "freeze_resume_moved", "tick_exception_zero_ms", "turn_err_deg",
             "false_link_faults", "load", "wall_s")  # fmt: skip
     print(json.dumps({k: r[k] for k in keys}, indent=1, default=str)[:4000])

@@ -37,3 +37,11 @@ def test_feedback_arrival_gap_latches_host_stalled() -> None:
     finally:
         base.close()
         sim.stop()
+
+
+def test_frozen_firmware_process_latches_stale_and_the_base_stays_put() -> None:
+    from firmware_bridge.sim.freeze_scenarios import sim_freeze
+
+    out = sim_freeze(freeze_s=0.6)
+    assert out["result"].reason == "feedback_stale" and out["latched"] == "feedback_stale", out
+    assert out["moved_after_m"] == 0.0 and out["linear_mps"] == 0.0, out

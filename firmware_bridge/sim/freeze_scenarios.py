@@ -89,11 +89,42 @@ def freeze_resume(freezes: int = 3, freeze_s: float = 1.0, distance_m: float = 1
             records.append({"reason": result.get("reason"), "detail": result.get("detail", ""),
                             "moved": resent or moved_m > 1e-4, "moved_m": moved_m, "resent_nonzero": resent,
                             "stopped_by_base_timeout": before["linear_mps"] == 0.0, "reset_ok": "reset" in reset})
-            x_back = after["x_m"]
-            host.ask(f"forward {-min(x_back, distance_m)}") if x_back > 0.05 else None  # drive back for the next
         return {"freezes": freezes, "moved": sum(r["moved"] for r in records), "records": records}
     finally:
         if host is not None:
             host.close()
+        sim.send("quit")
+        sim.close()
+
+
+def sim_freeze(freeze_s: float = 0.6, distance_m: float = 1.5) -> dict:
+    """The other side freezes: SIGSTOP the simulated firmware's process mid-motion (host in this process over SLCAN),
+    SIGCONT it. The host must latch `feedback_stale`; the base must not move after it continues."""
+    from firmware_bridge.factory import open_base
+    from firmware_bridge.sim.scenarios import _in_background
+
+    sim = JsonProcess(["firmware_bridge.sim.agilex"])
+    try:
+        channel = sim.read()["channel"]
+        with open_base("agilex", channel=channel, interface="slcan", limits="test") as base:
+            pool, fut = _in_background(lambda: base.forward(distance_m))
+            deadline = time.monotonic() + 10
+            while sim.ask("state")["linear_mps"] < 0.2:
+                if time.monotonic() > deadline:
+                    raise RuntimeError("the host never got the simulated base moving")
+                time.sleep(0.01)
+            os.kill(sim.proc.pid, signal.SIGSTOP)
+            time.sleep(freeze_s)
+            os.kill(sim.proc.pid, signal.SIGCONT)
+            result = fut.result(timeout=10)["result"]
+            pool.shutdown()
+            time.sleep(0.2)
+            first = sim.ask("state")
+            time.sleep(0.4)
+            second = sim.ask("state")
+            return {"result": result, "moved_after_m": abs(second["x_m"] - first["x_m"]),
+                    "linear_mps": second["linear_mps"], "latched": base.status().latched}  # fmt: skip
+    finally:
+        os.kill(sim.proc.pid, signal.SIGCONT)
         sim.send("quit")
         sim.close()
