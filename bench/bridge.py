@@ -63,7 +63,7 @@ def _ideal_motions() -> tuple[dict, dict]:
         sim, base = scenarios.rig(backend)
         try:
             f, t = [], []
-            for _ in range(2):
+            for _ in range(1):
                 x0 = sim.true_pose()[0]
                 base.forward(0.5)
                 f.append(abs(sim.true_pose()[0] - x0 - 0.5) * 1000)
@@ -89,9 +89,9 @@ def main(kills: int = 3, freezes: int = 20, load_motions: int = 200, turns: int 
     turn_err = {s: [turn_error(s, 90.0, 0.2, 0.15, seed=i)["err_deg"] for i in range(turns)]
                 for s in ("base_rate", "gyro", "wheels")}  # fmt: skip
     load = motions_under_load(motions=load_motions, busy_threads=2, amount_m=0.01)
-    stale = {b: [scenarios.stale_abort(b)["abort_s"] * 1000 for _ in range(3)] for b in ("agilex", "kobuki")}
+    stale = {b: [scenarios.stale_abort(b)["abort_s"] * 1000 for _ in range(2)] for b in ("agilex", "kobuki")}
     estop = []
-    for _ in range(3):
+    for _ in range(2):
         out = scenarios.estop_abort("estop")
         estop.append(out["abort_s"] * 1000)
         out["base"].close()

@@ -132,7 +132,8 @@ class ControlLoop:
             self.freezes += 1
             which = (f"control loop did not run for {gap_s * 1000:.0f} ms" if gap_s > bound
                      else f"feedback arrived after a {arrival_gap * 1000:.0f} ms gap")  # fmt: skip
-            return self._halt_locked(Reason.HOST_STALLED, f"{which} (> {bound * 1000:.0f} ms): host froze", now, None)
+            detail = f"{which} (> {bound * 1000:.0f} ms): host froze"
+            return self._halt_locked(Reason.HOST_STALLED, detail, now, self._safe_feedback())
         latched = self.safety.latched
         if latched is None:
             self._latch_seen = False
