@@ -10,6 +10,7 @@ import time
 
 import serial
 
+from firmware_bridge.errors import ResetRefused
 from firmware_bridge.factory import open_base
 from firmware_bridge.sim.freeze_scenarios import JsonProcess
 
@@ -37,7 +38,7 @@ def motions_under_load(motions: int = 20, busy_threads: int = 2, amount_m: float
                 r = base.forward(amount_m if i % 2 == 0 else -amount_m)
                 reasons[r.reason] = reasons.get(r.reason, 0) + 1
                 if base.status().latched is not None:
-                    base.reset()
+                    _reset(base)
             health = base.status().link
             baseline = _pyserial_timeouts(writes=motions * 20)
         return {
@@ -53,6 +54,18 @@ def motions_under_load(motions: int = 20, busy_threads: int = 2, amount_m: float
         stop.set()
         sim.send("quit")
         sim.close()
+
+
+def _reset(base, tries: int = 10) -> None:
+    """reset(), retried: under this load the feedback can be momentarily older than the staleness bound."""
+    for i in range(tries):
+        try:
+            base.reset()
+            return
+        except ResetRefused:
+            if i == tries - 1:
+                raise
+            time.sleep(0.1)
 
 
 def _pyserial_timeouts(writes: int) -> dict:
