@@ -10,10 +10,7 @@ floor height when the profile drops the camera height (reference §2.1).
 from __future__ import annotations
 
 import logging
-import math
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -25,60 +22,23 @@ from runtime.half import to_float16
 from runtime.memory.config import MemoryConfig
 from runtime.memory.cull import frustum_cull_mask
 from runtime.memory.frame_geometry import grid_for, prepare_frame_geometry, prepared_frame_geometry
-from runtime.memory.grid import CellGeometry, GridTransform, cell_geometry, heading_of, memory_pose
+from runtime.memory.grid import CellGeometry, GridTransform, cell_geometry, memory_pose
 from runtime.memory.index import VoxelIndex
 from runtime.memory.instances import centre_of, decide_merges, encode_point_sets
 from runtime.memory.layers import RowTable
-from runtime.memory.networks import MemoryNetworks, network_fingerprint
+from runtime.memory.networks import MemoryNetworks
 from runtime.memory.proposals import ProposalIndex
+from runtime.memory.readout import Readout, UpdateStats, agent_frame
+from runtime.memory.snapshot import MemorySnapshot
 from runtime.memory.store import PatchStore
 from runtime.memory.zones import cell_centres, cell_codes, encode_zones
 from runtime.norms import row_norms
 
+__all__ = ["Memory", "Readout", "UpdateStats", "agent_frame"]
+
 log = logging.getLogger(__name__)
 
-
-@dataclass
-class UpdateStats:
-    """What one update did, and how long its stages took (ms)."""
-
-    culled: int = 0
-    evicted: int = 0
-    inserted: int = 0
-    segments: int = 0
-    merged: int = 0
-    created: int = 0
-    discarded: int = 0
-    zones_updated: int = 0
-    zones_removed: int = 0
-    stage_ms: dict[str, float] = field(default_factory=dict)
-
-
-@dataclass
-class Readout:
-    """The memory as the VLM sees it (reference §7.2): positions in the agent frame (x right, y forward, z up).
-
-    Rows are in creation order (the reference's dict insertion order), filtered by distance to the agent.
-    """
-
-    instance_ids: np.ndarray
-    instance_features: np.ndarray
-    instance_positions: np.ndarray
-    zone_ids: np.ndarray
-    zone_features: np.ndarray
-    zone_positions: np.ndarray
-
-
-def agent_frame(points: np.ndarray, T_mem_cam: np.ndarray) -> np.ndarray:
-    """rel = R(-h)(p - cam): (right, forward, up) of the camera's heading h, at the camera (reference §7.2)."""
-    h = heading_of(T_mem_cam)
-    q = np.asarray(points, np.float64) - T_mem_cam[:3, 3]
-    c, s = math.cos(h), math.sin(h)
-    rel = np.stack([q[:, 0] * c + q[:, 1] * s, -q[:, 0] * s + q[:, 1] * c, q[:, 2]], axis=1)
-    return rel.astype(np.float32)
-
-
-class Memory:
+class Memory(MemorySnapshot):
     """The layered memory. `networks` implements `MemoryNetworks`; `profile` is a compat profile or its name."""
 
     def __init__(
@@ -147,48 +107,9 @@ class Memory:
         stats = UpdateStats()
         t0 = time.perf_counter()
 
-        # 1. frustum culling before insertion (reference §3; "do not change the order"). A point can only be culled
-        # in front of depth + noise, so the farthest valid depth bounds the voxels to look at.
-        cfg = self.config
-        far_m = min(cfg.cull_far_m, frame.depth_stats().max_m + cfg.cull_noise_m)
-        if far_m > cfg.cull_near_m:
-            cand, cand_pos = self.index.gather_with_positions(
-                self.index.frustum_voxels(T, frame.K, frame.width, frame.height, far_m)
-            )
-        else:
-            cand, cand_pos = np.zeros(0, np.int64), np.zeros((0, 3), np.float32)
-        hit = frustum_cull_mask(
-            cand_pos, T, frame.K, frame.depth_m, far_m=cfg.cull_far_m, noise_m=cfg.cull_noise_m, near_m=cfg.cull_near_m
-        )
-        culled = cand[hit]
-        stats.culled = int(culled.size)
-        dirty_cells = self._remove_points(culled, stats)
+        dirty_cells = self._cull(frame, T, stats)  # 1. cull (reference §3)
         t1 = time.perf_counter()
-
-        # 2. the frame's cells (back-projected ahead by a reader thread where one ran `prepare`)
-        if isinstance(grid, CropGeometry):
-            grid = GridTransform.from_crop(grid)
-        grid = grid or grid_for(frame.height, frame.width, n)
-        geom = prepared_frame_geometry(frame, T, self.compat, cfg.floor_z_m, grid)
-        if geom is None:
-            geom = cell_geometry(frame, T, self.compat, grid)
-        flat_labels = labels.reshape(-1)
-        keep = np.flatnonzero(geom.valid & (flat_labels >= 0))
-        if self.config.max_points is not None:
-            over = self.store.n_alive + keep.size - self.config.max_points
-            if over > 0:
-                evicted = self.store.oldest(over)
-                stats.evicted = int(evicted.size)
-                dirty_cells |= self._remove_points(evicted, stats)
-        slots = self.store.insert(
-            geom.points_mem[keep], geom.theta[keep], geom.scale_m[keep], to_float16(feats[keep]),
-            seq=self.frame_count,
-        )
-        positions = self.store.positions[slots]
-        codes = self.index.codes_of(positions)
-        self.store.voxel[slots] = codes
-        self.index.insert(slots, codes, positions)
-        stats.inserted = int(slots.size)
+        slots, flat_labels, keep, geom = self._insert(frame, T, feats, labels, grid, stats, dirty_cells)  # 2.
         t2 = time.perf_counter()
 
         # 3. 2D instances of this frame -> merge or create (reference §4.2-§4.4)
@@ -209,6 +130,66 @@ class Memory:
             "cull": 1e3 * (t1 - t0), "insert": 1e3 * (t2 - t1), "instances": 1e3 * (t3 - t2), "zones": 1e3 * (t4 - t3)
         }
         return stats
+
+    def _cull(self, frame: Frame, T: np.ndarray, stats: UpdateStats) -> set[int]:
+        """Step 1: frustum culling before insertion (reference §3; "do not change the order"); returns zone cells.
+
+        A point can only be culled in front of depth + noise, so the farthest valid depth bounds the voxels to look at.
+        """
+        cfg = self.config
+        far_m = min(cfg.cull_far_m, frame.depth_stats().max_m + cfg.cull_noise_m)
+        if far_m > cfg.cull_near_m:
+            cand, cand_pos = self.index.gather_with_positions(
+                self.index.frustum_voxels(T, frame.K, frame.width, frame.height, far_m)
+            )
+        else:
+            cand, cand_pos = np.zeros(0, np.int64), np.zeros((0, 3), np.float32)
+        hit = frustum_cull_mask(
+            cand_pos, T, frame.K, frame.depth_m, far_m=cfg.cull_far_m, noise_m=cfg.cull_noise_m, near_m=cfg.cull_near_m
+        )
+        culled = cand[hit]
+        stats.culled = int(culled.size)
+        return self._remove_points(culled, stats)
+
+    def _insert(
+        self,
+        frame: Frame,
+        T: np.ndarray,
+        feats: np.ndarray,
+        labels: np.ndarray,
+        grid: GridTransform | CropGeometry | None,
+        stats: UpdateStats,
+        dirty_cells: set[int],
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, CellGeometry]:
+        """Step 2: evict over capacity (adding to `dirty_cells`), store the frame's valid labelled cells.
+
+        The cells are back-projected ahead by a reader thread where one ran `prepare`.
+        """
+        cfg = self.config
+        if isinstance(grid, CropGeometry):
+            grid = GridTransform.from_crop(grid)
+        grid = grid or grid_for(frame.height, frame.width, cfg.grid_size)
+        geom = prepared_frame_geometry(frame, T, self.compat, cfg.floor_z_m, grid)
+        if geom is None:
+            geom = cell_geometry(frame, T, self.compat, grid)
+        flat_labels = labels.reshape(-1)
+        keep = np.flatnonzero(geom.valid & (flat_labels >= 0))
+        if self.config.max_points is not None:
+            over = self.store.n_alive + keep.size - self.config.max_points
+            if over > 0:
+                evicted = self.store.oldest(over)
+                stats.evicted = int(evicted.size)
+                dirty_cells |= self._remove_points(evicted, stats)
+        slots = self.store.insert(
+            geom.points_mem[keep], geom.theta[keep], geom.scale_m[keep], to_float16(feats[keep]),
+            seq=self.frame_count,
+        )
+        positions = self.store.positions[slots]
+        codes = self.index.codes_of(positions)
+        self.store.voxel[slots] = codes
+        self.index.insert(slots, codes, positions)
+        stats.inserted = int(slots.size)
+        return slots, flat_labels, keep, geom
 
     def _group_segments(self, labels: np.ndarray, slots: np.ndarray, stats: UpdateStats) -> np.ndarray:
         """Encode the frame's segments, decide merges, apply them; returns the zone cells of the segment centres."""
@@ -380,109 +361,3 @@ class Memory:
             near = row_norms(rel) <= radius
             out += [rows[near], table.features[rows[near]].copy(), rel[near]]
         return Readout(*out)
-
-    # ------------------------------------------------------------------------------------------ persistence
-    def fingerprint(self) -> dict:
-        """What a saved memory must match to be loaded into this one."""
-        return {
-            "feature_dim": self.config.feature_dim,
-            "profile": self.compat.fingerprint(),
-            "config": self.config.fingerprint(),
-            "networks": network_fingerprint(self.networks),
-        }
-
-    def state(self) -> dict[str, np.ndarray]:
-        """Every array of the memory (used by save and by bit-exact comparisons)."""
-        st = {}
-        st.update(self.store.state())
-        st.update(self.index.state())
-        st.update(self.instances.state("instances"))
-        st.update(self.zones.state("zones"))
-        st["memory.frame_count"] = np.array([self.frame_count], np.int64)
-        st["memory.trajectory"] = self.trajectory
-        st["memory.world_dz"] = self.world_dz
-        st["memory.last_pose"] = self.last_pose if self.last_pose is not None else np.full((4, 4), np.nan)
-        return st
-
-    def _set_state(self, st: dict[str, np.ndarray]) -> None:
-        d = self.config.feature_dim
-        store = PatchStore.from_state(d, st)
-        if float(st["index.voxel_m"][0]) == self.config.index_voxel_m:
-            index = VoxelIndex.from_state(st, store.positions)
-        else:
-            index = VoxelIndex(self.config.index_voxel_m)
-            live = np.flatnonzero(store.alive)
-            codes = index.codes_of(store.positions[live])
-            store.voxel[live] = codes
-            index.insert(live, codes, store.positions[live])
-        instances = RowTable.from_state(d, st, "instances")
-        instances.members.keep = self._owned_members
-        zones = RowTable.from_state(d, st, "zones")
-        pose = st["memory.last_pose"]
-        frame_count = int(st["memory.frame_count"][0])
-        trajectory = st["memory.trajectory"].astype(np.float32).copy()
-        if "memory.world_dz" in st:
-            world_dz = st["memory.world_dz"].astype(np.float64).copy()
-        else:  # files written before points_world existed: heights unknown, taken as not dropped
-            log.warning("memory file has no per-frame camera heights; points_world() will be in the memory frame")
-            world_dz = np.zeros(frame_count, np.float64)
-        self.store, self.index, self.instances, self.zones = store, index, instances, zones
-        self.proposals = ProposalIndex()
-        self.zone_of_cell = {int(zones.cell[r]): int(r) for r in zones.live_rows()}
-        self.frame_count = frame_count
-        self.trajectory = trajectory
-        self.world_dz = world_dz
-        self._points_world = None
-        self.last_pose = None if np.isnan(pose).any() else pose.astype(np.float64).copy()
-        self.last_geometry = None
-
-    def summary(self) -> dict:
-        """Counts per layer and bounds of the stored points (memory frame)."""
-        live = np.flatnonzero(self.store.alive)
-        pos = self.store.positions[live]
-        return {
-            "frames": self.frame_count,
-            "points": int(live.size),
-            "instances": len(self.instances),
-            "zones": len(self.zones),
-            "bounds_min_m": pos.min(axis=0).tolist() if live.size else None,
-            "bounds_max_m": pos.max(axis=0).tolist() if live.size else None,
-            "profile": self.compat.name,
-        }
-
-    def save(self, path: str | Path) -> Path:
-        """Write the whole memory atomically to a versioned, checksummed .d3m file."""
-        from runtime.memory.persist import write_d3m
-
-        header = {"fingerprint": self.fingerprint(), "summary": self.summary()}
-        return write_d3m(Path(path), header, self.state())
-
-    def load(self, path: str | Path) -> None:
-        """Replace this memory by a saved one; refuses (MemoryFileError) on any mismatch and then changes nothing."""
-        from runtime.memory.persist import MemoryFileError, read_d3m
-
-        header, arrays = read_d3m(Path(path))
-        mine, theirs = self.fingerprint(), header.get("fingerprint", {})
-        for key in ("feature_dim", "profile", "config", "networks"):
-            if theirs.get(key) != mine[key]:
-                raise MemoryFileError(
-                    f"{path}: saved with a different {key} ({_short(theirs.get(key))}) than this memory "
-                    f"({_short(mine[key])}); rebuild the map with `dynam3d explore` for this build and profile"
-                )
-        try:  # _set_state builds everything first and assigns last, so a failure leaves this memory untouched
-            self._check_arrays(arrays)
-            self._set_state(arrays)
-        except (KeyError, ValueError, IndexError) as exc:
-            raise MemoryFileError(f"{path}: memory arrays are inconsistent ({exc}); the file is damaged") from None
-
-    def _check_arrays(self, st: dict[str, np.ndarray]) -> None:
-        d = self.config.feature_dim
-        if st["store.features"].ndim != 2 or st["store.features"].shape[1] != d:
-            raise ValueError(f"store.features has shape {st['store.features'].shape}, expected [*, {d}]")
-        if st["instances.features"].shape[1:] != (d,) or st["zones.features"].shape[1:] != (d,):
-            raise ValueError("instance/zone features have the wrong width")
-
-
-def _short(value: object) -> str:
-    text = str(value)
-    return text if len(text) <= 120 else text[:117] + "..."
