@@ -19,8 +19,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="decoder precision (int8/int4 = MatMulNBits block 32); int8/int4 also make CLIP int8")
     parser.add_argument("--out", type=Path, required=True, help="output folder, e.g. build/demo")
     parser.add_argument("--force", action="store_true", help="replace --out if it exists")
-    parser.add_argument("--compat", choices=["reference", "paper"], default="reference",
-                        help="compat profile recorded in the manifest")
+    parser.add_argument("--compat", choices=["reference", "paper"], default=None,
+                        help="compat profile recorded in the manifest (default: reference with --vln-ckpt, else paper)")
     parser.add_argument("--dynam3d-ckpt", type=Path, help="dynam3d.pth or a VLN/pre-training checkpoint")
     parser.add_argument("--clip", type=Path, help="OpenAI ViT-L-14-336px.pt or an HF clip-vit-large-patch14-336 folder")
     parser.add_argument("--vln-ckpt", type=Path, help="VLN checkpoint ckpt.iter{N}.pth (heads, vision tower)")

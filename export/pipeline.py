@@ -26,6 +26,7 @@ from export.onnx_io import export_module, external_files, set_metadata, signatur
 from export.parity import compare, graph_parity, session, worse
 from export.presets import Preset, get_preset
 from export.quantize import quantize_dynamic_int8, quantize_matmul_nbits
+from export.weights import default_compat_for, weights_source_of
 from models.clip_visual import ClipVisual
 from models.errors import ModelError
 from models.llava import is_llava_folder, load_llava_folder
@@ -177,15 +178,17 @@ def _artifact_specs(m: _Models, preset: Preset, rng: np.random.Generator) -> lis
     return specs
 
 
-def export_build(preset: str, out: Path, quant: str = "fp32", force: bool = False, profile: str = "reference",
+def export_build(preset: str, out: Path, quant: str = "fp32", force: bool = False, profile: str | None = None,
                  random_init: bool = False, llm_layers: int | None = None, progress: Progress | None = None,
                  **sources) -> Path:
     """Export every artifact of `preset` into `out` (refused if it exists unless `force`) and return `out`.
 
     `sources`: dynam3d_ckpt, clip, vln_ckpt, llm (a .gguf or HF folder), fastsam_onnx; each a path or None.
+    `profile` None: `reference` for a VLN checkpoint, else `paper` (issue 18, `default_compat_for`).
     """
     t_start = time.time()
     pr = get_preset(preset)
+    profile = profile or default_compat_for(weights_source_of(sources))  # issue 18: the profile follows the weights
     if quant not in QUANTS:
         raise ExportError(f"unknown --quant {quant!r}; choose one of {list(QUANTS)}")
     if profile not in ("reference", "paper"):
@@ -347,6 +350,7 @@ def _export_into(root: Path, pr: Preset, quant: str, profile: str, random_init: 
         "decoder": {**facts, "eos_token_ids": sorted(set(int(i) for i in eos)), "kv_layout": "concat"},
         "preset_config": json.loads(json.dumps(asdict(pr), default=str)),
         "sources": m.source, "sources_sha256": m.source_sha,
+        "weights_source": weights_source_of(sources),  # issue 18: runtime Build.weights_source / .compat
         "load_reports": [{"source": r.source, "loaded": len(r.loaded), "missing": r.missing,
                           "unexpected": r.unexpected} for r in m.reports],
         "version": PROJECT_VERSION, "git_revision": _git_revision(), "export_args": args,

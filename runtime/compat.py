@@ -7,9 +7,13 @@ bugs of the public code (patch id != row, zone id reuse; reference §4.4, §5) a
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields
 
 from runtime.errors import ConfigError
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -25,6 +29,12 @@ class CompatProfile:
     reencode_on_partial_cull: bool  # §11 row 12: re-encode and re-centre an instance that lost some points
     norm_of_world_position: bool  # §11 row 3: 4th/7th encoder input is ||p_world|| (kept in both: weights need it)
     num_merge_proposals: int = 2  # §11 row 8: K nearest instances asked to the discriminator
+    # culling at the edges (reference §3, §1.2 step 4); the paper profile keeps the project's choices
+    cull_trunc_pixels: bool = False  # §3.3: u = trunc(fx x/z + cx) (toward zero, (-1,0) -> 0); else nearest pixel
+    cull_far_inclusive: bool = False  # §3.4: 0 < z_c <= far; else z_c < far
+    cull_fill_holes: bool = False  # §1.2 step 4: zero depth -> its column's max, culled against; else never culled
+    # background segments (floor, walls, ceiling): "keep" as instances (public code) or "drop" from the instance layer
+    background: str = "keep"
 
     def fingerprint(self) -> dict:
         """Flags as a plain dict, stored in saved memories and build manifests so mismatches are refused."""
@@ -41,6 +51,10 @@ COMPAT_PROFILES: dict[str, CompatProfile] = {
         snap_zone_centres=True,
         reencode_on_partial_cull=False,
         norm_of_world_position=True,
+        cull_trunc_pixels=True,
+        cull_far_inclusive=True,
+        cull_fill_holes=True,
+        background="keep",
     ),
     "paper": CompatProfile(
         name="paper",
@@ -51,6 +65,7 @@ COMPAT_PROFILES: dict[str, CompatProfile] = {
         snap_zone_centres=False,
         reencode_on_partial_cull=True,
         norm_of_world_position=True,
+        background="drop",
     ),
 }
 
@@ -64,3 +79,27 @@ def get_compat(name: str) -> CompatProfile:
 
 
 COMPAT_FLAGS = [f.name for f in fields(CompatProfile) if f.name != "name"]
+
+
+REFERENCE_WARNING = (
+    "compat profile 'reference': patch depth comes from the first image row (reference §1.2 step 2) and culling of "
+    "moved objects is weak, as in the public code; use a build without VLN weights or --compat paper for a memory "
+    "that follows a changing scene"
+)
+_warned: set[str] = set()
+
+
+def announce_compat(profile: CompatProfile, origin: str, out: Callable[[str], None] = print) -> str:
+    """Print which compat profile a command uses and why (`origin`, e.g. "the build's default"); in `reference`
+    mode log `REFERENCE_WARNING` once per process. Returns the printed line."""
+    line = f"compat profile: {profile.name} ({origin})"
+    out(line)
+    if profile.depth24_from_first_row and profile.name not in _warned:
+        _warned.add(profile.name)
+        log.warning(REFERENCE_WARNING)
+    return line
+
+
+def compat_origin(chosen: str | None, build_weights: str) -> str:
+    """Words for `announce_compat`: given on the command line, or the build's default from its weights."""
+    return "--compat" if chosen else f"the build's default for {build_weights} weights"

@@ -27,7 +27,7 @@ def build_copy(tiny_build: Path, tmp_path: Path) -> Path:
 def test_tiny_build_verifies_and_has_every_contract_artifact(tiny_build: Path) -> None:
     b = load_build(tiny_build)
     assert [n for n in CONTRACT if not b.has(n)] == []
-    assert b.preset == "tiny" and b.compat == "reference"
+    assert b.preset == "tiny" and b.compat == "paper"  # random weights: the profile follows them (issue 18)
     assert b.decoder["kv_layout"] == "concat" and b.decoder["num_layers"] >= 1
     # the manifest's signatures are the ones onnxruntime sees in the files
     for name in ("instance_encoder", "decoder", "memory_clip"):

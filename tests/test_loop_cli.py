@@ -35,10 +35,10 @@ def test_tampered_build_is_refused_before_the_loop_starts(tiny_build, tmp_path) 
 
 
 def test_build_of_another_profile_is_refused(tiny_build, tmp_path) -> None:
-    out = _cli("run", "--build", str(tiny_build), "--source", "sim", "--compat", "paper", "--runs-dir",
+    out = _cli("run", "--build", str(tiny_build), "--source", "sim", "--compat", "reference", "--runs-dir",
                str(tmp_path), "--no-record")
     assert out.returncode == 1
-    assert "exported for the 'reference' profile" in out.stderr
+    assert "exported for the 'paper' profile" in out.stderr  # tiny: random weights -> paper (issue 18)
 
 
 def test_missing_build_says_how_to_make_one(tmp_path) -> None:

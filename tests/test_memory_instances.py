@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from runtime.compat import CompatProfile, get_compat
 from runtime.errors import ConfigError, FrameError, PoseError
 from runtime.memory import Memory, MemoryConfig
 from runtime.memory.instances import SIZE_CLASS_RATIO, SMALL_SET_POINTS, size_classes
@@ -132,10 +134,15 @@ def test_dynamic_scene_moved_object_is_culled_discarded_and_found_at_new_place()
     assert -0.9 <= c[0] <= -0.3 and 1.6 <= c[1] <= 2.2
 
 
+def keeping_walls(name: str) -> CompatProfile:
+    """The profile with wall-like boxes kept as instances: these tests use walls as their objects (issue 18)."""
+    return replace(get_compat(name), background="keep")
+
+
 def test_zone_is_removed_when_its_last_instance_is_discarded():
     obj = Box(11, (1.5, -0.3, 0.1), (2.1, 0.3, 0.7))
     backdrop = Box(2, (4.4, -4, -2), (4.6, 4, 3))
-    mem = Memory(OracleNetworks(D), "paper", MemoryConfig(feature_dim=D))
+    mem = Memory(OracleNetworks(D), keeping_walls("paper"), MemoryConfig(feature_dim=D))
     T = pose_looking(0, 0, 0.4, yaw=0.0)
     step(mem, [obj, backdrop], T, 0)
     cell = int(cell_codes(np.array([[1.8, 0.0, 0.4]]), 2.0)[0])
@@ -150,7 +157,7 @@ def test_zone_is_removed_when_its_last_instance_is_discarded():
 @pytest.mark.parametrize("profile", ["reference", "paper"])
 def test_partial_cull_keeps_or_reencodes_by_profile(profile):
     nets = TorchNetworks(64)
-    mem = Memory(nets, profile, MemoryConfig(feature_dim=64))
+    mem = Memory(nets, keeping_walls(profile), MemoryConfig(feature_dim=64))
     wall = [Box(5, (2.0, -1.5, -1.0), (2.2, 1.5, 3.0))]
     T = pose_looking(0, 0, 1.0, yaw=0.0)
     frame = make_frame(wall, T, 0)

@@ -23,6 +23,30 @@ DECODER_KEYS = ("num_layers", "num_kv_heads", "head_dim", "hidden_size", "vocab_
                 "kv_layout")
 
 
+# where a build's memory and VLM weights came from (manifest key "weights_source", written by the export)
+WEIGHTS_VLN = "vln-checkpoint"  # trained VLN weights: they expect the reference's inputs (reference §11)
+WEIGHTS_PRETRAINING = "pretraining-checkpoint"  # dynam3d.pth without the VLN heads
+WEIGHTS_RANDOM = "random-init"  # tiny/demo builds: random memory and VLM heads
+
+
+def weights_source_of(sources: dict) -> str:
+    """The weights' origin from the export sources (`vln_ckpt`, `dynam3d_ckpt`: paths or None)."""
+    if sources.get("vln_ckpt"):
+        return WEIGHTS_VLN
+    if sources.get("dynam3d_ckpt"):
+        return WEIGHTS_PRETRAINING
+    return WEIGHTS_RANDOM
+
+
+def default_compat_for(weights_source: str) -> str:
+    """`reference` only for VLN-checkpoint weights (trained on the public code's inputs), else `paper`.
+
+    Weights that never saw the reference's inputs have no reason to get its 24x24 depth from image row 0, whose
+    weak culling leaves moved objects in the memory (issue 18).
+    """
+    return "reference" if weights_source == WEIGHTS_VLN else "paper"
+
+
 class BuildError(Dynam3DError):
     """A build folder is missing, incomplete, or its files do not match its manifest."""
 
@@ -61,8 +85,20 @@ class Build:
         return self.manifest["preset"]
 
     @property
+    def weights_source(self) -> str:
+        """Where the memory/VLM weights came from; inferred from `export_args` in manifests older than the key."""
+        if "weights_source" in self.manifest:
+            return str(self.manifest["weights_source"])
+        return weights_source_of(self.manifest.get("export_args") or {})
+
+    @property
     def compat(self) -> str:
-        return self.manifest["profile"]
+        """The build's default compat profile: the one the manifest records, which the export derives from the
+        weights unless `--compat` was given. Manifests without `weights_source` recorded `reference` whatever the
+        weights were (the old export default), so for them the profile follows the weights."""
+        if "weights_source" in self.manifest:
+            return self.manifest["profile"]
+        return default_compat_for(self.weights_source)
 
     @property
     def feature_dim(self) -> int:

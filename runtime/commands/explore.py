@@ -26,14 +26,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stride", type=int, default=1, help="use every N-th frame (default 1)")
     parser.add_argument("--save-every", type=int, default=0, help="also save every N frames (0 = only at the end)")
     parser.add_argument("--max-points", type=int, default=None, help="capacity of the map (oldest points evicted)")
+    parser.add_argument("--masks", choices=["auto", "gt"], default="auto",
+                        help="segments from the build's segmenter (auto) or the recording's ground-truth masks (gt)")
 
 
 def main(args: argparse.Namespace) -> int:
     from runtime.artifacts.manifest import load_build
     from runtime.artifacts.sessions import SessionFactory
-    from runtime.compat import get_compat
+    from runtime.compat import announce_compat, compat_origin, get_compat
     from runtime.memory import Memory, MemoryConfig
     from runtime.memory.onnx_networks import OnnxMemoryNetworks
+    from runtime.perception.gt_masks import gt_segments
     from runtime.perception.stage import Perception
 
     try:
@@ -47,6 +50,7 @@ def main(args: argparse.Namespace) -> int:
         raise Dynam3DError(f"--stride must be >= 1, got {args.stride}")
     build = load_build(args.build)
     profile = get_compat(args.compat or build.compat)
+    announce_compat(profile, compat_origin(args.compat, build.weights_source))
     sessions = SessionFactory(build)
     nets = OnnxMemoryNetworks.from_build(build, sessions)
     mem = Memory(nets, profile, MemoryConfig(feature_dim=build.feature_dim, max_points=args.max_points))
@@ -59,7 +63,8 @@ def main(args: argparse.Namespace) -> int:
                 log.warning("frame %d has no pose; skipped", frame.index)
                 continue
             result = perception(frame)
-            stats = mem.update(frame, result.patch_features, result.segments)
+            segments = gt_segments(frame) if args.masks == "gt" else result.segments
+            stats = mem.update(frame, result.patch_features, segments)
             used += 1
             log.info("frame %d: +%d points, -%d culled, %d instances", frame.index, stats.inserted, stats.culled,
                      len(mem.instances))

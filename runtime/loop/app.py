@@ -19,7 +19,7 @@ from typing import Any
 from firmware_bridge.errors import BridgeError
 from runtime.artifacts.manifest import load_build
 from runtime.artifacts.sessions import SessionFactory
-from runtime.compat import CompatProfile, get_compat
+from runtime.compat import CompatProfile, announce_compat, compat_origin, get_compat
 from runtime.config.robot import RobotConfig, load_robot_config
 from runtime.errors import ConfigError
 from runtime.frames import Frame, FrameSource
@@ -146,6 +146,7 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
             f"expect that profile's inputs; re-export with --compat {profile_name} or drop --compat"
         )
     profile = get_compat(profile_name)
+    announce_compat(profile, compat_origin(args.compat, build.weights_source))  # issue 18
     if args.robot is None and args.source == "realsense":
         raise ConfigError("live runs need --robot ROBOT.toml (camera, T_base_cam, base link); see runtime/config/")
     robot = load_robot_config(args.robot or "sim")

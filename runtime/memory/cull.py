@@ -1,8 +1,26 @@
-"""Frustum culling test (paper Eq. 2, reference §3) for a set of stored points against one depth frame."""
+"""Frustum culling test (paper Eq. 2, reference §3) for a set of stored points against one depth frame.
+
+Two edge conventions, chosen by the compat profile (`cull_*` flags):
+
+* paper (the project's): nearest pixel `floor(fx x/z + cx + 0.5)`, `near < z < far`, invalid depth (0) never culls;
+* reference (the public code, §3 and §1.2 step 4): pixel `trunc(fx x/z + cx)` toward zero (a projection in (-1, 0)
+  lands on pixel 0 and is kept), `near < z <= far` inclusive, and zero depth replaced by its column's maximum
+  (`preprocess_depth`) before the test, all in float32 as torch evaluates it. `z <= 0` is outside in both (§12.7).
+"""
 
 from __future__ import annotations
 
 import numpy as np
+
+
+def fill_depth_holes(depth_m: np.ndarray) -> np.ndarray:
+    """`preprocess_depth`'s hole filling (reference §1.2 step 2/4): each 0 pixel gets the max of its column (float32).
+
+    A column without any valid pixel stays 0. The max is exact in float32, so this is bit-exact with the reference.
+    """
+    d = np.asarray(depth_m, np.float32)
+    col_max = d.max(axis=0)
+    return np.where(d == 0, col_max[None, :], d).astype(np.float32)
 
 
 def frustum_cull_mask(
@@ -13,34 +31,46 @@ def frustum_cull_mask(
     far_m: float = 3.0,
     noise_m: float = 0.1,
     near_m: float = 0.0,
+    trunc_pixels: bool = False,
+    far_inclusive: bool = False,
+    fill_holes: bool = False,
 ) -> np.ndarray:
-    """True for points to remove: `near < z_c < min(d(u,v) + noise, far)` with d > 0 at their pixel.
+    """True for points to remove: in the frustum and `z_c < d(u,v) + noise`, with d > 0 at their pixel.
 
-    The pixel of a point is the nearest one to its projection (`round(fx x/z + cx)`, OpenCV integer pixel centres);
-    points projecting outside the image, with z_c <= near, or onto invalid depth (0) are kept.
+    Defaults are the paper profile's conventions; the three flags switch to the reference's (module docstring).
     """
     n = points_mem.shape[0]
     out = np.zeros(n, dtype=bool)
     if n == 0:
         return out
+    if fill_holes:
+        depth_m = fill_depth_holes(depth_m)
     R = T_mem_cam[:3, :3]
     t = T_mem_cam[:3, 3]
     # camera coordinates: R^T (p - t); only z first, to drop most points cheaply
     Rt = R.T.astype(np.float32)
     shift = (-(R.T @ t)).astype(np.float32)
     z = points_mem @ Rt[2] + shift[2]
-    cand = np.flatnonzero((z > near_m) & (z < far_m))
+    in_depth = (z > max(near_m, 0.0)) & ((z <= np.float32(far_m)) if far_inclusive else (z < far_m))
+    cand = np.flatnonzero(in_depth)
     if cand.size == 0:
         return out
     p = points_mem[cand]
     zc = z[cand]
-    inv = 1.0 / zc
-    x = (p @ Rt[0] + shift[0]) * inv
-    y = (p @ Rt[1] + shift[1]) * inv
     h, w = depth_m.shape
-    u = np.floor(np.float32(K[0, 0]) * x + np.float32(K[0, 2] + 0.5))
-    v = np.floor(np.float32(K[1, 1]) * y + np.float32(K[1, 2] + 0.5))
-    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    if trunc_pixels:  # torch: (fx * Xc / Zc + cx).to(int64), float32 throughout
+        xc = p @ Rt[0] + shift[0]
+        yc = p @ Rt[1] + shift[1]
+        u = np.trunc(np.float32(K[0, 0]) * xc / zc + np.float32(K[0, 2]))
+        v = np.trunc(np.float32(K[1, 1]) * yc / zc + np.float32(K[1, 2]))
+        inside = (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
+    else:
+        inv = 1.0 / zc
+        x = (p @ Rt[0] + shift[0]) * inv
+        y = (p @ Rt[1] + shift[1]) * inv
+        u = np.floor(np.float32(K[0, 0]) * x + np.float32(K[0, 2] + 0.5))
+        v = np.floor(np.float32(K[1, 1]) * y + np.float32(K[1, 2] + 0.5))
+        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
     idx = np.flatnonzero(inside)
     d = depth_m[v[idx].astype(np.intp), u[idx].astype(np.intp)]
     hit = (d > 0) & (zc[idx] < d + np.float32(noise_m))

@@ -99,14 +99,17 @@ class VoxelIndex:
                 del self.buckets[code]
 
     def frustum_voxels(
-        self, T_mem_cam: np.ndarray, K: np.ndarray, width: int, height: int, far_m: float
+        self, T_mem_cam: np.ndarray, K: np.ndarray, width: int, height: int, far_m: float, margin_px: float = 0.5
     ) -> np.ndarray:
-        """Codes of the non-empty voxels whose box meets the frustum {0 < z < far, inside the image}.
+        """Codes of the non-empty voxels whose box meets the frustum {0 < z <= far, inside the image}.
 
         Exact box-against-plane test (a voxel is dropped when it lies wholly outside one of the six planes), on the
-        voxels of the frustum's bounding box, or on the stored voxels when there are fewer of those.
+        voxels of the frustum's bounding box, or on the stored voxels when there are fewer of those. The image spans
+        pixel `-margin_px` to `width - 1 + margin_px`: 0.5 for nearest-pixel culling, 1.0 for the reference's
+        truncation toward zero (a projection in (-1, 0) lands on pixel 0).
         """
-        corners_px = np.array([[-0.5, -0.5], [width - 0.5, -0.5], [-0.5, height - 0.5], [width - 0.5, height - 0.5]])
+        m, wr, hb = margin_px, width - 1 + margin_px, height - 1 + margin_px
+        corners_px = np.array([[-m, -m], [wr, -m], [-m, hb], [wr, hb]])
         xn = (corners_px[:, 0] - K[0, 2]) / K[0, 0]
         yn = (corners_px[:, 1] - K[1, 2]) / K[1, 1]
         far_cam = np.stack([xn * far_m, yn * far_m, np.full(4, far_m)], axis=1)
@@ -134,7 +137,7 @@ class VoxelIndex:
         # half-extent of the (rotated) voxel box along each plane normal: v/2 * sum_i |n . R^T e_i|
         reach = 0.5 * v * np.abs(normals @ R.T).sum(axis=1)
         dist = centres_cam @ normals.T + offsets
-        keep = np.all(dist > -reach, axis=1)
+        keep = np.all(dist >= -reach, axis=1)
         return voxel_codes(ijk[keep])
 
     def gather(self, codes: np.ndarray) -> np.ndarray:

@@ -19,6 +19,7 @@ from runtime.errors import ConfigError, FrameError
 from runtime.frames.frame import Frame
 from runtime.geometry.crop import CropGeometry
 from runtime.half import to_float16
+from runtime.memory.background import background_segments
 from runtime.memory.config import MemoryConfig
 from runtime.memory.cull import frustum_cull_mask
 from runtime.memory.frame_geometry import grid_for, prepare_frame_geometry, prepared_frame_geometry
@@ -113,7 +114,8 @@ class Memory(MemorySnapshot):
         t2 = time.perf_counter()
 
         # 3. 2D instances of this frame -> merge or create (reference §4.2-§4.4)
-        frame_cells = self._group_segments(flat_labels[keep], slots, stats)
+        dz = float(frame.T_world_cam[2, 3]) - float(T[2, 3])
+        frame_cells = self._group_segments(flat_labels[keep], slots, stats, dz, float(frame.T_world_cam[2, 3]))
         t3 = time.perf_counter()
 
         # 4. zones of the cells this frame touched (+ cells changed by culling in the paper profile)
@@ -122,7 +124,7 @@ class Memory(MemorySnapshot):
 
         self.frame_count += 1
         self.trajectory = np.vstack([self.trajectory, T[:3, 3].astype(np.float32)[None]])
-        self.world_dz = np.append(self.world_dz, float(frame.T_world_cam[2, 3]) - float(T[2, 3]))
+        self.world_dz = np.append(self.world_dz, dz)
         self._points_world = None
         self.last_pose = T
         self.last_geometry = geom
@@ -140,12 +142,16 @@ class Memory(MemorySnapshot):
         far_m = min(cfg.cull_far_m, frame.depth_stats().max_m + cfg.cull_noise_m)
         if far_m > cfg.cull_near_m:
             cand, cand_pos = self.index.gather_with_positions(
-                self.index.frustum_voxels(T, frame.K, frame.width, frame.height, far_m)
+                self.index.frustum_voxels(
+                    T, frame.K, frame.width, frame.height, far_m, 1.0 if self.compat.cull_trunc_pixels else 0.5
+                )
             )
         else:
             cand, cand_pos = np.zeros(0, np.int64), np.zeros((0, 3), np.float32)
+        prof = self.compat
         hit = frustum_cull_mask(
-            cand_pos, T, frame.K, frame.depth_m, far_m=cfg.cull_far_m, noise_m=cfg.cull_noise_m, near_m=cfg.cull_near_m
+            cand_pos, T, frame.K, frame.depth_m, far_m=cfg.cull_far_m, noise_m=cfg.cull_noise_m, near_m=cfg.cull_near_m,
+            trunc_pixels=prof.cull_trunc_pixels, far_inclusive=prof.cull_far_inclusive, fill_holes=prof.cull_fill_holes,
         )
         culled = cand[hit]
         stats.culled = int(culled.size)
@@ -191,16 +197,30 @@ class Memory(MemorySnapshot):
         stats.inserted = int(slots.size)
         return slots, flat_labels, keep, geom
 
-    def _group_segments(self, labels: np.ndarray, slots: np.ndarray, stats: UpdateStats) -> np.ndarray:
-        """Encode the frame's segments, decide merges, apply them; returns the zone cells of the segment centres."""
+    def _group_segments(
+        self, labels: np.ndarray, slots: np.ndarray, stats: UpdateStats, dz: float, cam_z_world: float
+    ) -> np.ndarray:
+        """Encode the frame's segments, decide merges, apply them; returns the zone cells of the segment centres.
+
+        Floor/wall/ceiling segments (`background.py`) are flagged per point; the `paper` profile keeps them out of
+        the instance layer (their points stay stored, for culling and the obstacle gate), `reference` keeps them.
+        """
         if slots.size == 0:
             return np.zeros(0, np.int64)
         uniq, inv = np.unique(labels, return_inverse=True)
         order = np.argsort(inv, kind="stable")  # raster order within a segment
         bounds = np.searchsorted(inv[order], np.arange(uniq.size + 1))
         sets = [slots[order[bounds[g] : bounds[g + 1]]] for g in range(uniq.size)]
-        centres = np.stack([centre_of(self.store, s) for s in sets])
         stats.segments = len(sets)
+        bg = background_segments([self.store.positions[s] for s in sets], dz, cam_z_world, self.config.floor_z_m)
+        for g in np.flatnonzero(bg).tolist():
+            self.store.background[sets[g]] = True
+            stats.background_points += int(sets[g].size)
+        if self.compat.background == "drop":
+            sets = [s for g, s in enumerate(sets) if not bg[g]]
+            if not sets:
+                return np.zeros(0, np.int64)
+        centres = np.stack([centre_of(self.store, s) for s in sets])
         prof, cfg = self.compat, self.config
         a = encode_point_sets(self.networks, self.store, sets, centres, prof.norm_of_world_position)
         targets = decide_merges(self.networks, self.instances, a, centres, prof.num_merge_proposals, self.proposals)

@@ -21,6 +21,7 @@ class UpdateStats:
     merged: int = 0
     created: int = 0
     discarded: int = 0
+    background_points: int = 0  # inserted points whose segment is floor/wall/ceiling (issue 18)
     zones_updated: int = 0
     zones_removed: int = 0
     stage_ms: dict[str, float] = field(default_factory=dict)

@@ -23,7 +23,9 @@ _FIELDS = (
     ("seq", np.int64, (), -1),
     ("voxel", np.int64, (), -1),
     ("alive", np.bool_, (), False),
+    ("background", np.bool_, (), False),  # issue 18: the point's segment was floor/wall/ceiling
 )
+_OPTIONAL = {"background"}  # fields files written before them lack (left at their fill value)
 
 
 class PatchStore:
@@ -85,6 +87,7 @@ class PatchStore:
         self.scale[at] = scale
         self.features[at] = features
         self.instance[at] = -1
+        self.background[at] = False
         self.seq[at] = seq
         self.alive[at] = True
         self.n_alive += n
@@ -146,6 +149,8 @@ class PatchStore:
         capacity, hw, n_alive = (int(x) for x in st["store.meta"])
         self = cls(feature_dim, capacity)
         for name, *_ in _FIELDS:
+            if name in _OPTIONAL and f"store.{name}" not in st:
+                continue
             getattr(self, name)[:hw] = st[f"store.{name}"]
         free = st["store.free"].astype(np.int64)
         self._free = free.copy()

@@ -1,0 +1,70 @@
+"""Issue 18: the default compat profile follows the build's weights, and the commands say which one they use."""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+from pathlib import Path
+
+import pytest
+
+import runtime.compat as compat
+from export import weights as export_weights
+from runtime.artifacts import manifest as rt_manifest
+from runtime.artifacts.manifest import Build, load_build
+from runtime.compat import REFERENCE_WARNING, announce_compat, get_compat
+
+
+@pytest.mark.parametrize(
+    ("sources", "weights", "profile"),
+    [
+        ({"vln_ckpt": "ckpt.iter1.pth", "dynam3d_ckpt": "dynam3d.pth"}, "vln-checkpoint", "reference"),
+        ({"dynam3d_ckpt": "dynam3d.pth", "vln_ckpt": None}, "pretraining-checkpoint", "paper"),
+        ({}, "random-init", "paper"),
+    ],
+)
+def test_export_and_runtime_agree_on_weights_and_default_profile(sources, weights, profile) -> None:
+    for side in (export_weights, rt_manifest):
+        assert side.weights_source_of(sources) == weights
+        assert side.default_compat_for(weights) == profile
+
+
+def test_manifest_without_weights_source_follows_its_export_args() -> None:
+    """Old manifests recorded 'reference' whatever the weights were; the runtime derives the default instead."""
+    old_random = Build(Path("."), {"profile": "reference", "export_args": {"vln_ckpt": None, "dynam3d_ckpt": None}})
+    old_vln = Build(Path("."), {"profile": "reference", "export_args": {"vln_ckpt": "/w/ckpt.iter9.pth"}})
+    assert (old_random.weights_source, old_random.compat) == ("random-init", "paper")
+    assert (old_vln.weights_source, old_vln.compat) == ("vln-checkpoint", "reference")
+    explicit = Build(Path("."), {"profile": "reference", "weights_source": "random-init"})
+    assert explicit.compat == "reference"  # exported with --compat reference: the recorded choice wins
+
+
+def test_tiny_build_defaults_to_paper(tiny_build: Path) -> None:
+    b = load_build(tiny_build)
+    assert b.weights_source == "random-init" and b.compat == "paper"
+
+
+def test_fresh_tiny_export_records_its_weights_and_paper(tiny_build: Path, tmp_path: Path) -> None:
+    """What the export writes now: `weights_source` and the profile derived from it (a manifest edit, so the test
+    needs no second export: the export's own rule is checked above, and this checks the runtime reads the key)."""
+    copy = tmp_path / "tiny"
+    shutil.copytree(tiny_build, copy)
+    m = json.loads((copy / "manifest.json").read_text())
+    m["weights_source"], m["profile"] = "vln-checkpoint", "reference"
+    (copy / "manifest.json").write_text(json.dumps(m))
+    b = load_build(copy)
+    assert b.weights_source == "vln-checkpoint" and b.compat == "reference"
+
+
+def test_announce_prints_profile_and_warns_once_in_reference(caplog, monkeypatch) -> None:
+    monkeypatch.setattr(compat, "_warned", set())
+    lines: list[str] = []
+    with caplog.at_level(logging.WARNING, logger="runtime.compat"):
+        announce_compat(get_compat("paper"), "the build's default for random-init weights", lines.append)
+        assert lines == ["compat profile: paper (the build's default for random-init weights)"]
+        assert REFERENCE_WARNING not in caplog.text
+        announce_compat(get_compat("reference"), "--compat", lines.append)
+        announce_compat(get_compat("reference"), "--compat", lines.append)
+    assert lines[1:] == ["compat profile: reference (--compat)"] * 2
+    assert caplog.text.count("first image row") == 1
