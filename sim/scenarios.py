@@ -25,6 +25,10 @@ MAX_TURN_PER_FRAME_RAD = math.radians(100.0)  # even when resampled short, a spi
 MAX_SPEED_MPS = 0.5  # the frame rate is chosen so no step exceeds these speeds
 MAX_TURN_RPS = 0.8
 MAX_RATE_HZ = 30.0
+# seeds whose views tuned the weight-free segmenter (bench/perception.py), and seeds kept out of any tuning for the
+# memory-quality benchmark (bench/memory_quality.py, issue 18)
+TUNING_SEEDS = (0, 1, 2)
+HELDOUT_SEEDS = (5, 6, 7)
 LOOK_DISTANCE_M = (2.0, 4.0)  # from a camera pitched 14 deg down, floor objects closer than ~1.8 m leave the view
 
 
@@ -315,3 +319,25 @@ def build_scenario(name: str, world: SimWorld, num_frames: int | None = None) ->
     if num_frames is not None and num_frames < 2:
         raise ConfigError(f"sim num_frames must be >= 2, got {num_frames}")
     return SCENARIOS[name](world, num_frames)
+
+
+def scene_truth(seed: int, name: str, num_frames: int | None = None, width: int = 320, height: int = 240) -> dict:
+    """Ground truth for `dynam3d memory eval --objects`: the final object boxes and the scenario's edits (frame =
+    the step the edit precedes, old and new boxes), as the JSON docs/memory-quality.md describes."""
+
+    def box(o: SimObject) -> tuple[list[float], list[float]]:
+        c, s = np.asarray(o.position), np.asarray(o.size)
+        return (c - s / 2).round(4).tolist(), (c + s / 2).round(4).tolist()
+
+    with SimWorld(seed=seed, width=width, height=height) as world:
+        scenario = build_scenario(name, world, num_frames)
+        changes = []
+        for e in scenario.edits:
+            old_lo, old_hi = box(world.object(e.object_id))
+            e.apply(world)
+            change = {"frame": e.step, "action": e.action, "object_id": e.object_id, "old_lo": old_lo, "old_hi": old_hi}
+            if e.action == "move":
+                change["lo"], change["hi"] = box(world.object(e.object_id))
+            changes.append(change)
+        objects = [{"id": o.id, "name": o.name, "lo": box(o)[0], "hi": box(o)[1]} for o in world.objects]
+    return {"seed": seed, "scenario": name, "frames": len(scenario), "objects": objects, "changes": changes}

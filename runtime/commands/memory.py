@@ -1,4 +1,5 @@
-"""`dynam3d memory inspect map.d3m [--png out.png]`: counts per layer, bounds, fingerprint; optional top-down PNG."""
+"""`dynam3d memory inspect map.d3m` (counts, bounds, background share, top-down PNG) and `dynam3d memory eval REC`
+(quality against ground-truth masks and object boxes: docs/memory-quality.md)."""
 
 from __future__ import annotations
 
@@ -6,17 +7,41 @@ import argparse
 import json
 from pathlib import Path
 
-HELP = "inspect a saved memory: counts, bounds, top-down PNG"
+from runtime.errors import Dynam3DError
+
+HELP = "inspect a saved memory, or evaluate one (or a build) against a recording's ground truth"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("action", choices=["inspect"], help="inspect: print counts per layer and bounds")
-    parser.add_argument("path", type=Path, help="the saved memory (.d3m)")
+    parser.add_argument("action", choices=["inspect", "eval"],
+                        help="inspect: counts per layer and bounds; eval: purity, coverage, ... against ground truth")
+    parser.add_argument("path", type=Path, help="inspect: the saved memory (.d3m); eval: the recording with masks")
     parser.add_argument("--png", type=Path, default=None, help="also draw a top-down picture into this PNG")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    ev = parser.add_argument_group("eval")
+    ev.add_argument("--memory", type=Path, default=None, help="eval a saved memory (.d3m) built from the recording")
+    ev.add_argument("--build", type=Path, default=None, help="or build one from the recording with this build")
+    ev.add_argument("--masks", choices=["auto", "gt"], default="auto",
+                    help="with --build: segments from the build's segmenter (auto) or the ground-truth masks (gt)")
+    ev.add_argument("--compat", default=None, help="with --build: compat profile (default: the build's)")
+    ev.add_argument("--objects", type=Path, default=None,
+                    help="JSON with object boxes and scene changes (docs/memory-quality.md)")
+    ev.add_argument("--stride", type=int, default=1, help="use every N-th frame (as explore did; default 1)")
+    ev.add_argument("--max-frames", type=int, default=None, help="stop after this many frames (as explore did)")
+    ev.add_argument("--out", type=Path, default=None, help="write the eval report JSON here")
 
 
 def main(args: argparse.Namespace) -> int:
+    summary = inspect(args) if args.action == "inspect" else evaluate(args)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        for k, v in summary.items():
+            print(f"{k:>24}: {v}")
+    return 0
+
+
+def inspect(args: argparse.Namespace) -> dict:
     import numpy as np
 
     from runtime.memory.persist import read_d3m
@@ -25,6 +50,7 @@ def main(args: argparse.Namespace) -> int:
     alive = arrays["store.alive"].astype(bool)
     pos = arrays["store.positions"][alive]
     fp = header.get("fingerprint", {})
+    background = arrays.get("store.background")
     summary = {
         "file": str(args.path),
         "format_version": header.get("version"),
@@ -36,6 +62,8 @@ def main(args: argparse.Namespace) -> int:
         "slots": int(arrays["store.meta"][0]),
         "instances": int(arrays["instances.alive"].sum()),
         "zones": int(arrays["zones.alive"].sum()),
+        "background_share": (round(float(background[alive].mean()), 4) if background is not None and alive.any()
+                             else None),
         "bounds_min_m": [round(float(v), 3) for v in pos.min(axis=0)] if pos.size else None,
         "bounds_max_m": [round(float(v), 3) for v in pos.max(axis=0)] if pos.size else None,
         "path_length_m": round(float(np.linalg.norm(np.diff(arrays["memory.trajectory"], axis=0), axis=1).sum()), 3),
@@ -45,9 +73,73 @@ def main(args: argparse.Namespace) -> int:
 
         zone_m = fp.get("config", {}).get("zone_size_m", 2.0)
         summary["png"] = str(render_topdown(arrays, args.png, zone_m=zone_m))
-    if args.json:
-        print(json.dumps(summary, indent=2))
+    return summary
+
+
+def _truth(path: Path | None):
+    from runtime.memory.evaluation import SceneTruth
+
+    if path is None:
+        return None
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise Dynam3DError(f"--objects {path}: not a readable JSON file ({exc})") from None
+    return SceneTruth.from_json(data, str(path))
+
+
+def evaluate(args: argparse.Namespace) -> dict:
+    from runtime.frames import open_recording
+    from runtime.memory.eval_run import posed_frames, run_and_score, score_saved, write_labelled_topdown
+    from runtime.memory.evaluation import light_state
+
+    if (args.memory is None) == (args.build is None):
+        raise Dynam3DError("memory eval needs exactly one of --memory MAP.d3m or --build BUILD")
+    if args.stride < 1:
+        raise Dynam3DError(f"--stride must be >= 1, got {args.stride}")
+    truth = _truth(args.objects)
+    with open_recording(args.path) as source:
+        frames = posed_frames(source, args.stride, args.max_frames)
+    if args.memory is not None:
+        from runtime.memory.evaluation import match_frames
+        from runtime.memory.persist import read_d3m
+
+        header, st = read_d3m(args.memory)
+        match_frames(st, frames)
+        report = {"memory": str(args.memory), "profile": header.get("fingerprint", {}).get("profile", {}).get("name"),
+                  **score_saved(st, frames, truth)}
     else:
-        for k, v in summary.items():
-            print(f"{k:>15}: {v}")
-    return 0
+        report, mem = _run_build(args, frames, truth, run_and_score)
+        st = light_state(mem)
+    report = {"recording": str(args.path), "frames": len(frames), **report}
+    if args.png is not None:
+        report["png"] = str(write_labelled_topdown(st, frames, truth, args.png))
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(report, indent=2))
+    return report
+
+
+def _run_build(args: argparse.Namespace, frames: list, truth, run_and_score) -> tuple[dict, object]:
+    from runtime.artifacts.manifest import load_build
+    from runtime.artifacts.sessions import SessionFactory
+    from runtime.compat import announce_compat, compat_origin, get_compat
+    from runtime.memory import MemoryConfig
+    from runtime.memory.onnx_networks import OnnxMemoryNetworks
+    from runtime.perception.gt_masks import gt_segments
+    from runtime.perception.stage import Perception
+
+    build = load_build(args.build)
+    profile = get_compat(args.compat or build.compat)
+    announce_compat(profile, compat_origin(args.compat, build.weights_source))
+    sessions = SessionFactory(build)
+    nets = OnnxMemoryNetworks.from_build(build, sessions)
+    feats, segs = [], []
+    with Perception(sessions, profile) as perception:
+        for frame in frames:
+            result = perception(frame)
+            feats.append(result.patch_features)
+            segs.append(gt_segments(frame) if args.masks == "gt" else result.segments)
+    report, mem = run_and_score(frames, feats, segs, nets, profile, truth,
+                                MemoryConfig(feature_dim=build.feature_dim))
+    return {"build": str(args.build), "masks": args.masks, **report}, mem
