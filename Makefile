@@ -10,7 +10,7 @@ BUILD  ?= build
 DEMO_QUANT ?= fp32
 
 .PHONY: help setup test lint demo build-tiny build-demo fixtures \
-        bench bench-memory bench-export bench-perception bench-policy bench-bridge bench-loop bench-sim clean
+        bench bench-memory bench-memory-quality bench-export bench-perception bench-policy bench-bridge bench-loop bench-sim clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | column -t -s "$$(printf '\t')"
@@ -56,6 +56,9 @@ bench: bench-memory bench-export bench-perception bench-policy bench-bridge benc
 
 bench-memory: setup  ## memory update, culling scaling, naive ratio -> bench/results/memory.json
 	$(PY) -m bench.memory
+
+bench-memory-quality: setup  ## memory quality on held-out sim seeds, both profiles -> bench/results/memory_quality.json
+	$(PY) -m bench.memory_quality
 
 bench-export: setup  ## artifact sizes, ort vs torch latency, parity -> bench/results/export.json
 	$(PY) -m bench.export

@@ -112,6 +112,10 @@ def summarise(per: dict, default_profile: str) -> dict:
             runs = [r["runs"][key] for name, r in per.items() if name.endswith(scen)]
             row[scen] = {m: _mean([x.get(m) for x in runs]) for m in METRICS[:5]}
             if scen == "dynamic":
+                seen = [x.get("removed_points_seen_after_revisit") for x in runs]
+                row[scen]["removed_points_seen_after_revisit"] = seen
+                row[scen]["removed_points_never_seen_again"] = [x.get("removed_points_never_seen_again")
+                                                                 for x in runs]
                 rem = [x.get("removed_points_after_revisit") for x in runs]
                 row[scen]["removed_points_after_revisit"] = rem
                 row[scen]["removed_points_after_revisit_max"] = max((v for v in rem if v is not None), default=None)
@@ -160,6 +164,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"seed {seed} {scen}: " + ", ".join(
                 f"{k} purity {v['purity_weighted']} cov {v['coverage']}" for k, v in per[f"seed{seed}/{scen}"]
                 ["runs"].items()), flush=True)
+    tuning = {"ious": [], "small_found": []}
+    for seed in TUNING_SEEDS:  # the same measure on the seeds the thresholds were tuned on, for comparison
+        for scen in ("static", "dynamic"):
+            sc = segmenter_scores(_frames(seed, scen, args.frames))
+            tuning["ious"] += sc["ious"]
+            tuning["small_found"] += sc["small_found"]
     results = {
         "benchmark": "memory_quality",
         "command": " ".join([Path(sys.executable).name, "-m", "bench.memory_quality", *(argv or sys.argv[1:])]),
@@ -171,6 +181,8 @@ def main(argv: list[str] | None = None) -> int:
         "frames_per_scenario": args.frames, "image": [320, 240],
         "seconds": round(time.time() - t0, 1),
         **summarise(per, build.compat),
+        "segmenter_tuning_seeds": {"segmenter_iou": _mean(tuning["ious"]), "objects": len(tuning["ious"]),
+                                   "small_objects_found_share": _mean([float(x) for x in tuning["small_found"]])},
         "per_seed": {k: {"runs": v["runs"], "frames": v["frames"]} for k, v in per.items()},
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -13,8 +13,8 @@ Without boxes, right means its source label is the instance's object.
 * `background_share`: live points with source label 0 (floor, walls, ceiling); `flagged_background_share`: live
   points the memory's own structure test flagged (`store.background`);
 * `removed_points_after_revisit`: at the end, live points of a removed object (source label) inserted before the
-  removal, lying in its old box, that a frame after the removal had in view within the cull range (`ChangeTracker`),
-  once the place was revisited (its box centre in view within the cull range);
+  removal and lying in its old box, once the place was revisited (its box centre in view within the cull range);
+  split into points a later frame showed (culling should have removed them) and points none did (`ChangeTracker`);
 * `new_place_instance_found`: a live instance whose majority label is the moved object has its centre over the
   object's new box (x, y; grown by `NEW_PLACE_MARGIN_M`).
 """
@@ -180,24 +180,30 @@ def quality(st: dict[str, np.ndarray], frames: list[Frame], truth: SceneTruth | 
     }
 
 
-def in_range(points_world: np.ndarray, frame: Frame, range_m: float = REVISIT_RANGE_M) -> np.ndarray:
-    """Per point: in front of the frame's camera within `range_m` (the cull range) and inside its image."""
+def in_range(points_world: np.ndarray, frame: Frame, range_m: float = REVISIT_RANGE_M,
+             noise_m: float = 0.1) -> np.ndarray:
+    """Per point: visible in the frame: in front within `range_m` (the cull range), inside the image, and not hidden
+    behind a nearer surface (valid depth at its nearest pixel and z < depth + `noise_m`)."""
     R, t = frame.T_world_cam[:3, :3], frame.T_world_cam[:3, 3]
     pc = (np.asarray(points_world, float) - t) @ R
     z = pc[:, 2]
     ok = (z > 1e-6) & (z <= range_m)
     zs = np.where(ok, z, 1.0)
-    u, v = frame.K[0, 0] * pc[:, 0] / zs + frame.K[0, 2], frame.K[1, 1] * pc[:, 1] / zs + frame.K[1, 2]
-    return ok & (u >= -0.5) & (u < frame.width - 0.5) & (v >= -0.5) & (v < frame.height - 0.5)
+    u = np.floor(frame.K[0, 0] * pc[:, 0] / zs + frame.K[0, 2] + 0.5).astype(np.int64)
+    v = np.floor(frame.K[1, 1] * pc[:, 1] / zs + frame.K[1, 2] + 0.5).astype(np.int64)
+    ok &= (u >= 0) & (u < frame.width) & (v >= 0) & (v < frame.height)
+    d = np.zeros(z.size)
+    d[ok] = frame.depth_m[v[ok], u[ok]]
+    return ok & (d > 0) & (z < d + noise_m)
 
 
 class ChangeTracker:
     """Follows a memory through a changing recording: a removed object's points left at its place, per frame.
 
     Stale points are live points of the removed object (source label) inserted before the removal, in its old box.
-    Those that some frame after the removal had within the cull range and in view should be gone
-    (`removed_points_after_revisit`, goal 0); those no frame brought into range cannot be culled by design
-    (`out_of_range`, reported apart: a scenario that looks from too far leaves them).
+    `removed_points_after_revisit` counts them at the end once the place was revisited (goal 0). They are split into
+    those some later frame had visible (within the cull range, in the image, not occluded: `in_range`), which the
+    memory should have culled, and those no later frame showed (too far, or hidden behind another object).
     """
 
     def __init__(self, truth: SceneTruth) -> None:
@@ -260,9 +266,10 @@ class ChangeTracker:
         revisited = [v for v in removed.values() if v["revisited"]]
         return {
             "removed": removed,
-            "removed_points_after_revisit": (sum(v["end_seen_in_range"] for v in revisited)
+            "removed_points_after_revisit": (sum(v["end"] or 0 for v in revisited)
                                              if revisited and len(revisited) == len(removed) else None),
-            "removed_points_out_of_range": sum(v["end_out_of_range"] for v in removed.values()),
+            "removed_points_seen_after_revisit": sum(v["end_seen_in_range"] for v in revisited),
+            "removed_points_never_seen_again": sum(v["end_out_of_range"] for v in removed.values()),
             "new_place_instance_found": all(moved.values()) if moved else None,
             "moved": moved,
         }
