@@ -29,6 +29,7 @@ class CompatProfile:
     reencode_on_partial_cull: bool  # §11 row 12: re-encode and re-centre an instance that lost some points
     norm_of_world_position: bool  # §11 row 3: 4th/7th encoder input is ||p_world|| (kept in both: weights need it)
     num_merge_proposals: int = 2  # §11 row 8: K nearest instances asked to the discriminator
+    merge_max_distance_m: float | None = None  # §11 row 8 has no distance gate; paper: farther proposals never merge
     # culling at the edges (reference §3, §1.2 step 4); the paper profile keeps the project's choices
     cull_trunc_pixels: bool = False  # §3.3: u = trunc(fx x/z + cx) (toward zero, (-1,0) -> 0); else nearest pixel
     cull_far_inclusive: bool = False  # §3.4: 0 < z_c <= far; else z_c < far
@@ -65,6 +66,7 @@ COMPAT_PROFILES: dict[str, CompatProfile] = {
         snap_zone_centres=False,
         reencode_on_partial_cull=True,
         norm_of_world_position=True,
+        merge_max_distance_m=1.0,
         background="drop",
     ),
 }

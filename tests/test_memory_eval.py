@@ -112,7 +112,8 @@ def test_explore_with_gt_masks_then_eval_the_saved_memory(tiny_build, tmp_path, 
     assert 0 < inspected["background_share"] < 1
     assert main(["memory", "eval", str(DATA / "static"), "--memory", str(path), "--max-frames", "12", "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
-    assert rep["labels_from"] == "masks" and rep["purity_weighted"] == 1.0  # GT segments: every instance is pure
+    # GT segments: impurity comes only from the (random) discriminator merging two objects' segments
+    assert rep["labels_from"] == "masks" and 0.9 <= rep["purity_weighted"] <= 1.0
     assert rep["points"] == inspected["points"]
     # another stride than the memory was built with: refused, naming the option
     assert main(["memory", "eval", str(DATA / "static"), "--memory", str(path), "--max-frames", "12",

@@ -111,11 +111,13 @@ def decide_merges(
     new_centres: np.ndarray,
     k: int,
     proposals: ProposalIndex | None = None,
+    max_distance_m: float | None = None,
 ) -> np.ndarray:
     """Target instance row per new 2D instance (-1 = create), from the K nearest instances and one batched call.
 
     Merge into the nearest proposal the discriminator calls "same" (logit1 > logit0); state from before this frame.
-    `proposals` keeps the K-NN tree between calls (a fresh one is built when it is None).
+    `proposals` keeps the K-NN tree between calls (a fresh one is built when it is None). `max_distance_m`: a
+    proposal whose centre is farther from the new instance's is never merged (None: no gate, as the public code).
     """
     g = new_features.shape[0]
     targets = np.full(g, -1, np.int64)
@@ -130,6 +132,8 @@ def decide_merges(
     if logits.shape != (g * k_eff, 2):
         raise ValueError(f"merge discriminator returned {logits.shape}, expected {(g * k_eff, 2)}")
     same = (logits[:, 1] > logits[:, 0]).reshape(g, k_eff)
+    if max_distance_m is not None:
+        same &= (np.linalg.norm(delta.astype(np.float64), axis=1) <= max_distance_m).reshape(g, k_eff)
     has = same.any(axis=1)
     first = same.argmax(axis=1)
     targets[has] = nn[np.flatnonzero(has), first[has]]

@@ -223,7 +223,10 @@ class Memory(MemorySnapshot):
         centres = np.stack([centre_of(self.store, s) for s in sets])
         prof, cfg = self.compat, self.config
         a = encode_point_sets(self.networks, self.store, sets, centres, prof.norm_of_world_position)
-        targets = decide_merges(self.networks, self.instances, a, centres, prof.num_merge_proposals, self.proposals)
+        targets = decide_merges(
+            self.networks, self.instances, a, centres, prof.num_merge_proposals, self.proposals,
+            prof.merge_max_distance_m,
+        )
         touched: list[int] = []
         codes = cell_codes(centres, cfg.zone_size_m)  # every centre's zone cell in one call
         cells = codes.tolist()
