@@ -89,3 +89,16 @@ def test_reference_test_is_the_spec_formula_in_float32_on_random_points():
     want[i] = (dv > 0) & (z[i] < dv + np.float32(0.1))
     np.testing.assert_array_equal(got, want)
     assert want.sum() > 100 and (~want).sum() > 100
+
+
+def test_voxel_gather_reaches_the_pixels_truncation_keeps():
+    """The memory only tests points of the voxels `frustum_voxels` returns: with truncation the image reaches to
+    pixel -1 (a projection in (-1, 0) is pixel 0), so a voxel wholly between -1 and -0.5 px must be gathered."""
+    from runtime.memory.index import VoxelIndex
+
+    idx = VoxelIndex(voxel_m=0.004)
+    p = at_pixel(-0.8, 6.0, 2.0)  # at 2 m one pixel is 2 cm: the 4 mm voxel lies within (-1, -0.5) px
+    codes = idx.codes_of(p)
+    idx.insert(np.array([0]), codes, p)
+    assert codes[0] not in idx.frustum_voxels(T, K, W, H, 3.0, margin_px=0.5)
+    assert codes[0] in idx.frustum_voxels(T, K, W, H, 3.0, margin_px=1.0)
