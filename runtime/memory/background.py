@@ -7,7 +7,8 @@ world only by a z shift (`dz`, the camera height the profile drops), so heights 
 * ceiling when it is more than `ceiling_above_cam_m` above the camera,
 * wall when it lies on a vertical plane (normal perpendicular to gravity, found by a 2-point RANSAC on the ground
   projection, `plane_tol_m`) whose inliers span at least `wall_height_m` vertically or `wall_width_m` horizontally
-  (taller or wider than furniture: a 1.8 m shelf against a wall is not a wall).
+  (taller or wider than furniture: a 1.8 m shelf against a wall is not a wall), or that holds at least
+  `wall_points` cells (half a 24x24 frame: a wall seen from close up, narrower than `wall_width_m` in view).
 
 A segment is background when such points make up at least `min_share` of it. Fixed seed: the result is
 deterministic. The compat profile decides what happens to background segments (`CompatProfile.background`).
@@ -29,6 +30,7 @@ class BackgroundTest:
     plane_tol_m: float = 0.04
     wall_height_m: float = 1.9
     wall_width_m: float = 1.5
+    wall_points: int = 288  # or a vertical plane holding half a 24x24 frame: a wall seen from close up
     min_share: float = 0.6
     ransac_iters: int = 48
     max_walls: int = 2
@@ -56,7 +58,7 @@ def _wall_inliers(p: np.ndarray, test: BackgroundTest, rng: np.random.Generator)
     q = p[best]
     height = float(q[:, 2].max() - q[:, 2].min())
     width = float(np.linalg.norm(q[:, :2].max(axis=0) - q[:, :2].min(axis=0)))
-    if height >= test.wall_height_m or width >= test.wall_width_m:
+    if height >= test.wall_height_m or width >= test.wall_width_m or int(best.sum()) >= test.wall_points:
         return best
     return np.zeros(n, bool)
 
