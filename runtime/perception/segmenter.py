@@ -21,7 +21,11 @@ from runtime.geometry.crop import CropGeometry
 
 @dataclass(frozen=True)
 class SegmenterConfig:
-    """Thresholds of the weight-free segmenter (defaults tuned on the sim scenes, see bench/perception.py)."""
+    """Thresholds of the weight-free segmenter.
+
+    Defaults tuned on views of sim seeds 0-2 (`sim.scenarios.TUNING_SEEDS`, bench/perception.py); held-out seeds 5-7
+    give the same mean best-match IoU (bench/memory_quality.py, docs/memory-quality.md), so they were kept.
+    """
 
     work_width: int = 320  # working resolution (px); height follows the aspect ratio
     depth_abs_m: float = 0.03  # a depth step larger than depth_abs_m + depth_rel * depth is a cut
