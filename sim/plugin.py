@@ -37,6 +37,7 @@ class SimSourcePlugin:
                          stack: contextlib.ExitStack) -> ClosedLoop:
         """Sim world + AgilexSimFirmware on a virtual CAN bus + the real AgileX backend over it."""
         try:
+            from sim.contacts import ContactWatch
             from sim.source import SimFrameSource
             from sim.world import SimWorld
         except ModuleNotFoundError as exc:
@@ -49,6 +50,9 @@ class SimSourcePlugin:
         world = stack.enter_context(SimWorld(seed=options.seed, width=options.width, height=options.height))
         firmware = AgilexSimFirmware(channel=f"dynam3d-sim-{os.getpid()}", interface="virtual").start()
         stack.callback(firmware.stop)
+        b = options.body
+        if b is not None:
+            world.set_body(b.length_m, b.width_m, b.height_m, b.origin_x_m, b.origin_y_m)
         base = None
         if not dry_run:
             base = stack.enter_context(open_base("agilex", channel=firmware.host_channel, interface="virtual",
@@ -57,10 +61,15 @@ class SimSourcePlugin:
         source = SimFrameSource.from_pose_provider(world, firmware.true_pose, origin_pose=origin,
                                                    clock_fn=time.monotonic)
         stack.callback(source.close)
+        contacts = None
+        if b is not None:
+            watch = ContactWatch(world, firmware.true_pose, origin).start()
+            stack.callback(watch.stop)
+            contacts = watch.snapshot
         pose_of = None
         if base is not None:
             pose_of = odometry_pose_join(base, world.T_base_cam, T_from_xy_yaw(*origin))
-        return ClosedLoop(source, base, pose_of, world.T_base_cam)
+        return ClosedLoop(source, base, pose_of, world.T_base_cam, contacts)
 
 
 plugin = SimSourcePlugin()

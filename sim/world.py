@@ -9,6 +9,8 @@ where nothing lies within `max_range_m`.
 from __future__ import annotations
 
 import logging
+import math
+import threading
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -97,8 +99,13 @@ class SimWorld:
         self._body_instance: dict[int, int] = {}
         self._next_id = 1
         self._base_pose = (0.0, 0.0, 0.0)
+        self.lock = threading.RLock()  # pybullet calls from the render, contact-watch and edit threads take turns
+        self._robot: tuple[int, float, float, float] | None = None  # body id, origin offset x, y, half height
+        self._ignore_contact: set[int] = set()  # floor and ceiling: the body rides above the one, under the other
         for part in self.layout.structure:
-            self._create_body(part, np.zeros(3))
+            body = self._create_body(part, np.zeros(3))
+            if not 0.05 < part.offset[2] < 2.4:
+                self._ignore_contact.add(body)
         for spec in self.layout.objects:
             self._add(spec)
         self.set_base_pose(*self.start_pose)
@@ -182,6 +189,10 @@ class SimWorld:
 
     def remove_object(self, object_id: int) -> None:
         """Take an object out of the world; its id disappears from later masks."""
+        with self.lock:
+            self._remove_object(object_id)
+
+    def _remove_object(self, object_id: int) -> None:
         self.object(object_id)
         for b in self._placed.pop(object_id).bodies:
             p.removeBody(b, physicsClientId=self._cid)
@@ -189,6 +200,10 @@ class SimWorld:
 
     def move_object(self, object_id: int, new_xy: tuple[float, float]) -> None:
         """Slide an object (all its parts) so its anchor, the floor point under its centre, is at `new_xy`."""
+        with self.lock:
+            self._move_object(object_id, new_xy)
+
+    def _move_object(self, object_id: int, new_xy: tuple[float, float]) -> None:
         self.object(object_id)
         placed = self._placed[object_id]
         x, y = (float(v) for v in new_xy)
@@ -223,7 +238,8 @@ class SimWorld:
             raise ConfigError(f"add_box position must be (x, y) or (x, y, z) in metres, got {position}")
         part = Part("box", (0.0, 0.0, z), tuple(float(c) for c in rgb), half_extents=tuple(s / 2 for s in size))
         spec = ObjectSpec(name or f"box {self._next_id}", "box", self.room_at(x, y) or "outside", (x, y, 0.0), (part,))
-        return self._add(spec)
+        with self.lock:
+            return self._add(spec)
 
     def collides(self, x_m: float, y_m: float, radius_m: float) -> bool:
         """Whether a disc footprint of `radius_m` at (x, y) overlaps a wall or an object (for simulated bases)."""
@@ -266,6 +282,10 @@ class SimWorld:
         Returns rgb uint8 HxWx3, depth_m float32 HxW (z-depth, 1 mm steps, 0 = nothing within range) and
         instance_mask uint16 HxW (object ids, 0 = structure or nothing).
         """
+        with self.lock:
+            return self._render(T_world_cam)
+
+    def _render(self, T_world_cam: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self._cid is None:
             raise ConfigError("this SimWorld is closed; create a new one to render")
         T = self.T_world_cam if T_world_cam is None else np.asarray(T_world_cam, dtype=np.float64)
@@ -297,6 +317,50 @@ class SimWorld:
         body = np.where(body < lut.size - 1, body, -1)  # bodies past the table are structure
         mask = lut[body + 1]
         return rgb, depth_m, mask
+
+    # -- the robot's body --------------------------------------------------------------------------------------------
+    def set_body(self, length_m: float, width_m: float, height_m: float, origin_x_m: float = 0.0,
+                 origin_y_m: float = 0.0) -> None:
+        """Give the robot a box body (collision only: the camera does not see it), for `contacts_at`.
+
+        `origin_x_m`/`origin_y_m` are the base origin minus the body centre. The box rides 1 cm above the floor."""
+        if min(length_m, width_m, height_m) <= 0:
+            raise ConfigError(f"sim body extents must be > 0, got {length_m} x {width_m} x {height_m}")
+        with self.lock:
+            if self._robot is not None:
+                p.removeBody(self._robot[0], physicsClientId=self._cid)
+            col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[length_m / 2, width_m / 2, height_m / 2],
+                                         physicsClientId=self._cid)
+            body = p.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=col, baseVisualShapeIndex=-1,
+                                     basePosition=[0.0, 0.0, -10.0], physicsClientId=self._cid)
+            self._robot = (body, float(origin_x_m), float(origin_y_m), height_m / 2 + 0.01)
+
+    def contacts_at(self, pose: tuple[float, float, float], reach_m: float = 3.0) -> tuple[list[int], float]:
+        """Put the body at base pose (x, y, yaw) and return (ids of the objects it touches, 0 for structure such as
+        walls; the clearance to the nearest wall or object within `reach_m`, `reach_m` when none)."""
+        if self._robot is None:
+            raise ConfigError("the sim robot has no body; call set_body() first")
+        body, ox, oy, hz = self._robot
+        x, y, yaw = (float(v) for v in pose)
+        c, s = math.cos(yaw), math.sin(yaw)
+        centre = [x - c * ox + s * oy, y - s * ox - c * oy, hz]
+        touching: list[int] = []
+        clearance = reach_m
+        with self.lock:
+            orn = p.getQuaternionFromEuler([0.0, 0.0, yaw])
+            p.resetBasePositionAndOrientation(body, centre, orn, physicsClientId=self._cid)
+            for other in range(p.getNumBodies(physicsClientId=self._cid)):
+                uid = p.getBodyUniqueId(other, physicsClientId=self._cid)
+                if uid == body or uid in self._ignore_contact:
+                    continue
+                pts = p.getClosestPoints(body, uid, distance=reach_m, physicsClientId=self._cid)
+                if not pts:
+                    continue
+                d = min(pt[8] for pt in pts)
+                clearance = min(clearance, max(d, 0.0))
+                if d <= 0.0:
+                    touching.append(self._body_instance.get(uid, 0))
+        return touching, clearance
 
     # -- lifetime -----------------------------------------------------------------------------------------------
     def close(self) -> None:

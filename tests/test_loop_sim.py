@@ -29,9 +29,12 @@ from runtime.loop.app import load_models
 from runtime.loop.navigator import Navigator
 from runtime.memory.memory import Memory
 from runtime.memory.onnx_networks import OnnxMemoryNetworks
-from runtime.policy.actions import Action
+from runtime.policy.actions import MOVE_STEP_M, TURN_STEP_RAD, Action
 from runtime.policy.policy import PolicyStep, StepStats
-from runtime.safety.gate import GateConfig, ObstacleGate
+from runtime.safety.config import SafetyConfig
+from runtime.safety.footprint import Footprint
+from runtime.safety.gate import ObstacleGate
+from sim.contacts import ContactWatch
 from sim.source import SimFrameSource
 from sim.world import SimWorld
 
@@ -86,6 +89,7 @@ def closed_loop():
     """Sim world at 320x240 + AgilexSimFirmware on a private virtual bus + the AgileX backend; odometry pose join."""
     with ExitStack() as stack:
         world = stack.enter_context(SimWorld(seed=0, width=320, height=240))
+        world.set_body(0.612, 0.58, 1.35)
         channel = f"loop-test-{os.getpid()}-{time.monotonic_ns()}"
         firmware = AgilexSimFirmware(channel=channel, interface="virtual").start()
         stack.callback(firmware.stop)
@@ -94,14 +98,18 @@ def closed_loop():
         source = SimFrameSource.from_pose_provider(world, firmware.true_pose, origin_pose=world.start_pose)
 
         pose_of = odometry_pose_join(base, world.T_base_cam, T_world_odom)
+        watch = ContactWatch(world, firmware.true_pose, world.start_pose).start()
+        stack.callback(watch.stop)
 
         yield world, firmware, base, source, pose_of
+        watch.stop()
+        assert watch.snapshot()["contacts"] == 0, f"the robot's body touched something: {watch.snapshot()}"
 
 
 def _navigator(models, closed_loop, policy, **kw) -> Navigator:
     world, firmware, base, source, pose_of = closed_loop
     source = kw.pop("source", source)
-    gate = ObstacleGate(world.T_base_cam, GateConfig(robot_width_m=0.5, stop_distance_m=0.25), step_m=0.25)
+    gate = ObstacleGate(world.T_base_cam, Footprint(), SafetyConfig(), MOVE_STEP_M, TURN_STEP_RAD)
     return Navigator(source, models.perception, models.memory, policy, gate, "go to the table", base=base,
                      pose_of=pose_of, **kw)
 
@@ -161,10 +169,11 @@ def test_gate_stops_short_of_a_box_in_the_way(models, closed_loop) -> None:
     first = result.steps[0]
     assert "shortened" in first.gate or "refused" in first.gate
     (motion,) = first.motions
-    # the box's near face is 1.0 m ahead of the base origin; stop distance 0.25 m, rounded down to 0.25 m steps
-    assert motion["commanded"] == pytest.approx(0.75)
+    # the box's near face is 1.0 m ahead of the base origin, 0.694 m ahead of the bumper; stop distance 0.25 m from
+    # the bumper, rounded down to 0.25 m steps
+    assert motion["commanded"] == pytest.approx(0.25)
     tx, ty, _ = firmware.true_pose()
-    assert math.hypot(tx, ty) < 1.0 - 0.2
+    assert math.hypot(tx, ty) + 0.306 < 1.0 - 0.25
 
 
 def test_llm_stall_is_reported_and_the_base_stays_at_rest(tiny_build, closed_loop) -> None:

@@ -1,4 +1,7 @@
-"""`dynam3d profile`: run the loop for N steps and report where every millisecond goes, stage by stage."""
+"""`dynam3d profile`: run the loop for N steps and report where every millisecond goes, stage by stage.
+
+A dry run unless `--move`: profiling is not navigating, so the base is never opened by default and `stop.` decisions
+do not end the run (it times N steps)."""
 
 from __future__ import annotations
 
@@ -12,10 +15,14 @@ HELP = "run the loop N steps and print per-stage latency, trace and chart"
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_loop_arguments(parser)
     parser.add_argument("--steps", type=int, default=10, help="number of steps to time (after one warm-up step)")
+    parser.add_argument("--move", action="store_true",
+                        help="open the base and execute the decisions (default: dry run, the base is never opened)")
 
 
 def main(args: argparse.Namespace) -> int:
     from runtime.loop.app import run_from_args
 
     args.max_steps = args.steps + 1
+    if not args.move:
+        args.dry_run = True
     return run_from_args(args, mode="profile", stop_on_action=False)

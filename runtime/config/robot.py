@@ -1,4 +1,4 @@
-"""`RobotConfig`: camera, extrinsic, base link and loop limits of one robot, read from TOML and validated.
+"""`RobotConfig`: camera, extrinsic, body, base link, safety and loop limits of one robot, read from TOML and validated.
 
 Every field has a default that matches a D435i on an AgileX Scout Mini, so a robot file only states what differs.
 Validation happens in `__post_init__`, before the camera opens or the base is enabled, and names the field to fix.
@@ -17,6 +17,8 @@ import numpy as np
 from firmware_bridge.errors import BridgeError
 from firmware_bridge.limits import BaseLimits, get_base_limits
 from runtime.errors import ConfigError
+from runtime.safety.config import SafetyConfig
+from runtime.safety.footprint import Footprint
 
 if TYPE_CHECKING:
     from runtime.memory.config import MemoryConfig
@@ -42,10 +44,23 @@ class CameraConfig:
     depth_height: int = 480
     fps: int = 30
     frame_timeout_s: float = 1.0
+    # nominal colour focal lengths at 640x480 (D435i), for the mount check before the camera opens
+    fx_px: float = 615.0
+    fy_px: float = 615.0
+    max_invalid_depth_frames: int = 10  # this many frames in a row without usable depth end the episode
 
     def __post_init__(self) -> None:
         _check_positive("camera", self, "color_width", "color_height", "depth_width", "depth_height", "fps",
-                        "frame_timeout_s")
+                        "frame_timeout_s", "fx_px", "fy_px")
+        n = self.max_invalid_depth_frames
+        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 10000:
+            raise ConfigError(f"[camera] max_invalid_depth_frames must be a whole number in [1, 10000], got {n!r}")
+
+    def nominal_K(self) -> np.ndarray:
+        """Pinhole K at the colour resolution from `fx_px`/`fy_px` (given at 640x480), principal point centred."""
+        sx, sy = self.color_width / 640.0, self.color_height / 480.0
+        return np.array([[self.fx_px * sx, 0.0, self.color_width / 2 - 0.5],
+                         [0.0, self.fy_px * sy, self.color_height / 2 - 0.5], [0.0, 0.0, 1.0]])
 
 
 @dataclass(frozen=True)
@@ -111,19 +126,6 @@ class BaseConfig:
 
 
 @dataclass(frozen=True)
-class SafetyConfig:
-    """Corridor gate geometry (metres); see runtime/safety/gate.py."""
-
-    robot_width_m: float = 0.6
-    robot_height_m: float = 1.4
-    stop_distance_m: float = 0.25
-    floor_clearance_m: float = 0.05
-
-    def __post_init__(self) -> None:
-        _check_positive("safety", self, "robot_width_m", "robot_height_m", "stop_distance_m")
-
-
-@dataclass(frozen=True)
 class LoopConfig:
     """Episode limits and watchdogs."""
 
@@ -173,16 +175,18 @@ class RobotConfig:
     """Everything the loop needs to know about one robot."""
 
     name: str = "robot"
+    path: str = "robot config"  # the file it was read from, for error messages
     camera: CameraConfig = field(default_factory=CameraConfig)
     extrinsic: ExtrinsicConfig = field(default_factory=ExtrinsicConfig)
     base: BaseConfig = field(default_factory=BaseConfig)
+    body: Footprint = field(default_factory=Footprint)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
     memory: MemoryLimits = field(default_factory=MemoryLimits)
 
 
-_SECTIONS = {"camera": CameraConfig, "extrinsic": ExtrinsicConfig, "base": BaseConfig, "safety": SafetyConfig,
-             "loop": LoopConfig, "memory": MemoryLimits}
+_SECTIONS = {"camera": CameraConfig, "extrinsic": ExtrinsicConfig, "base": BaseConfig, "body": Footprint,
+             "safety": SafetyConfig, "loop": LoopConfig, "memory": MemoryLimits}
 
 
 def robot_config_from_dict(data: dict, where: str = "robot config") -> RobotConfig:
@@ -190,7 +194,7 @@ def robot_config_from_dict(data: dict, where: str = "robot config") -> RobotConf
     unknown = set(data) - set(_SECTIONS) - {"name"}
     if unknown:
         raise ConfigError(f"{where}: unknown section(s) {sorted(unknown)}; known: {sorted(_SECTIONS)}")
-    kwargs: dict = {"name": str(data.get("name", "robot"))}
+    kwargs: dict = {"name": str(data.get("name", "robot")), "path": where}
     for section, cls in _SECTIONS.items():
         values = dict(data.get(section, {}))
         known = {f.name for f in fields(cls)}

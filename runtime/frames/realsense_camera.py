@@ -100,6 +100,7 @@ class RealSenseCamera(FrameSource):
         if not ok:
             return None
         host_s = time.time()
+        host_monotonic_s = time.monotonic()  # the clock the base's odometry is stamped in
         frames = self._align.process(frames)
         color, depth = frames.get_color_frame(), frames.get_depth_frame()
         if not color or not depth:
@@ -111,7 +112,7 @@ class RealSenseCamera(FrameSource):
         return Frame(
             rgb=rgb, depth_m=raw_to_depth_m(raw, self.depth_scale_m), K=self.K.copy(), stamp_s=host_s,
             depth_scale_m=self.depth_scale_m, index=i, source=self.name,
-            extras={"device_stamp_s": color.get_timestamp() / 1000.0,
+            extras={"device_stamp_s": color.get_timestamp() / 1000.0, "host_monotonic_s": host_monotonic_s,
                     "timestamp_domain": str(color.get_frame_timestamp_domain()),
                     "distortion_model": self.distortion_model, "distortion_coeffs": self.distortion_coeffs},
         )

@@ -31,19 +31,22 @@ class SourceOptions:
     width: int = 640
     height: int = 480
     num_frames: int | None = None
+    body: Any = None  # the robot's footprint (length_m, width_m, height_m, origin_x_m, origin_y_m) for a simulated body
 
 
 @dataclass
 class ClosedLoop:
     """A source that simulates the robot as well: its frames, the base that moves it and the join of the two.
 
-    `base` is None in a dry run; `pose_of` places a frame with the base's odometry; `T_base_cam` is the rig's mount.
+    `base` is None in a dry run; `pose_of` places a frame with the base's odometry; `T_base_cam` is the rig's mount;
+    `contacts()` (a simulator with a body) returns {"contacts": count, "min_clearance_m": ...} so far.
     """
 
     source: FrameSource
     base: Any
     pose_of: Callable[[Frame], Frame] | None
     T_base_cam: np.ndarray
+    contacts: Callable[[], dict] | None = None
 
 
 class SourcePlugin(Protocol):

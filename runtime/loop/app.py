@@ -30,9 +30,11 @@ from runtime.frames.registry import SourceOptions, source_plugin
 from runtime.loop.navigator import EpisodeResult, Navigator, StepRecord
 from runtime.loop.run_folder import RunFolder, atomic_write_json
 from runtime.loop.shutdown import StopRequest
-from runtime.policy.actions import MOVE_STEP_M
+from runtime.policy.actions import MOVE_STEP_M, TURN_STEP_RAD
 from runtime.profiling import StageTimer
-from runtime.safety.gate import GateConfig, ObstacleGate
+from runtime.safety.collision_monitor import CollisionMonitor
+from runtime.safety.gate import ObstacleGate
+from runtime.safety.mount_check import check_mount
 
 log = logging.getLogger(__name__)
 
@@ -150,6 +152,11 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
         raise ConfigError("live runs need --robot ROBOT.toml (camera, T_base_cam, base link); see runtime/config/")
     robot = load_robot_config(args.robot or "sim")
     max_steps = args.max_steps or robot.loop.max_steps
+    mount = None
+    if not is_recording_spec(args.source):  # before anything opens: a blind mount is refused here
+        mount = check_mount(robot.extrinsic.T_base_cam(), robot.camera.nominal_K(), robot.camera.color_width,
+                            robot.camera.color_height, robot.body, robot.safety, where=robot.path)
+        log.info("camera mount: floor visible from %.2f m ahead of the bumper", mount.blind_zone_m)
 
     models = load_models(build, profile, args.providers, max_steps, robot.loop.llm_stall_s, args.memory,
                          args.keep_memory, robot.memory)
@@ -164,32 +171,39 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
     with stop:
         with Session() as stack:
             pose_of = None
+            contacts = None
+            capture_time = None
             T_base_cam = robot.extrinsic.T_base_cam()
             if args.source == "realsense":
                 source, base = _open_live(robot, args, stack, prepare)
-                if base is None:
-                    raise ConfigError("a live --dry-run has no odometry to place frames; drop --dry-run or replay a "
-                                      "file")
-                pose_of = odometry_pose_join(base, T_base_cam)
+                if base is None:  # the base is never opened, so it cannot have moved: the pose is the origin's
+                    log.info("dry run: the base is not opened; frames are placed at a fixed pose")
+                    pose_of = fixed_pose_join(T_base_cam)
+                else:
+                    pose_of = odometry_pose_join(base, T_base_cam)
             elif is_recording_spec(args.source):
                 source = stack.enter_context(_open_recording(args.source, prepare))
                 base = None
             else:  # a plugin that simulates the robot too (the sim)
                 options = SourceOptions(scenario=getattr(args, "scenario", "static"), seed=args.seed,
-                                        width=robot.camera.color_width, height=robot.camera.color_height)
+                                        width=robot.camera.color_width, height=robot.camera.color_height,
+                                        body=robot.body)
                 rig = source_plugin(args.source).open_closed_loop(options, robot.base.base_limits(), args.dry_run,
                                                                   stack)
                 source, base, pose_of, T_base_cam = rig.source, rig.base, rig.pose_of, rig.T_base_cam
+                contacts = rig.contacts
+                capture_time = _stamp_is_monotonic  # the sim stamps frames with time.monotonic at render
             recorder = None
             if not args.no_record:
                 from runtime.frames.mcap_recording import McapWriter
 
                 recorder = McapWriter(run.recording, T_base_cam=T_base_cam)
                 stack.callback(recorder.close)
-            gate = ObstacleGate(T_base_cam, GateConfig(robot_width_m=robot.safety.robot_width_m,
-                                                       robot_height_m=robot.safety.robot_height_m,
-                                                       stop_distance_m=robot.safety.stop_distance_m,
-                                                       floor_clearance_m=robot.safety.floor_clearance_m), MOVE_STEP_M)
+            gate = ObstacleGate(T_base_cam, robot.body, robot.safety, MOVE_STEP_M, TURN_STEP_RAD)
+            monitor = None
+            if base is not None and not args.dry_run:
+                monitor = CollisionMonitor(source, base, T_base_cam, robot.body, robot.safety,
+                                           robot.base.base_limits().max_linear_mps)
             viz = None
             if args.viz:
                 from runtime.loop.viz import RerunViz
@@ -200,17 +214,52 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
                 source, perception, memory, policy, gate, args.instruction, base=base, timer=timer, stop=stop,
                 pose_of=pose_of, recorder=recorder,
                 dry_run=args.dry_run or base is None, frame_timeout_s=robot.camera.frame_timeout_s,
-                on_step=_print_step, viz=viz, on_halt=interactive_reset(base),
+                on_step=_print_step, viz=viz, on_halt=interactive_reset(base), monitor=monitor,
+                max_invalid_depth_frames=robot.camera.max_invalid_depth_frames, contacts=contacts,
+                capture_time=capture_time,
             )
             print(f"episode: {args.instruction!r} on {build.preset} build ({profile.name} profile), "
                   f"source {args.source}, up to {max_steps} steps -> {run.path}", flush=True)
-            result = navigator.run(max_steps, stop_on_action=stop_on_action)
-        return _finish(result, run, timer, memory, args, mode)
+            extra = {"mount": mount.as_dict() if mount else None}
+            try:
+                result = navigator.run(max_steps, stop_on_action=stop_on_action)
+            except BaseException as exc:  # the run folder is written for a failed episode too, then it propagates
+                partial = navigator.partial_result(f"error: {type(exc).__name__}: {exc}")
+                _finish(partial, run, timer, memory, args, mode, {**extra, **_contacts(contacts)},
+                        status="incomplete")
+                raise
+            extra.update(_contacts(contacts))
+        return _finish(result, run, timer, memory, args, mode, extra)
+
+
+def fixed_pose_join(T_base_cam: Any) -> Callable[[Frame], Frame]:
+    """Pose join for a dry run without a base: the robot stays where it started (the odometry origin)."""
+    import numpy as np
+
+    def join(frame: Frame) -> Frame:
+        frame.T_world_base = np.eye(4)
+        frame.T_world_cam = np.asarray(T_base_cam, dtype=np.float64).copy()
+        return frame
+
+    return join
+
+
+def _stamp_is_monotonic(frame: Frame) -> float:
+    return float(frame.stamp_s)
+
+
+def _contacts(contacts: Callable[[], dict] | None) -> dict:
+    if contacts is None:
+        return {}
+    snap = contacts()
+    return {"contacts": snap["contacts"], "min_clearance_m": snap["min_clearance_m"], "contact_events": snap["events"]}
 
 
 def _finish(result: EpisodeResult, run: RunFolder, timer: StageTimer, memory: object, args: argparse.Namespace,
-            mode: str) -> int:
-    """Save memory, profile, trace, chart and summary; print the profile table; return the exit code."""
+            mode: str, extra: dict | None = None, status: str = "complete") -> int:
+    """Save memory, profile, trace, chart and summary; print the profile table; return the exit code.
+
+    `status` is "complete" for an episode that ended (by any `ended_by`), "incomplete" when a step raised."""
     memory.save(run.memory)
     if args.keep_memory and args.memory:
         memory.save(args.memory)
@@ -221,11 +270,16 @@ def _finish(result: EpisodeResult, run: RunFolder, timer: StageTimer, memory: ob
     timer.write_chrome_trace(run.trace_json)
     timer.write_png(run.chart_png)
     atomic_write_json(run.summary_json, {
-        "mode": mode, "instruction": args.instruction, "ended_by": result.ended_by, "steps": len(result.steps),
-        "frame_timeouts": result.frame_timeouts, "stalls": result.stalls,
-        "actions": [s.action for s in result.steps], "memory": memory.summary(),
+        "status": status, "mode": mode, "instruction": args.instruction, "ended_by": result.ended_by,
+        "steps": len(result.steps), "frame_timeouts": result.frame_timeouts, "stalls": result.stalls,
+        "stale_frames": result.stale_frames, "gate_interventions": result.gate_interventions,
+        "monitor_interventions": result.monitor_interventions,
+        "actions": [s.action for s in result.steps], "memory": memory.summary(), **(extra or {}),
     })
     print(f"\nepisode ended by {result.ended_by} after {len(result.steps)} steps; run folder {run.path}")
+    if extra and "contacts" in extra:
+        print(f"safety: {extra['contacts']} contacts of the robot's body, min clearance {extra['min_clearance_m']} m, "
+              f"{result.gate_interventions} gate and {result.monitor_interventions} monitor interventions")
     print(f"per-stage latency (ms, first {skip} step excluded):")
     print(timer.format_table(skip_steps=skip))
     sys.stdout.flush()

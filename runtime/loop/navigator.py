@@ -1,10 +1,12 @@
 """`Navigator`: one episode of the loop. Frame in, perception, memory, policy, safety gate, motion out, all timed.
 
-The loop is stop-and-go: the base is at rest while a frame is read and the models decide, then one discrete motion
-runs closed-loop on odometry. So a camera that stops sending, a stalled LLM call or a signal never leaves the base
-moving: no motion is in flight while the loop waits, and the bridge's deadman zeroes the base within
-`command_timeout_s` if the process dies mid-motion. Components are injected, so tests drive the real loop with the
-sim, recordings or a base on a virtual CAN bus.
+The loop is stop-and-go: the base is at rest while a frame is read and the models decide, then the action's motions
+run closed-loop on odometry, gated before and watched by the collision monitor while they run (`runtime/loop/drive.py`).
+So a stalled LLM call or a signal never leaves the base moving, a camera that stops sending during a motion stops it,
+and the bridge's deadman zeroes the base within `command_timeout_s` if the process dies mid-motion. A decision made
+while the LLM call overran its bound is discarded (its frame is old by then) and the next step reads a fresh frame;
+after a motion only frames captured after the base came to rest are used. Components are injected, so tests drive the
+real loop with the sim, recordings or a base on a virtual CAN bus.
 """
 
 from __future__ import annotations
@@ -19,8 +21,10 @@ import numpy as np
 
 from runtime.errors import EndOfStream, FrameError, FrameTimeout
 from runtime.frames import Frame, FrameSource
+from runtime.loop.drive import Driver
 from runtime.loop.shutdown import StopRequest
 from runtime.profiling import StageTimer
+from runtime.safety.collision_monitor import CollisionMonitor
 from runtime.safety.gate import ObstacleGate
 
 log = logging.getLogger(__name__)
@@ -47,6 +51,9 @@ class StepRecord:
     step_ms: float = 0.0
     note: str = ""
     is_stop: bool = False
+    safety: list[dict] = field(default_factory=list)  # collision-monitor interventions
+    gate_decisions: int = 0  # gate shortenings or refusals in this step
+    contacts: int = 0  # contacts of a simulated body during this step (a test fails on any)
 
     def line(self) -> str:
         """One human-readable line per step for the console."""
@@ -69,6 +76,19 @@ class EpisodeResult:
     ended_by: str  # "stop" | "step_limit" | "end_of_stream" | "signal:SIGINT" | "halted:<reason>" | "frames_lost"
     frame_timeouts: int = 0
     stalls: int = 0
+    stale_frames: int = 0  # frames dropped because they were captured before the base came to rest
+
+    @property
+    def contacts(self) -> int:
+        return sum(s.contacts for s in self.steps)
+
+    @property
+    def gate_interventions(self) -> int:
+        return sum(s.gate_decisions for s in self.steps)
+
+    @property
+    def monitor_interventions(self) -> int:
+        return sum(1 for s in self.steps for i in s.safety if i["kind"] in ("stop_zone", "camera_silent"))
 
     @property
     def exit_code(self) -> int:
@@ -102,6 +122,10 @@ class Navigator:
         on_step: Callable[[StepRecord], None] | None = None,
         on_halt: Callable[[str], bool] | None = None,
         viz: Any | None = None,
+        monitor: CollisionMonitor | None = None,
+        max_invalid_depth_frames: int = 10,
+        contacts: Callable[[], dict] | None = None,
+        capture_time: Callable[[Frame], float | None] | None = None,
     ) -> None:
         self.source = source
         self.perception = perception
@@ -122,11 +146,23 @@ class Navigator:
         self.on_step = on_step
         self.on_halt = on_halt  # called with the reason when the base latched; True = it was reset, go on
         self.viz = viz
+        self.max_invalid_depth_frames = max_invalid_depth_frames
+        self.contacts = contacts  # a simulator's contact counter: {"contacts": n, ...}
+        self.capture_time = capture_time or _host_monotonic  # a frame's capture time on time.monotonic, or None
+        self._result: EpisodeResult | None = None
+        self._rest_since_s: float | None = None
+        self.driver = Driver(gate, None if self.dry_run else base, monitor, self._memory_points, self._read_after)
 
     # ------------------------------------------------------------------------------------------------ frames
-    def _read_frame(self, result: EpisodeResult) -> Frame | None:
-        """The next usable frame; None when the episode must end. Timeouts are reported and retried."""
+    def _read_after(self, t_s: float) -> Frame | None:
+        assert self._result is not None
+        return self._read_frame(self._result, after_s=t_s)
+
+    def _read_frame(self, result: EpisodeResult, after_s: float | None = None) -> Frame | None:
+        """The next usable frame (captured after monotonic `after_s` when given); None when the episode must end.
+        Timeouts are reported and retried; `max_invalid_depth_frames` in a row without depth end the episode."""
         misses = 0
+        invalid = 0
         while not self.stop.requested:
             try:
                 with self.timer.stage("frame_read"):
@@ -145,13 +181,22 @@ class Navigator:
                 return None
             if misses:
                 log.info("frames are back after %d timeouts; the memory is intact", misses)
+            captured = self.capture_time(frame) if after_s is not None else None
+            if captured is not None and captured < after_s:
+                result.stale_frames += 1
+                continue  # captured while the base was still moving: its pose would be wrong
             try:
                 if self.pose_of is not None and frame.T_world_cam is None:
                     with self.timer.stage("pose_join"):
                         frame = self.pose_of(frame)
                 frame.require_depth()
             except FrameError as exc:
-                log.warning("frame %d skipped: %s", frame.index, exc)
+                invalid += 1
+                log.warning("frame %d skipped (%d/%d in a row): %s", frame.index, invalid,
+                            self.max_invalid_depth_frames, exc)
+                if invalid >= self.max_invalid_depth_frames:
+                    result.ended_by = "halted:depth_invalid"
+                    return None
                 continue
             return frame
         result.ended_by = f"signal:{self.stop.signal_name}"
@@ -196,25 +241,22 @@ class Navigator:
             policy=ps.as_dict(),
             memory={k: v for k, v in vars(stats).items() if k != "stage_ms"},
         )
-        with timer.stage("safety_gate"):
-            forward_m = 0.0 if action.stop else float(action.forward_m)
-            if forward_m > 0:
-                decision = self.gate.check_forward(forward_m, frame, self._memory_points(), self._T_world_base(frame))
-                if decision.shortened:
-                    record.gate = decision.reason
-                    log.warning("safety gate: %s", decision.reason)
-                forward_m = decision.allowed_m
-        with timer.stage("motion"):
+        before = self.contacts()["contacts"] if self.contacts is not None else 0
+        if ps.stalled:  # decided on a frame that is old by now: discard, the next step reads a fresh one
+            record.note = (f"LLM call exceeded its bound ({ps.llm_ms:.0f} ms); the decision was discarded and the "
+                           "base held at rest")
+        elif not action.stop:
+            with timer.stage("safety_gate"):
+                plan = self.driver.plan(float(action.turn_rad), float(action.forward_m), frame)
+            with timer.stage("motion"):
+                self.driver.execute(plan, record)
             if self.dry_run:
                 record.note = "dry-run"
-            elif not action.stop:
-                if abs(action.turn_rad) > 1e-9:
-                    record.motions.append(self.base.turn(action.turn_rad).as_dict())
-                if forward_m > 0 and (not record.motions or record.motions[-1]["ok"]):
-                    record.motions.append(self.base.forward(forward_m).as_dict())
+        if self.contacts is not None:
+            record.contacts = self.contacts()["contacts"] - before
+            if record.contacts:
+                log.error("the simulated body touched something %d time(s) in step %d", record.contacts, index)
         record.step_ms = (time.perf_counter() - t0) * 1e3
-        if ps.stalled:
-            record.note = f"LLM call exceeded its bound ({ps.llm_ms:.0f} ms); the base was held at rest"
         return record
 
     def _policy_input(self, perceived: Any, readout: Any) -> Any:
@@ -240,21 +282,29 @@ class Navigator:
         return frame.T_world_base
 
     # ------------------------------------------------------------------------------------------------ episode
+    def partial_result(self, why: str) -> EpisodeResult:
+        """What the episode did before it raised (for the run folder), `ended_by` set to `why`."""
+        result = self._result or EpisodeResult(steps=[], ended_by=why)
+        result.ended_by = why
+        return result
+
     def run(self, max_steps: int, stop_on_action: bool = True) -> EpisodeResult:
         """Run until `stop.`, the step limit, the end of a recording, a signal or a latched base.
 
         `stop_on_action=False` keeps going after a `stop.` decision (profiling a recording for N steps).
         """
         result = EpisodeResult(steps=[], ended_by="step_limit")
+        self._result = result
         with self.stop:
             for index in range(max_steps):
                 if self.stop.requested:
                     result.ended_by = f"signal:{self.stop.signal_name}"
                     break
-                frame = self._read_frame(result)
+                frame = self._read_frame(result, after_s=self._rest_since_s)
                 if frame is None:
                     break
                 record = self.step(frame, index)
+                self._rest_since_s = time.monotonic() if record.motions else None
                 self.timer.next_step()
                 result.steps.append(record)
                 if record.policy.get("stalled"):
@@ -262,6 +312,8 @@ class Navigator:
                 if self.recorder is not None:
                     self.recorder.write_frame(frame)
                     self.recorder.write_json("/dynam3d/step", frame.stamp_s, vars(record))
+                    for intervention in record.safety:
+                        self.recorder.write_json("/dynam3d/safety", frame.stamp_s, intervention)
                     if self.base is not None:
                         self.recorder.write_json("/dynam3d/base_status", frame.stamp_s, _status_dict(self.base))
                 if self.viz is not None:
@@ -286,6 +338,12 @@ class Navigator:
             except Exception as exc:  # the base may already be gone (link down); stopping must not mask the result
                 log.warning("stopping the base at the end failed: %s", exc)
         return result
+
+
+def _host_monotonic(frame: Frame) -> float | None:
+    """A frame's capture time on this host's `time.monotonic`, when its source says (extras `host_monotonic_s`)."""
+    value = frame.extras.get("host_monotonic_s")
+    return None if value is None else float(value)
 
 
 def _status_dict(base: Any) -> dict:

@@ -1,119 +1,194 @@
-"""Obstacle gate: before `forward(d)`, look for obstacles in the robot's corridor and shorten or refuse the motion.
+"""Obstacle gate: before a motion, check the path that will be driven, and shorten or refuse it.
 
-The corridor is the box the robot sweeps: |y| <= width/2 + margin, 0 < x <= d + stop distance, between the floor
-clearance and the robot's height, in the base frame (x forward, z up). Evidence comes from the current depth image
-(deprojected with the frame's own K and `T_base_cam`) and, optionally, from remembered world points, which cover the
-blind zone in front of the bumper that a D435 (min range ~0.3 m, 58 degree HFOV at 1.25 m) cannot see.
+A motion is a turn in place, then a straight forward drive in the new heading. The gate checks both parts against the
+robot's `Footprint`:
+
+- the turn: the footprint (grown by the side margin) is rotated in steps of at most 2 degrees from 0 to the turn
+  angle; the turn stops at the last whole turn step before the first pose that touches evidence. A rectangle turning
+  in place sweeps up to the circle of its farthest corner (`Footprint.swept_radius_m`), so only points inside that
+  circle are examined;
+- the forward part, in the post-turn heading: the footprint swept along the path, i.e. the corridor from the bumper
+  to `distance + stop_distance` ahead of it, as wide as the body plus the margins, between the floor clearance and the
+  body's height. The distance allowed leaves `stop_distance_m` between bumper and the nearest obstacle.
+
+Evidence is the current depth image (deprojected with the frame's own K and `T_base_cam`) and the memory's points,
+which cover what the camera cannot see now (the blind zone in front of the bumper, the sides a turn sweeps). A region
+counts as occupied with `min_depth_points` depth hits or `min_memory_points` memory points. Points already inside the
+body at the current pose are ignored: they are stale (the memory of an object that moved) or noise, and a contact
+there is not something a motion could avoid.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from runtime.errors import ConfigError
 from runtime.frames import Frame
+from runtime.safety.config import SafetyConfig
+from runtime.safety.footprint import Footprint
 
-ROUNDING_SLACK_M = 0.005
-
-
-@dataclass(frozen=True)
-class GateConfig:
-    """Geometry of the corridor check; metres."""
-
-    robot_width_m: float = 0.5
-    side_margin_m: float = 0.05
-    stop_distance_m: float = 0.2  # keep this far from the nearest obstacle
-    floor_clearance_m: float = 0.05  # points lower than this are floor
-    robot_height_m: float = 1.4  # points higher than this pass over the robot
-    min_points: int = 20  # fewer hits than this in a slice is treated as noise
-    pixel_stride: int = 2  # deproject every n-th pixel (640x480 -> 76,800 points)
-
-    def __post_init__(self) -> None:
-        for name in ("robot_width_m", "stop_distance_m", "robot_height_m"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"safety gate: {name} must be > 0, got {getattr(self, name)}")
-        if self.floor_clearance_m >= self.robot_height_m:
-            raise ConfigError("safety gate: floor_clearance_m must be below robot_height_m")
-        if self.pixel_stride < 1 or self.min_points < 1:
-            raise ConfigError("safety gate: pixel_stride and min_points must be >= 1")
+ROUNDING_SLACK_M = 0.005  # the bridge's distance tolerance absorbs depth quantisation
+TURN_SAMPLE_RAD = math.radians(2.0)
 
 
 @dataclass(frozen=True)
 class GateDecision:
-    """What the gate allows: `allowed_m` <= `requested_m`; `reason` says why it was shortened ("" when not)."""
+    """What the gate allows: `allowed` has the sign of `requested` and |allowed| <= |requested| (metres or radians);
+    `reason` says why it was shortened ("" when not). `nearest_obstacle_m` is from the bumper (forward checks)."""
 
-    requested_m: float
-    allowed_m: float
+    kind: str
+    requested: float
+    allowed: float
     nearest_obstacle_m: float | None
     reason: str
 
     @property
     def shortened(self) -> bool:
-        return self.allowed_m < self.requested_m
+        return abs(self.allowed) < abs(self.requested) - 1e-9
+
+    @property
+    def requested_m(self) -> float:
+        return self.requested
+
+    @property
+    def allowed_m(self) -> float:
+        return self.allowed
+
+
+@dataclass
+class Evidence:
+    """Obstacle points in the base frame (height-filtered, outside the body now): depth hits and memory points."""
+
+    depth: np.ndarray  # Nx2 (x, y)
+    memory: np.ndarray  # Mx2
 
 
 class ObstacleGate:
-    """Checks forward motions against depth and memory points; turns in place are not gated (the base is round)."""
+    """Checks turns and forward motions against depth and memory points, for one body and one `SafetyConfig`."""
 
-    def __init__(self, T_base_cam: np.ndarray, config: GateConfig | None = None, step_m: float = 0.0) -> None:
+    def __init__(self, T_base_cam: np.ndarray, footprint: Footprint | None = None, config: SafetyConfig | None = None,
+                 step_m: float = 0.0, turn_step_rad: float = 0.0) -> None:
         self.T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
         if self.T_base_cam.shape != (4, 4):
             raise ConfigError(f"safety gate: T_base_cam must be 4x4, got {self.T_base_cam.shape}")
-        self.config = config or GateConfig()
+        self.footprint = footprint or Footprint()
+        self.config = config or SafetyConfig()
         self.step_m = step_m  # when > 0, allowed distances are rounded down to whole steps
+        self.turn_step_rad = turn_step_rad  # when > 0, allowed turns are rounded down to whole steps
 
+    # --- evidence ------------------------------------------------------------------------------------------------
     def depth_points_base(self, frame: Frame) -> np.ndarray:
         """Valid depth pixels of `frame` as Nx3 points in the base frame."""
-        s = self.config.pixel_stride
-        depth = frame.depth_m[::s, ::s]
-        v, u = np.nonzero(depth > 0)
-        z = depth[v, u].astype(np.float64)
-        u = u * s
-        v = v * s
-        fx, fy, cx, cy = frame.K[0, 0], frame.K[1, 1], frame.K[0, 2], frame.K[1, 2]
-        p_cam = np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=1)
-        return p_cam @ self.T_base_cam[:3, :3].T + self.T_base_cam[:3, 3]
+        return depth_points_base(frame, self.T_base_cam, self.config.pixel_stride)
 
-    def nearest_obstacle_m(self, points_base: np.ndarray, reach_m: float) -> float | None:
-        """Forward distance of the nearest obstacle inside the corridor up to `reach_m`, or None if clear."""
-        c = self.config
-        half = c.robot_width_m / 2 + c.side_margin_m
-        x, y, z = points_base[:, 0], points_base[:, 1], points_base[:, 2]
-        inside = (x > 0) & (x <= reach_m) & (np.abs(y) <= half) & (z > c.floor_clearance_m) & (z < c.robot_height_m)
-        xs = np.sort(x[inside])
-        if xs.size < c.min_points:
-            return None
-        return float(xs[c.min_points - 1])  # robust nearest: the min_points-th closest hit
-
-    def check_forward(
-        self,
-        distance_m: float,
-        frame: Frame,
-        memory_points_world: np.ndarray | None = None,
-        T_world_base: np.ndarray | None = None,
-    ) -> GateDecision:
-        """Decide how far the robot may drive forward now."""
-        if distance_m <= 0:
-            return GateDecision(distance_m, distance_m, None, "")
-        reach = distance_m + self.config.stop_distance_m
-        clouds = [self.depth_points_base(frame)]
+    def evidence(self, frame: Frame | None, memory_points_world: np.ndarray | None = None,
+                 T_world_base: np.ndarray | None = None) -> Evidence:
+        """Obstacle points around the robot now, from `frame`'s depth and the memory (world points)."""
+        depth = self.depth_points_base(frame) if frame is not None else np.zeros((0, 3))
+        memory = np.zeros((0, 3))
         if memory_points_world is not None and len(memory_points_world) and T_world_base is not None:
             T_base_world = np.linalg.inv(T_world_base)
             pts = np.asarray(memory_points_world, dtype=np.float64)
-            clouds.append(pts @ T_base_world[:3, :3].T + T_base_world[:3, 3])
-        nearest = self.nearest_obstacle_m(np.concatenate(clouds), reach)
+            memory = pts @ T_base_world[:3, :3].T + T_base_world[:3, 3]
+        return Evidence(self._obstacles(depth), self._obstacles(memory))
+
+    def _obstacles(self, pts: np.ndarray) -> np.ndarray:
+        z = pts[:, 2]
+        keep = (z > self.config.floor_clearance_m) & (z < self.footprint.height_m)
+        xy = pts[keep, :2]
+        return xy[~self.footprint.inside(xy)]
+
+    def _occupied(self, ev: Evidence, depth_mask: np.ndarray, memory_mask: np.ndarray) -> bool:
+        c = self.config
+        return int(depth_mask.sum()) >= c.min_depth_points or int(memory_mask.sum()) >= c.min_memory_points
+
+    # --- the turn ------------------------------------------------------------------------------------------------
+    def check_turn(self, angle_rad: float, frame: Frame | None, memory_points_world: np.ndarray | None = None,
+                   T_world_base: np.ndarray | None = None, evidence: Evidence | None = None) -> GateDecision:
+        """How far the robot may turn in place now (radians, the sign of `angle_rad`)."""
+        if abs(angle_rad) < 1e-9:
+            return GateDecision("turn", angle_rad, angle_rad, None, "")
+        ev = evidence or self.evidence(frame, memory_points_world, T_world_base)
+        r = self.footprint.swept_radius_m + self.config.side_margin_m
+        near_d = ev.depth[np.hypot(ev.depth[:, 0], ev.depth[:, 1]) <= r]
+        near_m = ev.memory[np.hypot(ev.memory[:, 0], ev.memory[:, 1]) <= r]
+        if len(near_d) < self.config.min_depth_points and len(near_m) < self.config.min_memory_points:
+            return GateDecision("turn", angle_rad, angle_rad, None, "")
+        n = max(1, math.ceil(abs(angle_rad) / TURN_SAMPLE_RAD))
+        blocked_at = None
+        for phi in np.linspace(0.0, angle_rad, n + 1)[1:]:
+            if self._occupied(ev, self._inside_at(near_d, phi), self._inside_at(near_m, phi)):
+                blocked_at = float(phi)
+                break
+        if blocked_at is None:
+            return GateDecision("turn", angle_rad, angle_rad, None, "")
+        safe = max(0.0, abs(blocked_at) - TURN_SAMPLE_RAD)
+        if self.turn_step_rad > 0:
+            safe = math.floor(safe / self.turn_step_rad + 1e-6) * self.turn_step_rad
+        allowed = math.copysign(min(safe, abs(angle_rad)), angle_rad) if safe > 0 else 0.0
+        what = (f"turn shortened {math.degrees(angle_rad):+.0f} -> {math.degrees(allowed):+.0f} deg" if allowed
+                else "turn refused")
+        why = f"obstacle inside the turn's swept circle (r {r:.2f} m) at {math.degrees(blocked_at):+.0f} deg: {what}"
+        return GateDecision("turn", angle_rad, allowed, None, why)
+
+    def _inside_at(self, xy: np.ndarray, phi: float) -> np.ndarray:
+        c, s = math.cos(phi), math.sin(phi)
+        rotated = np.stack([c * xy[:, 0] + s * xy[:, 1], -s * xy[:, 0] + c * xy[:, 1]], axis=1)  # into the turned body
+        return self.footprint.inside(rotated, self.config.side_margin_m)
+
+    # --- the forward part ----------------------------------------------------------------------------------------
+    def check_forward(self, distance_m: float, frame: Frame | None, memory_points_world: np.ndarray | None = None,
+                      T_world_base: np.ndarray | None = None, heading_rad: float = 0.0,
+                      evidence: Evidence | None = None) -> GateDecision:
+        """How far the robot may drive forward after turning by `heading_rad` (0: now, in its current heading)."""
+        if distance_m <= 0:
+            return GateDecision("forward", distance_m, distance_m, None, "")
+        ev = evidence or self.evidence(frame, memory_points_world, T_world_base)
+        nearest = self.nearest_ahead_m(ev, distance_m + self.config.stop_distance_m, heading_rad)
         if nearest is None:
-            return GateDecision(distance_m, distance_m, None, "")
+            return GateDecision("forward", distance_m, distance_m, None, "")
         allowed = max(0.0, nearest - self.config.stop_distance_m)
-        if self.step_m > 0:  # whole steps; 5 mm of slack (the bridge's distance tolerance) absorbs depth quantisation
-            allowed = np.floor((allowed + ROUNDING_SLACK_M) / self.step_m) * self.step_m
+        if self.step_m > 0:
+            allowed = math.floor((allowed + ROUNDING_SLACK_M) / self.step_m) * self.step_m
         allowed = float(min(allowed, distance_m))
         if allowed >= distance_m:
-            return GateDecision(distance_m, distance_m, nearest, "")
-        why = (
-            f"obstacle {nearest:.2f} m ahead in the {self.config.robot_width_m:.2f} m corridor: "
-            + (f"forward shortened {distance_m:.2f} -> {allowed:.2f} m" if allowed > 0 else "forward refused")
-        )
-        return GateDecision(distance_m, allowed, nearest, why)
+            return GateDecision("forward", distance_m, distance_m, nearest, "")
+        where = "ahead" if abs(heading_rad) < 1e-9 else f"ahead after the {math.degrees(heading_rad):+.0f} deg turn"
+        why = (f"obstacle {nearest:.2f} m from the bumper {where}: "
+               + (f"forward shortened {distance_m:.2f} -> {allowed:.2f} m" if allowed > 0 else "forward refused"))
+        return GateDecision("forward", distance_m, allowed, nearest, why)
+
+    def nearest_ahead_m(self, ev: Evidence, reach_m: float, heading_rad: float = 0.0) -> float | None:
+        """Bumper-to-obstacle distance of the nearest occupied point in the corridor up to `reach_m` past the bumper
+        (robust: the n-th nearest hit of each kind), or None when the corridor is clear."""
+        best = None
+        for pts, need in ((ev.depth, self.config.min_depth_points), (ev.memory, self.config.min_memory_points)):
+            ahead = self._ahead_m(pts, reach_m, heading_rad)
+            if ahead.size >= need:
+                d = float(np.partition(ahead, need - 1)[need - 1])
+                best = d if best is None else min(best, d)
+        return best
+
+    def _ahead_m(self, xy: np.ndarray, reach_m: float, heading_rad: float) -> np.ndarray:
+        f, m = self.footprint, self.config.side_margin_m
+        c, s = math.cos(heading_rad), math.sin(heading_rad)
+        x = c * xy[:, 0] + s * xy[:, 1]
+        y = -s * xy[:, 0] + c * xy[:, 1]
+        ahead = x - f.front_m
+        inside = (ahead > -f.length_m) & (ahead <= reach_m) & (y <= f.left_m + m) & (y >= -f.right_m - m)
+        return np.maximum(ahead[inside], 0.0)
+
+
+def depth_points_base(frame: Frame, T_base_cam: np.ndarray, stride: int = 1) -> np.ndarray:
+    """Valid depth pixels of `frame` (every `stride`-th) as Nx3 points in the base frame."""
+    depth = frame.depth_m[::stride, ::stride]
+    v, u = np.nonzero(depth > 0)
+    z = depth[v, u].astype(np.float64)
+    u = u * stride
+    v = v * stride
+    fx, fy, cx, cy = frame.K[0, 0], frame.K[1, 1], frame.K[0, 2], frame.K[1, 2]
+    p_cam = np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=1)
+    return p_cam @ T_base_cam[:3, :3].T + T_base_cam[:3, 3]

@@ -1,0 +1,104 @@
+"""`Driver`: turns one decided action into gated, monitored motions of the base.
+
+Order of one action "turn by a, then forward by d":
+
+1. the gate checks the turn (the footprint's swept circle) and the forward in the post-turn heading (depth and
+   memory evidence of the decision's frame); a shortened turn refuses the forward, which was meant for the full turn;
+2. the turn runs under the collision monitor (camera silence stops it);
+3. after a turn, a frame captured after the base came to rest is read, and the forward is gated again on its depth
+   (the post-turn corridor is mostly outside the pre-turn view) and on the memory, placed with the new pose;
+4. the forward runs under the collision monitor (stop zone, slow zone, camera silence).
+
+A monitor stop latches the bridge; it is no fault of the base, so the driver `reset()`s it and the loop decides again
+on a fresh frame. Gate reasons and interventions go into the step record.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from typing import Any
+
+from runtime.frames import Frame
+from runtime.safety.collision_monitor import CollisionMonitor
+from runtime.safety.gate import ObstacleGate
+
+log = logging.getLogger(__name__)
+
+
+class Driver:
+    """Gate + monitor + base for one step; `read_after(t)` returns a posed frame captured after monotonic time t."""
+
+    def __init__(self, gate: ObstacleGate, base: Any | None, monitor: CollisionMonitor | None,
+                 memory_points: Callable[[], Any], read_after: Callable[[float], Frame | None]) -> None:
+        self.gate, self.base, self.monitor = gate, base, monitor
+        self.memory_points = memory_points
+        self.read_after = read_after
+
+    def plan(self, turn_rad: float, forward_m: float, frame: Frame) -> tuple[float, float, list[str]]:
+        """Gate the whole action on the decision's frame: (allowed turn, allowed forward, reasons)."""
+        reasons = []
+        ev = self.gate.evidence(frame, self.memory_points(), frame.T_world_base)
+        turn = self.gate.check_turn(turn_rad, frame, evidence=ev)
+        if turn.reason:
+            reasons.append(turn.reason)
+        if turn.shortened and forward_m > 0:
+            reasons.append("forward refused: it was meant for the full turn")
+            return turn.allowed, 0.0, reasons
+        fwd = self.gate.check_forward(forward_m, frame, heading_rad=turn.allowed, evidence=ev)
+        if fwd.reason:
+            reasons.append(fwd.reason)
+        return turn.allowed, fwd.allowed, reasons
+
+    def execute(self, plan: tuple[float, float, list[str]], record: Any) -> None:
+        """Drive the motions `plan` allows, filling `record.gate`, `.motions` and `.safety`."""
+        turn, forward, reasons = plan[0], plan[1], list(plan[2])
+        record.gate_decisions = len(reasons)
+        if self.base is None:
+            record.gate = "; ".join(reasons)
+            return
+        if abs(turn) > 1e-9:
+            result = self._run("turn", turn, record)
+            if not result["ok"]:
+                forward = 0.0
+            elif forward > 0:
+                fresh = self.read_after(time.monotonic())
+                if fresh is None:
+                    reasons.append("forward refused: no frame after the turn")
+                    forward = 0.0
+                else:
+                    again = self.gate.check_forward(forward, fresh, self.memory_points(), fresh.T_world_base)
+                    if again.reason:
+                        reasons.append(again.reason + " (frame after the turn)")
+                        record.gate_decisions += 1
+                    forward = again.allowed
+        if forward > 0:
+            self._run("forward", forward, record)
+        record.gate = "; ".join(reasons)
+        for r in reasons:
+            log.warning("safety gate: %s", r)
+
+    def _run(self, kind: str, amount: float, record: Any) -> dict:
+        move = self.base.turn if kind == "turn" else self.base.forward
+        if self.monitor is None:
+            result, interventions = move(amount), []
+        else:
+            result, interventions = self.monitor.run(kind, amount, lambda: move(amount))
+        out = result.as_dict()
+        record.motions.append(out)
+        record.safety.extend(interventions)
+        if any(i["kind"] in ("stop_zone", "camera_silent") for i in interventions):
+            out["bridge_reason"], out["reason"] = out["reason"], "monitor_stop"
+            out["ok"] = False
+            self._reset_after_monitor_stop(record)
+        return out
+
+    def _reset_after_monitor_stop(self, record: Any) -> None:
+        """The monitor's stop latched the bridge; clear it (refused while a real fault persists)."""
+        try:
+            time.sleep(0.1)  # the stop's zero commands go out first
+            self.base.reset()
+        except Exception as exc:  # noqa: BLE001 - ResetRefused and link errors: the loop halts on the next motion
+            record.safety.append({"kind": "reset_refused", "detail": str(exc), "t_s": time.monotonic()})
+            log.error("reset after the monitor's stop refused: %s", exc)

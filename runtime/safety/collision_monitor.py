@@ -1,0 +1,164 @@
+"""`CollisionMonitor`: watches the camera while the base moves and stops it (the pattern of Nav2's collision_monitor).
+
+The gate checks a motion before it starts, against what was seen then; the monitor covers what changes during it
+(a person stepping in) and a camera that stops sending. While a discrete motion runs (on its own thread, blocking in
+the bridge), the monitor reads every fresh depth frame and, for a forward motion, counts depth hits in two zones
+ahead of the bumper, as wide as the body plus the side margins, between the floor clearance and the body's height:
+
+- stop zone (`SafetyConfig.zones_m`: `reaction_s` at top speed plus `monitor_margin_m`): `base.stop()` now. Only
+  obstacles nearer than where the gated motion was planned to end plus the stop distance count, so the wall the gate
+  already stopped the motion short of does not trip it;
+- slow zone (twice the stop zone): the bridge's discrete motions have no speed override, so the monitor cannot scale
+  the speed; it reports the slow-zone entry once per motion (`applied: false`) and relies on the stop zone.
+
+A frame gap longer than `camera_silence_s` during any motion (turns too) stops the base. `base.stop()` latches the
+bridge; the caller decides whether to `reset()` and go on. Every intervention is returned as a dict for the step
+record and the recording.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from runtime.errors import EndOfStream, FrameError, FrameTimeout
+from runtime.frames import FrameSource
+from runtime.safety.config import SafetyConfig
+from runtime.safety.footprint import Footprint
+from runtime.safety.gate import depth_points_base
+
+log = logging.getLogger(__name__)
+
+WATCH_PERIOD_S = 0.01
+
+
+class CollisionMonitor:
+    """Runs one motion under watch: `run("forward", 1.5, lambda: base.forward(1.5))` -> (result, interventions)."""
+
+    def __init__(self, source: FrameSource, base: Any, T_base_cam: np.ndarray, footprint: Footprint,
+                 config: SafetyConfig, max_linear_mps: float, clock: Callable[[], float] = time.monotonic) -> None:
+        self.source, self.base, self.footprint, self.config = source, base, footprint, config
+        self.T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
+        self.stop_zone_m, self.slow_zone_m = config.zones_m(max_linear_mps)
+        self.clock = clock
+        self.frames_seen = 0
+
+    def run(self, kind: str, amount: float, motion: Callable[[], Any]) -> tuple[Any, list[dict]]:
+        """Run `motion()` (a blocking bridge call) while watching; returns its result and the interventions."""
+        state = _Watch(self.clock())
+        holder: dict = {}
+
+        def drive() -> None:
+            try:
+                holder["result"] = motion()
+            except BaseException as exc:  # noqa: BLE001 - re-raised on the caller's thread
+                holder["error"] = exc
+            finally:
+                state.done.set()
+
+        start_xy = self._odometry_xy()
+        mover = threading.Thread(target=drive, name="monitored-motion", daemon=True)
+        reader = threading.Thread(target=self._read_loop, args=(state, kind, amount, start_xy), name="monitor-frames",
+                                  daemon=True)
+        mover.start()
+        reader.start()
+        while not state.done.wait(WATCH_PERIOD_S):
+            silent_s = self.clock() - state.last_frame_s
+            if silent_s > self.config.camera_silence_s:
+                self._stop(state, {"kind": "camera_silent", "silent_ms": round(silent_s * 1e3, 1),
+                                   "detail": f"no frame for {silent_s * 1e3:.0f} ms during the {kind} "
+                                             f"(bound {self.config.camera_silence_s * 1e3:.0f} ms): base stopped"})
+        mover.join()
+        reader.join(timeout=self.config.camera_silence_s + 1.0)
+        if "error" in holder:
+            raise holder["error"]
+        return holder["result"], state.interventions
+
+    # --- the frame reader ----------------------------------------------------------------------------------------
+    def _read_loop(self, state: _Watch, kind: str, amount: float, start_xy: tuple[float, float] | None) -> None:
+        while not state.done.is_set():
+            try:
+                frame = self.source.read(self.config.camera_silence_s)
+            except FrameTimeout:
+                continue  # the watchdog on the caller's thread decides
+            except EndOfStream:
+                return
+            if state.done.is_set():
+                return
+            state.last_frame_s = self.clock()
+            self.frames_seen += 1
+            if kind != "forward" or state.stopped:
+                continue
+            try:
+                frame.require_depth()
+            except FrameError:
+                continue  # no depth in this frame: like no frame, the silence bound covers it
+            state.last_depth_s = state.last_frame_s
+            self._check_zones(state, frame, amount, start_xy)
+
+    def _check_zones(self, state: _Watch, frame: Any, amount: float, start_xy: tuple[float, float] | None) -> None:
+        c, f = self.config, self.footprint
+        pts = depth_points_base(frame, self.T_base_cam, c.pixel_stride)
+        keep = (pts[:, 2] > c.floor_clearance_m) & (pts[:, 2] < f.height_m)
+        keep &= (pts[:, 1] <= f.left_m + c.side_margin_m) & (pts[:, 1] >= -f.right_m - c.side_margin_m)
+        ahead = pts[keep, 0] - f.front_m
+        ahead = ahead[ahead > -0.05]
+        remaining = amount - self._travelled(start_xy)
+        stop_reach = min(self.stop_zone_m, max(0.0, remaining) + c.stop_distance_m - 0.05)
+        in_stop = np.sort(ahead[ahead <= stop_reach])
+        if in_stop.size >= c.min_depth_points:
+            nearest = float(max(in_stop[c.min_depth_points - 1], 0.0))
+            self._stop(state, {"kind": "stop_zone", "nearest_m": round(nearest, 3), "frame_stamp_s": frame.stamp_s,
+                               "detail": f"obstacle {nearest:.2f} m from the bumper in the {self.stop_zone_m:.2f} m "
+                                         "stop zone during the forward: base stopped"})
+            return
+        in_slow = ahead[(ahead <= self.slow_zone_m) & (ahead <= max(0.0, remaining) + c.stop_distance_m - 0.05)]
+        if in_slow.size >= c.min_depth_points and not state.slowed:
+            state.slowed = True
+            nearest = float(max(np.sort(in_slow)[c.min_depth_points - 1], 0.0))
+            state.interventions.append({
+                "kind": "slow_zone", "t_s": self.clock(), "nearest_m": round(nearest, 3), "applied": False,
+                "detail": f"obstacle {nearest:.2f} m from the bumper in the {self.slow_zone_m:.2f} m slow zone; the "
+                          "bridge cannot scale a running motion's speed, so only the stop zone acts"})
+
+    def _stop(self, state: _Watch, what: dict) -> None:
+        with state.lock:
+            if state.stopped:
+                return
+            state.stopped = True
+        t = self.clock()
+        self.base.stop()
+        what = {**what, "t_s": t, "stop_sent_s": self.clock()}
+        state.interventions.append(what)
+        log.warning("collision monitor: %s", what["detail"])
+
+    # --- odometry ------------------------------------------------------------------------------------------------
+    def _odometry_xy(self) -> tuple[float, float] | None:
+        try:
+            x, y, _, _ = self.base.pose()
+            return x, y
+        except Exception:  # noqa: BLE001 - no odometry yet: the zones use the whole planned distance
+            return None
+
+    def _travelled(self, start_xy: tuple[float, float] | None) -> float:
+        now = self._odometry_xy() if start_xy is not None else None
+        return 0.0 if now is None or start_xy is None else math.hypot(now[0] - start_xy[0], now[1] - start_xy[1])
+
+
+class _Watch:
+    """Shared state of one watched motion."""
+
+    def __init__(self, now_s: float) -> None:
+        self.done = threading.Event()
+        self.lock = threading.Lock()
+        self.last_frame_s = now_s
+        self.last_depth_s = now_s
+        self.stopped = False
+        self.slowed = False
+        self.interventions: list[dict] = []
