@@ -20,9 +20,12 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
+
 from runtime.frames import Frame
 from runtime.safety.collision_monitor import CollisionMonitor
 from runtime.safety.gate import ObstacleGate
+from runtime.safety.local_map import LocalObstacleMap
 
 log = logging.getLogger(__name__)
 
@@ -33,12 +36,22 @@ class Driver:
     def __init__(self, gate: ObstacleGate, base: Any | None, monitor: CollisionMonitor | None,
                  memory_points: Callable[[], Any], read_after: Callable[[float], Frame | None]) -> None:
         self.gate, self.base, self.monitor = gate, base, monitor
-        self.memory_points = memory_points
+        self.model_memory_points = memory_points
         self.read_after = read_after
+        self.local_map = LocalObstacleMap(gate.T_base_cam, gate.footprint, gate.config)
+
+    def memory_points(self) -> np.ndarray:
+        """The gate's own recent obstacle points and the model memory's points, world frame."""
+        local = self.local_map.points_world()
+        model = self.model_memory_points()
+        if model is None or not len(model):
+            return local
+        return np.concatenate([local, np.asarray(model, dtype=np.float32)])
 
     def plan(self, turn_rad: float, forward_m: float, frame: Frame) -> tuple[float, float, list[str]]:
         """Gate the whole action on the decision's frame: (allowed turn, allowed forward, reasons)."""
         reasons = []
+        self.local_map.add(frame)
         ev = self.gate.evidence(frame, self.memory_points(), frame.T_world_base)
         turn = self.gate.check_turn(turn_rad, frame, evidence=ev)
         if turn.reason:
@@ -68,6 +81,7 @@ class Driver:
                     reasons.append("forward refused: no frame after the turn")
                     forward = 0.0
                 else:
+                    self.local_map.add(fresh)
                     again = self.gate.check_forward(forward, fresh, self.memory_points(), fresh.T_world_base)
                     if again.reason:
                         reasons.append(again.reason + " (frame after the turn)")

@@ -42,12 +42,14 @@ class CollisionMonitor:
     """Runs one motion under watch: `run("forward", 1.5, lambda: base.forward(1.5))` -> (result, interventions)."""
 
     def __init__(self, source: FrameSource, base: Any, T_base_cam: np.ndarray, footprint: Footprint,
-                 config: SafetyConfig, max_linear_mps: float, clock: Callable[[], float] = time.monotonic) -> None:
+                 config: SafetyConfig, max_linear_mps: float, clock: Callable[[], float] = time.monotonic,
+                 fps: float = 30.0) -> None:
         self.source, self.base, self.footprint, self.config = source, base, footprint, config
         self.T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
         self.stop_zone_m, self.slow_zone_m = config.zones_m(max_linear_mps)
         self.clock = clock
         self.frames_seen = 0
+        self.min_period_s = 1.0 / fps  # a camera delivers at its rate; a renderer (the sim) is paced to it
 
     def run(self, kind: str, amount: float, motion: Callable[[], Any]) -> tuple[Any, list[dict]]:
         """Run `motion()` (a blocking bridge call) while watching; returns its result and the interventions."""
@@ -82,7 +84,12 @@ class CollisionMonitor:
 
     # --- the frame reader ----------------------------------------------------------------------------------------
     def _read_loop(self, state: _Watch, kind: str, amount: float, start_xy: tuple[float, float] | None) -> None:
+        next_read_s = self.clock()
         while not state.done.is_set():
+            wait_s = next_read_s - self.clock()
+            if wait_s > 0 and state.done.wait(wait_s):
+                return
+            next_read_s = self.clock() + self.min_period_s
             try:
                 frame = self.source.read(self.config.camera_silence_s)
             except FrameTimeout:

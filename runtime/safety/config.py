@@ -27,7 +27,7 @@ class SafetyConfig:
     # collision monitor (while the base moves)
     stop_zone_m: float = 0.0  # 0: from the limits, reaction_s * v_max + monitor_margin_m (see collision_monitor.py)
     slow_zone_m: float = 0.0  # 0: twice the stop zone
-    reaction_s: float = 0.2  # frame period + processing + one control period, the time a stop takes to reach the wire
+    reaction_s: float = 0.3  # frame period + processing + one control period, the time a stop takes to reach the wire
     monitor_margin_m: float = 0.1
     camera_silence_s: float = 0.3  # no frame for longer than this while moving: stop
     # camera mount check (at start)
