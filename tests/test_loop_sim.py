@@ -184,7 +184,8 @@ def test_llm_stall_is_reported_and_the_base_stays_at_rest(tiny_build, closed_loo
     models.policy.watchdog.on_stall = lambda elapsed: moving_during_llm.append(firmware.true_velocity())
     result = _navigator(models, closed_loop, models.policy).run(max_steps=1)
     assert result.stalls == 1 and result.steps[0].policy["stalled"]
-    assert "exceeded its bound" in result.steps[0].note
+    assert "exceeded its bound" in result.steps[0].note and "discarded" in result.steps[0].note
+    assert result.steps[0].motions == [], "a decision made on a stale frame was executed"
     assert moving_during_llm and all(v == (0.0, 0.0) for v in moving_during_llm)
 
 
