@@ -20,6 +20,36 @@ def _needs_pybullet(exc: ModuleNotFoundError) -> ConfigError:
     return ConfigError(f"--source sim needs the [sim] extra (pip install '.[sim]'): {exc}")
 
 
+class MonitorView(FrameSource):
+    """The collision monitor's camera in the sim: the world rendered small (`SimWorld.render_small`) at the base's
+    true pose, stamped with `time.monotonic`. The loop's decision frames keep the full size."""
+
+    def __init__(self, world: Any, pose_fn: Any, origin: tuple[float, float, float], width: int = 160,
+                 height: int = 120) -> None:
+        self.world, self.pose_fn, self.origin, self.width, self.height = world, pose_fn, origin, width, height
+        self.index = 0
+
+    def read(self, timeout_s: float = 1.0) -> Any:
+        import math
+
+        import numpy as np
+
+        from runtime.frames import Frame
+        from runtime.geometry.transforms import T_from_xy_yaw
+
+        stamp = time.monotonic()
+        x, y, yaw = self.pose_fn()
+        ox, oy, oyaw = self.origin
+        c, s = math.cos(oyaw), math.sin(oyaw)
+        T_world_base = T_from_xy_yaw(ox + c * x - s * y, oy + s * x + c * y, oyaw + yaw)
+        T_world_cam = T_world_base @ self.world.T_base_cam
+        rgb, depth, mask, K = self.world.render_small(T_world_cam, self.width, self.height)
+        self.index += 1
+        return Frame(rgb=rgb, depth_m=depth, K=K, stamp_s=stamp, depth_scale_m=self.world.depth_scale_m,
+                     T_world_cam=T_world_cam, T_world_base=np.asarray(T_world_base), index=self.index,
+                     source="sim:monitor")
+
+
 class SimSourcePlugin:
     """`--source sim`: the pybullet world rendered from a scenario's poses or from a simulated AgileX base."""
 
@@ -69,7 +99,8 @@ class SimSourcePlugin:
         pose_of = None
         if base is not None:
             pose_of = odometry_pose_join(base, world.T_base_cam, T_from_xy_yaw(*origin))
-        return ClosedLoop(source, base, pose_of, world.T_base_cam, contacts)
+        monitor_source = MonitorView(world, firmware.true_pose, origin)
+        return ClosedLoop(source, base, pose_of, world.T_base_cam, contacts, monitor_source)
 
 
 plugin = SimSourcePlugin()

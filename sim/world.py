@@ -285,6 +285,22 @@ class SimWorld:
         with self.lock:
             return self._render(T_world_cam)
 
+    def render_small(self, T_world_cam: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray,
+                                                                                          np.ndarray, np.ndarray]:
+        """Render at another (smaller) size with the D435i intrinsics scaled to it: (rgb, depth_m, mask, K). For the
+        collision monitor's view: TinyRenderer holds the interpreter while it draws, so a full-size frame at camera
+        rate would starve the simulated firmware's and the bridge's threads."""
+        K = d435i_K(width, height)
+        saved = (self.width, self.height, self.K, self._proj)
+        with self.lock:
+            try:
+                self.width, self.height, self.K = width, height, K
+                self._proj = gl_projection_matrix(K, width, height, NEAR_M, self.far_m)
+                rgb, depth, mask = self._render(T_world_cam)
+            finally:
+                self.width, self.height, self.K, self._proj = saved
+        return rgb, depth, mask, K
+
     def _render(self, T_world_cam: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self._cid is None:
             raise ConfigError("this SimWorld is closed; create a new one to render")

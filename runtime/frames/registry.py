@@ -39,7 +39,8 @@ class ClosedLoop:
     """A source that simulates the robot as well: its frames, the base that moves it and the join of the two.
 
     `base` is None in a dry run; `pose_of` places a frame with the base's odometry; `T_base_cam` is the rig's mount;
-    `contacts()` (a simulator with a body) returns {"contacts": count, "min_clearance_m": ...} so far.
+    `contacts()` (a simulator with a body) returns {"contacts": count, "min_clearance_m": ...} so far;
+    `monitor_source` is what the collision monitor reads while the base moves (None: `source` itself).
     """
 
     source: FrameSource
@@ -47,6 +48,7 @@ class ClosedLoop:
     pose_of: Callable[[Frame], Frame] | None
     T_base_cam: np.ndarray
     contacts: Callable[[], dict] | None = None
+    monitor_source: FrameSource | None = None
 
 
 class SourcePlugin(Protocol):

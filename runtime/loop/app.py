@@ -173,6 +173,7 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
             pose_of = None
             contacts = None
             capture_time = None
+            monitor_source = None
             T_base_cam = robot.extrinsic.T_base_cam()
             if args.source == "realsense":
                 source, base = _open_live(robot, args, stack, prepare)
@@ -191,7 +192,7 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
                 rig = source_plugin(args.source).open_closed_loop(options, robot.base.base_limits(), args.dry_run,
                                                                   stack)
                 source, base, pose_of, T_base_cam = rig.source, rig.base, rig.pose_of, rig.T_base_cam
-                contacts = rig.contacts
+                contacts, monitor_source = rig.contacts, rig.monitor_source
                 capture_time = _stamp_is_monotonic  # the sim stamps frames with time.monotonic at render
             recorder = None
             if not args.no_record:
@@ -202,7 +203,7 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
             gate = ObstacleGate(T_base_cam, robot.body, robot.safety, MOVE_STEP_M, TURN_STEP_RAD)
             monitor = None
             if base is not None and not args.dry_run:
-                monitor = CollisionMonitor(source, base, T_base_cam, robot.body, robot.safety,
+                monitor = CollisionMonitor(monitor_source or source, base, T_base_cam, robot.body, robot.safety,
                                            robot.base.base_limits().max_linear_mps)
             viz = None
             if args.viz:
