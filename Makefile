@@ -10,7 +10,7 @@ BUILD  ?= build
 DEMO_QUANT ?= fp32
 
 .PHONY: help setup test lint demo build-tiny build-demo fixtures \
-        bench bench-memory bench-export bench-perception bench-policy bench-bridge bench-loop bench-sim clean
+        bench bench-memory bench-export bench-perception bench-policy bench-bridge bench-loop bench-sim bench-safety clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | column -t -s "$$(printf '\t')"
@@ -52,7 +52,7 @@ $(BUILD)/demo/manifest.json: $(STAMP)
 fixtures: setup  ## regenerate tests/data from the sim (see tests/data/README.md)
 	$(PY) -m tools.make_fixtures --out tests/data
 
-bench: bench-memory bench-export bench-perception bench-policy bench-bridge bench-loop bench-sim  ## every benchmark
+bench: bench-memory bench-export bench-perception bench-policy bench-bridge bench-loop bench-sim bench-safety  ## every benchmark
 
 bench-memory: setup  ## memory update, culling scaling, naive ratio -> bench/results/memory.json
 	$(PY) -m bench.memory
@@ -74,6 +74,9 @@ bench-loop: setup  ## per-stage step latency over the static fixture -> bench/re
 
 bench-sim: setup  ## sim render time per frame against a rooms-only baseline -> bench/results/sim.json
 	$(PY) -m sim.benchmark
+
+bench-safety: setup  ## randomized sim episodes with the body: contacts, clearance, pop-up and camera-loss stops -> bench/results/safety.json
+	$(PY) -m bench.safety
 
 clean:  ## remove builds, runs and caches (keeps .venv)
 	rm -rf $(BUILD) runs .pytest_cache .ruff_cache

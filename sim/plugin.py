@@ -47,7 +47,7 @@ class MonitorView(FrameSource):
         self.index += 1
         return Frame(rgb=rgb, depth_m=depth, K=K, stamp_s=stamp, depth_scale_m=self.world.depth_scale_m,
                      T_world_cam=T_world_cam, T_world_base=np.asarray(T_world_base), index=self.index,
-                     source="sim:monitor")
+                     source="sim:monitor", instance_mask=mask)
 
 
 class SimSourcePlugin:

@@ -85,7 +85,7 @@ class Rig:
         source = source or self.source
         gate = ObstacleGate(self.world.T_base_cam, ROBOT.body, ROBOT.safety, MOVE_STEP_M, TURN_STEP_RAD)
         monitor = CollisionMonitor(source, self.base, self.world.T_base_cam, ROBOT.body, ROBOT.safety,
-                                   self.limits.max_linear_mps)
+                                   self.limits.max_linear_mps, capture_time=lambda f: f.stamp_s)
         return Navigator(source, models.perception, models.memory, policy, gate, "go to the box", base=self.base,
                          pose_of=self.pose_of, monitor=monitor, contacts=self.watch.snapshot,
                          capture_time=lambda f: f.stamp_s, **kw)

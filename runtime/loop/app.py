@@ -27,7 +27,7 @@ from runtime.frames.odometry_join import odometry_pose_join
 from runtime.frames.open import is_recording_spec
 from runtime.frames.prepare import chain_prepares
 from runtime.frames.registry import SourceOptions, source_plugin
-from runtime.loop.navigator import EpisodeResult, Navigator, StepRecord
+from runtime.loop.navigator import EpisodeResult, Navigator, StepRecord, _host_monotonic
 from runtime.loop.run_folder import RunFolder, atomic_write_json
 from runtime.loop.shutdown import StopRequest
 from runtime.policy.actions import MOVE_STEP_M, TURN_STEP_RAD
@@ -204,7 +204,8 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
             monitor = None
             if base is not None and not args.dry_run:
                 monitor = CollisionMonitor(monitor_source or source, base, T_base_cam, robot.body, robot.safety,
-                                           robot.base.base_limits().max_linear_mps)
+                                           robot.base.base_limits().max_linear_mps, fps=robot.camera.fps,
+                                           capture_time=capture_time or _host_monotonic)
             viz = None
             if args.viz:
                 from runtime.loop.viz import RerunViz

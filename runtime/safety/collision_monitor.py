@@ -43,13 +43,14 @@ class CollisionMonitor:
 
     def __init__(self, source: FrameSource, base: Any, T_base_cam: np.ndarray, footprint: Footprint,
                  config: SafetyConfig, max_linear_mps: float, clock: Callable[[], float] = time.monotonic,
-                 fps: float = 30.0) -> None:
+                 fps: float = 30.0, capture_time: Callable[[Any], float | None] | None = None) -> None:
         self.source, self.base, self.footprint, self.config = source, base, footprint, config
         self.T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
         self.stop_zone_m, self.slow_zone_m = config.zones_m(max_linear_mps)
         self.clock = clock
         self.frames_seen = 0
         self.min_period_s = 1.0 / fps  # a camera delivers at its rate; a renderer (the sim) is paced to it
+        self.capture_time = capture_time  # a frame's capture time on `clock` (None: the time read() returned)
 
     def run(self, kind: str, amount: float, motion: Callable[[], Any]) -> tuple[Any, list[dict]]:
         """Run `motion()` (a blocking bridge call) while watching; returns its result and the interventions."""
@@ -98,7 +99,8 @@ class CollisionMonitor:
                 return
             if state.done.is_set():
                 return
-            state.last_frame_s = self.clock()
+            captured = self.capture_time(frame) if self.capture_time is not None else None
+            state.last_frame_s = self.clock() if captured is None else min(float(captured), self.clock())
             self.frames_seen += 1
             if kind != "forward" or state.stopped:
                 continue

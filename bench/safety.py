@@ -1,0 +1,254 @@
+"""Safety benchmark: randomized sim episodes with the robot's body, a pop-up obstacle and a camera that goes silent.
+
+Every episode builds a seeded world (layout seed = episode), puts the Scout Mini body of the sim robot file at a
+random free pose in room A, adds 1-3 random obstacles ahead (boxes, thin posts, low boxes) and drives random actions
+from the policy's action space (turn k x 15 deg, forward m x 0.25 m) through the real safety stack: the loop's
+`Driver` (gate with its local obstacle map, collision monitor, AgileX backend on a virtual CAN bus, simulated
+firmware). The models are left out: the tiny build's random-weight policy answers `stop.` on the first step, so it
+would never move, and perception does not change what the gate sees. The contact watch counts every touch of the
+body with a wall or an object. Goals: contacts_total 0, popup latency max <= 150 ms + one frame period, popup margin
+min > 0, camera_loss_stop_ms max <= 300 ms + one control period.
+
+    python -m bench.safety [--episodes 50] [--steps 2] [--trials 8]   -> bench/results/safety.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import random
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from contextlib import ExitStack
+from pathlib import Path
+from types import SimpleNamespace
+
+REPO = Path(__file__).resolve().parents[1]
+OUT = REPO / "bench" / "results" / "safety.json"
+WIDTH, HEIGHT = 160, 120
+
+
+def _stack(stack: ExitStack, seed: int, start: tuple[float, float, float] | None = None) -> SimpleNamespace:
+    """World with the body, firmware, backend, posed source, contact watch and the loop's driver."""
+    from firmware_bridge.factory import open_base
+    from firmware_bridge.sim.agilex import AgilexSimFirmware
+    from runtime.config.robot import load_robot_config
+    from runtime.frames.odometry_join import odometry_pose_join
+    from runtime.geometry.transforms import T_from_xy_yaw
+    from runtime.loop.drive import Driver
+    from runtime.policy.actions import MOVE_STEP_M, TURN_STEP_RAD
+    from runtime.safety.collision_monitor import CollisionMonitor
+    from runtime.safety.gate import ObstacleGate
+    from sim.contacts import ContactWatch
+    from sim.plugin import MonitorView
+    from sim.source import SimFrameSource
+    from sim.world import SimWorld
+
+    robot = load_robot_config("sim")
+    world = stack.enter_context(SimWorld(seed=seed, width=WIDTH, height=HEIGHT))
+    b = robot.body
+    world.set_body(b.length_m, b.width_m, b.height_m, b.origin_x_m, b.origin_y_m)
+    start = start or world.start_pose
+    channel = f"bench-safety-{os.getpid()}-{time.monotonic_ns()}"
+    firmware = AgilexSimFirmware(channel=channel, interface="virtual").start()
+    stack.callback(firmware.stop)
+    limits = robot.base.base_limits()
+    base = stack.enter_context(open_base("agilex", channel=channel, interface="virtual", limits=limits))
+    source = SimFrameSource.from_pose_provider(world, firmware.true_pose, origin_pose=start, clock_fn=time.monotonic)
+    pose_of = odometry_pose_join(base, world.T_base_cam, T_from_xy_yaw(*start))
+    watch = ContactWatch(world, firmware.true_pose, start).start()
+    stack.callback(watch.stop)
+    view = Recorded(MonitorView(world, firmware.true_pose, start))
+    gate = ObstacleGate(world.T_base_cam, robot.body, robot.safety, MOVE_STEP_M, TURN_STEP_RAD)
+    monitor = CollisionMonitor(view, base, world.T_base_cam, robot.body, robot.safety, limits.max_linear_mps,
+                               capture_time=lambda f: f.stamp_s)
+    driver = Driver(gate, base, monitor, lambda: None, lambda t: pose_of(source.read()))
+    return SimpleNamespace(robot=robot, world=world, firmware=firmware, base=base, source=source, pose_of=pose_of,
+                           watch=watch, view=view, driver=driver, limits=limits, monitor=monitor)
+
+
+class Recorded:
+    """Passes frames through and keeps (capture stamp, frame) of each; can go silent from a given time on."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.frames, self.silent_from = inner, [], None
+
+    def read(self, timeout_s: float = 1.0):
+        from runtime.errors import FrameTimeout
+
+        if self.silent_from is not None and time.monotonic() >= self.silent_from:
+            time.sleep(timeout_s)
+            raise FrameTimeout("bench: camera silent")
+        frame = self.inner.read(timeout_s)
+        self.frames.append(frame)
+        return frame
+
+
+def _record():
+    return SimpleNamespace(motions=[], safety=[], gate="", gate_decisions=0)
+
+
+def _free_start(world, rng: random.Random) -> tuple[float, float, float]:
+    room = world.rooms[0]
+    for _ in range(200):
+        x = rng.uniform(room.x_min + 0.6, room.x_max - 0.6)
+        y = rng.uniform(room.y_min + 0.6, room.y_max - 0.6)
+        pose = (x, y, rng.uniform(-math.pi, math.pi))
+        if world.contacts_at(pose)[1] > 0.15:
+            return pose
+    return world.start_pose
+
+
+def episode(seed: int, steps: int) -> dict:
+    rng = random.Random(seed)
+    with ExitStack() as probe:  # a free start pose for this layout
+        from sim.world import SimWorld
+
+        w = probe.enter_context(SimWorld(seed=seed, width=16, height=16))
+        from runtime.config.robot import load_robot_config
+
+        b = load_robot_config("sim").body
+        w.set_body(b.length_m, b.width_m, b.height_m)
+        start = _free_start(w, rng)
+    with ExitStack() as stack:
+        r = _stack(stack, seed, start)
+        x, y, yaw = start
+        for _ in range(rng.randint(1, 3)):
+            d, a = rng.uniform(0.9, 2.5), rng.uniform(-0.7, 0.7)
+            kind = rng.choice(["box", "post", "low"])
+            size = {"box": (0.4, 0.4, 0.9), "post": (0.05, 0.05, 1.0), "low": (0.4, 0.5, 0.15)}[kind]
+            bx, by = x + d * math.cos(yaw + a), y + d * math.sin(yaw + a)
+            if r.world.contacts_at((bx, by, 0.0), reach_m=0.5)[1] > 0.0:
+                r.world.add_box((bx, by), size_m=size, name=kind)
+        r.watch.sample()
+        gate_n = monitor_n = motions = 0
+        for _ in range(steps):
+            frame = r.pose_of(r.source.read())
+            k = rng.randint(-4, 4)
+            m = 0 if abs(k) >= 4 else rng.randint(1, 8)
+            rec = _record()
+            r.driver.execute(r.driver.plan(k * math.radians(15), m * 0.25, frame), rec)
+            gate_n += rec.gate_decisions
+            monitor_n += sum(1 for i in rec.safety if i["kind"] in ("stop_zone", "camera_silent"))
+            motions += len(rec.motions)
+        r.watch.sample()
+        snap = r.watch.snapshot()
+    return {"seed": seed, "contacts": snap["contacts"], "min_clearance_m": snap["min_clearance_m"],
+            "gate_interventions": gate_n, "monitor_interventions": monitor_n, "motions": motions}
+
+
+def popup(seed: int) -> dict:
+    """A 1.3 m box appears 0.15-0.3 m ahead of the bumper (inside the stop zone) during a 2 m forward at top speed."""
+    rng = random.Random(1000 + seed)
+    with ExitStack() as stack:
+        r = _stack(stack, 0)
+        front = r.robot.body.front_m
+        added: dict = {}
+
+        def pop() -> None:
+            x, y, yaw = r.watch.world_pose()
+            d = front + rng.uniform(0.15, 0.3) + 0.2  # inside the stop zone at once
+            added["t"] = time.monotonic()
+            added["id"] = r.world.add_box((x + d * math.cos(yaw), y + d * math.sin(yaw)), size_m=(0.4, 0.4, 1.3))
+            added["face"] = (x + (d - 0.2) * math.cos(yaw), y + (d - 0.2) * math.sin(yaw))
+
+        frame = r.pose_of(r.source.read())
+        threading.Timer(1.2, pop).start()  # at 0.8 m/s after the 1 s ramp
+        rec = _record()
+        r.driver.execute(r.driver.plan(0.0, 2.0, frame), rec)
+        time.sleep(0.2)
+        shown = [f.stamp_s for f in r.view.frames if f.instance_mask is not None and "id" in added
+                 and f.stamp_s >= added["t"] and (f.instance_mask == added["id"]).any()]
+        zero = [t for t, v, _ in r.firmware.commands if shown and t >= shown[0] and v == 0.0]
+        x, y, yaw = r.watch.world_pose()
+        fx, fy = added["face"]
+        margin = (fx - x) * math.cos(yaw) + (fy - y) * math.sin(yaw) - front
+        stopped = any(i["kind"] == "stop_zone" for i in rec.safety)
+        r.watch.sample()
+        return {"latency_ms": (zero[0] - shown[0]) * 1e3 if zero else None, "margin_m": margin, "stopped": stopped,
+                "contacts": r.watch.snapshot()["contacts"]}
+
+
+def camera_loss() -> dict:
+    """The monitor's camera goes silent 1.0 s into a 2 m forward: last frame to the first zero command."""
+    with ExitStack() as stack:
+        r = _stack(stack, 0)
+        frame = r.pose_of(r.source.read())
+        r.view.silent_from = time.monotonic() + 1.0
+        rec = _record()
+        r.driver.execute(r.driver.plan(0.0, 2.0, frame), rec)
+        last = r.view.frames[-1].stamp_s
+        zero = [t for t, v, _ in r.firmware.commands if t > last and v == 0.0]
+        return {"stop_ms": (zero[0] - last) * 1e3 if zero else None,
+                "stopped": any(i["kind"] == "camera_silent" for i in rec.safety)}
+
+
+def _stats(values: list[float]) -> dict:
+    values = [v for v in values if v is not None]
+    if not values:
+        return {"n": 0}
+    q = sorted(values)
+    return {"p50": round(statistics.median(q), 2), "p95": round(q[min(len(q) - 1, int(0.95 * len(q)))], 2),
+            "min": round(q[0], 3), "max": round(q[-1], 2), "n": len(q)}
+
+
+def _git() -> dict:
+    def run(*a: str) -> str:
+        return subprocess.run(["git", *a], cwd=REPO, capture_output=True, text=True).stdout.strip()
+
+    return {"rev": run("rev-parse", "HEAD"), "dirty": bool(run("status", "--porcelain", "--untracked-files=no"))}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--steps", type=int, default=2)
+    ap.add_argument("--trials", type=int, default=8)
+    args = ap.parse_args(argv)
+    t0 = time.monotonic()
+    load_before = os.getloadavg()[0]
+    eps = [episode(s, args.steps) for s in range(args.episodes)]
+    pops = [popup(i) for i in range(args.trials)]
+    losses = [camera_loss() for _ in range(max(3, args.trials // 2))]
+    from runtime.config.robot import load_robot_config
+
+    robot = load_robot_config("sim")
+    limits = robot.base.base_limits()
+    clearances = [e["min_clearance_m"] for e in eps if e["min_clearance_m"] is not None]
+    results = {
+        "episodes": len(eps), "steps_per_episode": args.steps, "motions": sum(e["motions"] for e in eps),
+        "contacts_total": sum(e["contacts"] for e in eps) + sum(p["contacts"] for p in pops),
+        "min_clearance_m": round(min(clearances), 3) if clearances else None,
+        "gate_interventions": sum(e["gate_interventions"] for e in eps),
+        "monitor_interventions": sum(e["monitor_interventions"] for e in eps),
+        "popup_stop": {"trials": len(pops), "stopped": sum(p["stopped"] for p in pops),
+                       "latency_ms": _stats([p["latency_ms"] for p in pops]),
+                       "margin_m": _stats([p["margin_m"] for p in pops]),
+                       "speed_mps": limits.max_linear_mps,
+                       "goal_latency_ms_max": 150 + 1000 / robot.camera.fps},
+        "camera_loss_stop_ms": {**_stats([c["stop_ms"] for c in losses]),
+                                "bound_ms": robot.safety.camera_silence_s * 1e3,
+                                "goal_max_ms": robot.safety.camera_silence_s * 1e3 + limits.control_period_s * 1e3},
+        "per_episode": eps,
+        "setup": {"image": f"{WIDTH}x{HEIGHT}", "robot": "sim", "body": vars(robot.body),
+                  "stop_zone_m": round(robot.safety.zones_m(limits.max_linear_mps)[0], 3),
+                  "actions": "random turn k x 15 deg (|k| <= 4) then forward m x 0.25 m (1..8)"},
+        "provenance": {"git": _git(), "command": " ".join([sys.executable, "-m", "bench.safety", *(argv or [])]),
+                       "wall_s": round(time.monotonic() - t0, 1), "machine": {
+                           "cpus": os.cpu_count(), "python": platform.python_version(),
+                           "load_before": load_before, "load_after": os.getloadavg()[0]}},
+    }
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    OUT.write_text(json.dumps(results, indent=2))
+    print(json.dumps({k: v for k, v in results.items() if k not in ("per_episode", "provenance")}, indent=2))
+    return results
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
