@@ -123,3 +123,16 @@ def test_shipped_scout_mini_body() -> None:
     robot = load_robot_config("scout_mini_d435i")
     assert robot.body.length_m == pytest.approx(0.612) and robot.body.front_m == pytest.approx(0.306)
     assert robot.safety == SafetyConfig()  # the file states the shipped thresholds, nothing test-only
+
+
+def test_robot_file_body_and_safety_keys_are_range_checked_with_the_file_named() -> None:
+    from runtime.config.robot import robot_config_from_dict
+
+    with pytest.raises(ConfigError, match=r"r\.toml: \[body\] width_m"):
+        robot_config_from_dict({"body": {"width_m": 12.0}}, where="r.toml")
+    with pytest.raises(ConfigError, match=r"r\.toml: \[safety\] camera_silence_s"):
+        robot_config_from_dict({"safety": {"camera_silence_s": 0.0}}, where="r.toml")
+    with pytest.raises(ConfigError, match=r"r\.toml: \[camera\] max_invalid_depth_frames"):
+        robot_config_from_dict({"camera": {"max_invalid_depth_frames": 0}}, where="r.toml")
+    with pytest.raises(ConfigError, match=r"\[safety\] has unknown key\(s\) \['robot_width_m'\]"):
+        robot_config_from_dict({"safety": {"robot_width_m": 0.6}}, where="r.toml")  # the old key: moved to [body]
