@@ -360,8 +360,7 @@ class SimWorld:
         x, y, yaw = (float(v) for v in pose)
         c, s = math.cos(yaw), math.sin(yaw)
         centre = [x - c * ox + s * oy, y - s * ox - c * oy, hz]
-        touching: list[int] = []
-        clearance = reach_m
+        touching, clearance = [], reach_m
         with self.lock:
             orn = p.getQuaternionFromEuler([0.0, 0.0, yaw])
             p.resetBasePositionAndOrientation(body, centre, orn, physicsClientId=self._cid)
@@ -370,9 +369,7 @@ class SimWorld:
                 if uid == body or uid in self._ignore_contact:
                     continue
                 pts = p.getClosestPoints(body, uid, distance=reach_m, physicsClientId=self._cid)
-                if not pts:
-                    continue
-                d = min(pt[8] for pt in pts)
+                d = min((pt[8] for pt in pts), default=reach_m)
                 clearance = min(clearance, max(d, 0.0))
                 if d <= 0.0:
                     touching.append(self._body_instance.get(uid, 0))

@@ -62,6 +62,9 @@ class StepRecord:
         ) or ("dry-run" if self.note == "dry-run" else "no motion")
         extra = f" | {self.gate}" if self.gate else ""
         extra += f" | {self.note}" if self.note and self.note != "dry-run" else ""
+        stops = [i["kind"] for i in self.safety if i["kind"] in ("stop_zone", "camera_silent")]
+        extra += f" | monitor: {', '.join(stops)}" if stops else ""
+        extra += f" | CONTACT x{self.contacts}" if self.contacts else ""
         return (
             f"step {self.step:3d}  {self.action:<28} -> {moved:<44} {self.step_ms:8.0f} ms"
             f"  [{self.policy.get('prompt_tokens', 0)} tok, {self.policy.get('decode_calls', 0)} dec]{extra}"
