@@ -1,13 +1,16 @@
 """Safety benchmark: randomized sim episodes with the robot's body, a pop-up obstacle and a camera that goes silent.
 
 Every episode builds a seeded world (layout seed = episode), puts the Scout Mini body of the sim robot file at a
-random free pose in room A, adds 1-3 random obstacles ahead (boxes, thin posts, low boxes) and drives random actions
-from the policy's action space (turn k x 15 deg, forward m x 0.25 m) through the real safety stack: the loop's
+random pose in room A with nothing within 1 m of the body (nothing hidden in the blind zone at the start), adds 1-3
+random obstacles in the start frame's view beyond the blind zone (boxes, thin posts, low boxes) and drives random
+actions from the policy's action space (turn k x 15 deg, forward m x 0.25 m) through the real safety stack: the loop's
 `Driver` (gate with its local obstacle map, collision monitor, AgileX backend on a virtual CAN bus, simulated
 firmware). The models are left out: the tiny build's random-weight policy answers `stop.` on the first step, so it
 would never move, and perception does not change what the gate sees. The contact watch counts every touch of the
-body with a wall or an object. Goals: contacts_total 0, popup latency max <= 150 ms + one frame period, popup margin
-min > 0, camera_loss_stop_ms max <= 300 ms + one control period.
+body with a wall or an object; `contacts_never_in_view` counts those with an object no frame had shown before the
+touch (the blind zone's limit). The baseline is the same episodes with the gate as it was before the body.
+Goals: contacts_total 0, popup latency max <= 150 ms + one frame period, popup margin min > 0,
+camera_loss_stop_ms max <= 300 ms + one control period.
 
     python -m bench.safety [--episodes 50] [--steps 2] [--trials 8]   -> bench/results/safety.json
 """
@@ -56,28 +59,32 @@ def _stack(stack: ExitStack, seed: int, start: tuple[float, float, float] | None
     world.set_body(b.length_m, b.width_m, b.height_m, b.origin_x_m, b.origin_y_m)
     start = start or world.start_pose
     channel = f"bench-safety-{os.getpid()}-{time.monotonic_ns()}"
-    firmware = AgilexSimFirmware(channel=channel, interface="virtual").start()
-    stack.callback(firmware.stop)
     limits = robot.base.base_limits()
+    firmware = AgilexSimFirmware(channel=channel, interface="virtual", track_m=limits.track_m).start()
+    stack.callback(firmware.stop)
     base = stack.enter_context(open_base("agilex", channel=channel, interface="virtual", limits=limits))
-    source = SimFrameSource.from_pose_provider(world, firmware.true_pose, origin_pose=start, clock_fn=time.monotonic)
+    seen: dict = {}
+    source = Recorded(SimFrameSource.from_pose_provider(world, firmware.true_pose, origin_pose=start,
+                                                        clock_fn=time.monotonic), seen)
     pose_of = odometry_pose_join(base, world.T_base_cam, T_from_xy_yaw(*start))
     watch = ContactWatch(world, firmware.true_pose, start).start()
     stack.callback(watch.stop)
-    view = Recorded(MonitorView(world, firmware.true_pose, start))
+    view = Recorded(MonitorView(world, firmware.true_pose, start), seen)
     gate = ObstacleGate(world.T_base_cam, robot.body, robot.safety, MOVE_STEP_M, TURN_STEP_RAD)
     monitor = CollisionMonitor(view, base, world.T_base_cam, robot.body, robot.safety, limits.max_linear_mps,
                                capture_time=lambda f: f.stamp_s)
     driver = Driver(gate, base, monitor, lambda: None, lambda t: pose_of(source.read()))
     return SimpleNamespace(robot=robot, world=world, firmware=firmware, base=base, source=source, pose_of=pose_of,
-                           watch=watch, view=view, driver=driver, limits=limits, monitor=monitor)
+                           watch=watch, view=view, driver=driver, limits=limits, monitor=monitor, seen=seen)
 
 
 class Recorded:
-    """Passes frames through and keeps (capture stamp, frame) of each; can go silent from a given time on."""
+    """Passes frames through and keeps each; notes when each object id was first in view (`seen`); can go silent
+    from a given time on."""
 
-    def __init__(self, inner) -> None:
+    def __init__(self, inner, seen: dict | None = None) -> None:
         self.inner, self.frames, self.silent_from = inner, [], None
+        self.seen = {} if seen is None else seen
 
     def read(self, timeout_s: float = 1.0):
         from runtime.errors import FrameTimeout
@@ -87,7 +94,35 @@ class Recorded:
             raise FrameTimeout("bench: camera silent")
         frame = self.inner.read(timeout_s)
         self.frames.append(frame)
+        if frame.instance_mask is not None:
+            for oid in set(frame.instance_mask[::2, ::2].ravel().tolist()) - {0}:
+                self.seen.setdefault(int(oid), frame.stamp_s)
         return frame
+
+
+class BaselineDriver:
+    """The gate as it was before the body: the corridor straight ahead of the pre-turn heading, 0.5 m wide, stop
+    distance 0.2 m from the base origin, no turn check, no local map, no collision monitor."""
+
+    def __init__(self, r: SimpleNamespace) -> None:
+        from runtime.safety.config import SafetyConfig
+        from runtime.safety.footprint import Footprint
+        from runtime.safety.gate import ObstacleGate
+
+        point = Footprint(length_m=0.05, width_m=0.5, height_m=1.4)  # bumper at the origin, as the old gate measured
+        self.gate = ObstacleGate(r.world.T_base_cam, point, SafetyConfig(stop_distance_m=0.2, side_margin_m=0.05),
+                                 0.25)
+        self.base = r.base
+
+    def plan(self, turn: float, forward: float, frame) -> tuple:
+        return turn, self.gate.check_forward(forward, frame).allowed, []
+
+    def execute(self, plan: tuple, rec: SimpleNamespace) -> None:
+        turn, forward, _ = plan
+        if abs(turn) > 1e-9:
+            rec.motions.append(self.base.turn(turn).as_dict())
+        if forward > 0 and (not rec.motions or rec.motions[-1]["ok"]):
+            rec.motions.append(self.base.forward(forward).as_dict())
 
 
 def _record():
@@ -100,12 +135,12 @@ def _free_start(world, rng: random.Random) -> tuple[float, float, float]:
         x = rng.uniform(room.x_min + 0.6, room.x_max - 0.6)
         y = rng.uniform(room.y_min + 0.6, room.y_max - 0.6)
         pose = (x, y, rng.uniform(-math.pi, math.pi))
-        if world.contacts_at(pose)[1] > 0.15:
+        if world.contacts_at(pose)[1] > 1.0:  # free surroundings: nothing within the blind zone at the start
             return pose
     return world.start_pose
 
 
-def episode(seed: int, steps: int) -> dict:
+def episode(seed: int, steps: int, baseline: bool = False) -> dict:
     rng = random.Random(seed)
     with ExitStack() as probe:  # a free start pose for this layout
         from sim.world import SimWorld
@@ -118,9 +153,10 @@ def episode(seed: int, steps: int) -> dict:
         start = _free_start(w, rng)
     with ExitStack() as stack:
         r = _stack(stack, seed, start)
+        driver = BaselineDriver(r) if baseline else r.driver
         x, y, yaw = start
-        for _ in range(rng.randint(1, 3)):
-            d, a = rng.uniform(0.9, 2.5), rng.uniform(-0.7, 0.7)
+        for _ in range(rng.randint(1, 3)):  # in the start frame's view, beyond the blind zone
+            d, a = rng.uniform(1.9, 3.0), rng.uniform(-0.35, 0.35)
             kind = rng.choice(["box", "post", "low"])
             size = {"box": (0.4, 0.4, 0.9), "post": (0.05, 0.05, 1.0), "low": (0.4, 0.5, 0.15)}[kind]
             bx, by = x + d * math.cos(yaw + a), y + d * math.sin(yaw + a)
@@ -128,19 +164,27 @@ def episode(seed: int, steps: int) -> dict:
                 r.world.add_box((bx, by), size_m=size, name=kind)
         r.watch.sample()
         gate_n = monitor_n = motions = 0
+        log = []
         for _ in range(steps):
             frame = r.pose_of(r.source.read())
             k = rng.randint(-4, 4)
             m = 0 if abs(k) >= 4 else rng.randint(1, 8)
             rec = _record()
-            r.driver.execute(r.driver.plan(k * math.radians(15), m * 0.25, frame), rec)
+            driver.execute(driver.plan(k * math.radians(15), m * 0.25, frame), rec)
             gate_n += rec.gate_decisions
             monitor_n += sum(1 for i in rec.safety if i["kind"] in ("stop_zone", "camera_silent"))
             motions += len(rec.motions)
+            log.append({"action": [k * 15, m * 0.25], "gate": rec.gate,
+                        "motions": [(x["kind"], round(x["achieved"], 3), x["reason"]) for x in rec.motions],
+                        "monitor": [i["kind"] for i in rec.safety]})
         r.watch.sample()
         snap = r.watch.snapshot()
-    return {"seed": seed, "contacts": snap["contacts"], "min_clearance_m": snap["min_clearance_m"],
-            "gate_interventions": gate_n, "monitor_interventions": monitor_n, "motions": motions}
+        unseen = sum(1 for e in snap["events"] if e["object"] not in r.seen or r.seen[e["object"]] > e["t_s"])
+    return {"seed": seed, "start": [round(v, 3) for v in start], "contacts": snap["contacts"],
+            "contacts_never_in_view": unseen,
+            "min_clearance_m": snap["min_clearance_m"], "gate_interventions": gate_n,
+            "monitor_interventions": monitor_n,
+            "motions": motions, "steps": log, "contact_events": snap["events"]}
 
 
 def popup(seed: int) -> dict:
@@ -214,6 +258,7 @@ def main(argv: list[str] | None = None) -> dict:
     t0 = time.monotonic()
     load_before = os.getloadavg()[0]
     eps = [episode(s, args.steps) for s in range(args.episodes)]
+    base_eps = [episode(s, args.steps, baseline=True) for s in range(args.episodes)]
     pops = [popup(i) for i in range(args.trials)]
     losses = [camera_loss() for _ in range(max(3, args.trials // 2))]
     from runtime.config.robot import load_robot_config
@@ -224,8 +269,15 @@ def main(argv: list[str] | None = None) -> dict:
     results = {
         "episodes": len(eps), "steps_per_episode": args.steps, "motions": sum(e["motions"] for e in eps),
         "contacts_total": sum(e["contacts"] for e in eps) + sum(p["contacts"] for p in pops),
+        "contacts_never_in_view": sum(e["contacts_never_in_view"] for e in eps),
         "min_clearance_m": round(min(clearances), 3) if clearances else None,
         "gate_interventions": sum(e["gate_interventions"] for e in eps),
+        "baseline_old_gate": {"what": "same episodes, gate as before: pre-turn corridor from the origin, no turn "
+                                      "check, no local map, no monitor",
+                              "contacts_total": sum(e["contacts"] for e in base_eps),
+                              "episodes_with_contact": sum(1 for e in base_eps if e["contacts"]),
+                              "contacts_never_in_view": sum(e["contacts_never_in_view"] for e in base_eps)},
+        "episodes_with_contact": sum(1 for e in eps if e["contacts"]),
         "monitor_interventions": sum(e["monitor_interventions"] for e in eps),
         "popup_stop": {"trials": len(pops), "stopped": sum(p["stopped"] for p in pops),
                        "latency_ms": _stats([p["latency_ms"] for p in pops]),
@@ -236,6 +288,8 @@ def main(argv: list[str] | None = None) -> dict:
                                 "bound_ms": robot.safety.camera_silence_s * 1e3,
                                 "goal_max_ms": robot.safety.camera_silence_s * 1e3 + limits.control_period_s * 1e3},
         "per_episode": eps,
+        "per_episode_baseline": [{k: e[k] for k in ("seed", "contacts", "min_clearance_m", "contact_events")}
+                                 for e in base_eps],
         "setup": {"image": f"{WIDTH}x{HEIGHT}", "robot": "sim", "body": vars(robot.body),
                   "stop_zone_m": round(robot.safety.zones_m(limits.max_linear_mps)[0], 3),
                   "actions": "random turn k x 15 deg (|k| <= 4) then forward m x 0.25 m (1..8)"},

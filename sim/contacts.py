@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections.abc import Callable
 
 from sim.world import SimWorld
@@ -47,7 +48,7 @@ class ContactWatch:
             now = set(touching)
             for oid in sorted(now - self._touching):
                 self.total += 1
-                self.events.append({"object": oid, "pose": [round(v, 3) for v in pose]})
+                self.events.append({"object": oid, "pose": [round(v, 3) for v in pose], "t_s": time.monotonic()})
             self._touching = now
 
     def snapshot(self) -> dict:

@@ -78,7 +78,8 @@ class SimSourcePlugin:
         from runtime.geometry.transforms import T_from_xy_yaw
 
         world = stack.enter_context(SimWorld(seed=options.seed, width=options.width, height=options.height))
-        firmware = AgilexSimFirmware(channel=f"dynam3d-sim-{os.getpid()}", interface="virtual").start()
+        firmware = AgilexSimFirmware(channel=f"dynam3d-sim-{os.getpid()}", interface="virtual",
+                                     track_m=getattr(limits, "track_m", 0.5)).start()  # odometry == truth
         stack.callback(firmware.stop)
         b = options.body
         if b is not None:

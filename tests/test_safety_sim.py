@@ -61,9 +61,9 @@ class Rig:
         b = ROBOT.body
         self.world.set_body(b.length_m, b.width_m, b.height_m, b.origin_x_m, b.origin_y_m)
         channel = f"safety-test-{os.getpid()}-{time.monotonic_ns()}"
-        self.firmware = AgilexSimFirmware(channel=channel, interface="virtual").start()
+        self.limits = ROBOT.base.base_limits()  # the firmware's track matches, so odometry is the true pose
+        self.firmware = AgilexSimFirmware(channel=channel, interface="virtual", track_m=self.limits.track_m).start()
         stack.callback(self.firmware.stop)
-        self.limits = ROBOT.base.base_limits()
         self.base = stack.enter_context(open_base("agilex", channel=channel, interface="virtual", limits=self.limits))
         self.source = SimFrameSource.from_pose_provider(self.world, self.firmware.true_pose,
                                                         origin_pose=self.world.start_pose, clock_fn=time.monotonic)
