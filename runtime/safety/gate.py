@@ -112,7 +112,8 @@ class ObstacleGate:
         if abs(angle_rad) < 1e-9:
             return GateDecision("turn", angle_rad, angle_rad, None, "")
         ev = evidence or self.evidence(frame, memory_points_world, T_world_base)
-        r = self.footprint.swept_radius_m + self.config.side_margin_m
+        f, m = self.footprint, self.config.side_margin_m
+        r = math.hypot(max(f.front_m, f.rear_m) + m, max(f.left_m, f.right_m) + m)  # the grown body's corner
         near_d = ev.depth[np.hypot(ev.depth[:, 0], ev.depth[:, 1]) <= r]
         near_m = ev.memory[np.hypot(ev.memory[:, 0], ev.memory[:, 1]) <= r]
         if len(near_d) < self.config.min_depth_points and len(near_m) < self.config.min_memory_points:
