@@ -8,7 +8,8 @@ actions from the policy's action space (turn k x 15 deg, forward m x 0.25 m) thr
 firmware). The models are left out: the tiny build's random-weight policy answers `stop.` on the first step, so it
 would never move, and perception does not change what the gate sees. The contact watch counts every touch of the
 body with a wall or an object; `contacts_never_in_view` counts those with an object no frame had shown before the
-touch (the blind zone's limit). The baseline is the same episodes with the gate as it was before the body.
+touch (in view: at least 40 of its pixels in one frame; the blind zone's limit). The baseline is the same episodes
+with the gate as it was before the body.
 Goals: contacts_total 0, popup latency max <= 150 ms + one frame period, popup margin min > 0,
 camera_loss_stop_ms max <= 300 ms + one control period.
 
@@ -32,9 +33,12 @@ from contextlib import ExitStack
 from pathlib import Path
 from types import SimpleNamespace
 
+import numpy as np
+
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "bench" / "results" / "safety.json"
 WIDTH, HEIGHT = 160, 120
+SEEN_SAMPLES = 10  # an object counts as in view with this many pixels of every 2nd row and column
 
 
 def _stack(stack: ExitStack, seed: int, start: tuple[float, float, float] | None = None) -> SimpleNamespace:
@@ -73,7 +77,7 @@ def _stack(stack: ExitStack, seed: int, start: tuple[float, float, float] | None
     gate = ObstacleGate(world.T_base_cam, robot.body, robot.safety, MOVE_STEP_M, TURN_STEP_RAD)
     monitor = CollisionMonitor(view, base, world.T_base_cam, robot.body, robot.safety, limits.max_linear_mps,
                                capture_time=lambda f: f.stamp_s)
-    driver = Driver(gate, base, monitor, lambda: None, lambda t: pose_of(source.read()))
+    driver = Driver(gate, base, monitor, lambda: None, lambda t: pose_of(source.read()), pose_of)
     return SimpleNamespace(robot=robot, world=world, firmware=firmware, base=base, source=source, pose_of=pose_of,
                            watch=watch, view=view, driver=driver, limits=limits, monitor=monitor, seen=seen)
 
@@ -95,8 +99,10 @@ class Recorded:
         frame = self.inner.read(timeout_s)
         self.frames.append(frame)
         if frame.instance_mask is not None:
-            for oid in set(frame.instance_mask[::2, ::2].ravel().tolist()) - {0}:
-                self.seen.setdefault(int(oid), frame.stamp_s)
+            ids, counts = np.unique(frame.instance_mask[::2, ::2], return_counts=True)
+            for oid, n in zip(ids.tolist(), counts.tolist(), strict=True):
+                if oid and n >= SEEN_SAMPLES:  # enough of it for the gate's point thresholds, not a sliver
+                    self.seen.setdefault(int(oid), frame.stamp_s)
         return frame
 
 

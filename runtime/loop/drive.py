@@ -34,11 +34,14 @@ class Driver:
     """Gate + monitor + base for one step; `read_after(t)` returns a posed frame captured after monotonic time t."""
 
     def __init__(self, gate: ObstacleGate, base: Any | None, monitor: CollisionMonitor | None,
-                 memory_points: Callable[[], Any], read_after: Callable[[float], Frame | None]) -> None:
+                 memory_points: Callable[[], Any], read_after: Callable[[float], Frame | None],
+                 pose_of: Callable[[Frame], Frame] | None = None) -> None:
         self.gate, self.base, self.monitor = gate, base, monitor
         self.model_memory_points = memory_points
         self.read_after = read_after
         self.local_map = LocalObstacleMap(gate.T_base_cam, gate.footprint, gate.config)
+        if monitor is not None and pose_of is not None:  # frames seen while moving, placed with odometry on arrival
+            monitor.on_frame = lambda frame: self.local_map.add(pose_of(frame))
 
     def memory_points(self) -> np.ndarray:
         """The gate's own recent obstacle points and the model memory's points, world frame."""

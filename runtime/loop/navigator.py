@@ -154,7 +154,8 @@ class Navigator:
         self.capture_time = capture_time or _host_monotonic  # a frame's capture time on time.monotonic, or None
         self._result: EpisodeResult | None = None
         self._rest_since_s: float | None = None
-        self.driver = Driver(gate, None if self.dry_run else base, monitor, self._memory_points, self._read_after)
+        self.driver = Driver(gate, None if self.dry_run else base, monitor, self._memory_points, self._read_after,
+                             pose_of)
 
     # ------------------------------------------------------------------------------------------------ frames
     def _read_after(self, t_s: float) -> Frame | None:

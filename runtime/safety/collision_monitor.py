@@ -51,6 +51,7 @@ class CollisionMonitor:
         self.frames_seen = 0
         self.min_period_s = 1.0 / fps  # a camera delivers at its rate; a renderer (the sim) is paced to it
         self.capture_time = capture_time  # a frame's capture time on `clock` (None: the time read() returned)
+        self.on_frame: Callable[[Any], None] | None = None  # every frame read while moving (the gate's map takes it)
 
     def run(self, kind: str, amount: float, motion: Callable[[], Any]) -> tuple[Any, list[dict]]:
         """Run `motion()` (a blocking bridge call) while watching; returns its result and the interventions."""
@@ -102,14 +103,15 @@ class CollisionMonitor:
             captured = self.capture_time(frame) if self.capture_time is not None else None
             state.last_frame_s = self.clock() if captured is None else min(float(captured), self.clock())
             self.frames_seen += 1
-            if kind != "forward" or state.stopped:
-                continue
             try:
                 frame.require_depth()
             except FrameError:
                 continue  # no depth in this frame: like no frame, the silence bound covers it
             state.last_depth_s = state.last_frame_s
-            self._check_zones(state, frame, amount, start_xy)
+            if kind == "forward" and not state.stopped:
+                self._check_zones(state, frame, amount, start_xy)
+            if self.on_frame is not None:
+                self.on_frame(frame)
 
     def _check_zones(self, state: _Watch, frame: Any, amount: float, start_xy: tuple[float, float] | None) -> None:
         c, f = self.config, self.footprint

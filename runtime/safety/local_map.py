@@ -5,7 +5,9 @@ compat profile's frames. The gate needs denser evidence around the body: the bli
 sides a turn sweeps. So every decision frame's depth obstacle points (between the floor clearance and the body's
 height) are put into the world frame with the frame's pose, thinned to one per `voxel_m` cube, and kept for the last
 `keep_frames` frames (an object that moved away leaves its old points only that long) and within `radius_m` of the
-robot.
+robot. The collision monitor's frames during a motion go in too, placed with the odometry read when each arrives
+(at 0.8 m/s a frame 30 ms old is placed 2.4 cm off): they show the sides while the robot turns and an object's near
+parts while it approaches, before they fall into the blind zone.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ class LocalObstacleMap:
     """World-frame obstacle points of the last few posed frames."""
 
     def __init__(self, T_base_cam: np.ndarray, footprint: Footprint, config: SafetyConfig, voxel_m: float = 0.05,
-                 keep_frames: int = 8, radius_m: float = 4.0) -> None:
+                 keep_frames: int = 60, radius_m: float = 4.0) -> None:
         self.T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
         self.footprint, self.config = footprint, config
         self.voxel_m, self.radius_m = voxel_m, radius_m
