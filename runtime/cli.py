@@ -19,6 +19,8 @@ from runtime.logs import configure_logging
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("runtime.commands.demo", "the embedded default: closed-loop episode in the sim on the demo build"),
     "run": ("runtime.commands.run", "navigate: live D435i, a recording or the sim, base over CAN or serial"),
+    "serve": ("runtime.commands.serve", "serve decisions to robots over Zenoh: perception, memory and policy on the "
+                                        "workstation's GPU"),
     "profile": ("runtime.commands.profile", "run the loop N steps and print per-stage latency, trace and chart"),
     "record": ("runtime.commands.record", "record frames and poses from a source into an MCAP file"),
     "replay": ("runtime.commands.replay", "play a recording back through the frame pipeline and print each frame"),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from runtime.commands.loop_args import add_loop_arguments
+from runtime.commands.remote_args import add_remote_arguments, check_build_or_remote
 
 HELP = "run the loop N steps and print per-stage latency, trace and chart"
 
@@ -12,10 +13,12 @@ HELP = "run the loop N steps and print per-stage latency, trace and chart"
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_loop_arguments(parser)
     parser.add_argument("--steps", type=int, default=10, help="number of steps to time (after one warm-up step)")
+    add_remote_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
     from runtime.loop.app import run_from_args
 
+    check_build_or_remote(args, "profile")
     args.max_steps = args.steps + 1
     return run_from_args(args, mode="profile", stop_on_action=False)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from runtime.commands.loop_args import add_loop_arguments
+from runtime.commands.remote_args import add_remote_arguments, check_build_or_remote
 
 HELP = "navigate: live D435i, a recording or the sim, base over CAN or serial"
 
@@ -14,13 +15,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "examples:\n"
         "  dynam3d run --build build/demo --robot scout_mini_d435i --instruction 'go to the kitchen'\n"
         "  dynam3d run --build build/demo --source sim --scenario dynamic\n"
-        "  dynam3d run --build build/demo --source tests/data/static --dry-run"
+        "  dynam3d run --build build/demo --source tests/data/static --dry-run\n"
+        "  dynam3d run --remote tcp/192.168.1.10:7447 --robot scout.toml --instruction 'go to the kitchen'"
     )
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     add_loop_arguments(parser)
+    add_remote_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
     from runtime.loop.app import run_from_args
 
+    check_build_or_remote(args, "run")
     return run_from_args(args, mode="run")

@@ -17,6 +17,7 @@ import numpy as np
 from firmware_bridge.errors import BridgeError
 from firmware_bridge.limits import BaseLimits, get_base_limits
 from runtime.errors import ConfigError
+from runtime.remote.settings import RemoteConfig
 
 if TYPE_CHECKING:
     from runtime.memory.config import MemoryConfig
@@ -179,10 +180,12 @@ class RobotConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
     memory: MemoryLimits = field(default_factory=MemoryLimits)
+    remote: RemoteConfig = field(default_factory=RemoteConfig)  # dynam3d run --remote (runtime/remote/settings.py)
 
 
 _SECTIONS = {"camera": CameraConfig, "extrinsic": ExtrinsicConfig, "base": BaseConfig, "safety": SafetyConfig,
-             "loop": LoopConfig, "memory": MemoryLimits}
+             "loop": LoopConfig, "memory": MemoryLimits,
+             "remote": RemoteConfig}
 
 
 def robot_config_from_dict(data: dict, where: str = "robot config") -> RobotConfig:

@@ -132,8 +132,8 @@ def _print_step(record: StepRecord) -> None:
     print(record.line(), flush=True)
 
 
-def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = True) -> int:
-    """`dynam3d run|profile|demo`: build everything, run one episode, write the run folder, print the profile."""
+def _check_build(args: argparse.Namespace, mode: str) -> tuple[Any, CompatProfile]:
+    """The verified build of `--build` and its compat profile (refused when `--compat` names another)."""
     build_dir = Path(args.build)
     if not (build_dir / "manifest.json").exists():
         hint = "make build-demo" if mode == "demo" else "dynam3d export --preset demo --out build/demo"
@@ -145,24 +145,39 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
             f"build {build_dir} was exported for the '{build.compat}' profile, not '{profile_name}': its networks "
             f"expect that profile's inputs; re-export with --compat {profile_name} or drop --compat"
         )
-    profile = get_compat(profile_name)
+    return build, get_compat(profile_name)
+
+
+def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = True) -> int:
+    """`dynam3d run|profile|demo`: build everything, run one episode, write the run folder, print the profile."""
     if args.robot is None and args.source == "realsense":
         raise ConfigError("live runs need --robot ROBOT.toml (camera, T_base_cam, base link); see runtime/config/")
-    robot = load_robot_config(args.robot or "sim")
-    max_steps = args.max_steps or robot.loop.max_steps
+    provider = None
+    if getattr(args, "remote", None):  # perception, memory and policy on a `dynam3d serve` workstation
+        from runtime.remote.robot_side import open_remote
 
-    models = load_models(build, profile, args.providers, max_steps, robot.loop.llm_stall_s, args.memory,
-                         args.keep_memory, robot.memory)
-    memory, perception, policy = models.memory, models.perception, models.policy
-
-    # what a reader thread makes ahead of each step: the CLIP input and the memory's cell geometry
-    prepare = chain_prepares(perception.prepare, memory.prepare)
+        robot = load_robot_config(args.robot or "sim")
+        max_steps = args.max_steps or robot.loop.max_steps
+        provider, label = open_remote(args, robot, max_steps)
+        memory = perception = policy = prepare = None
+    else:
+        build, profile = _check_build(args, mode)
+        robot = load_robot_config(args.robot or "sim")
+        max_steps = args.max_steps or robot.loop.max_steps
+        models = load_models(build, profile, args.providers, max_steps, robot.loop.llm_stall_s, args.memory,
+                             args.keep_memory, robot.memory)
+        memory, perception, policy = models.memory, models.perception, models.policy
+        # what a reader thread makes ahead of each step: the CLIP input and the memory's cell geometry
+        prepare = chain_prepares(perception.prepare, memory.prepare)
+        label = f"{build.preset} build ({profile.name} profile)"
     run = RunFolder(args.runs_dir, name=mode)
     timer = StageTimer()
     stop = StopRequest()
     # the handlers hold from before the base opens until the run is saved: a signal at any point is a clean stop
     with stop:
         with Session() as stack:
+            if provider is not None:
+                stack.callback(provider.close)
             pose_of = None
             T_base_cam = robot.extrinsic.T_base_cam()
             if args.source == "realsense":
@@ -200,30 +215,38 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
                 source, perception, memory, policy, gate, args.instruction, base=base, timer=timer, stop=stop,
                 pose_of=pose_of, recorder=recorder,
                 dry_run=args.dry_run or base is None, frame_timeout_s=robot.camera.frame_timeout_s,
-                on_step=_print_step, viz=viz, on_halt=interactive_reset(base),
+                on_step=_print_step, viz=viz, on_halt=interactive_reset(base), provider=provider,
             )
-            print(f"episode: {args.instruction!r} on {build.preset} build ({profile.name} profile), "
+            print(f"episode: {args.instruction!r} on {label}, "
                   f"source {args.source}, up to {max_steps} steps -> {run.path}", flush=True)
             result = navigator.run(max_steps, stop_on_action=stop_on_action)
-        return _finish(result, run, timer, memory, args, mode)
+        return _finish(result, run, timer, memory, args, mode, provider)
 
 
-def _finish(result: EpisodeResult, run: RunFolder, timer: StageTimer, memory: object, args: argparse.Namespace,
-            mode: str) -> int:
-    """Save memory, profile, trace, chart and summary; print the profile table; return the exit code."""
-    memory.save(run.memory)
-    if args.keep_memory and args.memory:
+def _finish(result: EpisodeResult, run: RunFolder, timer: StageTimer, memory: Any, args: argparse.Namespace,
+            mode: str, provider: Any = None) -> int:
+    """Save memory, profile, trace, chart and summary; print the profile table; return the exit code.
+
+    A remote run has no memory here (the server keeps it): its profile gains the network time and bytes per step."""
+    if memory is not None:
+        memory.save(run.memory)
+    if memory is not None and args.keep_memory and args.memory:
         memory.save(args.memory)
         log.info("memory kept in %s", args.memory)
     skip = 1 if len(result.steps) > 1 else 0  # the first step pays session and cache warm-up
     summary = timer.summary(skip_steps=skip)
-    atomic_write_json(run.profile_json, {"skip_steps": skip, "stages": summary})
+    profile = {"skip_steps": skip, "stages": summary}
+    network = getattr(provider, "stats", None)
+    if network is not None:
+        profile["network"] = network.summary(skip_steps=skip)
+    atomic_write_json(run.profile_json, profile)
     timer.write_chrome_trace(run.trace_json)
     timer.write_png(run.chart_png)
     atomic_write_json(run.summary_json, {
         "mode": mode, "instruction": args.instruction, "ended_by": result.ended_by, "steps": len(result.steps),
         "frame_timeouts": result.frame_timeouts, "stalls": result.stalls,
-        "actions": [s.action for s in result.steps], "memory": memory.summary(),
+        "actions": [s.action for s in result.steps],
+        "memory": memory.summary() if memory is not None else getattr(provider, "memory_summary", {}),
     })
     print(f"\nepisode ended by {result.ended_by} after {len(result.steps)} steps; run folder {run.path}")
     print(f"per-stage latency (ms, first {skip} step excluded):")

@@ -20,6 +20,7 @@ import numpy as np
 from runtime.errors import EndOfStream, FrameError, FrameTimeout
 from runtime.frames import Frame, FrameSource
 from runtime.loop.shutdown import StopRequest
+from runtime.loop.step_provider import LocalStepProvider, StepHalted, StepProvider
 from runtime.profiling import StageTimer
 from runtime.safety.gate import ObstacleGate
 
@@ -81,6 +82,7 @@ class Navigator:
     `perception(frame) -> PerceptionResult`, `memory.update(frame, features, segments)` / `memory.readout(frame)`,
     `policy.step(PolicyInput) -> PolicyStep`, `base` a `firmware_bridge.MotionBase` or None (replay / dry run),
     `pose_of(frame) -> Frame` joins a pose onto frames that lack one, `recorder.write_json(topic, stamp, dict)`.
+    `provider` decides each frame instead of the three stages (`runtime.loop.step_provider`; remote: a server).
     """
 
     def __init__(
@@ -102,11 +104,13 @@ class Navigator:
         on_step: Callable[[StepRecord], None] | None = None,
         on_halt: Callable[[str], bool] | None = None,
         viz: Any | None = None,
+        provider: StepProvider | None = None,
     ) -> None:
         self.source = source
         self.perception = perception
         self.memory = memory
         self.policy = policy
+        self.provider = provider or LocalStepProvider(perception, memory, policy)  # or remote (runtime.remote)
         self.gate = gate
         self.instruction = instruction
         self.base = base
@@ -169,37 +173,26 @@ class Navigator:
         """Decide and act on one frame."""
         t0 = time.perf_counter()
         timer = self.timer
-        start = timer.now_s()
-        perceived = self.perception(frame)
-        _add_parts(timer, start, perceived.timings_ms, "")
-        start = timer.now_s()
-        stats = self.memory.update(frame, perceived.patch_features, perceived.segments)
-        _add_parts(timer, start, stats.stage_ms, "memory_")
-        with timer.stage("readout"):
-            readout = self.memory.readout(frame)
-            policy_input = self._policy_input(perceived, readout)
-        start = timer.now_s()
-        decided = self.policy.step(policy_input)
-        ps = decided.stats
-        if ps.spans_s:  # where the parts really ran (the prompt's text side sits around the token heads)
-            for name, t_begin, t_end in ps.spans_s:
-                timer.add_interval(name, t_begin, t_end)
-        else:
-            _add_parts(timer, start, {"tokens": ps.tokens_ms, "prefill": ps.prefill_ms, "decode": ps.decode_ms}, "")
+        decided = self.provider.decide(frame, self.instruction, index, timer)
         action = decided.action
+        if action is None:  # no usable decision (a stale answer was discarded): stay at rest, read a fresh frame
+            return StepRecord(step=index, stamp_s=frame.stamp_s, action="hold", action_text="", note=decided.note,
+                              policy=decided.policy, step_ms=(time.perf_counter() - t0) * 1e3)
         record = StepRecord(
             step=index,
             stamp_s=frame.stamp_s,
             action=action.describe(),
             action_text=decided.text,
             is_stop=action.stop,
-            policy=ps.as_dict(),
-            memory={k: v for k, v in vars(stats).items() if k != "stage_ms"},
+            policy=decided.policy,
+            memory=decided.memory,
+            note=decided.note,
         )
         with timer.stage("safety_gate"):
             forward_m = 0.0 if action.stop else float(action.forward_m)
             if forward_m > 0:
-                decision = self.gate.check_forward(forward_m, frame, self._memory_points(), self._T_world_base(frame))
+                decision = self.gate.check_forward(forward_m, frame, self.provider.memory_points(),
+                                                  self._T_world_base(frame))
                 if decision.shortened:
                     record.gate = decision.reason
                     log.warning("safety gate: %s", decision.reason)
@@ -213,27 +206,10 @@ class Navigator:
                 if forward_m > 0 and (not record.motions or record.motions[-1]["ok"]):
                     record.motions.append(self.base.forward(forward_m).as_dict())
         record.step_ms = (time.perf_counter() - t0) * 1e3
-        if ps.stalled:
-            record.note = f"LLM call exceeded its bound ({ps.llm_ms:.0f} ms); the base was held at rest"
+        if decided.policy.get("stalled"):
+            record.note = (f"LLM call exceeded its bound ({decided.policy.get('llm_ms', 0):.0f} ms); the base was "
+                           "held at rest")
         return record
-
-    def _policy_input(self, perceived: Any, readout: Any) -> Any:
-        from runtime.policy.policy import PolicyInput
-
-        geometry = self.memory.last_geometry
-        return PolicyInput(
-            instruction=self.instruction,
-            pixel_values=perceived.vision_pixel_values,
-            patch_pos=geometry.patch_pos_features(),
-            instance_features=readout.instance_features,
-            instance_positions=readout.instance_positions,
-            zone_features=readout.zone_features,
-            zone_positions=readout.zone_positions,
-        )
-
-    def _memory_points(self) -> np.ndarray | None:
-        points = getattr(self.memory, "points_world", None)
-        return points() if callable(points) else None
 
     @staticmethod
     def _T_world_base(frame: Frame) -> np.ndarray | None:
@@ -254,7 +230,12 @@ class Navigator:
                 frame = self._read_frame(result)
                 if frame is None:
                     break
-                record = self.step(frame, index)
+                try:
+                    record = self.step(frame, index)
+                except StepHalted as exc:  # the provider cannot decide (server lost): nothing moves, the run is saved
+                    log.error("%s", exc)
+                    result.ended_by = f"halted:{exc.reason}"
+                    break
                 self.timer.next_step()
                 result.steps.append(record)
                 if record.policy.get("stalled"):
@@ -294,14 +275,4 @@ def _status_dict(base: Any) -> dict:
     out = {k: v for k, v in vars(status).items() if k != "link"}
     out["link"] = dict(vars(status.link))
     return out
-
-
-def _add_parts(timer: StageTimer, start_s: float, parts_ms: dict[str, float], prefix: str) -> None:
-    """Record a stage's own sub-timings as consecutive spans from `start_s` ("total" overlaps its parts: skipped)."""
-    t = start_s
-    for name, ms in parts_ms.items():
-        if name == "total" or ms <= 0:
-            continue
-        timer.add(prefix + name, t, ms / 1e3)
-        t += ms / 1e3
 
