@@ -124,3 +124,19 @@ def test_shipped_configs_never_scout() -> None:
 def test_missing_zenoh_config_is_a_clear_error(tmp_path) -> None:
     with pytest.raises(ConfigError, match="--zenoh-config .* not found"):
         make_config(listen=["tcp/127.0.0.1:7447"], config_file=tmp_path / "nope.json5")
+
+
+def test_blobs_made_ahead_are_used_only_for_their_own_frame(frame) -> None:
+    import dataclasses
+
+    from runtime.remote.codec import PREPARED_KEY, prepare_frame_blobs
+
+    mine = dataclasses.replace(frame, prepared={})
+    prepare_frame_blobs(mine, 90)
+    fake = {"rgb": b"not a jpeg", "depth": b"x"}
+    mine.prepared[PREPARED_KEY] = (*mine.prepared[PREPARED_KEY][:3], fake)
+    assert unpack(encode_frame(mine, {}, 90), me="server", peer="robot").blobs == fake, "made ahead: reused"
+    assert unpack(encode_frame(mine, {}, 80), me="server", peer="robot").blobs != fake, "other quality: made again"
+    mine.rgb = mine.rgb.copy()
+    back = decode_frame(unpack(encode_frame(mine, {}, 90), me="server", peer="robot"))
+    assert np.array_equal(back.depth_m, frame.depth_m), "a new colour array: the blobs are made again"

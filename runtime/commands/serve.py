@@ -60,6 +60,9 @@ def main(args: argparse.Namespace) -> int:
     build = load_build(args.build)
     profile = get_compat(build.compat)
     sessions = SessionFactory(build, providers=[p.strip() for p in args.providers.split(",") if p.strip()])
+    for name in build.artifacts:  # every session made and warmed now: the first answer (and a restart) is quick
+        if str(build.path(name)).endswith(".onnx"):
+            sessions.session(name)
     table = RobotTable(build, profile, sessions, Perception(sessions, profile), Path(args.memory_dir))
     faults = Faults(**{k: v for k, v in {
         "exit_at_frame": args.fault_exit_at_frame, "delay_s": args.fault_delay_s,

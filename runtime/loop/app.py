@@ -159,7 +159,8 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
         robot = load_robot_config(args.robot or "sim")
         max_steps = args.max_steps or robot.loop.max_steps
         provider, label = open_remote(args, robot, max_steps)
-        memory = perception = policy = prepare = None
+        memory = perception = policy = None
+        prepare = provider.prepare  # the frame is compressed on the reader thread
     else:
         build, profile = _check_build(args, mode)
         robot = load_robot_config(args.robot or "sim")

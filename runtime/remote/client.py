@@ -23,7 +23,7 @@ from runtime.errors import Dynam3DError
 from runtime.frames import Frame
 from runtime.loop.step_provider import Decision, StepHalted
 from runtime.profiling import StageTimer
-from runtime.remote.codec import DecisionReply, decode_decision, encode_frame
+from runtime.remote.codec import DecisionReply, decode_decision, encode_frame, prepare_frame_blobs
 from runtime.remote.netstats import NetworkStats
 from runtime.remote.schema import DECISION, HELLO, REFUSED, WELCOME, RemoteError, SchemaMismatch, pack, unpack
 from runtime.remote.settings import RemoteConfig
@@ -49,6 +49,10 @@ class RemoteStepProvider:
 
     def close(self) -> None:
         self.session.close()
+
+    def prepare(self, frame: Frame) -> Frame:
+        """Compress the frame on the reader thread, ahead of its step (recordings and the live camera)."""
+        return prepare_frame_blobs(frame, self.settings.jpeg_quality)
 
     def memory_points(self) -> np.ndarray | None:
         """The memory is on the server: the robot's gate checks the corridor on its own depth only."""
@@ -132,7 +136,7 @@ class RemoteStepProvider:
             now = time.monotonic()
             lost_since = lost_since or now
             if now - lost_since >= self.settings.server_lost_s:
-                self.stats.lost_at_s = lost_since
+                self.stats.halted_wall_s = time.time()
                 raise StepHalted("server_lost", f"server {self.settings.server_id} lost for "
                                  f"{now - lost_since:.1f} s (bound [remote] server_lost_s = "
                                  f"{self.settings.server_lost_s} s); the base is at rest, the run is saved")
@@ -143,6 +147,7 @@ class RemoteStepProvider:
         if lost_since is not None:
             log.info("server %s is back after %.2f s", self.settings.server_id, time.monotonic() - lost_since)
             self.stats.reconnects_s.append(time.monotonic() - lost_since)
+            self.stats.reconnected_wall_s.append(time.time())
         with timer.stage("decode"):
             reply = decode_decision(got)
         self.stats.record(timer, reply, t_send, t_back, wall_send, time.time(), len(payload), got.nbytes)

@@ -35,13 +35,34 @@ def _matrix(value: np.ndarray | None) -> list | None:
     return None if value is None else np.asarray(value, dtype=np.float64).tolist()
 
 
-def encode_frame(frame: Frame, header: dict, jpeg_quality: int = 90, version: int = SCHEMA_VERSION) -> bytes:
-    """The frame as a FRAME message; `header` adds the exchange's fields (robot id, sequence, instruction...)."""
+PREPARED_KEY = "remote_blobs"
+
+
+def frame_blobs(frame: Frame, jpeg_quality: int = 90) -> dict[str, bytes]:
+    """The frame's colour as JPEG and its depth as zstd'd uint16 raw units: the heavy part of a FRAME message."""
     ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR),
                             [cv2.IMWRITE_JPEG_QUALITY, check_jpeg_quality(jpeg_quality)])
     if not ok:
         raise RemoteError(f"JPEG encoding of frame {frame.index} failed")
     raw = depth_m_to_raw(frame.depth_m, frame.depth_scale_m, frame.source or "frame")
+    return {"rgb": jpeg.tobytes(), "depth": _ZSTD_C.compress(np.ascontiguousarray(raw, dtype="<u2").tobytes())}
+
+
+def prepare_frame_blobs(frame: Frame, jpeg_quality: int = 90) -> Frame:
+    """Compress the frame ahead of its step (for a reader thread); `encode_frame` uses it if made from this frame."""
+    frame.prepared[PREPARED_KEY] = (frame.rgb, frame.depth_m, jpeg_quality, frame_blobs(frame, jpeg_quality))
+    return frame
+
+
+def encode_frame(frame: Frame, header: dict, jpeg_quality: int = 90, version: int = SCHEMA_VERSION) -> bytes:
+    """The frame as a FRAME message; `header` adds the exchange's fields (robot id, sequence, instruction...).
+
+    The pose is read now (a live frame gets it from odometry in the loop, after the reader thread made the blobs)."""
+    made = frame.prepared.get(PREPARED_KEY)
+    if made is not None and made[0] is frame.rgb and made[1] is frame.depth_m and made[2] == jpeg_quality:
+        blobs = made[3]
+    else:
+        blobs = frame_blobs(frame, jpeg_quality)
     head = dict(header)
     head.update({
         "stamp_s": float(frame.stamp_s), "index": int(frame.index), "source": frame.source,
@@ -50,8 +71,7 @@ def encode_frame(frame: Frame, header: dict, jpeg_quality: int = 90, version: in
         "T_world_base": _matrix(frame.T_world_base), "rgb_codec": "jpeg", "jpeg_quality": jpeg_quality,
         "depth_codec": "zstd-u16le",
     })
-    depth = _ZSTD_C.compress(np.ascontiguousarray(raw, dtype="<u2").tobytes())
-    return pack(FRAME, head, {"rgb": jpeg.tobytes(), "depth": depth}, version=version)
+    return pack(FRAME, head, blobs, version=version)
 
 
 def decode_frame(msg: Message) -> Frame:

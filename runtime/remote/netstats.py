@@ -21,8 +21,9 @@ class NetworkStats:
     """Per-step network numbers of one run."""
 
     steps: list[dict] = field(default_factory=list)
-    reconnects_s: list[float] = field(default_factory=list)
-    lost_at_s: float | None = None  # monotonic time the server was found lost (the episode then halted)
+    reconnects_s: list[float] = field(default_factory=list)  # server found lost -> its next answer
+    reconnected_wall_s: list[float] = field(default_factory=list)  # wall clock of those answers
+    halted_wall_s: float | None = None  # wall clock when the episode ended with halted:server_lost
 
     def record(self, timer: StageTimer, reply: Any, t_send: float, t_back: float, wall_send: float,
                wall_back: float, bytes_up: int, bytes_down: int) -> None:
@@ -50,6 +51,7 @@ class NetworkStats:
         """p50/p95 of each per-step number (after `skip_steps`), bytes in total, reconnect times."""
         rows = self.steps[skip_steps:] or self.steps
         out: dict = {"steps": len(self.steps), "reconnects_s": self.reconnects_s,
+                     "reconnected_wall_s": self.reconnected_wall_s, "halted_wall_s": self.halted_wall_s,
                      "bytes_up_total": int(sum(r["bytes_up"] for r in self.steps)),
                      "bytes_down_total": int(sum(r["bytes_down"] for r in self.steps))}
         for key in ("send_ms", "server_ms", "receive_ms", "rtt_ms", "bytes_up", "bytes_down"):

@@ -1,7 +1,9 @@
 """The server's per-robot state: one memory per robot id, kept on disk, and the policy of the robot's episode.
 
 A robot's memory lives in `<memory-dir>/<robot_id>.d3m`, written atomically after every step (like `--keep-memory`),
-and is read back when the robot is first seen, so a restarted server goes on with the map it had. The policy's
+and is read back when the robot is first seen, so a restarted server goes on with the map it had. The write (with
+its fsync) runs on a saver thread from a copy of the memory's arrays taken after the reply, so the next frame does
+not wait for the disk; a crash can lose at most the step being written. The policy's
 episode state (step counter, the last four answers) comes with every frame, so a restarted server resumes the
 episode where the robot is rather than where the server was.
 """
@@ -9,9 +11,13 @@ episode where the robot is rather than where the server was.
 from __future__ import annotations
 
 import logging
+import queue
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from runtime.loop.step_provider import LocalStepProvider
 
@@ -39,6 +45,7 @@ class RobotTable:
         self.memory_dir = Path(memory_dir)
         self.memory_dir.mkdir(parents=True, exist_ok=True)
         self.robots: dict[str, RobotState] = {}
+        self.saver = MemorySaver()
 
     def get(self, robot_id: str) -> RobotState:
         """The robot's state, made (and its memory loaded from disk) the first time it is asked for."""
@@ -80,5 +87,33 @@ class RobotTable:
             log.info("robot %s: episode %s resumed at step %d", state.robot_id, episode, step)
 
     def save(self, state: RobotState) -> None:
-        """Write the robot's memory to its file (atomically)."""
-        state.memory.save(state.memory_path)
+        """Write the robot's memory to its file (atomically, on the saver thread, from a copy taken now)."""
+        memory = state.memory
+        header = {"fingerprint": memory.fingerprint(), "summary": memory.summary()}
+        self.saver.submit(state.memory_path, header, {k: np.array(v, copy=True) for k, v in memory.state().items()})
+
+
+class MemorySaver:
+    """One thread writing memory files in the order they were handed in; `flush()` waits until all are on disk."""
+
+    def __init__(self) -> None:
+        self._queue: queue.Queue = queue.Queue()
+        threading.Thread(target=self._run, name="memory-saver", daemon=True).start()
+
+    def submit(self, path: Path, header: dict, arrays: dict[str, np.ndarray]) -> None:
+        self._queue.put((path, header, arrays))
+
+    def flush(self) -> None:
+        self._queue.join()
+
+    def _run(self) -> None:
+        from runtime.memory.persist import write_d3m
+
+        while True:
+            path, header, arrays = self._queue.get()
+            try:
+                write_d3m(path, header, arrays)
+            except Exception as exc:  # a full disk must not stop the server answering; say so loudly
+                log.error("memory file %s could not be written: %s", path, exc)
+            finally:
+                self._queue.task_done()

@@ -67,6 +67,7 @@ class Server:
     def close(self) -> None:
         self._queryable.undeclare()
         self.session.close()
+        self.table.saver.flush()
 
     # ------------------------------------------------------------------------------------------------ one query
     def handle(self, query: Any) -> None:
@@ -96,6 +97,7 @@ class Server:
         self.frames_seen += 1
         if self.faults.exit_at_frame and self.frames_seen >= self.faults.exit_at_frame:
             log.error("fault injection: exiting at frame %d without replying", self.frames_seen)
+            self.table.saver.flush()  # the crash comes after the last step's memory is on disk (deterministic tests)
             os._exit(3)
         state = self.table.get(robot_id)
         timer = StageTimer()

@@ -1,0 +1,231 @@
+"""Offload benchmark: the robot/workstation split over Zenoh on loopback against the same loop run locally.
+
+For each build, the same dry-run `dynam3d profile` is run locally (`--build`) and remotely (`--remote`, against a
+`dynam3d serve` process on 127.0.0.1), alternating, on the static fixture (320x240) and on the sim's 640x480 camera
+held still (`--source sim --dry-run`: every step sees the same view, so local and remote do the same work). The
+step's wall time (`step_ms` of each recorded step, the warm-up step left out) is compared in the same run:
+`offload_overhead_ms_p50` = remote p50 - local p50 (goal <= 15 ms at 640x480). Bytes each way per step come from
+the robot's `profile.json` (goal up <= 300 kB at 640x480, JPEG 90 + lossless depth). Then, with the tiny build:
+`server_lost_to_halt_ms` (the server killed; goal <= [remote] server_lost_s + 100 ms) and `reconnect_s` (the
+server killed and started again at once: loss -> first answer, which includes the new server loading its models,
+and `reconnect_after_ready_s`, its "serving" line -> the robot's first answer).
+
+    python -m bench.offload [--builds tiny,demo] [--steps N] [--rounds R]   -> bench/results/offload.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tools.serve_process import ServeProcess, free_port
+
+REPO = Path(__file__).resolve().parents[1]
+OUT = REPO / "bench" / "results" / "offload.json"
+FIXTURE = REPO / "tests" / "data" / "static"
+SERVER_LOST_S = 1.0
+SOURCES = {"static_320x240": str(FIXTURE), "sim_640x480": "sim"}
+
+
+def provenance(argv: list[str]) -> dict:
+    """Git revision, dirty flag, command line and machine load."""
+    def git(*a: str) -> str:
+        return subprocess.run(["git", *a], cwd=REPO, capture_output=True, text=True).stdout.strip()
+
+    return {"git_rev": git("rev-parse", "HEAD"), "dirty": bool(git("status", "--porcelain", "--untracked-files=no")),
+            "command": " ".join(["python -m bench.offload", *argv]), "cpus": os.cpu_count(),
+            "python": platform.python_version(), "load_before": os.getloadavg()[0]}
+
+
+def robot_file(folder: Path, name: str = "bench", **remote: object) -> Path:
+    path = folder / f"{name}.toml"
+    lines = [f'name = "{name}"', "[camera]", "color_width = 640", "color_height = 480", "[remote]"]
+    path.write_text("\n".join(lines + [f"{k} = {json.dumps(v)}" for k, v in remote.items()]) + "\n")
+    return path
+
+
+def profile_cmd(source: str, steps: int, runs: Path, robot: Path, build: Path | None = None,
+                remote: str | None = None) -> list[str]:
+    where = ["--remote", remote] if remote else ["--build", str(build)]
+    return [sys.executable, "-m", "runtime.cli", "profile", *where, "--robot", str(robot), "--source", source,
+            "--steps", str(steps), "--dry-run", "--runs-dir", str(runs)]
+
+
+OFFLOAD_STAGES = ("encode", "net_send", "frame_decode", "server_other", "net_receive", "decode")
+
+
+def offload_ms(run: Path) -> list[float]:
+    """Per step (warm-up left out), the time the split adds inside the step: encode, both network legs, the
+    server's decode and bookkeeping, the robot's decode. Read from the step's own spans, so it is not blurred by
+    the run-to-run noise of the networks' time on a shared machine."""
+    per: dict[int, float] = {}
+    for e in json.loads((run / "trace.json").read_text())["traceEvents"]:
+        if e["name"] in OFFLOAD_STAGES:
+            per[e["args"]["step"]] = per.get(e["args"]["step"], 0.0) + e["dur"] / 1e3
+    return [v for k, v in sorted(per.items()) if k > 0]
+
+
+def one_run(cmd: list[str], runs: Path) -> tuple[list[float], dict]:
+    """Run one profile; the step_ms of its recorded steps (warm-up left out) and its profile.json (with `offload_ms`
+    per step added for a remote run)."""
+    from runtime.frames.mcap_recording import McapRecording
+
+    before = set(runs.iterdir()) if runs.exists() else set()
+    out = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=1200)
+    if out.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{out.stderr[-3000:]}")
+    (run,) = set(runs.iterdir()) - before
+    steps = [r["step_ms"] for _, _, r in McapRecording(run / "recording.mcap").iter_json("/dynam3d/step")]
+    profile = json.loads((run / "profile.json").read_text())
+    profile["offload_ms"] = offload_ms(run)
+    return steps[1:], profile
+
+
+def _p(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else float("nan")
+
+
+def bench_build(preset: str, steps: int, rounds: int, work: Path) -> dict:
+    from tools.build_cache import cached_build
+
+    build = cached_build(preset, "fp32")
+    local_robot = robot_file(work, jpeg_quality=90)
+    ids = [f"bench{i}" for i in range(len(SOURCES) * rounds)]  # a fresh robot id (empty memory) per remote run,
+    out: dict[str, Any] = {}  # as each local run starts with an empty memory
+    with ServeProcess(build, free_port(), work / f"mem-{preset}", ",".join(ids)) as server:
+        for name, source in SOURCES.items():
+            local: list[float] = []
+            remote: list[float] = []
+            networks: list[dict] = []
+            direct: list[float] = []
+            stages: dict[str, list[float]] = {}
+            for _ in range(rounds):
+                robot = robot_file(work, ids.pop(), jpeg_quality=90)
+                ms, local_profile = one_run(profile_cmd(source, steps, work / "runs", local_robot, build=build),
+                                            work / "runs")
+                local += ms
+                ms, profile = one_run(profile_cmd(source, steps, work / "runs", robot, remote=server.endpoint),
+                                      work / "runs")
+                remote += ms
+                networks.append(profile["network"])
+                direct += profile["offload_ms"]
+                for stage in set(local_profile["stages"]) | set(profile["stages"]):
+                    stages.setdefault(stage, [])
+                    stages[stage].append([p["stages"].get(stage, {}).get("p50_ms", 0.0)
+                                          for p in (local_profile, profile)])
+            net = networks[-1]
+            out[name] = {
+                "steps": len(local), "step_ms_p50_local": _p(local, 50), "step_ms_p95_local": _p(local, 95),
+                "step_ms_p50_remote": _p(remote, 50), "step_ms_p95_remote": _p(remote, 95),
+                "offload_overhead_ms_p50": _p(remote, 50) - _p(local, 50),
+                "offload_in_step_ms_p50": _p(direct, 50), "offload_in_step_ms_p95": _p(direct, 95),
+                "bytes_up_per_step": net["bytes_up"]["p50"], "bytes_down_per_step": net["bytes_down"]["p50"],
+                "network_ms_p50": {k: net[k]["p50"] for k in ("send_ms", "server_ms", "receive_ms", "rtt_ms")},
+                "network_ms_p95": {k: net[k]["p95"] for k in ("send_ms", "server_ms", "receive_ms", "rtt_ms")},
+                "stage_ms_p50_local_remote": {k: np.mean(v, axis=0).round(2).tolist() for k, v in stages.items()},
+            }
+            r = out[name]
+            print(f"{preset} {name}: step p50 local {r['step_ms_p50_local']:.0f} ms, remote "
+                  f"{r['step_ms_p50_remote']:.0f} ms, overhead {r['offload_overhead_ms_p50']:.1f} ms (in-step "
+                  f"{r['offload_in_step_ms_p50']:.1f} ms), up "
+                  f"{r['bytes_up_per_step'] / 1e3:.0f} kB, down {r['bytes_down_per_step'] / 1e3:.1f} kB", flush=True)
+    return out
+
+
+def _robot_proc(cmd: list[str]) -> tuple[subprocess.Popen, list[str], threading.Event]:
+    """A robot process whose stdout is followed; the event is set once it has printed its third step."""
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    lines: list[str] = []
+    third = threading.Event()
+
+    def pump() -> None:
+        for line in proc.stdout:
+            lines.append(line)
+            if line.startswith("step   2"):
+                third.set()
+        third.set()
+
+    threading.Thread(target=pump, daemon=True).start()
+    return proc, lines, third
+
+
+def _last_profile(runs: Path) -> dict:
+    run = max(runs.iterdir(), key=lambda p: p.stat().st_mtime)
+    return json.loads((run / "profile.json").read_text())
+
+
+def bench_faults(work: Path) -> dict:
+    """Kill the server after the robot's third step: time to halted:server_lost; then kill and restart it."""
+    from tools.build_cache import cached_build
+
+    build = cached_build("tiny", "fp32")
+    out: dict[str, Any] = {"server_lost_s": SERVER_LOST_S}
+    runs = work / "fault-runs"
+    robot = robot_file(work, server_lost_s=SERVER_LOST_S)
+    server = ServeProcess(build, free_port(), work / "mem-faults", "bench").wait_ready()
+    proc, _, third = _robot_proc(profile_cmd(str(FIXTURE), 30, runs, robot, remote=server.endpoint))
+    third.wait(600)
+    killed_wall = time.time()
+    server.proc.send_signal(signal.SIGKILL)
+    server.stop()
+    proc.wait(600)
+    halted = _last_profile(runs)["network"]["halted_wall_s"]
+    out["server_lost_to_halt_ms"] = (halted - killed_wall) * 1e3
+    out["goal_server_lost_to_halt_ms"] = SERVER_LOST_S * 1e3 + 100
+
+    robot = robot_file(work, server_lost_s=300.0)
+    port = free_port()
+    server = ServeProcess(build, port, work / "mem-faults", "bench").wait_ready()
+    proc, _, third = _robot_proc(profile_cmd(str(FIXTURE), 5, runs, robot, remote=server.endpoint))
+    third.wait(600)
+    server.proc.send_signal(signal.SIGKILL)
+    server.stop()
+    server = ServeProcess(build, port, work / "mem-faults", "bench").wait_ready()
+    proc.wait(600)
+    server.stop()
+    network = _last_profile(runs)["network"]
+    out["reconnect_s"] = network["reconnects_s"][0]
+    out["reconnect_after_ready_s"] = network["reconnected_wall_s"][0] - server.ready_wall_s
+    print(f"faults: server lost -> halted {out['server_lost_to_halt_ms']:.0f} ms (bound {SERVER_LOST_S * 1e3:.0f} ms)"
+          f", reconnect {out['reconnect_s']:.2f} s ({out['reconnect_after_ready_s']:.2f} s after the restarted "
+          "server was ready)", flush=True)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--builds", default="tiny,demo", help="comma-separated presets")
+    parser.add_argument("--steps", type=int, default=6, help="timed steps per profile run (after one warm-up)")
+    parser.add_argument("--rounds", type=int, default=2, help="local/remote pairs per build and source")
+    parser.add_argument("--out", type=Path, default=OUT)
+    args = parser.parse_args(argv)
+    results: dict[str, Any] = {"provenance": provenance(argv), "transport": "zenoh peer-to-peer, tcp/127.0.0.1",
+                               "goal_offload_overhead_ms_p50": 15.0, "goal_bytes_up_per_step": 300_000,
+                               "builds": {}}
+    with tempfile.TemporaryDirectory(prefix="bench-offload-") as tmp:
+        work = Path(tmp)
+        for preset in [b.strip() for b in args.builds.split(",") if b.strip()]:
+            results["builds"][preset] = bench_build(preset, args.steps, args.rounds, work)
+        results["faults"] = bench_faults(work)
+    results["provenance"]["load_after"] = os.getloadavg()[0]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=2) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
