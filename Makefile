@@ -10,7 +10,8 @@ BUILD  ?= build
 DEMO_QUANT ?= fp32
 
 .PHONY: help setup test lint demo build-tiny build-demo fixtures \
-        bench bench-memory bench-export bench-perception bench-policy bench-bridge bench-loop bench-sim clean
+        bench bench-memory bench-export bench-perception bench-policy bench-bridge bench-loop bench-sim clean \
+        demo-remote bench-offload
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | column -t -s "$$(printf '\t')"
@@ -41,6 +42,9 @@ lint: setup  ## ruff over the tree
 demo: setup $(BUILD)/demo/manifest.json  ## the embedded default: closed-loop episode on the demo build
 	$(VENV)/bin/dynam3d demo --build $(BUILD)/demo
 
+demo-remote: setup $(BUILD)/demo/manifest.json  ## the demo with server and robot as two processes over Zenoh (127.0.0.1)
+	$(PY) -m tools.demo_remote --build $(BUILD)/demo
+
 build-tiny: setup  ## export the tiny build (random weights, seconds) to build/tiny
 	$(VENV)/bin/dynam3d export --preset tiny --quant fp32 --out $(BUILD)/tiny --force
 
@@ -52,7 +56,7 @@ $(BUILD)/demo/manifest.json: $(STAMP)
 fixtures: setup  ## regenerate tests/data from the sim (see tests/data/README.md)
 	$(PY) -m tools.make_fixtures --out tests/data
 
-bench: bench-memory bench-export bench-perception bench-policy bench-bridge bench-loop bench-sim  ## every benchmark
+bench: bench-memory bench-export bench-perception bench-policy bench-bridge bench-loop bench-offload bench-sim  ## every benchmark
 
 bench-memory: setup  ## memory update, culling scaling, naive ratio -> bench/results/memory.json
 	$(PY) -m bench.memory
@@ -71,6 +75,9 @@ bench-bridge: setup  ## deadman, stale/e-stop aborts, motion error -> bench/resu
 
 bench-loop: setup  ## per-stage step latency over the static fixture -> bench/results/loop.json
 	$(PY) -m bench.loop
+
+bench-offload: setup  ## robot/workstation split over Zenoh vs local, bytes, faults -> bench/results/offload.json
+	$(PY) -m bench.offload
 
 bench-sim: setup  ## sim render time per frame against a rooms-only baseline -> bench/results/sim.json
 	$(PY) -m sim.benchmark
