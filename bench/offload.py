@@ -37,6 +37,7 @@ OUT = REPO / "bench" / "results" / "offload.json"
 FIXTURE = REPO / "tests" / "data" / "static"
 SERVER_LOST_S = 1.0
 SOURCES = {"static_320x240": str(FIXTURE), "sim_640x480": "sim"}
+PLAN = {"tiny": (6, 2), "demo": (3, 1)}  # (timed steps per run, local/remote pairs): the demo LLM is slow on CPU
 
 
 def provenance(argv: list[str]) -> dict:
@@ -208,8 +209,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--builds", default="tiny,demo", help="comma-separated presets")
-    parser.add_argument("--steps", type=int, default=6, help="timed steps per profile run (after one warm-up)")
-    parser.add_argument("--rounds", type=int, default=2, help="local/remote pairs per build and source")
+    parser.add_argument("--steps", type=int, default=None,
+                        help="timed steps per profile run, after one warm-up (default: tiny 6, demo 3)")
+    parser.add_argument("--rounds", type=int, default=None,
+                        help="local/remote pairs per build and source (default: tiny 2, demo 1)")
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args(argv)
     results: dict[str, Any] = {"provenance": provenance(argv), "transport": "zenoh peer-to-peer, tcp/127.0.0.1",
@@ -218,7 +221,8 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench-offload-") as tmp:
         work = Path(tmp)
         for preset in [b.strip() for b in args.builds.split(",") if b.strip()]:
-            results["builds"][preset] = bench_build(preset, args.steps, args.rounds, work)
+            steps, rounds = PLAN.get(preset, (6, 2))
+            results["builds"][preset] = bench_build(preset, args.steps or steps, args.rounds or rounds, work)
         results["faults"] = bench_faults(work)
     results["provenance"]["load_after"] = os.getloadavg()[0]
     args.out.parent.mkdir(parents=True, exist_ok=True)
