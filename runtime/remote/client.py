@@ -124,10 +124,9 @@ class RemoteStepProvider:
             try:
                 status, got = self._ask(step_key(self.robot_id), payload, self.settings.step_timeout_s, DECISION,
                                         match)
-            except SchemaMismatch:
-                raise
-            except Dynam3DError as exc:
-                raise StepHalted("server_refused", str(exc)) from None
+            except Dynam3DError as exc:  # the run is saved; the message says what to fix
+                reason = "schema_mismatch" if isinstance(exc, SchemaMismatch) else "server_refused"
+                raise StepHalted(reason, str(exc)) from None
             t_back = time.perf_counter()
             if status == "ok":
                 break

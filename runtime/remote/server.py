@@ -61,6 +61,9 @@ class Server:
                 continue
             try:
                 self.handle(query)
+            except Exception as exc:  # one bad step must not take the server down for every robot
+                log.exception("answering %s failed", query.key_expr)
+                self._refuse(query, str(query.key_expr).split("/")[2], f"server error: {exc}")
             finally:
                 query.drop()
 
