@@ -35,6 +35,7 @@ from tools.serve_process import ServeProcess, free_port
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "bench" / "results" / "offload.json"
 FIXTURE = REPO / "tests" / "data" / "static"
+REAL_D435_BAG = REPO.parent / "shared" / "data" / "realsense" / "single_depth_color_640x480.bag"
 SERVER_LOST_S = 1.0
 SOURCES = {"static_320x240": str(FIXTURE), "sim_640x480": "sim"}
 PLAN = {"tiny": (6, 2), "demo": (3, 1)}  # (timed steps per run, local/remote pairs): the demo LLM is slow on CPU
@@ -64,7 +65,7 @@ def profile_cmd(source: str, steps: int, runs: Path, robot: Path, build: Path | 
             "--steps", str(steps), "--dry-run", "--runs-dir", str(runs)]
 
 
-OFFLOAD_STAGES = ("encode", "net_send", "frame_decode", "server_other", "net_receive", "decode")
+OFFLOAD_STAGES = ("frame_encode", "net_send", "frame_decode", "server_other", "net_receive", "reply_decode")
 
 
 def offload_ms(run: Path) -> list[float]:
@@ -145,6 +146,31 @@ def bench_build(preset: str, steps: int, rounds: int, work: Path) -> dict:
     return out
 
 
+def bench_real_frame(repeats: int = 5) -> dict:
+    """Bytes of a real D435 640x480 frame (the sim's rendered views compress far better) at JPEG 90 and 80."""
+    from runtime.frames.open import open_recording
+    from runtime.remote.codec import frame_blobs
+
+    if not REAL_D435_BAG.exists():
+        return {"skipped": f"{REAL_D435_BAG} not present"}
+    with open_recording(str(REAL_D435_BAG)) as source:
+        frame = source.read(5.0)
+    out: dict[str, Any] = {"recording": REAL_D435_BAG.name, "valid_depth_fraction": frame.valid_depth_fraction}
+    for quality in (90, 80):
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            blobs = frame_blobs(frame, quality)
+            times.append((time.perf_counter() - t0) * 1e3)
+        out[f"jpeg{quality}"] = {"rgb_bytes": len(blobs["rgb"]), "depth_bytes": len(blobs["depth"]),
+                                 "bytes_up_per_step": len(blobs["rgb"]) + len(blobs["depth"]),
+                                 "encode_ms_p50": _p(times, 50), "encode_ms_p95": _p(times, 95)}
+    print(f"real D435 640x480 frame: {out['jpeg90']['bytes_up_per_step'] / 1e3:.0f} kB up at JPEG 90 "
+          f"(colour {out['jpeg90']['rgb_bytes'] / 1e3:.0f} kB, depth {out['jpeg90']['depth_bytes'] / 1e3:.0f} kB)",
+          flush=True)
+    return out
+
+
 def _robot_proc(cmd: list[str]) -> tuple[subprocess.Popen, list[str], threading.Event]:
     """A robot process whose stdout is followed; the event is set once it has printed its third step."""
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
@@ -182,8 +208,9 @@ def bench_faults(work: Path) -> dict:
     server.proc.send_signal(signal.SIGKILL)
     server.stop()
     proc.wait(600)
-    halted = _last_profile(runs)["network"]["halted_wall_s"]
-    out["server_lost_to_halt_ms"] = (halted - killed_wall) * 1e3
+    network = _last_profile(runs)["network"]
+    out["server_lost_to_halt_ms"] = (network["halted_wall_s"] - killed_wall) * 1e3
+    out["kill_to_lost_detected_ms"] = (network["lost_wall_s"] - killed_wall) * 1e3
     out["goal_server_lost_to_halt_ms"] = SERVER_LOST_S * 1e3 + 100
 
     robot = robot_file(work, server_lost_s=300.0)
@@ -223,6 +250,7 @@ def main(argv: list[str] | None = None) -> int:
         for preset in [b.strip() for b in args.builds.split(",") if b.strip()]:
             steps, rounds = PLAN.get(preset, (6, 2))
             results["builds"][preset] = bench_build(preset, args.steps or steps, args.rounds or rounds, work)
+        results["real_d435_640x480"] = bench_real_frame()
         results["faults"] = bench_faults(work)
     results["provenance"]["load_after"] = os.getloadavg()[0]
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -21,7 +21,7 @@ def test_robot_and_server_split_a_run_over_loopback(tiny_build, tmp_path) -> Non
     assert summary["memory"]["frames"] == 4, "the summary reports the server's memory"
     assert (run / "recording.mcap").stat().st_size > 0 and not (run / "memory.d3m").exists()
     profile = json.loads((run / "profile.json").read_text())
-    for stage in ("encode", "net_send", "clip", "prefill", "net_receive"):
+    for stage in ("frame_encode", "net_send", "frame_decode", "clip", "prefill", "net_receive", "reply_decode"):
         assert stage in profile["stages"], f"profile lacks {stage}: {sorted(profile['stages'])}"
     network = profile["network"]
     assert network["steps"] == 4 and network["bytes_up"]["p50"] > 10_000 and network["bytes_down"]["p50"] > 100

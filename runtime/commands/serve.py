@@ -70,6 +70,8 @@ def main(args: argparse.Namespace) -> int:
         if v is not None})
     stop = StopRequest()
     with stop:
+        for robot_id in robots:  # known robots' memories and policies ready before the first frame (or a restart)
+            table.get(robot_id)
         server = Server(table, args.server_id, robots, config, faults)
         try:
             server.serve_forever(stop)

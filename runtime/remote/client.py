@@ -112,18 +112,21 @@ class RemoteStepProvider:
         """Send `frame`, wait for its decision (retrying a lost server), and record the network time per step."""
         t_taken = time.monotonic()
         self.seq += 1
-        with timer.stage("encode"):
+        with timer.stage("frame_encode"):
             payload = encode_frame(frame, {
                 "robot_id": self.robot_id, "episode": self.episode, "seq": self.seq, "step": index,
                 "instruction": instruction, "max_steps": self.max_steps, "history": self.history,
             }, self.settings.jpeg_quality)
         match = {"seq": self.seq, "frame_stamp_s": float(frame.stamp_s)}
         lost_since: float | None = None
+        bound_s = self.settings.server_lost_s
         while True:
             t_send, wall_send = time.perf_counter(), time.time()
+            # while the server is lost, no attempt may outlast the bound
+            wait_s = self.settings.step_timeout_s if lost_since is None else max(
+                0.01, bound_s - (time.monotonic() - lost_since))
             try:
-                status, got = self._ask(step_key(self.robot_id), payload, self.settings.step_timeout_s, DECISION,
-                                        match)
+                status, got = self._ask(step_key(self.robot_id), payload, wait_s, DECISION, match)
             except Dynam3DError as exc:  # the run is saved; the message says what to fix
                 reason = "schema_mismatch" if isinstance(exc, SchemaMismatch) else "server_refused"
                 raise StepHalted(reason, str(exc)) from None
@@ -133,21 +136,23 @@ class RemoteStepProvider:
             if status == "stale":
                 return Decision(None, note=got)
             now = time.monotonic()
-            lost_since = lost_since or now
-            if now - lost_since >= self.settings.server_lost_s:
+            if lost_since is None:
+                lost_since = now
+                self.stats.lost_wall_s = time.time()
+                log.warning("server %s: %s; base at rest, waiting up to %.1f s", self.settings.server_id, got,
+                            bound_s)
+            left_s = bound_s - (now - lost_since)
+            if left_s <= 0:
                 self.stats.halted_wall_s = time.time()
                 raise StepHalted("server_lost", f"server {self.settings.server_id} lost for "
-                                 f"{now - lost_since:.1f} s (bound [remote] server_lost_s = "
-                                 f"{self.settings.server_lost_s} s); the base is at rest, the run is saved")
-            if lost_since == now:
-                log.warning("server %s: %s; base at rest, waiting up to %.1f s", self.settings.server_id, got,
-                            self.settings.server_lost_s)
-            time.sleep(RETRY_PAUSE_S)
+                                 f"{now - lost_since:.1f} s (bound [remote] server_lost_s = {bound_s} s); the base "
+                                 "is at rest, the run is saved")
+            time.sleep(min(RETRY_PAUSE_S, left_s))
         if lost_since is not None:
             log.info("server %s is back after %.2f s", self.settings.server_id, time.monotonic() - lost_since)
             self.stats.reconnects_s.append(time.monotonic() - lost_since)
             self.stats.reconnected_wall_s.append(time.time())
-        with timer.stage("decode"):
+        with timer.stage("reply_decode"):
             reply = decode_decision(got)
         self.stats.record(timer, reply, t_send, t_back, wall_send, time.time(), len(payload), got.nbytes)
         self.memory_summary, self.history = reply.memory_summary, list(reply.history)

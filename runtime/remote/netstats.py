@@ -1,9 +1,10 @@
 """Network time and bytes per remote step, as profiler spans and as the `network` section of `profile.json`.
 
-Each step's round trip is split into `net_send` (robot -> server), the server's own stages (perception, memory,
-policy, under their usual names) plus `server_other` (its decode, bookkeeping and encode), and `net_receive`. The
-one-way split uses both machines' wall clocks; when they disagree with the round trip (clocks not in step), the
-network time is split evenly instead and `clock_split` says so.
+Each step's round trip is split into `net_send` (robot -> server), the server's own stages (`frame_decode`, then
+perception, memory and policy under their usual names) plus `server_other` (its bookkeeping and encode), and
+`net_receive`; the robot adds `frame_encode` (what its reader thread did not do) and `reply_decode`. The one-way
+split uses both machines' wall clocks; when they disagree with the round trip (clocks not in step), the network
+time is split evenly instead and `clock_split` says so.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ class NetworkStats:
     steps: list[dict] = field(default_factory=list)
     reconnects_s: list[float] = field(default_factory=list)  # server found lost -> its next answer
     reconnected_wall_s: list[float] = field(default_factory=list)  # wall clock of those answers
+    lost_wall_s: float | None = None  # wall clock when the server was last found lost
     halted_wall_s: float | None = None  # wall clock when the episode ended with halted:server_lost
 
     def record(self, timer: StageTimer, reply: Any, t_send: float, t_back: float, wall_send: float,
@@ -51,7 +53,8 @@ class NetworkStats:
         """p50/p95 of each per-step number (after `skip_steps`), bytes in total, reconnect times."""
         rows = self.steps[skip_steps:] or self.steps
         out: dict = {"steps": len(self.steps), "reconnects_s": self.reconnects_s,
-                     "reconnected_wall_s": self.reconnected_wall_s, "halted_wall_s": self.halted_wall_s,
+                     "reconnected_wall_s": self.reconnected_wall_s, "lost_wall_s": self.lost_wall_s,
+                     "halted_wall_s": self.halted_wall_s,
                      "bytes_up_total": int(sum(r["bytes_up"] for r in self.steps)),
                      "bytes_down_total": int(sum(r["bytes_down"] for r in self.steps))}
         for key in ("send_ms", "server_ms", "receive_ms", "rtt_ms", "bytes_up", "bytes_down"):
