@@ -104,3 +104,20 @@ def test_decisions_from_another_server_are_refused(tiny_build, tmp_path) -> None
     assert "refused a welcome from server 'intruder'" in out.stderr
     assert "no dynam3d server 'workstation' answered robot r1" in out.stderr
     assert not (tmp_path / "runs").exists()
+
+
+def test_a_failing_step_is_refused_and_the_server_serves_on(tiny_build, tmp_path) -> None:
+    port = free_port()
+    robot = robot_file(tmp_path, "r1")
+    with ServeProcess(tiny_build, port, tmp_path / "mem", "r1", "--fault-fail-at-frame", "2") as server:
+        first = run_robot(server.endpoint, robot, tmp_path / "runs-1", steps=3)
+        second = run_robot(server.endpoint, robot, tmp_path / "runs-2", steps=1)
+        assert server.proc.poll() is None, "one failed step must not stop the server"
+    assert first.returncode == 1 and "Traceback" not in first.stderr
+    assert "refused robot r1: server error: fault injection: step failed at frame 2" in first.stderr
+    run, summary = the_run(tmp_path / "runs-1")
+    assert summary["ended_by"] == "halted:server_refused" and summary["steps"] == 1
+    assert (run / "profile.json").exists()
+    assert "answering dynam3d/robot/r1/step failed" in server.log and "RuntimeError" in server.log
+    assert second.returncode == 0, second.stderr[-3000:]
+    assert the_run(tmp_path / "runs-2")[1]["ended_by"] == "step_limit"

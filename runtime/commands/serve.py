@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--zenoh-config", default=None,
                         help="Zenoh config file (TLS, access control; see runtime/remote/configs/lan.json5); default "
                              "runtime/remote/configs/loopback.json5 (no scouting)")
-    for name, kind in (("exit-at-frame", int), ("delay-s", float), ("stamp-offset-s", float),
+    for name, kind in (("exit-at-frame", int), ("fail-at-frame", int), ("delay-s", float), ("stamp-offset-s", float),
                        ("schema-version", int)):  # fault injection for the two-process tests
         parser.add_argument(f"--fault-{name}", type=kind, default=None, help=argparse.SUPPRESS)
 
@@ -65,7 +65,8 @@ def main(args: argparse.Namespace) -> int:
             sessions.session(name)
     table = RobotTable(build, profile, sessions, Perception(sessions, profile), Path(args.memory_dir))
     faults = Faults(**{k: v for k, v in {
-        "exit_at_frame": args.fault_exit_at_frame, "delay_s": args.fault_delay_s,
+        "exit_at_frame": args.fault_exit_at_frame, "fail_at_frame": args.fault_fail_at_frame,
+        "delay_s": args.fault_delay_s,
         "stamp_offset_s": args.fault_stamp_offset_s, "schema_version": args.fault_schema_version}.items()
         if v is not None})
     stop = StopRequest()

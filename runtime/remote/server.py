@@ -31,6 +31,7 @@ class Faults:
     """Injected faults for the two-process tests (hidden serve options); all off by default."""
 
     exit_at_frame: int = 0  # exit the process, without replying, when this many frames have arrived
+    fail_at_frame: int = 0  # raise inside the step when this many frames have arrived (once)
     delay_s: float = 0.0  # wait this long before each reply
     stamp_offset_s: float = 0.0  # tag replies with a stamp this far off the frame's
     schema_version: int = SCHEMA_VERSION  # speak another schema version
@@ -102,6 +103,8 @@ class Server:
             log.error("fault injection: exiting at frame %d without replying", self.frames_seen)
             self.table.saver.flush()  # the crash comes after the last step's memory is on disk (deterministic tests)
             os._exit(3)
+        if self.faults.fail_at_frame and self.frames_seen == self.faults.fail_at_frame:
+            raise RuntimeError(f"fault injection: step failed at frame {self.frames_seen}")
         state = self.table.get(robot_id)
         timer = StageTimer()
         base_s = timer.now_s() - (time.perf_counter() - t_recv)  # the frame's receipt in the timer's time base
