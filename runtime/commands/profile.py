@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 
 from runtime.commands.loop_args import add_loop_arguments
+from runtime.commands.remote_args import add_remote_arguments, check_build_or_remote
 
 HELP = "run the loop N steps and print per-stage latency, trace and chart"
 
@@ -17,11 +18,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", type=int, default=10, help="number of steps to time (after one warm-up step)")
     parser.add_argument("--move", action="store_true",
                         help="open the base and execute the decisions (default: dry run, the base is never opened)")
+    add_remote_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
     from runtime.loop.app import run_from_args
 
+    check_build_or_remote(args, "profile")
     args.max_steps = args.steps + 1
     if not args.move:
         args.dry_run = True

@@ -18,6 +18,7 @@ from firmware_bridge.errors import BridgeError
 from firmware_bridge.factory import check_limits
 from firmware_bridge.limits import BaseLimits, get_base_limits
 from runtime.errors import ConfigError
+from runtime.remote.settings import RemoteConfig
 from runtime.safety.config import SafetyConfig
 from runtime.safety.footprint import Footprint
 
@@ -184,10 +185,11 @@ class RobotConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
     memory: MemoryLimits = field(default_factory=MemoryLimits)
+    remote: RemoteConfig = field(default_factory=RemoteConfig)  # dynam3d run --remote (runtime/remote/settings.py)
 
 
 _SECTIONS = {"camera": CameraConfig, "extrinsic": ExtrinsicConfig, "base": BaseConfig, "body": Footprint,
-             "safety": SafetyConfig, "loop": LoopConfig, "memory": MemoryLimits}
+             "safety": SafetyConfig, "loop": LoopConfig, "memory": MemoryLimits, "remote": RemoteConfig}
 
 
 def robot_config_from_dict(data: dict, where: str = "robot config") -> RobotConfig:

@@ -134,8 +134,8 @@ def _print_step(record: StepRecord) -> None:
     print(record.line(), flush=True)
 
 
-def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = True) -> int:
-    """`dynam3d run|profile|demo`: build everything, run one episode, write the run folder, print the profile."""
+def _check_build(args: argparse.Namespace, mode: str) -> tuple[Any, CompatProfile]:
+    """The verified build of `--build` and its compat profile (refused when `--compat` names another)."""
     build_dir = Path(args.build)
     if not (build_dir / "manifest.json").exists():
         hint = "make build-demo" if mode == "demo" else "dynam3d export --preset demo --out build/demo"
@@ -148,29 +148,53 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
             f"expect that profile's inputs; re-export with --compat {profile_name} or drop --compat"
         )
     profile = get_compat(profile_name)
-    announce_compat(profile, compat_origin(args.compat, build.weights_source))  # issue 18
+    announce_compat(profile, compat_origin(args.compat, build.weights_source))
+    return build, profile
+
+
+def _check_mount(args: argparse.Namespace, robot: RobotConfig) -> Any:
+    """Before anything opens: a blind mount is refused here (a recording is replayed without moving anything)."""
+    if is_recording_spec(args.source):
+        return None
+    mount = check_mount(robot.extrinsic.T_base_cam(), robot.camera.nominal_K(), robot.camera.color_width,
+                        robot.camera.color_height, robot.body, robot.safety, where=robot.path)
+    log.info("camera mount: floor visible from %.2f m ahead of the bumper", mount.blind_zone_m)
+    return mount
+
+
+def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = True) -> int:
+    """`dynam3d run|profile|demo`: build everything, run one episode, write the run folder, print the profile."""
     if args.robot is None and args.source == "realsense":
         raise ConfigError("live runs need --robot ROBOT.toml (camera, T_base_cam, base link); see runtime/config/")
-    robot = load_robot_config(args.robot or "sim")
-    max_steps = args.max_steps or robot.loop.max_steps
-    mount = None
-    if not is_recording_spec(args.source):  # before anything opens: a blind mount is refused here
-        mount = check_mount(robot.extrinsic.T_base_cam(), robot.camera.nominal_K(), robot.camera.color_width,
-                            robot.camera.color_height, robot.body, robot.safety, where=robot.path)
-        log.info("camera mount: floor visible from %.2f m ahead of the bumper", mount.blind_zone_m)
+    provider = None
+    if getattr(args, "remote", None):  # perception, memory and policy on a `dynam3d serve` workstation
+        from runtime.remote.robot_side import open_remote
 
-    models = load_models(build, profile, args.providers, max_steps, robot.loop.llm_stall_s, args.memory,
-                         args.keep_memory, robot.memory)
-    memory, perception, policy = models.memory, models.perception, models.policy
-
-    # what a reader thread makes ahead of each step: the CLIP input and the memory's cell geometry
-    prepare = chain_prepares(perception.prepare, memory.prepare)
+        robot = load_robot_config(args.robot or "sim")
+        max_steps = args.max_steps or robot.loop.max_steps
+        mount = _check_mount(args, robot)
+        provider, label = open_remote(args, robot, max_steps)
+        memory = perception = policy = None
+        prepare = provider.prepare  # the frame is compressed on the reader thread
+    else:
+        build, profile = _check_build(args, mode)
+        robot = load_robot_config(args.robot or "sim")
+        max_steps = args.max_steps or robot.loop.max_steps
+        mount = _check_mount(args, robot)
+        models = load_models(build, profile, args.providers, max_steps, robot.loop.llm_stall_s, args.memory,
+                             args.keep_memory, robot.memory)
+        memory, perception, policy = models.memory, models.perception, models.policy
+        # what a reader thread makes ahead of each step: the CLIP input and the memory's cell geometry
+        prepare = chain_prepares(perception.prepare, memory.prepare)
+        label = f"{build.preset} build ({profile.name} profile)"
     run = RunFolder(args.runs_dir, name=mode)
     timer = StageTimer()
     stop = StopRequest()
     # the handlers hold from before the base opens until the run is saved: a signal at any point is a clean stop
     with stop:
         with Session() as stack:
+            if provider is not None:
+                stack.callback(provider.close)
             pose_of = None
             contacts = None
             capture_time = None
@@ -219,9 +243,9 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
                 dry_run=args.dry_run or base is None, frame_timeout_s=robot.camera.frame_timeout_s,
                 on_step=_print_step, viz=viz, on_halt=interactive_reset(base), monitor=monitor,
                 max_invalid_depth_frames=robot.camera.max_invalid_depth_frames, contacts=contacts,
-                capture_time=capture_time,
+                capture_time=capture_time, provider=provider,
             )
-            print(f"episode: {args.instruction!r} on {build.preset} build ({profile.name} profile), "
+            print(f"episode: {args.instruction!r} on {label}, "
                   f"source {args.source}, up to {max_steps} steps -> {run.path}", flush=True)
             extra = {"mount": mount.as_dict() if mount else None}
             try:
@@ -229,10 +253,10 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
             except BaseException as exc:  # the run folder is written for a failed episode too, then it propagates
                 partial = navigator.partial_result(f"error: {type(exc).__name__}: {exc}")
                 _finish(partial, run, timer, memory, args, mode, {**extra, **_contacts(contacts)},
-                        status="incomplete")
+                        status="incomplete", provider=provider)
                 raise
             extra.update(_contacts(contacts))
-        return _finish(result, run, timer, memory, args, mode, extra)
+        return _finish(result, run, timer, memory, args, mode, extra, provider=provider)
 
 
 def fixed_pose_join(T_base_cam: Any) -> Callable[[Frame], Frame]:
@@ -258,18 +282,24 @@ def _contacts(contacts: Callable[[], dict] | None) -> dict:
     return {"contacts": snap["contacts"], "min_clearance_m": snap["min_clearance_m"], "contact_events": snap["events"]}
 
 
-def _finish(result: EpisodeResult, run: RunFolder, timer: StageTimer, memory: object, args: argparse.Namespace,
-            mode: str, extra: dict | None = None, status: str = "complete") -> int:
+def _finish(result: EpisodeResult, run: RunFolder, timer: StageTimer, memory: Any, args: argparse.Namespace,
+            mode: str, extra: dict | None = None, status: str = "complete", provider: Any = None) -> int:
     """Save memory, profile, trace, chart and summary; print the profile table; return the exit code.
 
-    `status` is "complete" for an episode that ended (by any `ended_by`), "incomplete" when a step raised."""
-    memory.save(run.memory)
-    if args.keep_memory and args.memory:
+    `status` is "complete" for an episode that ended (by any `ended_by`), "incomplete" when a step raised. A remote
+    run has no memory here (the server keeps it): its profile gains the network time and bytes per step."""
+    if memory is not None:
+        memory.save(run.memory)
+    if memory is not None and args.keep_memory and args.memory:
         memory.save(args.memory)
         log.info("memory kept in %s", args.memory)
     skip = 1 if len(result.steps) > 1 else 0  # the first step pays session and cache warm-up
     summary = timer.summary(skip_steps=skip)
-    atomic_write_json(run.profile_json, {"skip_steps": skip, "stages": summary})
+    profile = {"skip_steps": skip, "stages": summary}
+    network = getattr(provider, "stats", None)
+    if network is not None:
+        profile["network"] = network.summary(skip_steps=skip)
+    atomic_write_json(run.profile_json, profile)
     timer.write_chrome_trace(run.trace_json)
     timer.write_png(run.chart_png)
     atomic_write_json(run.summary_json, {
@@ -277,7 +307,9 @@ def _finish(result: EpisodeResult, run: RunFolder, timer: StageTimer, memory: ob
         "steps": len(result.steps), "frame_timeouts": result.frame_timeouts, "stalls": result.stalls,
         "stale_frames": result.stale_frames, "gate_interventions": result.gate_interventions,
         "monitor_interventions": result.monitor_interventions,
-        "actions": [s.action for s in result.steps], "memory": memory.summary(), **(extra or {}),
+        "actions": [s.action for s in result.steps],
+        "memory": memory.summary() if memory is not None else getattr(provider, "memory_summary", {}),
+        **(extra or {}),
     })
     print(f"\nepisode ended by {result.ended_by} after {len(result.steps)} steps; run folder {run.path}")
     if extra and "contacts" in extra:
