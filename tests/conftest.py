@@ -1,4 +1,4 @@
-"""Shared test fixtures: paths to the repo, shared/ and the recorded fixtures."""
+"""Test fixtures every test file may use: paths to the repo and its recorded fixtures, and the cached builds."""
 
 from __future__ import annotations
 
@@ -7,9 +7,8 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
 DATA = REPO / "tests" / "data"
-REAL_D435_BAG = SHARED / "data" / "realsense" / "single_depth_color_640x480.bag"
+REAL_D435_BAG = DATA / "realsense" / "single_depth_color_640x480.bag"  # Apache-2.0, see LICENSE.md there
 
 
 @pytest.fixture(scope="session")
@@ -19,7 +18,7 @@ def repo_root() -> Path:
 
 @pytest.fixture(scope="session")
 def real_d435_bag() -> Path:
-    assert REAL_D435_BAG.exists(), f"the shared D435 recording is missing at {REAL_D435_BAG}"
+    assert REAL_D435_BAG.exists(), f"the D435 recording is missing at {REAL_D435_BAG} (committed with the repo)"
     return REAL_D435_BAG
 
 
