@@ -73,7 +73,7 @@ bench-loop: setup  ## per-stage step latency over the static fixture -> bench/re
 	$(PY) -m bench.loop
 
 bench-sim: setup  ## sim render time per frame against a rooms-only baseline -> bench/results/sim.json
-	$(PY) -m sim.benchmark
+	$(PY) -m bench.sim
 
 clean:  ## remove builds, runs and caches (keeps .venv)
 	rm -rf $(BUILD) runs .pytest_cache .ruff_cache

@@ -8,19 +8,23 @@ from __future__ import annotations
 
 import json
 import math
-import platform
 import statistics
 import time
 from pathlib import Path
 
+import numpy as np
+
+from bench.common import BenchRun
 from firmware_bridge.sim import scenarios
 
 RESULTS = Path(__file__).resolve().parent / "results" / "bridge.json"
+CODE_PATHS = ("bench/bridge.py", "firmware_bridge")
 
 
 def _summary(values: list[float]) -> dict:
     return {
         "p50": statistics.median(values),
+        "p95": float(np.percentile(values, 95)),
         "max": max(values),
         "min": min(values),
         "n": len(values),
@@ -29,6 +33,8 @@ def _summary(values: list[float]) -> dict:
 
 
 def main(runs: int = 10) -> dict:
+    """Run every scenario `runs` times (the smaller ones half as often) and write bench/results/bridge.json."""
+    run = BenchRun.start()
     t0 = time.monotonic()
     kills = [scenarios.kill_host() for _ in range(runs)]
     n_small = max(3, runs // 2)
@@ -74,15 +80,13 @@ def main(runs: int = 10) -> dict:
         "turn_err_deg": turn,
         "bad_frames_survived": bad,
         "bounds": {"deadman_stop_ms": 600, "stale_abort_ms": 300},
-        "machine": {"python": platform.python_version(), "cpus": __import__("os").cpu_count()},
         "wall_s": time.monotonic() - t0,
     }
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(results, indent=2))
+    run.write(RESULTS, results, CODE_PATHS)
     return results
 
 
 if __name__ == "__main__":
     r = main()
     print(json.dumps({k: (v.get("p50"), v.get("max")) if isinstance(v, dict) and "p50" in v else v
-                      for k, v in r.items() if k not in ("machine",)}, indent=1, default=str))  # fmt: skip
+                      for k, v in r.items() if k != "provenance"}, indent=1, default=str))  # fmt: skip

@@ -5,9 +5,13 @@ the tree was dirty (so `tests/test_bench_provenance.py` can tell a result that p
 command line, the UTC time, the machine (CPU model, the instruction-set flags that pick different kernels, cores,
 load before and after) and the versions of numpy and onnxruntime. A figure without its machine cannot be compared.
 
+    CODE_PATHS = ("bench/safety.py", "runtime/safety")   # the code the numbers time (files or folders)
     run = BenchRun.start()            # before the timed work: records load and time
     ...                               # measure
-    run.write("safety", result)       # -> bench/results/safety.json, with result["provenance"]
+    run.write("safety", result, CODE_PATHS)   # -> bench/results/safety.json, with result["provenance"]
+
+`code_paths` is what the staleness test checks: a committed result fails it once a later commit touches one of
+those paths (rerun the bench and commit its JSON). Run benches on a committed tree: a dirty result fails it too.
 """
 
 from __future__ import annotations
@@ -155,10 +159,15 @@ class BenchRun:
         return cls(started_utc=datetime.now(UTC).isoformat(timespec="seconds"), load_before=load_now(),
                    argv=list(sys.argv if argv is None else argv), _cpu0=cpu_snapshot(), _t0=time.perf_counter())
 
-    def provenance(self, extra_versions: Iterable[str] = ()) -> dict[str, Any]:
-        """The provenance block: git state, command, times, machine, load before/after, package versions."""
+    def provenance(self, code_paths: Iterable[str] = (), extra_versions: Iterable[str] = ()) -> dict[str, Any]:
+        """The provenance block: git state, timed code, command, times, machine, load before/after, versions."""
+        paths = sorted(set(code_paths))
+        missing = [p for p in paths if not (REPO / p).exists()]
+        if missing:
+            raise ValueError(f"code_paths not in the repository: {', '.join(missing)}")
         return {
             **git_state(),
+            "code_paths": paths,
             "command": " ".join([Path(sys.executable).name, *self.argv]),
             "started_utc": self.started_utc,
             "wall_s": round(time.perf_counter() - self._t0, 1),
@@ -167,10 +176,14 @@ class BenchRun:
             "versions": versions(extra_versions),
         }
 
-    def write(self, name_or_path: str | Path, result: dict[str, Any], extra_versions: Iterable[str] = ()) -> Path:
-        """Add `provenance` to `result` and write it to bench/results/<name>.json (or the given path) atomically."""
+    def write(self, name_or_path: str | Path, result: dict[str, Any], code_paths: Iterable[str],
+              extra_versions: Iterable[str] = ()) -> Path:
+        """Add `provenance` to `result` and write it to bench/results/<name>.json (or the given path) atomically.
+
+        `code_paths` (repo-relative files or folders) is the code the numbers time, for the staleness test.
+        """
         path = Path(name_or_path)
         if path.suffix != ".json":
             path = RESULTS_DIR / f"{name_or_path}.json"
-        result["provenance"] = self.provenance(extra_versions)
+        result["provenance"] = self.provenance(code_paths, extra_versions)
         return atomic_write_json(path, result)

@@ -1,7 +1,8 @@
 """Export benchmark -> bench/results/export.json.
 
-For every artifact of a preset (default demo) and each precision it is built at: file size, p50 latency in
-onnxruntime and in PyTorch measured in the same run (`ort_over_torch` = ORT ms / torch ms), and parity. For the
+For every artifact of a preset (default demo) and each precision it is built at: file size, latency in onnxruntime
+and in PyTorch measured in the same run with the same warm-up and statistic (p50, p95 beside; `ort_over_torch` =
+ORT p50 / torch p50), and parity. For the
 decoder (SmolLM2 demo, and a paper-width Llama/Phi-3 layer stack with random weights at 2 and 4 of its 32 layers):
 prefill ms for an 800-token prompt and decode ms per token at ~800 context, at fp32 / int8 (MatMulNBits and
 quantize_dynamic, measured against each other) / int4, plus the linear extrapolation to 32 layers.
@@ -12,7 +13,6 @@ quantize_dynamic, measured against each other) / int4, plus the linear extrapola
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import shutil
@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bench.common import cpu_snapshot, others_share, p50_ms
+from bench.common import BenchRun, percentiles_ms, summary_ms
 from export import decoder as dec
 from export.onnx_io import export_module
 from export.parity import compare, graph_parity, session
@@ -34,6 +34,7 @@ from models.llm import decoder_facts, random_llama
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results" / "export.json"
+CODE_PATHS = ("bench/export.py", "export", "models")
 
 
 def _size(path: Path) -> int:
@@ -52,7 +53,8 @@ def bench_artifacts(preset: str, m: _Models, work: Path, repeats: int) -> list[d
         case = spec["cases"][0]
         tin = [torch.from_numpy(v) for v in case.values()]
         with torch.no_grad():
-            torch_ms = p50_ms(lambda f=spec["module"], t=tin: f(*t), repeats)
+            torch_t = percentiles_ms(lambda f=spec["module"], t=tin: f(*t), repeats)
+        torch_ms = torch_t["p50"]
         variants = [("fp32", path)]
         if spec["name"] in ("memory_clip", "vlm_vision"):
             q = work / f"{spec['name']}.int8.onnx"
@@ -61,7 +63,8 @@ def bench_artifacts(preset: str, m: _Models, work: Path, repeats: int) -> list[d
         fs = session(path)
         for prec, p in variants:
             s = session(p)
-            ort_ms = p50_ms(lambda s=s, c=case: s.run(None, c), repeats)
+            ort_t = percentiles_ms(lambda s=s, c=case: s.run(None, c), repeats)
+            ort_ms = ort_t["p50"]
             if prec == "fp32":
                 par = graph_parity(spec["module"], s, spec["cases"])
                 parity = {"vs": "torch", "max_abs_err": par["max_abs_err"], "min_cosine": par["min_cosine"]}
@@ -70,44 +73,37 @@ def bench_artifacts(preset: str, m: _Models, work: Path, repeats: int) -> list[d
                 parity = {"vs": "fp32", "max_abs_err": max(e for e, _ in errs), "min_cosine": min(c for _, c in errs)}
             rows.append({"artifact": spec["name"], "preset": preset, "precision": prec, "size_mb": _size(p) / 1e6,
                          "input": {k: list(v.shape) for k, v in case.items()}, "ort_ms_p50": ort_ms,
-                         "torch_ms_p50": torch_ms, "ort_over_torch": ort_ms / torch_ms, "parity": parity})
+                         "ort_ms_p95": ort_t["p95"], "torch_ms_p50": torch_ms, "torch_ms_p95": torch_t["p95"],
+                         "ort_over_torch": ort_ms / torch_ms, "parity": parity})
             print(f"{preset:5s} {spec['name']:20s} {prec:5s} {rows[-1]['size_mb']:8.2f} MB  ort {ort_ms:8.2f} ms  "
                   f"torch {torch_ms:8.2f} ms  x{ort_ms / torch_ms:.2f}", flush=True)
     return rows
 
 
-def _decoder_timing(sess, facts: dict, prefill: int, decode_steps: int, repeats: int) -> tuple[float, float]:
-    rng = np.random.default_rng(0)
-    od = dec.OrtDecoder(sess, facts)
-    emb = (rng.standard_normal((1, prefill, facts["hidden_size"])) * 0.02).astype(np.float32)
+def _decoder_timing(decoder, hidden: int, prefill: int, decode_steps: int, repeats: int) -> dict[str, float]:
+    """Prefill and per-token decode ms of one decoder (ORT or torch: the same procedure and statistic for both).
 
-    def run_prefill():
-        od.reset()
-        od.step(emb)
+    Prefill: one untimed warm-up prefill, then p50/p95 over `repeats` timed prefills of the same prompt. Decode:
+    after a fresh prefill, `decode_steps` single-token steps at ~`prefill` context, the first two untimed (warm-up),
+    p50/p95 over the rest.
+    """
+    emb = (np.random.default_rng(0).standard_normal((1, prefill, hidden)) * 0.02).astype(np.float32)
 
-    pre = p50_ms(run_prefill, max(1, repeats // 3))
+    def run_prefill() -> None:
+        decoder.reset()
+        decoder.step(emb)
+
+    pre = percentiles_ms(run_prefill, max(1, repeats), warmup=1)
+    run_prefill()
     one = emb[:, :1]
     ts = []
     for _ in range(decode_steps):
         t0 = time.perf_counter()
-        od.step(one)
+        decoder.step(one)
         ts.append(time.perf_counter() - t0)
-    # 20th percentile: on shared cores the low end is the machine's speed, the tail is other people's jobs
-    return pre, float(np.percentile(ts[2:], 20) * 1e3)
-
-
-def _torch_decoder_timing(model, prefill: int, decode_steps: int) -> tuple[float, float]:
-    td = dec.TorchDecoder(model)
-    emb = (np.random.default_rng(0).standard_normal((1, prefill, model.config.hidden_size)) * 0.02).astype(np.float32)
-    t0 = time.perf_counter()
-    td.step(emb)
-    pre = (time.perf_counter() - t0) * 1e3
-    ts = []
-    for _ in range(decode_steps):
-        t0 = time.perf_counter()
-        td.step(emb[:, :1])
-        ts.append(time.perf_counter() - t0)
-    return pre, float(np.percentile(ts[2:], 50) * 1e3)
+    dcd = summary_ms(ts[2:])
+    return {"prefill_ms_p50": pre["p50"], "prefill_ms_p95": pre["p95"], "decode_ms_p50": dcd["p50"],
+            "decode_ms_p95": dcd["p95"]}
 
 
 def bench_decoder(label: str, model, tokenizer, work: Path, prefill: int, decode_steps: int, repeats: int,
@@ -126,20 +122,24 @@ def bench_decoder(label: str, model, tokenizer, work: Path, prefill: int, decode
     variants["int4_nbits"] = quantize_matmul_nbits(fp32, work / f"{label}.int4.onnx", bits=4, external_data=big)
     table = model.get_input_embeddings().weight.detach().float().numpy()
     prompts = dec.prompt_embeds(tokenizer, table, n_prompts=parity_prompts, n_3d=8)
-    t_pre, t_dec = _torch_decoder_timing(model, prefill, decode_steps)
+    with torch.no_grad():
+        t = _decoder_timing(dec.TorchDecoder(model), facts["hidden_size"], prefill, decode_steps, max(1, repeats // 3))
     fs = session(fp32)
     rows = []
     for prec, path in variants.items():
         s = session(path)
-        pre, dcd = _decoder_timing(s, facts, prefill, decode_steps, repeats)
+        o = _decoder_timing(dec.OrtDecoder(s, facts), facts["hidden_size"], prefill, decode_steps, max(1, repeats // 3))
+        pre, dcd, t_pre, t_dec = o["prefill_ms_p50"], o["decode_ms_p50"], t["prefill_ms_p50"], t["decode_ms_p50"]
         if prec == "fp32":
             par = dec.decoder_parity_vs_torch(model, s, table, prompts[:2], decode_steps=5, greedy_steps=6)
         else:
             par = dec.decoder_parity_vs_fp32(fs, s, facts, table, prompts)
         rows.append({"decoder": label, "layers": facts["num_layers"], "hidden": facts["hidden_size"],
                      "precision": prec, "size_mb": _size(path) / 1e6, "prefill_tokens": prefill,
-                     "prefill_ms": pre, "decode_ms_per_token": dcd, "torch_prefill_ms": t_pre,
-                     "torch_decode_ms_per_token": t_dec, "prefill_ort_over_torch": pre / t_pre,
+                     "prefill_ms": pre, "prefill_ms_p95": o["prefill_ms_p95"], "decode_ms_per_token": dcd,
+                     "decode_ms_per_token_p95": o["decode_ms_p95"], "torch_prefill_ms": t_pre,
+                     "torch_prefill_ms_p95": t["prefill_ms_p95"], "torch_decode_ms_per_token": t_dec,
+                     "torch_decode_ms_per_token_p95": t["decode_ms_p95"], "prefill_ort_over_torch": pre / t_pre,
                      "decode_ort_over_torch": dcd / t_dec, "parity": par, "fp32_export_s": export_s})
         print(f"{label:10s} L={facts['num_layers']:2d} {prec:12s} {rows[-1]['size_mb']:9.1f} MB  prefill {pre:9.1f} "
               f"ms  decode {dcd:7.2f} ms/tok  (torch {t_pre:.0f} / {t_dec:.1f})", flush=True)
@@ -180,7 +180,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(os.cpu_count() or 1)
     t_start = time.time()
-    cpu0 = cpu_snapshot()
+    run = BenchRun.start()
     work = Path(tempfile.mkdtemp(prefix="bench-export-", dir=REPO / "build" if (REPO / "build").exists() else None))
     result: dict = {"machine": {"platform": platform.platform(), "processor": platform.processor(),
                                 "cpus": os.cpu_count(), "torch_threads": torch.get_num_threads()},
@@ -207,9 +207,8 @@ def main() -> None:
     finally:
         shutil.rmtree(work, ignore_errors=True)
     result["seconds"] = round(time.time() - t_start, 1)
-    result["others_cpu_share"] = round(others_share(cpu0), 3)  # timings are only comparable when this is near 0
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(result, indent=2))
+    # provenance.machine.others_cpu_share: the timings are only comparable when it is near 0
+    run.write(RESULTS, result, CODE_PATHS, extra_versions=("torch", "onnx"))
     print(f"wrote {RESULTS} in {result['seconds']} s")
 
 

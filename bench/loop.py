@@ -10,24 +10,33 @@ made; live, the cell geometry waits for the odometry pose and is made in the ste
 networks are the in-run baseline: the overhead is reported as a share of the step as well as in milliseconds.
 Goal: `overhead_ms_p50` <= 10.
 
-    python -m bench.loop [--builds tiny,demo] [--steps N]   -> bench/results/loop.json
+Each build runs in three variants, so what a real run adds is measured too: `plain` (no recorder; the untrained
+policy mostly says "stop.", so the safety gate is idle), `recorder` (every frame and step record written to an MCAP
+file as `dynam3d run` does) and `gate_active` (each decided action is replaced by a 0.75 m forward motion after the
+policy ran, so the obstacle gate checks the corridor every step). p95 is reported beside every p50.
+
+    python -m bench.loop [--builds tiny,demo] [--steps N] [--variants plain,recorder,gate_active]
+                                                                               -> bench/results/loop.json
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from bench.common import BenchRun
+
 REPO = Path(__file__).resolve().parents[1]
 FIXTURE = REPO / "tests" / "data" / "static"
 OUT = REPO / "bench" / "results" / "loop.json"
+# everything a step runs (the commands, cli and viz excepted), and the exported graphs
+CODE_PATHS = ("bench/loop.py", "runtime/frames", "runtime/perception", "runtime/memory", "runtime/policy",
+              "runtime/safety", "runtime/geometry", "runtime/artifacts", "runtime/loop/navigator.py",
+              "runtime/profiling", "runtime/compat.py", "export", "models", "tests/data/static")
 
 
 class TimedSession:
@@ -66,8 +75,33 @@ class TimedSession:
         return getattr(self._session, name)
 
 
-def bench_build(preset: str, steps: int) -> dict:
-    """Run `steps` dry-run steps (plus one warm-up) of the real loop over the static fixture."""
+VARIANTS = ("plain", "recorder", "gate_active")
+GATE_FORWARD_M = 0.75
+
+
+class ForwardPolicy:
+    """The policy, run in full, with each decided action replaced by a forward motion (gate-active variant)."""
+
+    def __init__(self, policy: Any) -> None:
+        self._policy = policy
+
+    def step(self, inp: Any) -> Any:
+        from dataclasses import replace
+
+        from runtime.policy.actions import Action
+
+        out = self._policy.step(inp)
+        return replace(out, action=Action(stop=False, forward_m=GATE_FORWARD_M, move_steps=3, text=out.text))
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._policy, name)
+
+
+def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path | None = None) -> dict:
+    """Run `steps` dry-run steps (plus one warm-up) of the real loop over the static fixture in one variant."""
+    import contextlib
+    import tempfile
+
     from runtime.artifacts.manifest import load_build
     from runtime.artifacts.sessions import SessionFactory
     from runtime.compat import get_compat
@@ -93,7 +127,9 @@ def bench_build(preset: str, steps: int) -> dict:
     sessions.session = lambda name: TimedSession(plain(name), counter, calls)  # type: ignore[method-assign]
     memory = Memory(OnnxMemoryNetworks.from_build(build, sessions), profile)
     perception = Perception(sessions, profile, overlap=False)
-    policy = Policy(build, sessions, PolicyConfig(step_limit=10_000))
+    policy: Any = Policy(build, sessions, PolicyConfig(step_limit=10_000))
+    if variant == "gate_active":
+        policy = ForwardPolicy(policy)
     robot = load_robot_config("sim")
     timer = StageTimer()
     origin_s = time.perf_counter() - timer.now_s()
@@ -109,10 +145,18 @@ def bench_build(preset: str, steps: int) -> dict:
     # as `dynam3d run/profile --source` replays it: decoded, the CLIP input and cell geometry made ahead, at idle
     # priority
     prepare = chain_prepares(perception.prepare, memory.prepare)
-    with ReadAhead(open_recording(FIXTURE), prepare=prepare) as source:
+    with contextlib.ExitStack() as stack:
+        source = stack.enter_context(ReadAhead(open_recording(FIXTURE), prepare=prepare))
+        recorder = None
+        if variant == "recorder":
+            from runtime.frames.mcap_recording import McapWriter
+
+            folder = Path(stack.enter_context(tempfile.TemporaryDirectory(dir=workdir)))
+            recorder = McapWriter(folder / "recording.mcap", T_base_cam=robot.extrinsic.T_base_cam())
+            stack.callback(recorder.close)
         gate = ObstacleGate(robot.extrinsic.T_base_cam(), step_m=0.25)
         nav = Navigator(source, perception, memory, policy, gate, "go to the table", timer=timer, dry_run=True,
-                        on_step=on_step)
+                        on_step=on_step, recorder=recorder)
         marks["t"] = time.perf_counter()
         result = nav.run(steps + 1, stop_on_action=False)
     per_stage = timer.per_step_ms()
@@ -126,17 +170,22 @@ def bench_build(preset: str, steps: int) -> dict:
     by_stage["between_stages"] = overhead - sum((v for k, v in by_stage.items() if k != "segment"), np.zeros(len(rows)))
     by_stage.pop("segment", None)
     return {
+        "variant": variant,
         "steps": len(rows),
         "ended_by": result.ended_by,
+        "gate_checks": int(sum(1 for st in result.steps[1:] if not st.is_stop)) if variant == "gate_active" else 0,
         "stages": timer.summary(skip_steps=1),
         "step_ms_p50": float(np.percentile(wall, 50)),
         "step_ms_p95": float(np.percentile(wall, 95)),
         "network_ms_p50": float(np.percentile(net, 50)),
+        "network_ms_p95": float(np.percentile(net, 95)),
         "segmenter_ms_p50": float(np.percentile(seg, 50)),
+        "segmenter_ms_p95": float(np.percentile(seg, 95)),
         "overhead_ms_p50": float(np.percentile(overhead, 50)),
         "overhead_ms_p95": float(np.percentile(overhead, 95)),
         "overhead_share_p50": float(np.percentile(overhead / wall, 50)),
         "overhead_by_stage_ms_p50": {k: float(np.percentile(v, 50)) for k, v in by_stage.items()},
+        "overhead_by_stage_ms_p95": {k: float(np.percentile(v, 95)) for k, v in by_stage.items()},
         "prompt_tokens_p50": float(np.percentile([s.policy["prompt_tokens"] for s in result.steps[1:]], 50)),
     }
 
@@ -161,35 +210,33 @@ def overhead_by_stage(spans: list[Any], calls: list[tuple[float, float]], origin
     return out
 
 
-def _load() -> float:
-    return os.getloadavg()[0]
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--builds", default="tiny,demo", help="comma-separated presets to benchmark")
-    parser.add_argument("--steps", type=int, default=20, help="timed steps per build (after one warm-up step)")
+    parser.add_argument("--steps", type=int, default=20, help="timed steps per build and variant (after a warm-up)")
+    parser.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated, of " + ", ".join(VARIANTS))
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args(argv)
-    results: dict[str, Any] = {
-        "fixture": str(FIXTURE.relative_to(REPO)),
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "load_before": _load()},
-        "goal_overhead_ms_p50": 10.0,
-        "builds": {},
-    }
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    unknown = sorted(set(variants) - set(VARIANTS))
+    if unknown:
+        parser.error(f"--variants: unknown {', '.join(unknown)}; choose from {', '.join(VARIANTS)}")
+    run = BenchRun.start()
+    results: dict[str, Any] = {"fixture": str(FIXTURE.relative_to(REPO)), "goal_overhead_ms_p50": 10.0, "builds": {}}
     for preset in [b.strip() for b in args.builds.split(",") if b.strip()]:
-        t0 = time.perf_counter()
-        results["builds"][preset] = bench_build(preset, args.steps)
-        r = results["builds"][preset]
-        print(f"{preset}: step p50 {r['step_ms_p50']:.0f} ms, networks {r['network_ms_p50']:.0f} ms, segmenter "
-              f"{r['segmenter_ms_p50']:.1f} ms, overhead p50 {r['overhead_ms_p50']:.1f} ms "
-              f"({r['overhead_share_p50']:.1%}) [{time.perf_counter() - t0:.0f} s]", flush=True)
-        parts = sorted(r["overhead_by_stage_ms_p50"].items(), key=lambda kv: -kv[1])
-        print("  overhead by stage, p50 ms: " + ", ".join(f"{k} {v:.2f}" for k, v in parts if v >= 0.05), flush=True)
-    results["machine"]["load_after"] = _load()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(results, indent=2) + "\n")
-    print(f"wrote {args.out}")
+        per_variant = results["builds"].setdefault(preset, {})
+        for variant in variants:
+            t0 = time.perf_counter()
+            r = per_variant[variant] = bench_build(preset, args.steps, variant)
+            print(f"{preset}/{variant}: step p50 {r['step_ms_p50']:.0f} (p95 {r['step_ms_p95']:.0f}) ms, networks "
+                  f"{r['network_ms_p50']:.0f} ms, segmenter {r['segmenter_ms_p50']:.1f} ms, overhead p50 "
+                  f"{r['overhead_ms_p50']:.1f} (p95 {r['overhead_ms_p95']:.1f}) ms ({r['overhead_share_p50']:.1%}) "
+                  f"[{time.perf_counter() - t0:.0f} s]", flush=True)
+            parts = sorted(r["overhead_by_stage_ms_p50"].items(), key=lambda kv: -kv[1])
+            print("  overhead by stage, p50 ms: " + ", ".join(f"{k} {v:.2f}" for k, v in parts if v >= 0.05),
+                  flush=True)
+    path = run.write(args.out, results, CODE_PATHS)
+    print(f"wrote {path}")
     return 0
 
 

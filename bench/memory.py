@@ -3,8 +3,11 @@
 Run: `.venv/bin/python -m bench.memory` (or `make bench-memory`) -> bench/results/memory.json.
 Networks are stubbed with constant-time functions, so the numbers are the memory's own work: culling through the
 voxel index, insertion into slot buffers, segment grouping, K-NN proposals and zone bookkeeping. The naive baseline
-does what the public code does (concatenate every array per step, test every stored point, tombstones) over the same
-50-frame sequence in the same run. `--quick` uses smaller maps for a smoke run.
+does what the public code does for culling and appending (concatenate every array per step, test every stored point,
+tombstones) over the same 50-frame sequence in the same run. The baseline covers cull + append only, not the
+instance and zone work: `naive_ratio` divides it by our whole update (which does that work too) and
+`naive_ratio_cull_insert_only` by our cull + insert alone, the like-for-like figure. `--quick` uses smaller maps for a
+smoke run.
 """
 
 from __future__ import annotations
@@ -13,12 +16,12 @@ import argparse
 import gc
 import json
 import math
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
 
+from bench.common import BenchRun
 from runtime.frames.frame import Frame
 from runtime.memory import Memory, MemoryConfig
 from runtime.memory.cull import frustum_cull_mask
@@ -29,6 +32,7 @@ K = np.array([[385.0, 0, 319.5], [0, 385.0, 239.5], [0, 0, 1]])
 REGION = (np.array([-6.0, -6.0, 0.0]), np.array([6.0, 6.0, 3.0]))
 FAR_OFFSET = np.array([1000.0, 0.0, 0.0])
 RESULTS = Path(__file__).resolve().parent / "results" / "memory.json"
+CODE_PATHS = ("bench/memory.py", "runtime/memory", "runtime/geometry", "runtime/frames/frame.py")
 
 
 class StubNetworks:
@@ -124,6 +128,7 @@ def run_ours(near: int, far: int, frames) -> dict:
         "stored_points": int(mem.store.n_alive),
         "update_ms_p50": float(np.median(per[3:])),
         "update_ms_p90": float(np.percentile(per[3:], 90)),
+        "update_ms_p95": float(np.percentile(per[3:], 95)),
         "cull_ms_p50": float(np.median(cull[3:])),
         "cull_insert_ms_p50": float(np.median(np.add(cull, insert)[3:])),
         "points_in_view_mean": float(np.mean(in_view)),
@@ -158,7 +163,8 @@ def run_naive(near: int, frames) -> dict:
         theta = np.concatenate([theta, np.zeros(576, np.float32)])
         scale = np.concatenate([scale, np.zeros(576, np.float32)])
         per.append(1e3 * (time.perf_counter() - t))
-    return {"update_ms_p50": float(np.median(per[3:])), "stored_rows": int(pos.shape[0])}
+    return {"update_ms_p50": float(np.median(per[3:])), "update_ms_p95": float(np.percentile(per[3:], 95)),
+            "stored_rows": int(pos.shape[0])}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -167,8 +173,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=RESULTS, help="where to write the JSON (default %(default)s)")
     args = ap.parse_args(argv)
     small, large = (10_000, 100_000) if args.quick else (100_000, 1_000_000)
+    run = BenchRun.start()
     frames = sequence(50)
-    res: dict = {"machine": platform.processor() or platform.machine(), "frames": len(frames), "quick": args.quick}
+    res: dict = {"frames": len(frames), "quick": args.quick,
+                 "naive_covers": "cull + append only (every stored point tested, arrays concatenated per step); "
+                                 "no instance or zone work, which our update_ms includes"}
     res[f"map_{small}"] = run_ours(small, 0, frames)
     res[f"map_{small}_plus_{10 * small}_outside"] = run_ours(small, 10 * small, frames)
     res[f"map_{large}"] = run_ours(large, 0, frames)
@@ -181,8 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     res["naive_ratio_cull_insert_only"] = res["naive"]["update_ms_p50"] / base["cull_insert_ms_p50"]
     res["bytes_per_point"] = res[f"map_{large}"]["bytes_per_point"]
     res["goals"] = {"update_ms_p50_1e5": 5.0, "update_ms_p50_1e6": 15.0, "outside_scaling": 1.5, "naive_ratio": 10.0}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(res, indent=2) + "\n")
+    run.write(args.out, res, CODE_PATHS)
     print(json.dumps({k: res[k] for k in ("update_ms_p50", "cull_ns_per_point_in_view", "outside_scaling",
                                            "naive_ratio", "bytes_per_point")}, indent=2))
     return 0

@@ -13,16 +13,18 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import platform
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from bench.common import p50_ms
+from bench.common import BenchRun, p50_ms
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results" / "perception.json"
+# the exported graphs are timed too, so the export code and the model definitions count
+CODE_PATHS = ("bench/perception.py", "runtime/perception", "runtime/geometry", "runtime/artifacts", "export",
+              "models")
 CACHE = REPO / "build" / "bench-cache"
 
 
@@ -111,7 +113,7 @@ def bench_build(root: Path, views, repeats: int) -> dict:
         "vlm_vision_ms_p50": p50_ms(lambda: vis.run(["patch_embeds"], {"pixel_values": pv}), repeats),
     }
     for overlap in (False, True):
-        with Perception(f, prof, overlap=overlap, run_vision_tower=True) as perc:
+        with Perception(f, prof, overlap=overlap) as perc:
             key = "overlapped" if overlap else "sequential"
             out[f"stage_{key}_ms_p50"] = p50_ms(lambda p=perc: p(frame), repeats)
     out["overlap_saving_ms"] = out["stage_sequential_ms_p50"] - out["stage_overlapped_ms_p50"]
@@ -162,8 +164,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-export", action="store_true", help="skip builds that are not exported yet")
     args = ap.parse_args(argv)
 
+    run = BenchRun.start()
     views = sim_views()
-    result: dict = {"machine": platform.processor() or platform.machine(), "frame": "640x480 sim views"}
+    result: dict = {"frame": "640x480 sim views"}
     result.update(bench_segmenter(views, args.repeats))
     result["builds"] = {}
     for preset in [p for p in args.builds.split(",") if p]:
@@ -171,8 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         result["builds"][preset] = bench_build(root, views, args.repeats) if root else {"skipped": "not exported"}
     if not args.skip_paper_clip:
         result["paper_clip_random"] = bench_paper_clip(args.repeats)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(result, indent=2))
+    run.write(RESULTS, result, CODE_PATHS)
     print(json.dumps(result, indent=2))
     return 0
 

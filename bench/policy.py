@@ -1,9 +1,13 @@
 """Policy benchmark: per-step prefill/decode cost at fp32/int8/int4 for the tiny and demo builds, constrained vs
 unconstrained decoding over the same prompts, and parse rates. Writes bench/results/policy.json.
 
-The baseline measured in the same run is unconstrained greedy decoding (the reference's `generate`) on the same 50
-prompts: `constrained_speedup` = unconstrained total / constrained total. Parse rates use the strict grammar
-(`is_grammatical`): the reference's lenient parser turns most garbage into STOP, which would hide failures.
+The baselines measured in the same run are unconstrained greedy decoding on the same 50 prompts, twice: as the
+reference's `generate` runs it (stops at the end marker or after 20 new tokens: with an untrained model that is
+usually the cap), and with a "\n" stop as well (the action is one line, so a fair decoder stops at the line's end).
+`constrained_speedup` = unconstrained total / constrained total, for each baseline. Every output is scored twice:
+by the strict grammar (`is_grammatical`) and by the production parser (`parse_action`, as `Policy.step` reads it),
+whose reading is "motion", "stop" (the text says stop), "fallback_stop" (no action in the text, STOP chosen) or
+"unparsable"; `production_parse_rate` counts motion and stop.
 Builds are exported once into build/test-cache/<preset>-<quant> and reused while they verify.
 
 `--compare-old-decoder build/OLD/decoder.onnx` instead measures the decoder contract change side by side in one run
@@ -18,23 +22,23 @@ call by call, with the chosen actions and the last-position logits compared.
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import statistics
 import time
 from pathlib import Path
 
 import numpy as np
 
-from bench.common import cpu_snapshot, others_share
+from bench.common import BenchRun, cpu_snapshot, others_share
 from runtime.artifacts.manifest import load_build
 from runtime.artifacts.sessions import SessionFactory
-from runtime.policy.actions import is_grammatical
+from runtime.policy.actions import ActionParseError, is_grammatical, parse_action
 from runtime.policy.decoder import OrtDecoder
+from runtime.policy.generate import greedy
 from runtime.policy.policy import Policy, PolicyInput, StepStats
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results" / "policy.json"
+CODE_PATHS = ("bench/policy.py", "runtime/policy", "runtime/artifacts", "export", "models")
 WORDS = ["go", "to", "the", "kitchen", "turn", "left", "right", "walk", "past", "sofa", "stop", "at", "door", "red",
          "chair", "table", "hallway", "exit", "bedroom", "stairs", "wait", "near", "window", "and", "then"]
 
@@ -64,16 +68,58 @@ def _p50(values: list[float]) -> float:
     return round(statistics.median(values), 3) if values else float("nan")
 
 
-def measure(policy: Policy, inputs: list[tuple[PolicyInput, list[str]]], constrained: bool) -> dict:
-    """Decode every prompt (same embeddings for both modes); per-step stats and the grammatical fraction."""
+def _p95(values: list[float]) -> float:
+    return round(float(np.percentile(values, 95)), 3) if values else float("nan")
+
+
+MODES = ("constrained", "unconstrained", "unconstrained_newline_stop")
+
+
+def newline_stop_ids(policy: Policy) -> set[int]:
+    """The policy's stop ids plus every token whose text contains a line break (the "\n" stop string)."""
+    vocab = policy.tokenizer.get_vocab_size()
+    return set(policy.stop_ids) | {i for i in range(vocab) if "\n" in policy.tokenizer.decode([i])}
+
+
+def production_reading(text: str) -> str:
+    """How the production parser reads a generated text: motion, stop, fallback_stop or unparsable."""
+    try:
+        action = parse_action(text)
+    except ActionParseError:
+        return "unparsable"
+    if not action.stop:
+        return "motion"
+    return "stop" if "stop" in text else "fallback_stop"
+
+
+def generate_mode(policy: Policy, embeds: np.ndarray, mode: str, newline_ids: set[int], prefix: tuple | None = None):
+    """(generation, text) of one prompt in one decoding mode; the newline mode's text is cut at its first line."""
+    if mode == "unconstrained_newline_stop":
+        gen = greedy(policy.decoder, policy.embed_table, embeds, policy.config.max_new_tokens, newline_ids,
+                     prefix=prefix)
+        return gen, policy.decode_text(gen.token_ids).split("\n", 1)[0]
+    gen = policy.generate(embeds, constrained_mode=(mode == "constrained"), prefix=prefix)
+    return gen, policy.decode_text(gen.token_ids)
+
+
+def score(texts: list[str]) -> dict:
+    """Strict-grammar rate, production-parser rate and the count of each production reading."""
+    readings = [production_reading(t) for t in texts]
+    n = max(1, len(texts))
+    return {"parse_rate": sum(is_grammatical(t) for t in texts) / n,
+            "production_parse_rate": sum(r in ("motion", "stop") for r in readings) / n,
+            "production_readings": {k: readings.count(k) for k in ("motion", "stop", "fallback_stop", "unparsable")}}
+
+
+def measure(policy: Policy, inputs: list[tuple[PolicyInput, list[str]]], mode: str, newline_ids: set[int]) -> dict:
+    """Decode every prompt (same embeddings for every mode); per-step stats and both parse scores."""
     rows = []
     for inp, history in inputs:
         policy.history.load(history)
         stats = StepStats()
         t0 = time.perf_counter()
         _, embeds = policy.build_embeds(inp, stats)
-        gen = policy.generate(embeds, constrained_mode=constrained)
-        text = policy.decode_text(gen.token_ids)
+        gen, text = generate_mode(policy, embeds, mode, newline_ids)
         total = (time.perf_counter() - t0) * 1e3
         rows.append({"prefill_ms": gen.prefill_ms, "decode_calls": gen.decode_calls, "decode_ms": gen.decode_ms,
                      "total_ms": total, "tokens_ms": stats.tokens_ms, "prompt_tokens": stats.prompt_tokens,
@@ -83,6 +129,7 @@ def measure(policy: Policy, inputs: list[tuple[PolicyInput, list[str]]], constra
         "prefill_ms_p50": _p50([r["prefill_ms"] for r in rows]),
         "decode_ms_p50": _p50([r["decode_ms"] for r in rows]),
         "total_ms_p50": _p50([r["total_ms"] for r in rows]),
+        "total_ms_p95": _p95([r["total_ms"] for r in rows]),
         "total_ms_sum": round(sum(r["total_ms"] for r in rows), 1),
         "tokens_ms_p50": _p50([r["tokens_ms"] for r in rows]),
         "decode_calls_p50": _p50([r["decode_calls"] for r in rows]),
@@ -90,7 +137,7 @@ def measure(policy: Policy, inputs: list[tuple[PolicyInput, list[str]]], constra
         "decode_ms_per_call_p50": _p50([r["decode_ms"] / r["decode_calls"] for r in rows if r["decode_calls"]]),
         "new_tokens_p50": _p50([r["new_tokens"] for r in rows]),
         "tokens_in_prompt_p50": _p50([r["prompt_tokens"] for r in rows]),
-        "parse_rate": sum(r["grammatical"] for r in rows) / len(rows),
+        **score([r["text"] for r in rows]),
         "examples": sorted({r["text"] for r in rows})[:8],
     }
 
@@ -131,24 +178,27 @@ def shared_prefix_groups(policy: Policy, feature_dim: int, views: int, per_view:
     return groups
 
 
-def parse_rates(policy: Policy, groups: list[tuple], n_unconstrained: int) -> dict:
-    """Strict-grammar parse rate of constrained output on every input, unconstrained on the first n of each view."""
-    cons, free = [], []
+def parse_rates(policy: Policy, groups: list[tuple], n_unconstrained: int, newline_ids: set[int]) -> dict:
+    """Parse scores of constrained output on every input, of both unconstrained baselines on the first n per view."""
+    texts: dict[str, list[str]] = {m: [] for m in MODES}
+    calls: dict[str, list[int]] = {m: [] for m in MODES}
     per_view = max(1, n_unconstrained // max(1, len(groups)))
     for prefix, embeds in groups:
         for i, e in enumerate(embeds):
-            gen = policy.generate(e, constrained_mode=True, prefix=prefix)
-            cons.append((policy.decode_text(gen.token_ids), gen.decode_calls))
-            if i < per_view:
-                gen = policy.generate(e, constrained_mode=False, prefix=prefix)
-                free.append((policy.decode_text(gen.token_ids), gen.decode_calls))
-    return {"n_constrained": len(cons), "n_unconstrained": len(free),
-            "constrained_parse_rate": sum(is_grammatical(t) for t, _ in cons) / len(cons),
-            "unconstrained_parse_rate": sum(is_grammatical(t) for t, _ in free) / max(1, len(free)),
-            "constrained_decode_calls_max": max(c for _, c in cons),
-            "unconstrained_decode_calls_p50": _p50([c for _, c in free]),
-            "unconstrained_examples": sorted({t for t, _ in free})[:6],
-            "constrained": cons, "unconstrained": free}
+            for mode in MODES if i < per_view else MODES[:1]:
+                gen, text = generate_mode(policy, e, mode, newline_ids, prefix=prefix)
+                texts[mode].append(text)
+                calls[mode].append(gen.decode_calls)
+    out: dict = {f"n_{m}": len(texts[m]) for m in MODES}
+    for mode in MODES:
+        sc = score(texts[mode])
+        out[f"{mode}_parse_rate"] = sc["parse_rate"]
+        out[f"{mode}_production_parse_rate"] = sc["production_parse_rate"]
+        out[f"{mode}_production_readings"] = sc["production_readings"]
+        out[f"{mode}_decode_calls_p50"] = _p50(calls[mode])
+        out[f"{mode}_decode_calls_max"] = max(calls[mode])
+        out[f"{mode}_examples"] = sorted(set(texts[mode]))[:6]
+    return out
 
 
 def bench_build(preset: str, quant: str, n_prompts: int, n_parse: int, seed: int, n_unconstrained: int = 200
@@ -160,25 +210,26 @@ def bench_build(preset: str, quant: str, n_prompts: int, n_parse: int, seed: int
     setup_s = time.perf_counter() - t0
     rng = np.random.default_rng(seed)
     inputs = make_inputs(rng, build.feature_dim, n_prompts)
-    cons = measure(policy, inputs, constrained=True)
-    unc = measure(policy, inputs, constrained=False)
+    newline_ids = newline_stop_ids(policy)
+    cons = measure(policy, inputs, "constrained", newline_ids)
+    unc = measure(policy, inputs, "unconstrained", newline_ids)
+    unc_nl = measure(policy, inputs, "unconstrained_newline_stop", newline_ids)
     out = {
         "preset": preset, "quant": quant, "setup_s": round(setup_s, 1),
         "max_context": build.decoder["max_context"], "hidden_size": build.hidden_size,
         "trie_max_branching_points": policy.trie.max_branching_points(),
         "trie_max_decode_calls": policy.trie.max_branching_points() - 1,
         "trie_strings": len(policy.trie.sequences),
-        "constrained": cons, "unconstrained": unc,
+        "constrained": cons, "unconstrained": unc, "unconstrained_newline_stop": unc_nl,
         "constrained_speedup": round(unc["total_ms_sum"] / cons["total_ms_sum"], 3),
+        "constrained_speedup_vs_newline_stop": round(unc_nl["total_ms_sum"] / cons["total_ms_sum"], 3),
         "decode_speedup": round(unc["decode_ms_p50"] / max(cons["decode_ms_p50"], 1e-9), 3),
+        "decode_speedup_vs_newline_stop": round(unc_nl["decode_ms_p50"] / max(cons["decode_ms_p50"], 1e-9), 3),
     }
     if n_parse:
         views = max(1, n_parse // 20)
         groups = shared_prefix_groups(policy, build.feature_dim, views, n_parse // views, seed + 1)
-        rates = parse_rates(policy, groups, n_unconstrained)
-        for k in ("constrained", "unconstrained"):
-            rates.pop(k)
-        out["parse"] = rates
+        out["parse"] = parse_rates(policy, groups, n_unconstrained, newline_ids)
     return out
 
 
@@ -283,15 +334,13 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--prompt-tokens", type=int, default=680, help="prompt length of the comparison")
     args = ap.parse_args(argv)
     t0 = time.monotonic()
+    run = BenchRun.start()
     if args.compare_old_decoder:
         out = args.out or RESULTS.with_name("policy_lastlogits.json")
         cmp = compare_decoders(args.compare_old_decoder, prompts=args.compare_prompts, repeats=args.repeats,
                                target_tokens=args.prompt_tokens, seed=args.seed)
-        result = {"benchmark": "policy_lastlogits", "machine": {"platform": platform.platform(),
-                                                                "processor": platform.processor()},
-                  **cmp, "seconds": round(time.monotonic() - t0, 1)}
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(result, indent=2))
+        result = {"benchmark": "policy_lastlogits", **cmp, "seconds": round(time.monotonic() - t0, 1)}
+        run.write(out, result, CODE_PATHS)
         print(f"prefill {cmp['prompt_tokens']} tok: all-position {cmp['prefill_old_ms_p50']:.1f} ms, last-position "
               f"{cmp['prefill_new_ms_p50']:.1f} ms (x{cmp['prefill_speedup']:.2f}); Policy.step "
               f"{cmp['step_old_ms_p50']:.1f} -> {cmp['step_new_ms_p50']:.1f} ms (x{cmp['step_speedup']:.2f}); "
@@ -308,25 +357,24 @@ def main(argv: list[str] | None = None) -> dict:
     parse = next((r["parse"] for r in runs if "parse" in r), {})
     result = {
         "benchmark": "policy",
-        "machine": {"platform": platform.platform(), "processor": platform.processor()},
         "runs": runs,
-        "constrained_parse_rate": parse.get("constrained_parse_rate"),
-        "unconstrained_parse_rate": parse.get("unconstrained_parse_rate"),
+        **{k: parse.get(k) for k in (f"{m}_{r}" for m in MODES for r in ("parse_rate", "production_parse_rate"))},
         "tokens_in_prompt_p50": next((r["constrained"]["tokens_in_prompt_p50"] for r in runs
                                       if r["preset"] == "demo"), runs[0]["constrained"]["tokens_in_prompt_p50"]),
         "seconds": round(time.monotonic() - t0, 1),
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2))
+    run.write(args.out, result, CODE_PATHS)
     for r in runs:
-        c, u = r["constrained"], r["unconstrained"]
+        c, u, n = r["constrained"], r["unconstrained"], r["unconstrained_newline_stop"]
         print(f"{r['preset']:5s} {r['quant']:5s} prefill {c['prefill_ms_p50']:8.1f} ms  decode calls "
-              f"{c['decode_calls_p50']:.0f}/{u['decode_calls_p50']:.0f} (constrained/unconstrained)  total "
-              f"{c['total_ms_p50']:8.1f}/{u['total_ms_p50']:8.1f} ms  speedup {r['constrained_speedup']:.2f}x  "
-              f"prompt {c['tokens_in_prompt_p50']:.0f} tok")
+              f"{c['decode_calls_p50']:.0f}/{u['decode_calls_p50']:.0f}/{n['decode_calls_p50']:.0f} (constrained/"
+              f"unconstrained/newline stop)  total {c['total_ms_p50']:.1f}/{u['total_ms_p50']:.1f}/"
+              f"{n['total_ms_p50']:.1f} ms  speedup {r['constrained_speedup']:.2f}x / "
+              f"{r['constrained_speedup_vs_newline_stop']:.2f}x  prompt {c['tokens_in_prompt_p50']:.0f} tok")
     if parse:
-        print(f"parse rate on demo: constrained {parse['constrained_parse_rate']:.3f} over {parse['n_constrained']}, "
-              f"unconstrained {parse['unconstrained_parse_rate']:.3f} over {parse['n_unconstrained']}")
+        for m in MODES:
+            print(f"parse on demo, {m}: grammar {parse[f'{m}_parse_rate']:.3f}, production parser "
+                  f"{parse[f'{m}_production_parse_rate']:.3f} over {parse[f'n_{m}']}")
     print(f"wrote {args.out}")
     return result
 

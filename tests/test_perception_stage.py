@@ -35,7 +35,7 @@ def sessions(tiny_build: Path) -> SessionFactory:
 
 def test_features_segments_and_tower_input(sessions: SessionFactory) -> None:
     frame = _frame()
-    with Perception(sessions, get_compat("reference"), run_vision_tower=True) as perc:
+    with Perception(sessions, get_compat("reference")) as perc:
         out = perc(frame)
     d = sessions.build.feature_dim
     assert out.patch_features.shape == (24, 24, d) and out.patch_features.dtype == np.float16
@@ -45,7 +45,6 @@ def test_features_segments_and_tower_input(sessions: SessionFactory) -> None:
     np.testing.assert_allclose(out.patch_features.astype(np.float32), ref[0].reshape(24, 24, d), rtol=2e-3, atol=2e-3)
     assert out.segment_source == "depth_color"
     assert out.num_segments == 2, "wall and red block"
-    assert out.patch_embeds is not None and out.patch_embeds.shape == (576, sessions.build.hidden_size)
     assert set(out.timings_ms) >= {"clip", "segment", "total"}
 
 

@@ -3,8 +3,7 @@
 CLIP (`memory_clip`, the compat profile picks `ln_post` or not, §11 row 6) runs on the calling thread while the
 segmenter (FastSAM when the build has it, else the weight-free depth+colour segmenter) runs on a worker thread:
 onnxruntime and OpenCV release the GIL, so neither waits for the other. The LLaVA tower (`vlm_vision`) is a second
-ViT pass on the same pixel values (§8.4); with `run_vision_tower` it runs on its own worker as well, otherwise the
-policy runs it from `vision_pixel_values`.
+ViT pass on the same pixel values (§8.4): the policy runs it from `vision_pixel_values`.
 """
 
 from __future__ import annotations
@@ -40,7 +39,6 @@ class PerceptionResult:
     vision_pixel_values: np.ndarray  # [1, 3, 336, 336] float32, input of `vlm_vision`
     geometry: CropGeometry
     segment_source: str  # "fastsam" or "depth_color"
-    patch_embeds: np.ndarray | None = None  # [576, H] from `vlm_vision` when run_vision_tower
     timings_ms: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -58,7 +56,6 @@ class Perception:
         segmenter: Any | None = None,
         use_fastsam: bool | None = None,
         overlap: bool = True,
-        run_vision_tower: bool = False,
     ) -> None:
         self.sessions = sessions
         self.compat = profile
@@ -66,16 +63,14 @@ class Perception:
         self.use_fastsam = build.has("fastsam") if use_fastsam is None else bool(use_fastsam)
         self.segmenter = segmenter or DepthColorSegmenter()
         self.overlap = overlap
-        self.run_vision_tower = run_vision_tower
         self.clip_output = "patch_features_ln_post" if profile.clip_ln_post else "patch_features_no_ln"
         self._clip = sessions.session("memory_clip")
-        self._vision = sessions.session("vlm_vision") if run_vision_tower else None
         self._fastsam = sessions.session("fastsam") if self.use_fastsam else None
         self._fastsam_size = 576
         if self._fastsam is not None:
             s = self._fastsam.get_inputs()[0].shape[2]
             self._fastsam_size = s if isinstance(s, int) and s > 0 else 576
-        self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="perception") if overlap else None
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="perception") if overlap else None
 
     def _segment(self, frame: Frame, crop: np.ndarray, geometry: CropGeometry) -> tuple[np.ndarray, float]:
         t0 = time.perf_counter()
@@ -86,11 +81,6 @@ class Perception:
         else:
             grid = self.segmenter.cells(frame.rgb, frame.depth_m, geometry, frame.K)
         return grid, (time.perf_counter() - t0) * 1e3
-
-    def _vision_tower(self, pixel_values: np.ndarray) -> tuple[np.ndarray, float]:
-        t0 = time.perf_counter()
-        (emb,) = self._vision.run(["patch_embeds"], {"pixel_values": pixel_values})
-        return emb[0], (time.perf_counter() - t0) * 1e3
 
     @staticmethod
     def prepare(frame: Frame) -> Frame:
@@ -103,17 +93,11 @@ class Perception:
         geometry, crop, pixel_values = made.geometry, made.crop, made.pixel_values
         t_pre = time.perf_counter()
         seg_f: Future | None = None
-        vis_f: Future | None = None
         if self._pool is not None:
             seg_f = self._pool.submit(self._segment, frame, crop, geometry)
-            if self._vision is not None:
-                vis_f = self._pool.submit(self._vision_tower, pixel_values)
         (feats,) = self._clip.run([self.clip_output], {"pixel_values": pixel_values})
         clip_ms = (time.perf_counter() - t_pre) * 1e3
         segments, seg_ms = seg_f.result() if seg_f is not None else self._segment(frame, crop, geometry)
-        embeds, vis_ms = None, 0.0
-        if self._vision is not None:
-            embeds, vis_ms = vis_f.result() if vis_f is not None else self._vision_tower(pixel_values)
         if feats.shape[:2] != (1, GRID * GRID):
             raise FrameError(f"memory_clip returned {feats.shape}; expected [1, {GRID * GRID}, D]")
         result = PerceptionResult(
@@ -122,13 +106,11 @@ class Perception:
             vision_pixel_values=pixel_values,
             geometry=geometry,
             segment_source="fastsam" if self._fastsam is not None else getattr(self.segmenter, "name", "custom"),
-            patch_embeds=embeds,
         )
         result.timings_ms = {
             "preprocess": (t_pre - t0) * 1e3,
             "clip": clip_ms,
             "segment": seg_ms,
-            "vision_tower": vis_ms,
             "total": (time.perf_counter() - t0) * 1e3,
         }
         return result
