@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from runtime.loop.run_folder import atomic_write_json
+from formats.files import atomic_write_json
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS_DIR = REPO / "bench" / "results"

@@ -26,21 +26,21 @@ from export.onnx_io import export_module, external_files, set_metadata, signatur
 from export.parity import compare, graph_parity, session, worse
 from export.presets import Preset, get_preset
 from export.quantize import quantize_dynamic_int8, quantize_matmul_nbits
+from formats import MANIFEST_FORMAT_VERSION as FORMAT_VERSION
+from formats import project_version
+from formats import sha256_file as _sha
+from formats import sha256_file as sha256_of
 from models.clip_visual import ClipVisual
 from models.errors import ModelError
 from models.llava import is_llava_folder, load_llava_folder
 from models.llm import decoder_facts, load_llm, load_tokenizer, random_llama, smollm2_gguf_path
-from models.loaders import LoadReport, load_clip_visual, load_memory_checkpoint, load_vln_checkpoint, sha256_of
+from models.loaders import LoadReport, load_clip_visual, load_memory_checkpoint, load_vln_checkpoint
 from models.memory import Dynam3DMemoryNets, InstanceEncoder, MergeDiscriminator, ZoneEncoder
 from models.vlm import InstanceHead, PatchPositionHead, TokenHeads, VlmVision, ZoneHead, vision_config
 
 log = logging.getLogger(__name__)
 
 QUANTS = ("fp32", "int8", "int4")
-# 2: the decoder returns logits [1,1,V] of the last input position only (1 returned [1,S,V]); the runtime's
-# runtime.artifacts.manifest.FORMAT_VERSION must say the same
-FORMAT_VERSION = 2
-PROJECT_VERSION = "0.1.0"
 REPO = Path(__file__).resolve().parents[1]
 Progress = Callable[[str, dict], None]
 
@@ -51,16 +51,6 @@ def _git_revision() -> str:
                               text=True, timeout=10).stdout.strip() or "unknown"
     except (OSError, subprocess.SubprocessError):
         return "unknown"
-
-
-def _sha(path: Path) -> str:
-    from hashlib import sha256
-
-    h = sha256()
-    with open(path, "rb") as fh:
-        while chunk := fh.read(1 << 22):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _rand(rng: np.random.Generator, *shape: int, scale: float = 1.0) -> np.ndarray:
@@ -233,7 +223,7 @@ def _export_into(root: Path, pr: Preset, quant: str, profile: str, random_init: 
     args = {"preset": pr.name, "quant": quant, "profile": profile, "random_init": random_init,
             "llm_layers": llm_layers, **{k: str(v) if v else None for k, v in sources.items()}}
     base_meta = {"dynam3d.preset": pr.name, "dynam3d.profile": profile, "dynam3d.quant": quant,
-                 "dynam3d.export_args": json.dumps(args, sort_keys=True), "dynam3d.version": PROJECT_VERSION,
+                 "dynam3d.export_args": json.dumps(args, sort_keys=True), "dynam3d.version": project_version(),
                  "dynam3d.git_revision": _git_revision()}
     artifacts: dict[str, dict] = {}
 
@@ -349,6 +339,6 @@ def _export_into(root: Path, pr: Preset, quant: str, profile: str, random_init: 
         "sources": m.source, "sources_sha256": m.source_sha,
         "load_reports": [{"source": r.source, "loaded": len(r.loaded), "missing": r.missing,
                           "unexpected": r.unexpected} for r in m.reports],
-        "version": PROJECT_VERSION, "git_revision": _git_revision(), "export_args": args,
+        "version": project_version(), "git_revision": _git_revision(), "export_args": args,
         "artifacts": artifacts,
     }

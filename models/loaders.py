@@ -6,7 +6,6 @@ shape differs is an error, and every load returns a `LoadReport` listing missing
 
 from __future__ import annotations
 
-import hashlib
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,20 +34,6 @@ class LoadReport:
         return (f"{self.source}: loaded {len(self.loaded)} tensors, missing {len(self.missing)}"
                 f"{' ' + str(self.missing[:5]) if self.missing else ''}, unexpected {len(self.unexpected)}"
                 f"{' ' + str(self.unexpected[:5]) if self.unexpected else ''}")
-
-
-def sha256_of(path: Path) -> str:
-    """Hex sha256 of a file or, for a folder, of its files' names and bytes in sorted order."""
-    h = hashlib.sha256()
-    path = Path(path)
-    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
-    for p in files:
-        if path.is_dir():
-            h.update(str(p.relative_to(path)).encode())
-        with open(p, "rb") as fh:
-            while chunk := fh.read(1 << 22):
-                h.update(chunk)
-    return h.hexdigest()
 
 
 def read_state_dict(path: Path) -> dict[str, torch.Tensor]:

@@ -1,3 +1,5 @@
 """dynam3d-edge runtime: frames, perception, memory, policy, loop and profiler (numpy + onnxruntime, never torch)."""
 
-__version__ = "0.1.0"
+from formats.version import project_version
+
+__version__ = project_version()

@@ -18,6 +18,9 @@ FORBIDDEN = {
     "models": ["runtime", "firmware_bridge"],
     "export": ["runtime"],
     "sim": ["torch", "transformers", "models", "export", "runtime.memory", "runtime.policy", "runtime.perception"],
+    # what export and runtime share: the standard library only, so every room may import it
+    "formats": ["numpy", "torch", "transformers", "onnxruntime", "models", "export", "runtime", "firmware_bridge",
+                "sim"],
 }
 
 PROBE = r"""

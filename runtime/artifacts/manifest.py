@@ -7,33 +7,23 @@ truncated or hand-edited model is refused with an error naming the file. No torc
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from formats.files import sha256_file
+from formats.manifest import MANIFEST_FORMAT_VERSION as FORMAT_VERSION
+from formats.manifest import OLD_MANIFEST_FORMATS as _OLD_FORMATS
 from runtime.artifacts.onnx_header import OnnxHeaderError, read_signature
 from runtime.errors import Dynam3DError
 
 MANIFEST_NAME = "manifest.json"
-# 2: the decoder's `logits` are [1,1,V], the last input position only; 1 returned every position [1,S,V]
-FORMAT_VERSION = 2
-_OLD_FORMATS = {1: "its decoder returns logits for every prompt position"}
 DECODER_KEYS = ("num_layers", "num_kv_heads", "head_dim", "hidden_size", "vocab_size", "max_context", "eos_token_ids",
                 "kv_layout")
 
 
 class BuildError(Dynam3DError):
     """A build folder is missing, incomplete, or its files do not match its manifest."""
-
-
-def sha256_file(path: Path, chunk_bytes: int = 1 << 22) -> str:
-    """Hex sha256 of a file, read in chunks."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while chunk := fh.read(chunk_bytes):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _sig_mismatch(expected: list[dict], actual: list[dict]) -> str | None:

@@ -7,41 +7,12 @@ leaves a half-written summary that looks complete.
 
 from __future__ import annotations
 
-import json
-import os
 import time
 from pathlib import Path
 
+from formats.files import atomic_write_bytes, atomic_write_json
 
-def atomic_write_bytes(path: Path, data: bytes) -> Path:
-    """Write `data` to `path` through a temporary file in the same folder, fsync it, then rename over `path`."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
-    return path
-
-
-def atomic_write_json(path: Path, obj: object) -> Path:
-    """JSON flavour of `atomic_write_bytes` (indented, keys in insertion order)."""
-    return atomic_write_bytes(path, (json.dumps(obj, indent=2, default=_jsonable) + "\n").encode())
-
-
-def _jsonable(obj: object) -> object:
-    if hasattr(obj, "tolist"):
-        return obj.tolist()
-    if hasattr(obj, "__dict__"):
-        return vars(obj)
-    return str(obj)
+__all__ = ["RunFolder", "atomic_write_bytes", "atomic_write_json"]
 
 
 class RunFolder:

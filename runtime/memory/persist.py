@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import struct
 from pathlib import Path
 
 import numpy as np
 
+from formats.files import atomic_writer
 from runtime.errors import Dynam3DError
 
 MAGIC = b"D3MEMORY"
@@ -42,33 +42,16 @@ def write_d3m(path: Path, header: dict, arrays: dict[str, np.ndarray]) -> Path:
     head = dict(header, format="dynam3d-memory", version=FORMAT_VERSION, arrays=table, payload_bytes=offset)
     head_bytes = json.dumps(head, sort_keys=True).encode()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     digest = hashlib.sha256()
-    try:
-        with open(tmp, "wb") as f:
-            for chunk in (_PREFIX.pack(MAGIC, FORMAT_VERSION, len(head_bytes)), head_bytes):
-                f.write(chunk)
-                digest.update(chunk)
-            for a in blobs:
-                mv = memoryview(a).cast("B") if a.nbytes else b""
-                f.write(mv)
-                digest.update(mv)
-            f.write(digest.digest())
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    try:
-        fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-    except OSError:  # some filesystems cannot fsync a directory
-        pass
+    with atomic_writer(path) as f:
+        for chunk in (_PREFIX.pack(MAGIC, FORMAT_VERSION, len(head_bytes)), head_bytes):
+            f.write(chunk)
+            digest.update(chunk)
+        for a in blobs:
+            mv = memoryview(a).cast("B") if a.nbytes else b""
+            f.write(mv)
+            digest.update(mv)
+        f.write(digest.digest())
     return path
 
 
