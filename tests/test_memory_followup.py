@@ -52,7 +52,8 @@ def test_grid_at_848x480_follows_the_resize_not_a_square_cut():
     grid = GridTransform(480, 848)
     u, _ = grid.cell_centres_px()
     assert u[0] == pytest.approx((128 + 7) * 848 / 593 - 0.5, abs=1e-9)
-    assert grid.x0 == 183  # first pixel whose centre (183.5) is inside the crop; a square cut would say 184
+    # the first pixel whose centre (183.5) is inside the crop; a square cut would say 184
+    assert grid.cell_bounds_px()[0][0] == 183
 
 
 def test_memory_update_accepts_perception_crop_geometry():

@@ -96,10 +96,10 @@ def test_paper_grid_depth_falls_back_to_block_median_then_invalid():
 
 def test_grid_crop_is_centred_square():
     g = GridTransform(480, 640)
-    assert (g.side, g.x0, g.y0) == (480, 80, 0)
+    cols, rows = g.cell_bounds_px()
+    assert (cols[0], cols[-1], rows[0], rows[-1], g.y0) == (80, 560, 0, 480, 0)  # a 480 px square, centred
     u, v = g.cell_centres_px()
     assert u[0] == pytest.approx(80 + 10 - 0.5) and v[-1] == pytest.approx(470 - 0.5)
-    assert g.model_image(np.zeros((480, 640, 3), np.uint8)).shape == (336, 336, 3)
 
 
 def test_patch_pos_features_are_camera_relative():

@@ -32,17 +32,11 @@ def main(args: argparse.Namespace) -> int:
     from runtime.artifacts.manifest import load_build
     from runtime.artifacts.sessions import SessionFactory
     from runtime.compat import get_compat
+    from runtime.frames import open_recording
     from runtime.memory import Memory, MemoryConfig
     from runtime.memory.onnx_networks import OnnxMemoryNetworks
     from runtime.perception.stage import Perception
 
-    try:
-        from runtime.frames import open_recording  # provided by the frames room
-    except ImportError:
-        raise Dynam3DError(
-            "this version has no recording readers (runtime.frames.open_recording); record or export a TUM folder "
-            "with a newer version"
-        ) from None
     if args.stride < 1:
         raise Dynam3DError(f"--stride must be >= 1, got {args.stride}")
     build = load_build(args.build)

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from firmware_bridge.errors import BridgeError
 from firmware_bridge.limits import BaseLimits, get_base_limits
@@ -63,15 +64,8 @@ class ExtrinsicConfig:
 
     def T_base_cam(self) -> np.ndarray:
         """Base <- camera optical frame (x right, y down, z forward)."""
-        r, p, y = self.rpy_rad
-        cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-        R_base_body = np.array(
-            [
-                [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                [-sp, cp * sr, cp * cr],
-            ]
-        )
+        # roll about x, then pitch about y, then yaw about z, all about the fixed base axes (REP 103 rpy)
+        R_base_body = Rotation.from_euler("xyz", self.rpy_rad).as_matrix()
         R_body_optical = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
         T = np.eye(4)
         T[:3, :3] = R_base_body @ R_body_optical

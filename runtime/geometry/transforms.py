@@ -1,43 +1,25 @@
-"""Rigid transforms as 4x4 matrices <-> (translation, quaternion qx qy qz qw), and pose interpolation (lerp + slerp)."""
+"""Rigid transforms as 4x4 matrices <-> (translation, quaternion qx qy qz qw), and pose interpolation (lerp + slerp).
+
+Rotations go through `scipy.spatial.transform.Rotation` / `Slerp`; this module fixes the conventions (x, y, z, w
+order, w >= 0, `T_a_b` 4x4) the recordings and the pose join use.
+"""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
 
 
 def quat_from_matrix(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (x, y, z, w) of a 3x3 rotation matrix, with w >= 0 (Shepperd's method, stable near 180 deg)."""
-    R = np.asarray(R, dtype=np.float64)
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s]
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q = [0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s, (R[2, 1] - R[1, 2]) / s]
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q = [(R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s, (R[0, 2] - R[2, 0]) / s]
-    else:
-        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s]
-    q = np.asarray(q, dtype=np.float64)
-    q /= np.linalg.norm(q)
-    return -q if q[3] < 0 else q
+    """Unit quaternion (x, y, z, w) of a 3x3 rotation matrix, with w >= 0."""
+    return Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_quat(canonical=True)
 
 
 def matrix_from_quat(q: np.ndarray) -> np.ndarray:
     """3x3 rotation matrix of a quaternion (x, y, z, w); the quaternion is normalised first."""
-    x, y, z, w = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    return Rotation.from_quat(np.asarray(q, dtype=np.float64)).as_matrix()
 
 
 def pose_to_tq(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -55,24 +37,17 @@ def tq_to_pose(t: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 
 def slerp(q0: np.ndarray, q1: np.ndarray, alpha: float) -> np.ndarray:
-    """Spherical linear interpolation between unit quaternions (shortest arc), alpha in [0, 1]."""
-    q0 = np.asarray(q0, dtype=np.float64)
-    q1 = np.asarray(q1, dtype=np.float64)
-    dot = float(np.dot(q0, q1))
-    if dot < 0:
-        q1, dot = -q1, -dot
-    if dot > 0.9995:  # nearly parallel: lerp is exact to rounding and avoids dividing by sin(~0)
-        q = q0 + alpha * (q1 - q0)
-        return q / np.linalg.norm(q)
-    theta = np.arccos(min(dot, 1.0))
-    return (np.sin((1 - alpha) * theta) * q0 + np.sin(alpha * theta) * q1) / np.sin(theta)
+    """Spherical linear interpolation between unit quaternions (x, y, z, w) (shortest arc), alpha in [0, 1]."""
+    return Slerp([0.0, 1.0], Rotation.from_quat(np.stack([q0, q1]).astype(np.float64)))(alpha).as_quat()
 
 
 def interpolate_pose(T0: np.ndarray, T1: np.ndarray, alpha: float) -> np.ndarray:
     """Pose between T0 (alpha 0) and T1 (alpha 1): linear in translation, slerp in rotation."""
-    t0, q0 = pose_to_tq(T0)
-    t1, q1 = pose_to_tq(T1)
-    return tq_to_pose(t0 + alpha * (t1 - t0), slerp(q0, q1, alpha))
+    T0, T1 = np.asarray(T0, dtype=np.float64), np.asarray(T1, dtype=np.float64)
+    T = np.eye(4)
+    T[:3, :3] = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([T0[:3, :3], T1[:3, :3]])))(alpha).as_matrix()
+    T[:3, 3] = T0[:3, 3] + alpha * (T1[:3, 3] - T0[:3, 3])
+    return T
 
 
 def pose_tq_with_hint(T: np.ndarray, hint: tuple | None) -> tuple[np.ndarray, np.ndarray]:

@@ -71,18 +71,8 @@ class GridTransform:
         return self._bounds
 
     @property
-    def x0(self) -> int:
-        return int(self._bounds[0][0])
-
-    @property
     def y0(self) -> int:
         return int(self._bounds[1][0])
-
-    @property
-    def side(self) -> int:
-        """Side of the cropped pixel block (the shorter one where int truncation in the resize makes it 1 px off)."""
-        cols, rows = self._bounds
-        return int(min(cols[-1] - cols[0], rows[-1] - rows[0]))
 
     @property
     def cell_width_px(self) -> float:
@@ -111,19 +101,6 @@ class GridTransform:
         if image.shape[:2] != (self.height, self.width):
             size = (self.height, self.width)
             raise FrameError(f"image {image.shape[:2]} does not match the grid's frame size {size}")
-
-    def crop(self, image: np.ndarray) -> np.ndarray:
-        """The full-resolution pixels inside the model crop (HxW or HxWxC)."""
-        self.check(image)
-        cols, rows = self._bounds
-        return image[rows[0] : rows[-1], cols[0] : cols[-1]]
-
-    def model_image(self, rgb: np.ndarray) -> np.ndarray:
-        """The model_size x model_size model input, made by perception's own resize-and-crop."""
-        from runtime.perception.preprocess import resize_and_crop
-
-        self.check(rgb)
-        return resize_and_crop(rgb, self.geometry)
 
 
 @dataclass
