@@ -58,19 +58,16 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def nms(boxes: np.ndarray, scores: np.ndarray, iou: float, max_det: int) -> np.ndarray:
-    """Indices kept by greedy NMS, highest score first (stable for ties), at most `max_det`."""
-    order = np.argsort(-scores, kind="stable")
-    keep: list[int] = []
-    suppressed = np.zeros(len(order), bool)
-    ious = box_iou(boxes[order], boxes[order])
-    for i in range(len(order)):
-        if suppressed[i]:
-            continue
-        keep.append(int(order[i]))
-        if len(keep) >= max_det:
-            break
-        suppressed |= ious[i] > iou
-    return np.asarray(keep, dtype=np.int64)
+    """Indices kept by greedy NMS (`cv2.dnn.NMSBoxes`), highest score first (stable for ties), at most `max_det`.
+
+    A box is suppressed by a kept one when their IoU exceeds `iou`; scores must be > 0 (they are > CONF here).
+    """
+    if len(boxes) == 0:
+        return np.zeros(0, dtype=np.int64)
+    b = np.asarray(boxes, np.float64)
+    xywh = np.concatenate([b[:, :2], b[:, 2:] - b[:, :2]], axis=1)
+    keep = cv2.dnn.NMSBoxes(xywh.tolist(), np.asarray(scores, np.float64).tolist(), 0.0, float(iou))
+    return np.asarray(keep, dtype=np.int64).reshape(-1)[:max_det]
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
