@@ -1,4 +1,4 @@
-"""Benchmark of the memory update (issue 3): maps of 1e5 / 1e6 points, outside-the-view scaling, naive baseline.
+"""Benchmark of the memory update: maps of 1e5 / 1e6 points, outside-the-view scaling, naive baseline.
 
 Run: `.venv/bin/python -m bench.memory` (or `make bench-memory`) -> bench/results/memory.json.
 Networks are stubbed with constant-time functions, so the numbers are the memory's own work: culling through the

@@ -1,6 +1,6 @@
 """float32 <-> float16 casts through OpenCV: bit-identical to numpy's `astype` (round to nearest even, inf on
-overflow; checked over 20 M random bit patterns) and ~8x faster on CPUs with F16C, where numpy's cast is scalar
-(576x512 CLIP features: 0.08 vs 0.67 ms). The memory stores features in float16 and encodes them in float32, so
+overflow; checked over 20 M random bit patterns) and several times faster on CPUs with F16C, where numpy's cast is
+scalar. The memory stores features in float16 and encodes them in float32, so
 these casts run on every step. An OpenCV without float16 arithmetic (or one that rounds differently) is detected
 once, on a probe of edge values, and numpy is used instead.
 """

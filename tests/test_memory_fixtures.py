@@ -1,4 +1,4 @@
-"""The memory on the recorded sim fixtures (issue 3, "Correctness to show"): GT masks as segments, an oracle merge.
+"""The memory on the recorded sim fixtures (correctness): GT masks as segments, an oracle merge.
 
 Segments: each 24x24 cell takes the ground-truth id of the full-resolution pixel that holds its centre
 (`CropGeometry.cell_pixels_full`, the pixel the memory reads the cell's depth from and that perception's

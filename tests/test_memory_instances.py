@@ -1,4 +1,4 @@
-"""Instances, zones, read-out and capacity on the box world with ground-truth segments (issue 3, correctness)."""
+"""Instances, zones, read-out and capacity on the box world with ground-truth segments (correctness)."""
 
 from __future__ import annotations
 

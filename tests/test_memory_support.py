@@ -3,7 +3,7 @@
 The box world renders exact planar depth and an instance mask for a pinhole camera, so culling and instance tests run
 on geometry whose truth is known. `OracleNetworks` encodes a point set as the mean of its features and calls two
 2D/3D instances the same when their features agree: fed with one-hot ground-truth ids as patch features, it is the
-oracle discriminator of issue 3 ("same GT object = merge").
+oracle discriminator ("same GT object = merge").
 """
 
 from __future__ import annotations

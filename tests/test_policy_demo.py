@@ -1,5 +1,5 @@
 """The policy on the demo build (real SmolLM2-135M-Instruct weights): constrained output always parses, the
-unconstrained reference path does not (issue 6): 200 random inputs (4 views x 50 texts), sharing prefills.
+unconstrained reference path does not: 200 random inputs (4 views x 50 texts), sharing prefills.
 
 Inputs are random instructions and histories over 2 random views and memories. Prompts of one view share the
 positions up to the instruction (view, memory tokens, "Instruction:"), which are prefilled once per view; only

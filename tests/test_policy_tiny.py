@@ -1,5 +1,5 @@
 """The policy over the tiny build's real ONNX sessions: ORT KV-cache generation vs PyTorch `generate`, constrained
-decoding, caps, stall watchdog and per-step stats (issue 6)."""
+decoding, caps, stall watchdog and per-step stats."""
 
 from __future__ import annotations
 

@@ -3,9 +3,9 @@
 Every session is created once, with `ORT_ENABLE_ALL`, intra-op threads = physical cores and one sequential inter-op
 thread, and is run once on zeros at start so the slow first call never counts as a navigation step. Only the
 decoder's intra-op workers spin-wait between calls (`spinning`): it runs back to back, while every other session's
-spinning workers would steal the CPU from the one that is running - on 2 cores, spinning in all nine sessions made
-the tiny build's networks 2.2x slower (214 vs 97 ms a step), and turning it off for the decoder too made the demo's
-7 % slower (`make bench-loop`). Providers come
+spinning workers would steal the CPU from the one that is running (on a 2-core machine spinning in every session
+made the networks about twice as slow, and turning it off for the decoder too made the demo slower; see
+docs/performance.md and `make bench-loop`). Providers come
 from config as short names: "cpu", "cuda", "tensorrt" (fp16, engine cache in `trt_cache_dir`). A requested provider
 this onnxruntime build does not have raises `ConfigError` listing the available ones, unless `allow_fallback=True`,
 in which case it is dropped with a warning; `CPUExecutionProvider` is always the last resort inside ORT, and

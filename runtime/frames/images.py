@@ -13,7 +13,7 @@ from runtime.errors import FrameError
 
 def _decode(path: Path, flags: int) -> np.ndarray:
     """The decoded PNG. OpenCV decodes with the GIL released, so a read-ahead thread never stalls the loop's thread
-    (PIL holds it for the whole inflate: ~2 ms a frame of stalls at the start of every step)."""
+    (PIL holds it for the whole inflate, which stalls the loop at the start of every step)."""
     try:
         data = np.fromfile(path, dtype=np.uint8)
     except FileNotFoundError:

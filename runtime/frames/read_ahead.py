@@ -1,6 +1,6 @@
 """`ReadAhead`: decodes the next frames of a recording on a worker thread while the loop works on the current one.
 
-A TUM folder or an MCAP file spends 3-4 ms per frame decoding PNGs or zstd chunks inside `read`; on the robot the
+A TUM folder or an MCAP file spends milliseconds per frame decoding PNGs or zstd chunks inside `read`; on the robot the
 camera's own reader thread does the equivalent, so a replay that decodes on the loop's thread would overstate the
 step. The worker reads the wrapped source in order into a bounded queue; what `read` returns, in what order, and
 every exception (`EndOfStream`, a damaged file's `RecordingError` or `FrameError`) are exactly the wrapped source's,

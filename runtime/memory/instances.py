@@ -24,8 +24,8 @@ def centre_of(store: PatchStore, slots: np.ndarray) -> np.ndarray:
 
 
 # Sets whose sizes differ by more than SIZE_CLASS_RATIO go into separate encoder calls: the transformer's cost grows
-# with batch x padded length^2, so padding three instances to the 2096 points of the largest took 292 ms where the
-# size classes take 86 ms (tiny build, static fixture). Below SMALL_SET_POINTS padding is cheaper than another call.
+# with batch x padded length^2, so padding small instances to the points of the largest costs several times what
+# separate size classes cost (tiny build, static fixture). Below SMALL_SET_POINTS padding is cheaper than another call.
 # A padded key is masked, so the embeddings are the same bits either way (tests/test_memory_instances.py).
 SIZE_CLASS_RATIO = 2.0
 SMALL_SET_POINTS = 64

@@ -1,4 +1,4 @@
-"""`MemoryNetworks`: the three learned parts of the memory behind one small batched interface (contracts.md).
+"""`MemoryNetworks`: the three learned parts of the memory behind one small batched interface.
 
 Implemented by ORT sessions of a build (`onnx_networks.py`) and, in tests, by the torch modules of `models/`.
 """

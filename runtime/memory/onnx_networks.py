@@ -1,5 +1,5 @@
 """`OnnxMemoryNetworks`: `MemoryNetworks` over the ORT sessions of a build (artifacts instance_encoder, zone_encoder,
-merge_discriminator; contracts.md). Its fingerprint is the artifacts' sha256, so saved maps are tied to the weights.
+merge_discriminator). Its fingerprint is the artifacts' sha256, so saved maps are tied to the weights.
 """
 
 from __future__ import annotations

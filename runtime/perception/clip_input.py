@@ -3,7 +3,7 @@
 It depends only on the frame's colour image, so a reader thread can make it while the loop is busy with the step
 before (`prepare_clip_input`, run by `ReadAhead` and `BackgroundReader` at idle CPU priority). The step then takes it
 from `frame.prepared` (`prepared_clip_input`) if it was made from this very `rgb` array, and makes it itself otherwise:
-the result is the same either way, only where the 2-4 ms are spent differs.
+the result is the same either way, only where the time is spent differs.
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ CLIP_MEAN = np.array([0.48145466, 0.4578275, 0.40821073], dtype=np.float32)
 CLIP_STD = np.array([0.26862954, 0.26130258, 0.27577711], dtype=np.float32)
 LETTERBOX_PAD = 114
 # the normalised value of each uint8 level per channel, computed with the same float32 operations as the per-pixel
-# formula (so the lookup is bit-identical to it; with OpenCV's LUT 0.17 vs 2.0 ms at 336x336)
+# formula, so the lookup through OpenCV's LUT is bit-identical to it and much cheaper than the arithmetic per pixel
 _CLIP_LUT = ((np.arange(256, dtype=np.float32) / np.float32(255.0))[None, :] - CLIP_MEAN[:, None]) / CLIP_STD[:, None]
 
 

@@ -1,11 +1,11 @@
 """The LLM decoder over plain onnxruntime: one prefill on `inputs_embeds`, then decode calls with the KV cache.
 
-Contract (contracts.md, `decoder` artifact): `inputs_embeds [1,S,H]`, `attention_mask [1,P+S] int64`,
-`position_ids [1,S] int64`, `past_key_values.{i}.key/.value [1,kvh,P,hd]` -> `logits [1,1,V]` (the last input
-position only: greedy and constrained decoding read nothing else), `present.{i}.key/.value [1,kvh,P+S,hd]` (concat
-layout). The presents of one call are fed back as the next call's
+Contract (the build manifest's `decoder` artifact, checked by runtime/artifacts/manifest.py): `inputs_embeds
+[1,S,H]`, `attention_mask [1,P+S] int64`, `position_ids [1,S] int64`, `past_key_values.{i}.key/.value [1,kvh,P,hd]`
+-> `logits [1,1,V]` (the last input position only: greedy and constrained decoding read nothing else),
+`present.{i}.key/.value [1,kvh,P+S,hd]` (concat layout). The presents of one call are fed back as the next call's
 pasts as ORT-owned values (`run_with_ort_values`), so the KV cache never round-trips through numpy; that call also
-costs about a third of the Python time per call that rebinding ~60 IOBinding slots did (0.23 vs 0.77 ms).
+costs less Python time per call than rebinding the ~60 IOBinding slots did (`make bench-loop` shows the split).
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ class OrtDecoder:
         self.kv_dtype = _FLOAT.get(inputs[self.past_names[0]].type, np.float32)
         self._output_names = ["logits", *self.present_names]
         # every call's attention mask and position ids are views of these: no new arrays right after a decoder run,
-        # where each numpy call meets cold caches (20-50 us each on this machine)
+        # where each numpy call meets cold caches
         self._ones = np.ones((1, self.max_context), dtype=np.int64)
         self._positions = np.arange(self.max_context, dtype=np.int64)[None]
         self._past: list | None = None  # OrtValues of the last call's presents

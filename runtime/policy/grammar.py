@@ -1,4 +1,4 @@
-"""The action grammar and its token trie, for constrained decoding (issue 6; onnx-export.md §9).
+"""The action grammar and its token trie, for constrained decoding (onnx-export.md §9).
 
 The VLM's output language is finite: "stop." and "turn left|right N steps, move M steps." for N and M in configured
 ranges (dynam3d-reference.md §7.5). Every string is tokenised once, in the context the model sees it (right after

@@ -214,7 +214,7 @@ class Policy:
 
     def _read_action(self, ids: list[int]) -> tuple[str, Action, bool]:
         """(text, parsed action, grammatical) of generated ids, kept per id sequence: constrained decoding yields
-        one of a few hundred strings, and decoding, parsing and checking one costs ~0.2 ms a step cold."""
+        one of a few hundred strings, so decoding, parsing and checking each once is enough."""
         key = tuple(ids)
         made = self._read.get(key)
         if made is None:

@@ -167,8 +167,8 @@ class PromptBuilder:
 
     The placeholder is a special token, so the tokenizer cuts the text around it and a run of T placeholders encodes
     as T copies of its id between the same pieces: the prompt is tokenised once with a single placeholder and the id
-    repeated (0.1 ms instead of ~2 ms for ~700 tokens). Whether that holds for the build's tokenizer is checked once
-    here against a full encode; if it does not, every prompt is encoded in full.
+    repeated, a fraction of the cost of encoding ~700 tokens. Whether that holds for the build's tokenizer is checked
+    once here against a full encode; if it does not, every prompt is encoded in full.
     """
 
     def __init__(self, tokenizer, chat_format: ChatFormat) -> None:
@@ -181,7 +181,7 @@ class PromptBuilder:
                               "must each be a single token")
         # (instruction, history) -> (ids with one placeholder, where it is or -1 when there is not exactly one), for
         # the most recent `PROMPT_CACHE_SIZE` keys: the history is the last four actions, and a run repeats them
-        # (a corridor is "move 3 steps." again and again), so most steps skip the tokenizer's 0.1-0.3 ms encode
+        # (a corridor is "move 3 steps." again and again), so most steps skip the tokenizer's encode
         self._encoded: OrderedDict[tuple, tuple[np.ndarray, int]] = OrderedDict()
         self._cleaned: dict[str, str] = {}  # history entries repeat step after step: each is cleaned once
         sample = ("go to the kitchen", [HISTORY_PAD, "turn left 2 steps, move 3 steps.\n"])
