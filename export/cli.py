@@ -49,6 +49,8 @@ def _fmt_parity(p: dict) -> str:
 
 def main(args: argparse.Namespace) -> int:
     """Run the export; print a line per artifact and a final size/parity table."""
+    from tqdm import tqdm
+
     from export.pipeline import export_build
 
     for noisy in ("onnxruntime", "onnx_ir", "onnxscript", "torch.onnx", "transformers"):
@@ -56,15 +58,21 @@ def main(args: argparse.Namespace) -> int:
     t0 = time.time()
     rows: list[tuple[str, int, float, str]] = []
 
+    # a live bar on a terminal (none in logs and tests: tqdm turns itself off without a TTY); the lines stay
+    bar = tqdm(desc="export", unit="artifact", disable=None, leave=False)
+
     def progress(name: str, info: dict) -> None:
         rows.append((name, info["size_bytes"], info["seconds"], _fmt_parity(info["parity"])))
-        print(f"[{len(rows):2d}] {name:<20} {info['size_bytes'] / 1e6:9.2f} MB {info['seconds']:6.1f} s  "
-              f"{rows[-1][3]}", flush=True)
+        bar.update(1)
+        bar.set_postfix_str(name)
+        bar.write(f"[{len(rows):2d}] {name:<20} {info['size_bytes'] / 1e6:9.2f} MB {info['seconds']:6.1f} s  "
+                  f"{rows[-1][3]}")
 
-    out = export_build(preset=args.preset, out=args.out, quant=args.quant, force=args.force, profile=args.compat,
-                       random_init=args.random_init, llm_layers=args.llm_layers, progress=progress,
-                       dynam3d_ckpt=args.dynam3d_ckpt, clip=args.clip, vln_ckpt=args.vln_ckpt, llm=args.llm,
-                       fastsam_onnx=args.fastsam_onnx)
+    with bar:
+        out = export_build(preset=args.preset, out=args.out, quant=args.quant, force=args.force, profile=args.compat,
+                           random_init=args.random_init, llm_layers=args.llm_layers, progress=progress,
+                           dynam3d_ckpt=args.dynam3d_ckpt, clip=args.clip, vln_ckpt=args.vln_ckpt, llm=args.llm,
+                           fastsam_onnx=args.fastsam_onnx)
     print(f"\n{'artifact':<20} {'MB':>9} {'s':>6}  parity", file=sys.stdout)
     for name, size, secs, par in rows:
         print(f"{name:<20} {size / 1e6:9.2f} {secs:6.1f}  {par}")

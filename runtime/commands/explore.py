@@ -11,6 +11,8 @@ import argparse
 import logging
 from pathlib import Path
 
+from tqdm import tqdm
+
 from runtime.errors import Dynam3DError
 
 HELP = "build a 3D memory from a scan recording and save it (.d3m)"
@@ -46,7 +48,9 @@ def main(args: argparse.Namespace) -> int:
     mem = Memory(nets, profile, MemoryConfig(feature_dim=build.feature_dim, max_points=args.max_points))
     used = 0
     with open_recording(args.recording) as source, Perception(sessions, profile) as perception:
-        for i, frame in enumerate(source):
+        total = len(source) if hasattr(source, "__len__") else None
+        # a live bar on a terminal only (tqdm turns itself off without a TTY, so logs and tests stay plain)
+        for i, frame in enumerate(tqdm(source, total=total, desc="explore", unit="frame", disable=None, leave=False)):
             if i % args.stride:
                 continue
             if frame.T_world_cam is None:

@@ -7,6 +7,7 @@ import logging
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from runtime.errors import ConfigError, FrameTimeout
 
@@ -46,7 +47,9 @@ def main(args: argparse.Namespace) -> int:
         T_base_cam = getattr(source.calibration, "T_base_cam", None)
     fps = float(getattr(source, "fps", 30.0) or 30.0)
     timeouts = 0
-    with source, McapWriter(args.out, T_base_cam=T_base_cam, fps=fps, overwrite=args.force) as writer:
+    # a live bar on a terminal only (tqdm turns itself off without a TTY, so logs and tests stay plain)
+    bar = tqdm(total=limit, desc="record", unit="frame", disable=None, leave=False)
+    with bar, source, McapWriter(args.out, T_base_cam=T_base_cam, fps=fps, overwrite=args.force) as writer:
         from runtime.errors import EndOfStream
 
         while limit is None or writer.count < limit:
@@ -61,6 +64,7 @@ def main(args: argparse.Namespace) -> int:
             if frame.T_world_cam is None and T_base_cam is not None and frame.T_world_base is not None:
                 frame.T_world_cam = frame.T_world_base @ np.asarray(T_base_cam)
             writer.write_frame(frame)
+            bar.update(1)
             for edit in frame.extras.get("edits", []) or []:
                 writer.write_json("/sim/edits", frame.stamp_s, dict(edit))
     print(f"recorded {writer.count} frames from {args.source} into {args.out} ({args.out.stat().st_size / 1e6:.1f} MB)")
