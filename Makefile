@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.setup-done
 BUILD  ?= build
 DEMO_QUANT ?= fp32
 
-.PHONY: help setup test lint demo build-tiny build-demo fixtures \
+.PHONY: help setup test test-fast test-robot-install lint demo build-tiny build-demo fixtures \
         bench bench-memory bench-export bench-perception bench-policy bench-bridge bench-loop bench-sim clean
 
 help:  ## list the targets
@@ -34,6 +34,29 @@ $(STAMP): pyproject.toml
 test: setup  ## run the whole test suite (what CI runs)
 	$(PY) -m pytest -q -p no:cacheprovider
 	$(VENV)/bin/ruff check .
+
+test-fast: setup  ## the suite without the slow tier (no demo build, no whole-build torch exports)
+	$(PY) -m pytest -q -p no:cacheprovider -m "not slow"
+
+# The robot install, proven: a fresh virtualenv with `pip install .` only (then `.[realsense]`), `dynam3d verify` and a
+# dry run over the static fixture on the tiny build exported by the development environment, and no torch, pybullet
+# or transformers in it. Minutes (a wheel build and a resolve), so it is its own target, not part of `make test`.
+ROBOT_VENV := $(BUILD)/robot-venv
+ROBOT_PY   := $(ROBOT_VENV)/bin/python
+test-robot-install: $(BUILD)/tiny/manifest.json  ## fresh venv, `pip install .` only: verify, dry run, no torch
+	rm -rf $(ROBOT_VENV) $(BUILD)/robot-runs
+	$(PYTHON) -m venv $(ROBOT_VENV)
+	$(ROBOT_VENV)/bin/pip install -q .
+	$(ROBOT_PY) -c "import importlib.util as u, sys; bad = [m for m in ('torch', 'pybullet', 'transformers') \
+	  if u.find_spec(m)]; sys.exit(f'robot install pulled in {bad}') if bad else print('robot install: no torch, pybullet, transformers')"
+	cd $(ROBOT_VENV) && ./bin/dynam3d verify $(CURDIR)/$(BUILD)/tiny
+	cd $(ROBOT_VENV) && ./bin/dynam3d run --build $(CURDIR)/$(BUILD)/tiny --source $(CURDIR)/tests/data/static \
+	  --dry-run --max-steps 3 --instruction "go to the table" --runs-dir $(CURDIR)/$(BUILD)/robot-runs
+	$(ROBOT_VENV)/bin/pip install -q '.[realsense]'
+	cd $(ROBOT_VENV) && ./bin/dynam3d replay $(CURDIR)/tests/data/realsense/single_depth_color_640x480.bag
+
+$(BUILD)/tiny/manifest.json: $(STAMP)
+	$(VENV)/bin/dynam3d export --preset tiny --quant fp32 --out $(BUILD)/tiny --force
 
 lint: setup  ## ruff over the tree
 	$(VENV)/bin/ruff check .

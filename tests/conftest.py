@@ -22,17 +22,35 @@ def real_d435_bag() -> Path:
     return REAL_D435_BAG
 
 
+# the modules an export needs; a robot install has none of them and skips the tests that need a build it cannot make
+EXPORT_MODULES = ("torch", "transformers", "onnx", "onnxscript")
+
+
+def _cached_build(preset: str) -> Path:
+    from tools.build_cache import cached_build
+
+    try:
+        return cached_build(preset, "fp32")
+    except ModuleNotFoundError as exc:
+        if exc.name in EXPORT_MODULES:
+            pytest.skip(f"no verified {preset} build in build/test-cache and no [export] extra to export one")
+        raise
+
+
 @pytest.fixture(scope="session")
 def tiny_build() -> Path:
     """The `tiny` build (random weights, small widths), exported from scratch on first use."""
-    from tools.build_cache import cached_build
-
-    return cached_build("tiny", "fp32")
+    return _cached_build("tiny")
 
 
 @pytest.fixture(scope="session")
 def demo_build() -> Path:
-    """The `demo` build (real SmolLM2-135M LLM, small random encoders) at fp32."""
-    from tools.build_cache import cached_build
+    """The `demo` build (real SmolLM2-135M LLM, small random encoders) at fp32; its tests are in the slow tier."""
+    return _cached_build("demo")
 
-    return cached_build("demo", "fp32")
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Every test that needs the demo build is `slow` (its export alone takes minutes): `pytest -m "not slow"`."""
+    for item in items:
+        if "demo_build" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.slow)

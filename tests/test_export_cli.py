@@ -6,9 +6,13 @@ from pathlib import Path
 
 import pytest
 
+pytest.importorskip("torch", reason="needs the [export] extra")
+
 import export.pipeline as pipeline
 from export.errors import ExportError
 from runtime.cli import main as cli_main
+
+pytestmark = pytest.mark.slow  # each test exports whole builds with torch
 
 
 def test_existing_output_is_refused_without_force(tmp_path: Path, capsys) -> None:

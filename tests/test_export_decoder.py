@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 import pytest
+
+pytest.importorskip("torch", reason="needs the [export] extra")
 import torch
 from tokenizers import Tokenizer
 

@@ -9,6 +9,8 @@ import numpy as np
 import pyrealsense2 as rs
 import pytest
 
+pytest.importorskip("pyrealsense2", reason="needs the [realsense] extra")
+
 from runtime.errors import FrameError, RecordingError
 from runtime.frames.align import align_depth_to_color
 from runtime.frames.realsense_camera import NoCameraError, RealSenseCamera

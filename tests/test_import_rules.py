@@ -45,8 +45,14 @@ def _import_room(room: str) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+# rooms that need an extra to import at all (a robot install has neither)
+NEEDS = {"models": "torch", "export": "torch", "sim": "pybullet"}
+
+
 @pytest.mark.parametrize("room", sorted(FORBIDDEN))
 def test_room_never_loads_forbidden_modules(room: str) -> None:
+    if room in NEEDS:
+        pytest.importorskip(NEEDS[room], reason=f"importing {room} needs {NEEDS[room]}")
     result = _import_room(room)
     assert not result["failed"], f"modules of {room} failed to import: {result['failed']}"
     loaded = set(result["modules"])

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+pytest.importorskip("pybullet", reason="needs the [sim] extra (the runs use --source sim)")
+
 from tests.conftest import REPO
 
 

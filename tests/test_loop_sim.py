@@ -17,6 +17,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+pytest.importorskip("pybullet", reason="needs the [sim] extra")
+
 from firmware_bridge.factory import open_base
 from firmware_bridge.sim.agilex import AgilexSimFirmware
 from runtime.artifacts.manifest import load_build

@@ -22,6 +22,8 @@ import dataclasses
 import numpy as np
 import pytest
 
+pytest.importorskip("pybullet", reason="needs the [sim] extra")
+
 from runtime.compat import CompatProfile, get_compat
 from runtime.frames import TumFolder
 from runtime.geometry.crop import CropGeometry

@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import pytest
 
 from runtime.frames.frame import Frame
 from runtime.memory.memory import Memory
@@ -128,6 +129,7 @@ class TorchNetworks:
     """`MemoryNetworks` over the torch modules of models/ (tests only; the runtime never imports torch)."""
 
     def __init__(self, width: int = 64, seed: int = 0) -> None:
+        pytest.importorskip("torch", reason="needs the [export] extra")
         import torch
 
         from models.memory import Dynam3DMemoryNets

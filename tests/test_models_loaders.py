@@ -5,6 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+
+pytest.importorskip("torch", reason="needs the [export] extra")
 import torch
 from transformers import CLIPVisionConfig, CLIPVisionModelWithProjection
 

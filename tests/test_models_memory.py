@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 import onnxruntime as ort
 import pytest
+
+pytest.importorskip("torch", reason="needs the [export] extra")
 import torch
 
 from export.onnx_io import export_module

@@ -83,6 +83,7 @@ def test_bad_input_and_config() -> None:
 def test_sim_ground_truth_floor() -> None:
     """Views 1.8 m from sim objects; mean best-match IoU over GT objects > 2% of the image (the bench asks 0.6 over
     more frames; this floor is lower)."""
+    pytest.importorskip("pybullet", reason="needs the [sim] extra")
     from sim.world import SimWorld
 
     ious: list[float] = []

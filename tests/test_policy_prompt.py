@@ -74,6 +74,7 @@ def smollm2_tokenizer() -> Tokenizer:
     """SmolLM2-135M-Instruct's tokenizer.json, converted from the GGUF once and cached under build/test-cache."""
     path = REPO / "build" / "test-cache" / "policy-smollm2-tokenizer" / "tokenizer.json"
     if not path.exists():
+        pytest.importorskip("torch", reason="needs the [export] extra to convert the GGUF tokenizer")
         from models.llm import load_tokenizer
 
         load_tokenizer(None).save_pretrained(str(path.parent))

@@ -45,6 +45,7 @@ def sessions(build):
 @pytest.fixture(scope="module")
 def torch_llm(build):
     """The tiny build's decoder rebuilt in PyTorch from its preset and seed; checked against the exported table."""
+    pytest.importorskip("torch", reason="needs the [export] extra")
     from export.presets import PRESETS
     from models.llm import random_llama
 

@@ -20,6 +20,7 @@ from tests.conftest import DATA
 
 
 def test_record_export_read_is_bit_exact(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    pytest.importorskip("pybullet", reason="needs the [sim] extra")
     from sim.source import SimFrameSource
 
     mcap, tum = tmp_path / "dyn.mcap", tmp_path / "dyn"

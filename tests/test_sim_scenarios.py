@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pytest
 
+pytest.importorskip("pybullet", reason="needs the [sim] extra")
+
 from runtime.errors import ConfigError
 from sim.camera import deproject
 from sim.scenarios import STEP_M, STEP_RAD, build_scenario

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+pytest.importorskip("pybullet", reason="needs the [sim] extra")
+
 from runtime.errors import ConfigError, EndOfStream
 from runtime.frames import Frame, FrameSource
 from runtime.geometry.transforms import T_from_xy_yaw as T_world_base_from_pose

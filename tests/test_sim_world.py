@@ -9,6 +9,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+pytest.importorskip("pybullet", reason="needs the [sim] extra")
+
 from runtime.errors import ConfigError
 from runtime.geometry.transforms import T_from_xy_yaw as T_world_base_from_pose
 from sim.camera import d435i_K, deproject, make_T_base_cam

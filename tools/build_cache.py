@@ -13,7 +13,6 @@ CACHE_DIR = Path(__file__).resolve().parents[1] / "build" / "test-cache"
 
 def cached_build(preset: str, quant: str = "fp32", cache_dir: Path = CACHE_DIR) -> Path:
     """Path of a verified `preset`/`quant` build, exporting it on first use."""
-    from export.pipeline import export_build
     from runtime.artifacts.manifest import BuildError, load_build
 
     out = Path(cache_dir) / f"{preset}-{quant}"
@@ -23,5 +22,7 @@ def cached_build(preset: str, quant: str = "fp32", cache_dir: Path = CACHE_DIR) 
             return out
         except BuildError:
             pass
+    from export.pipeline import export_build  # only to export: a verified cache needs no torch
+
     export_build(preset=preset, quant=quant, out=out, force=True)
     return out
