@@ -34,6 +34,7 @@ def add_loop_arguments(parser: argparse.ArgumentParser, build_required: bool = T
     parser.add_argument("--dry-run", action="store_true", help="decide every step but never move the base")
     parser.add_argument("--runs-dir", default="runs", help="where the run folder is created")
     parser.add_argument("--no-record", action="store_true", help="do not write recording.mcap into the run folder")
-    parser.add_argument("--viz", action="store_true",
-                        help="log RGB, depth, memory points, path and actions with rerun into viz.rrd in the run "
-                             "folder (needs the [viz] extra)")
+    parser.add_argument("--viz", nargs="?", const="save", default=None, choices=("save", "connect"),
+                        help="log RGB, depth, memory points by instance, zone cells, path and actions with rerun into "
+                             "viz.rrd in the run folder; `--viz connect` also streams to a running rerun viewer "
+                             "(needs the [viz] extra)")

@@ -194,7 +194,7 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
             if args.viz:
                 from runtime.loop.viz import RerunViz
 
-                viz = RerunViz(run.path / "viz.rrd")
+                viz = RerunViz(run.path / "viz.rrd", connect=args.viz == "connect")
                 stack.callback(viz.close)
             navigator = Navigator(
                 source, perception, memory, policy, gate, args.instruction, base=base, timer=timer, stop=stop,
