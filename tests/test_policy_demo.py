@@ -1,5 +1,6 @@
-"""The policy on the demo build (real SmolLM2-135M-Instruct weights): constrained output always parses, the
-unconstrained reference path does not: 200 random inputs (4 views x 50 texts), sharing prefills.
+"""The policy on the demo build (real SmolLM2-135M-Instruct weights): constrained output always parses, and the
+unconstrained reference path stays within its token cap and is read safely by the production parser, whatever the
+weights (nothing here depends on the model being untrained): 200 random inputs (4 views x 50 texts), sharing prefills.
 
 Inputs are random instructions and histories over 2 random views and memories. Prompts of one view share the
 positions up to the instruction (view, memory tokens, "Instruction:"), which are prefilled once per view; only
@@ -26,7 +27,7 @@ def demo(demo_build):
     return build, Policy(build, SessionFactory(build), PolicyConfig())
 
 
-def test_constrained_always_parses_unconstrained_does_not(demo) -> None:
+def test_constrained_always_parses_unconstrained_is_capped_and_read_safely(demo) -> None:
     build, policy = demo
     groups = shared_prefix_groups(policy, build.feature_dim, VIEWS, TEXTS_PER_VIEW, seed=11)
     texts, calls = [], []
@@ -47,6 +48,8 @@ def test_constrained_always_parses_unconstrained_does_not(demo) -> None:
         for e in embeds[: UNCONSTRAINED // VIEWS]:
             gen = policy.generate(e, constrained_mode=False, prefix=prefix)
             free.append((policy.decode_text(gen.token_ids), gen.decode_calls))
-    # SmolLM2 was never trained on this task: the reference's free-running greedy decode leaves the grammar
-    assert any(not is_grammatical(t) for t, _ in free), f"every unconstrained output parsed: {free}"
-    assert np.mean([c for _, c in free]) > np.mean(calls)
+    assert len(free) == UNCONSTRAINED
+    for text, n_calls in free:
+        assert n_calls <= policy.config.max_new_tokens - 1, (text, n_calls)
+        action = try_parse_action(text)  # never raises: unreadable text becomes STOP, a motion comes out normalised
+        assert action.stop or -np.pi < action.turn_rad <= np.pi
