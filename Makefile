@@ -40,7 +40,8 @@ test-fast: setup  ## the suite without the slow tier (no demo build, no whole-bu
 
 # The robot install, proven: a fresh virtualenv with `pip install .` only (then `.[realsense]`), `dynam3d verify` and a
 # dry run over the static fixture on the tiny build exported by the development environment, and no torch, pybullet
-# or transformers in it. Minutes (a wheel build and a resolve), so it is its own target, not part of `make test`.
+# or transformers in it. It took 7.5 min on the shared 2-core VM (mostly the resolve and wheel installs), so it is its
+# own target, not part of `make test`.
 ROBOT_VENV := $(BUILD)/robot-venv
 ROBOT_PY   := $(ROBOT_VENV)/bin/python
 test-robot-install: $(BUILD)/tiny/manifest.json  ## fresh venv, `pip install .` only: verify, dry run, no torch

@@ -1,0 +1,90 @@
+"""Print the "Current results" table of docs/performance.md from the committed bench JSON: every figure with the file
+and key it comes from and the commit and machine that produced it, so the docs cite only what a JSON holds.
+
+    .venv/bin/python -m tools.bench_summary > /tmp/current.md
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parents[1] / "bench" / "results"
+
+# (file, dotted key, label, unit)
+FIGURES = [
+    ("memory", "update_ms_p50.100000", "memory update p50, 1e5 stored points (networks stubbed)", "ms"),
+    ("memory", "map_100000.update_ms_p95", "memory update p95, 1e5 stored points", "ms"),
+    ("memory", "update_ms_p50.1000000", "memory update p50, 1e6 stored points", "ms"),
+    ("memory", "outside_scaling", "update time with 10x more points outside the view", "x"),
+    ("memory", "naive_ratio", "public code's cull + append / our whole update", "x"),
+    ("memory", "naive_ratio_cull_insert_only", "public code's cull + append / our cull + insert", "x"),
+    ("loop", "builds.tiny.plain.overhead_ms_p50", "tiny step overhead p50 (plain)", "ms"),
+    ("loop", "builds.tiny.plain.overhead_ms_p95", "tiny step overhead p95 (plain)", "ms"),
+    ("loop", "builds.tiny.recorder.overhead_ms_p50", "tiny step overhead p50 (recorder on)", "ms"),
+    ("loop", "builds.tiny.gate_active.overhead_ms_p50", "tiny step overhead p50 (gate active)", "ms"),
+    ("loop", "builds.demo.plain.step_ms_p50", "demo step p50 (plain)", "ms"),
+    ("loop", "builds.demo.plain.step_ms_p95", "demo step p95 (plain)", "ms"),
+    ("loop", "builds.demo.plain.overhead_ms_p50", "demo step overhead p50 (plain)", "ms"),
+    ("loop", "builds.demo.plain.overhead_ms_p95", "demo step overhead p95 (plain)", "ms"),
+    ("loop", "builds.demo.recorder.overhead_ms_p50", "demo step overhead p50 (recorder on)", "ms"),
+    ("loop", "builds.demo.recorder.overhead_ms_p95", "demo step overhead p95 (recorder on)", "ms"),
+    ("loop", "builds.demo.gate_active.overhead_ms_p50", "demo step overhead p50 (gate active)", "ms"),
+    ("loop", "builds.demo.gate_active.overhead_ms_p95", "demo step overhead p95 (gate active)", "ms"),
+    ("perception", "segmenter_iou_mean", "weight-free segmenter mean best-match IoU (tuning seeds)", ""),
+    ("perception", "segmenter_ms_p50", "weight-free segmenter p50 per 640x480 frame", "ms"),
+    ("perception", "builds.demo.stage_sequential_ms_p50", "demo perception stage p50, sequential", "ms"),
+    ("perception", "builds.demo.stage_overlapped_ms_p50", "demo perception stage p50, CLIP and segmenter overlapped",
+     "ms"),
+    ("perception", "paper_clip_random.fp32_ms_p50", "paper-size ViT-L/14@336 CLIP p50, fp32", "ms"),
+    ("perception", "paper_clip_random.int8_ms_p50", "paper-size ViT-L/14@336 CLIP p50, int8", "ms"),
+    ("bridge", "deadman_stop_ms.p50", "host killed -> simulated base stopped, p50", "ms"),
+    ("bridge", "deadman_stop_ms.max", "host killed -> simulated base stopped, max", "ms"),
+    ("bridge", "baseline_base_timeout_ms.p50", "baseline: base firmware's own timeout from its last command, p50",
+     "ms"),
+    ("bridge", "stale_abort_ms.agilex.p50", "stale feedback -> abort (AgileX), p50", "ms"),
+    ("bridge", "estop_abort_ms.p50", "e-stop -> abort, p50", "ms"),
+    ("sim", "cases.640x480.scene.median_ms", "sim render 640x480, full scene, p50", "ms"),
+    ("sim", "cases.640x480.objects_overhead_ratio", "sim render, full scene / rooms only", "x"),
+]
+
+
+def lookup(data: dict, dotted: str) -> object:
+    """`data["a"]["b"]` for "a.b" (keys may hold dots only where a level is a number, e.g. "100000")."""
+    node: object = data
+    for part in dotted.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return None
+        node = node[part]
+    return node
+
+
+def _fmt(value: object, unit: str) -> str:
+    if isinstance(value, float):
+        text = f"{value:.3g}" if abs(value) < 10 else f"{value:.0f}"
+    else:
+        text = str(value)
+    return f"{text} {unit}".strip() if unit != "x" else f"{text}x"
+
+
+def main() -> int:
+    rows = ["| figure | value | from | commit, machine |", "|---|---|---|---|"]
+    for name, key, label, unit in FIGURES:
+        path = RESULTS / f"{name}.json"
+        if not path.exists():
+            continue
+        data = json.loads(path.read_text())
+        value = lookup(data, key)
+        if value is None:
+            continue
+        prov = data.get("provenance") or {}
+        machine = prov.get("machine", {})
+        where = (f"{prov.get('git_rev', '')[:10]}, {machine.get('model', '?')} x{machine.get('cores', '?')}, "
+                 f"others {machine.get('others_cpu_share', '?')}") if prov else "old run, no provenance"
+        rows.append(f"| {label} | {_fmt(value, unit)} | `bench/results/{name}.json` → `{key}` | {where} |")
+    print("\n".join(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
