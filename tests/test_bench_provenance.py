@@ -21,7 +21,6 @@ RESULTS = REPO / "bench" / "results"
 NOT_RERUN = {
     "export": "needs the torch exports of the demo and paper-width decoders (~7 min on an idle machine); not rerun yet",
     "policy": "needs demo builds at fp32/int8/int4 and ~9 min of decoding; not rerun yet",
-    "policy_lastlogits": "needs a format-1 decoder export of the demo build; not rerun yet",
 }
 
 
