@@ -44,8 +44,9 @@ def test_readme_tables_cover_subcommands_and_make_targets() -> None:
         assert f"`make {target}`" in readme, f"README's Makefile table lacks `make {target}`"
 
 
-def test_ci_runs_exactly_the_readme_test_command() -> None:
+def test_ci_runs_exactly_the_readme_test_commands() -> None:
     ci = (REPO / ".ci" / "run").read_text()
     commands = [line.strip() for line in ci.splitlines() if line.strip() and not line.startswith(("#", "set ", "cd "))]
-    assert commands == ["make test"]
-    assert "make test" in (REPO / "README.md").read_text()
+    assert commands == ["make test", "make test-robot-install"]
+    readme = (REPO / "README.md").read_text()
+    assert all(f"`{c}`" in readme or f"{c} " in readme for c in commands)
