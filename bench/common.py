@@ -176,11 +176,12 @@ class BenchRun:
             "versions": versions(extra_versions),
         }
 
-    def write(self, name_or_path: str | Path, result: dict[str, Any], code_paths: Iterable[str],
+    def write(self, name_or_path: str | Path, result: dict[str, Any], code_paths: Iterable[str] = (),
               extra_versions: Iterable[str] = ()) -> Path:
         """Add `provenance` to `result` and write it to bench/results/<name>.json (or the given path) atomically.
 
-        `code_paths` (repo-relative files or folders) is the code the numbers time, for the staleness test.
+        `code_paths` (repo-relative files or folders) is the code the numbers time, for the staleness test: a
+        result written without them fails that test with a message saying so.
         """
         path = Path(name_or_path)
         if path.suffix != ".json":
