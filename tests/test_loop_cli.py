@@ -81,6 +81,7 @@ def test_signal_stops_the_base_and_saves_the_run(tiny_build, tmp_path, signum) -
 
 
 def test_replay_run_writes_a_replayable_recording_and_a_rerun_file(tiny_build, tmp_path) -> None:
+    pytest.importorskip("rerun", reason="--viz needs the [viz] extra")
     runs = tmp_path / "runs"
     out = _cli("run", "--build", str(tiny_build), "--source", str(REPO / "tests" / "data" / "static"),
                "--max-steps", "2", "--runs-dir", str(runs), "--viz")
