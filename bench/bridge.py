@@ -19,21 +19,18 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import platform
 import statistics
-import subprocess
-import sys
 import time
 from pathlib import Path
 
-from bench.common import cpu_snapshot, others_share
+from bench.common import BenchRun
 from firmware_bridge.sim import guard_scenarios, scenarios
 from firmware_bridge.sim.freeze_scenarios import freeze_resume
 from firmware_bridge.sim.heading_scenarios import turn_error
 from firmware_bridge.sim.load_scenarios import motions_under_load
 
 RESULTS = Path(__file__).resolve().parent / "results" / "bridge.json"
+CODE_PATHS = ("bench/bridge.py", "firmware_bridge")
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -42,13 +39,6 @@ def _summary(values: list[float]) -> dict:
     p95 = ordered[min(len(ordered) - 1, math.ceil(0.95 * len(ordered)) - 1)]
     return {"p50": statistics.median(values), "p95": p95, "max": max(values), "min": min(values), "n": len(values),
             "values": [round(v, 2) for v in values]}  # fmt: skip
-
-
-def _git() -> dict:
-    def run(*args: str) -> str:
-        return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True).stdout.strip()
-
-    return {"rev": run("rev-parse", "HEAD"), "dirty": bool(run("status", "--porcelain", "--untracked-files=no"))}
 
 
 def _kill_layer(k: dict) -> str:
@@ -80,9 +70,8 @@ def _ideal_motions() -> tuple[dict, dict]:
 
 
 def main(kills: int = 3, freezes: int = 20, load_motions: int = 200, turns: int = 5) -> dict:
+    run = BenchRun.start()
     t0 = time.monotonic()
-    cpu0 = cpu_snapshot()
-    load_before = os.getloadavg()[0]
     kill = [scenarios.kill_host() for _ in range(kills)]
     frozen = freeze_resume(freezes=freezes, freeze_s=1.0)
     tick = {b: [guard_scenarios.tick_exception(b) for _ in range(3)] for b in ("agilex", "kobuki")}
@@ -127,14 +116,9 @@ def main(kills: int = 3, freezes: int = 20, load_motions: int = 200, turns: int 
                                     "forward_err_mm": g["forward_err_m"] * 1000} for b, g in garbage.items()},
         "bounds": {"kill_host_stop_ms": 600, "stale_abort_ms": 300, "turn_err_deg": 1.0, "freeze_resume_moved": 0,
                    "tick_exception_zero_ms": 100, "false_link_faults": 0},  # fmt: skip
-        "provenance": {**_git(), "command": "make bench-bridge (" + " ".join([sys.executable, "-m", "bench.bridge"])
-                       + ")", "python": platform.python_version(), "cpus": os.cpu_count(),
-                       "load_before": load_before, "load_after": os.getloadavg()[0],
-                       "others_cpu_share": round(others_share(cpu0), 3)},  # fmt: skip
         "wall_s": time.monotonic() - t0,
     }
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(results, indent=2, default=str))
+    run.write(RESULTS, results, CODE_PATHS)
     return results
 
 

@@ -3,7 +3,7 @@
 The box world renders exact planar depth and an instance mask for a pinhole camera, so culling and instance tests run
 on geometry whose truth is known. `OracleNetworks` encodes a point set as the mean of its features and calls two
 2D/3D instances the same when their features agree: fed with one-hot ground-truth ids as patch features, it is the
-oracle discriminator of issue 3 ("same GT object = merge").
+oracle discriminator ("same GT object = merge").
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import pytest
 
 from runtime.frames.frame import Frame
 from runtime.memory.memory import Memory
@@ -128,6 +129,7 @@ class TorchNetworks:
     """`MemoryNetworks` over the torch modules of models/ (tests only; the runtime never imports torch)."""
 
     def __init__(self, width: int = 64, seed: int = 0) -> None:
+        pytest.importorskip("torch", reason="needs the [export] extra")
         import torch
 
         from models.memory import Dynam3DMemoryNets

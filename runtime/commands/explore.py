@@ -11,6 +11,8 @@ import argparse
 import logging
 from pathlib import Path
 
+from tqdm import tqdm
+
 from runtime.errors import Dynam3DError
 
 HELP = "build a 3D memory from a scan recording and save it (.d3m)"
@@ -34,18 +36,12 @@ def main(args: argparse.Namespace) -> int:
     from runtime.artifacts.manifest import load_build
     from runtime.artifacts.sessions import SessionFactory
     from runtime.compat import announce_compat, compat_origin, get_compat
+    from runtime.frames import open_recording
     from runtime.memory import Memory, MemoryConfig
     from runtime.memory.onnx_networks import OnnxMemoryNetworks
     from runtime.perception.gt_masks import gt_segments
     from runtime.perception.stage import Perception
 
-    try:
-        from runtime.frames import open_recording  # provided by the frames room
-    except ImportError:
-        raise Dynam3DError(
-            "this version has no recording readers (runtime.frames.open_recording); record or export a TUM folder "
-            "with a newer version"
-        ) from None
     if args.stride < 1:
         raise Dynam3DError(f"--stride must be >= 1, got {args.stride}")
     build = load_build(args.build)
@@ -56,7 +52,9 @@ def main(args: argparse.Namespace) -> int:
     mem = Memory(nets, profile, MemoryConfig(feature_dim=build.feature_dim, max_points=args.max_points))
     used = 0
     with open_recording(args.recording) as source, Perception(sessions, profile) as perception:
-        for i, frame in enumerate(source):
+        total = len(source) if hasattr(source, "__len__") else None
+        # a live bar on a terminal only (tqdm turns itself off without a TTY, so logs and tests stay plain)
+        for i, frame in enumerate(tqdm(source, total=total, desc="explore", unit="frame", disable=None, leave=False)):
             if i % args.stride:
                 continue
             if frame.T_world_cam is None:
