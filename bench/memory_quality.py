@@ -24,7 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.common import cpu_snapshot, others_share
+from bench.common import BenchRun, cpu_snapshot, others_share
+
+CODE_PATHS = ("bench/memory_quality.py", "runtime/memory", "runtime/perception", "runtime/geometry",
+              "runtime/compat.py", "sim")
 
 OUT = Path(__file__).resolve().parent / "results" / "memory_quality.json"
 # re-encodings see at most this many member points (evenly strided): big structure instances would otherwise cost
@@ -143,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     from sim.scenarios import HELDOUT_SEEDS, TUNING_SEEDS
     from tools.build_cache import CACHE_DIR
 
+    run = BenchRun.start()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=list(HELDOUT_SEEDS))
     ap.add_argument("--frames", type=int, default=40)
@@ -186,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
         "per_seed": {k: {"runs": v["runs"], "frames": v["frames"]} for k, v in per.items()},
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(results, indent=2))
+    run.write(args.out, results, CODE_PATHS)
     print(json.dumps({k: results[k] for k in ("segmenter", "goals", "seconds")}, indent=2))
     return 0
 

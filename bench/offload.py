@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import signal
 import subprocess
 import sys
@@ -30,10 +28,13 @@ from typing import Any
 
 import numpy as np
 
+from bench.common import BenchRun
 from tools.serve_process import ServeProcess, free_port
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "bench" / "results" / "offload.json"
+CODE_PATHS = ("bench/offload.py", "runtime/remote", "runtime/loop", "runtime/commands/serve.py",
+              "tools/serve_process.py")
 FIXTURE = REPO / "tests" / "data" / "static"
 # the shared D435 recording: in the checkout's shared/, or in a shared/ beside the checkout or its parent folder
 REAL_D435_BAG = next((p for p in (REPO / "shared", REPO.parent / "shared", REPO.parent.parent / "shared")
@@ -44,19 +45,11 @@ SOURCES = {"static_320x240": str(FIXTURE), "sim_640x480": "sim"}
 PLAN = {"tiny": (6, 2), "demo": (3, 1)}  # (timed steps per run, local/remote pairs): the demo LLM is slow on CPU
 
 
-def provenance(argv: list[str]) -> dict:
-    """Git revision, dirty flag, command line and machine load."""
-    def git(*a: str) -> str:
-        return subprocess.run(["git", *a], cwd=REPO, capture_output=True, text=True).stdout.strip()
-
-    return {"git_rev": git("rev-parse", "HEAD"), "dirty": bool(git("status", "--porcelain", "--untracked-files=no")),
-            "command": " ".join(["python -m bench.offload", *argv]), "cpus": os.cpu_count(),
-            "python": platform.python_version(), "load_before": os.getloadavg()[0]}
-
-
 def robot_file(folder: Path, name: str = "bench", **remote: object) -> Path:
     path = folder / f"{name}.toml"
-    lines = [f'name = "{name}"', "[camera]", "color_width = 640", "color_height = 480", "[remote]"]
+    lines = [f'name = "{name}"', "[camera]", "color_width = 640", "color_height = 480",
+             "[extrinsic]", "xyz_m = [0.0, 0.0, 1.25]", "rpy_rad = [0.0, 0.25, 0.0]",  # the sim's pitched mount
+             "[remote]"]
     path.write_text("\n".join(lines + [f"{k} = {json.dumps(v)}" for k, v in remote.items()]) + "\n")
     return path
 
@@ -245,7 +238,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="local/remote pairs per build and source (default: tiny 2, demo 1)")
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args(argv)
-    results: dict[str, Any] = {"provenance": provenance(argv), "transport": "zenoh peer-to-peer, tcp/127.0.0.1",
+    run = BenchRun.start()
+    results: dict[str, Any] = {"transport": "zenoh peer-to-peer, tcp/127.0.0.1",
                                "goal_offload_overhead_ms_p50": 15.0, "goal_bytes_up_per_step": 300_000,
                                "builds": {}}
     with tempfile.TemporaryDirectory(prefix="bench-offload-") as tmp:
@@ -255,9 +249,7 @@ def main(argv: list[str] | None = None) -> int:
             results["builds"][preset] = bench_build(preset, args.steps or steps, args.rounds or rounds, work)
         results["real_d435_640x480"] = bench_real_frame()
         results["faults"] = bench_faults(work)
-    results["provenance"]["load_after"] = os.getloadavg()[0]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(results, indent=2) + "\n")
+    run.write(args.out, results, CODE_PATHS)
     print(f"wrote {args.out}")
     return 0
 

@@ -22,10 +22,8 @@ import argparse
 import json
 import math
 import os
-import platform
 import random
 import statistics
-import subprocess
 import sys
 import threading
 import time
@@ -35,8 +33,11 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from bench.common import BenchRun
+
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "bench" / "results" / "safety.json"
+CODE_PATHS = ("bench/safety.py", "runtime/safety", "runtime/loop", "sim", "firmware_bridge")
 WIDTH, HEIGHT = 160, 120
 SEEN_SAMPLES = 10  # an object counts as in view with this many pixels of every 2nd row and column
 
@@ -248,21 +249,13 @@ def _stats(values: list[float]) -> dict:
             "min": round(q[0], 3), "max": round(q[-1], 2), "n": len(q)}
 
 
-def _git() -> dict:
-    def run(*a: str) -> str:
-        return subprocess.run(["git", *a], cwd=REPO, capture_output=True, text=True).stdout.strip()
-
-    return {"rev": run("rev-parse", "HEAD"), "dirty": bool(run("status", "--porcelain", "--untracked-files=no"))}
-
-
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--steps", type=int, default=2)
     ap.add_argument("--trials", type=int, default=8)
     args = ap.parse_args(argv)
-    t0 = time.monotonic()
-    load_before = os.getloadavg()[0]
+    run = BenchRun.start()
     eps = [episode(s, args.steps) for s in range(args.episodes)]
     base_eps = [episode(s, args.steps, baseline=True) for s in range(args.episodes)]
     pops = [popup(i) for i in range(args.trials)]
@@ -299,13 +292,8 @@ def main(argv: list[str] | None = None) -> dict:
         "setup": {"image": f"{WIDTH}x{HEIGHT}", "robot": "sim", "body": vars(robot.body),
                   "stop_zone_m": round(robot.safety.zones_m(limits.max_linear_mps)[0], 3),
                   "actions": "random turn k x 15 deg (|k| <= 4) then forward m x 0.25 m (1..8)"},
-        "provenance": {"git": _git(), "command": " ".join([sys.executable, "-m", "bench.safety", *(argv or [])]),
-                       "wall_s": round(time.monotonic() - t0, 1), "machine": {
-                           "cpus": os.cpu_count(), "python": platform.python_version(),
-                           "load_before": load_before, "load_after": os.getloadavg()[0]}},
     }
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text(json.dumps(results, indent=2))
+    run.write(OUT, results, CODE_PATHS)
     print(json.dumps({k: v for k, v in results.items() if k not in ("per_episode", "provenance")}, indent=2))
     return results
 
