@@ -18,7 +18,9 @@ STATIC = str(DATA / "static")
 def robot_file(tmp_path: Path, name: str, **remote: object) -> Path:
     """A robot TOML for the sim base with a `[remote]` section (values as TOML literals)."""
     lines = [f'name = "{name}"', "[base]", 'backend = "agilex"', 'interface = "virtual"',
-             f'channel = "remote-test-{name}"', 'limits_preset = "scout_mini"', "[remote]"]
+             f'channel = "remote-test-{name}"', 'limits_preset = "scout_mini"',
+             "[extrinsic]", "xyz_m = [0.0, 0.0, 1.25]", "rpy_rad = [0.0, 0.25, 0.0]",  # the sim's pitched mount
+             "[remote]"]
     lines += [f"{k} = {json.dumps(v)}" for k, v in remote.items()]
     path = tmp_path / f"{name}.toml"
     path.write_text("\n".join(lines) + "\n")
@@ -28,7 +30,7 @@ def robot_file(tmp_path: Path, name: str, **remote: object) -> Path:
 def robot_cmd(endpoint: str, robot: Path, runs: Path, *extra: str, steps: int = 3,
               source: str = STATIC) -> list[str]:
     """`dynam3d profile --remote` for `steps` timed steps (the loop goes on whatever the policy decides)."""
-    dry = ["--dry-run"] if source != "sim" else []
+    dry = ["--dry-run"] if source != "sim" else ["--move"]  # `profile` opens the sim's base only with --move
     return [sys.executable, "-m", "runtime.cli", "profile", "--remote", endpoint, "--robot", str(robot),
             "--source", source, "--steps", str(steps), "--runs-dir", str(runs), *dry, *extra]
 
