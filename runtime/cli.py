@@ -10,10 +10,15 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import signal
 import sys
+import threading
+import traceback
 from collections.abc import Sequence
 
+from runtime.errors import EXIT_BUG, EXIT_ERROR, EXIT_OK, EXIT_USAGE
 from runtime.logs import configure_logging
+from runtime.user_errors import REPORT_BUGS_AT, user_message
 
 # name -> (module, one-line help). Keep in step with the README's command table (a test checks it).
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -61,26 +66,71 @@ def build_parser(chosen: str | None) -> argparse.ArgumentParser:
     return parser
 
 
+class _StopSignal(KeyboardInterrupt):
+    """SIGINT or SIGTERM before the command installed its own handler (e.g. while the models load)."""
+
+
+def _early_stop(signum: int, frame: object) -> None:
+    signal.signal(signum, signal.SIG_DFL)  # a second signal is not caught again
+    raise _StopSignal(signal.Signals(signum).name)
+
+
+def _install_early_stop() -> dict[int, object]:
+    """SIGINT/SIGTERM become a clean stop from the first instant; the loop replaces these with its own handlers."""
+    previous: dict[int, object] = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, _early_stop)
+    return previous
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the `dynam3d` console script."""
+    """Entry point of the `dynam3d` console script; the one place where errors become messages and exit codes.
+
+    Exit codes (runtime.errors): 0 done or stopped by a signal, 1 user error (one line naming the thing and the fix),
+    2 usage error (argparse's usage line), 3 a bug (traceback and where to report it).
+    """
     argv = list(sys.argv[1:] if argv is None else argv)
-    chosen = next((a for a in argv if a in SUBCOMMANDS), None)
-    parser = build_parser(chosen)
-    args = parser.parse_args(argv)
-    configure_logging(verbose=args.verbose)
-    if not args.command:
-        parser.print_help()
-        return 2
+    previous = _install_early_stop()
     try:
+        return _main(argv)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)  # type: ignore[arg-type]
+
+
+def _main(argv: list[str]) -> int:
+    chosen = next((a for a in argv if a in SUBCOMMANDS), None)
+    name = chosen or "dynam3d"
+    try:
+        parser = build_parser(chosen)
+        args = parser.parse_args(argv)  # usage errors exit EXIT_USAGE (2) with argparse's usage line
+        configure_logging(verbose=args.verbose)
+        if not args.command:
+            parser.print_help()
+            return EXIT_USAGE
         return int(_load(args.command).main(args) or 0)
+    except _StopSignal as exc:
+        print(f"dynam3d {name}: stopped by {exc} before the command started its work; nothing was saved",
+              file=sys.stderr)
+        return EXIT_OK
     except KeyboardInterrupt:
-        log.warning("interrupted")
-        return 130
-    except Exception as exc:  # user-facing project errors: one line, no traceback
-        if getattr(exc, "user_facing", False) and not args.verbose:
-            print(f"dynam3d {args.command}: error: {exc}", file=sys.stderr)
-            return 1
+        print(f"dynam3d {name}: interrupted", file=sys.stderr)
+        return EXIT_OK
+    except SystemExit:
         raise
+    except Exception as exc:
+        message = user_message(exc)
+        verbose = "-v" in argv or "--verbose" in argv
+        if message is not None:
+            if verbose:
+                traceback.print_exc()
+            print(f"dynam3d {name}: error: {message}", file=sys.stderr)
+            return EXIT_ERROR
+        traceback.print_exc()
+        print(f"dynam3d {name}: internal error ({type(exc).__name__}): this is a bug in dynam3d, not in your input; "
+              f"please report it at {REPORT_BUGS_AT}", file=sys.stderr)
+        return EXIT_BUG
 
 
 if __name__ == "__main__":

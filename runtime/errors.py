@@ -31,3 +31,14 @@ class PoseError(Dynam3DError):
 
 class RecordingError(Dynam3DError):
     """A recording file is missing, not of the expected format, or damaged."""
+
+
+class StorageError(Dynam3DError):
+    """A file could not be written (disk full, file too large, read-only, a folder where a file belongs)."""
+
+
+# Exit codes of every `dynam3d` command (documented in the README's "Exit codes" section).
+EXIT_OK = 0  # done (also: a requested stop, SIGINT/SIGTERM, that shut down cleanly)
+EXIT_ERROR = 1  # a user error or a failed check: one line naming the thing and the fix
+EXIT_USAGE = 2  # the command line itself is wrong (unknown option, bad number): argparse's usage line
+EXIT_BUG = 3  # an unexpected exception: a bug in dynam3d; the traceback is printed with where to report it

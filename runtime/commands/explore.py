@@ -11,6 +11,7 @@ import argparse
 import logging
 from pathlib import Path
 
+from runtime.commands.arg_types import non_negative_int, positive_int
 from runtime.errors import Dynam3DError
 
 HELP = "build a 3D memory from a scan recording and save it (.d3m)"
@@ -22,10 +23,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--save", type=Path, required=True, help="where to write the memory (.d3m)")
     parser.add_argument("--build", type=Path, default=Path("build/demo"), help="build folder (default %(default)s)")
     parser.add_argument("--compat", default=None, help="compat profile (default: the build's)")
-    parser.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
-    parser.add_argument("--stride", type=int, default=1, help="use every N-th frame (default 1)")
-    parser.add_argument("--save-every", type=int, default=0, help="also save every N frames (0 = only at the end)")
-    parser.add_argument("--max-points", type=int, default=None, help="capacity of the map (oldest points evicted)")
+    parser.add_argument("--max-frames", type=positive_int, default=None, help="stop after this many frames")
+    parser.add_argument("--stride", type=positive_int, default=1, help="use every N-th frame (default 1)")
+    parser.add_argument("--save-every", type=non_negative_int, default=0,
+                        help="also save every N frames (0 = only at the end)")
+    parser.add_argument("--max-points", type=positive_int, default=None,
+                        help="capacity of the map (oldest points evicted)")
 
 
 def main(args: argparse.Namespace) -> int:

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from runtime.commands.arg_types import non_negative_int, positive_int
+
 DEFAULT_INSTRUCTION = (
     "Walk through the doorway into the next room, go past the table and stop next to the red box."
 )
@@ -21,9 +23,10 @@ def add_loop_arguments(parser: argparse.ArgumentParser, build_required: bool = T
                              ".mcap file, TUM folder, .bag/.db3 file")
     parser.add_argument("--scenario", default="static", choices=("static", "dynamic"),
                         help="sim world scenario (with --source sim)")
-    parser.add_argument("--seed", type=int, default=0, help="sim world layout seed (with --source sim)")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="sim world layout seed (with --source sim)")
     parser.add_argument("--instruction", default=DEFAULT_INSTRUCTION, help="the navigation instruction")
-    parser.add_argument("--max-steps", type=int, default=None, help="episode step limit (default: robot config, 50)")
+    parser.add_argument("--max-steps", type=positive_int, default=None,
+                        help="episode step limit (default: robot config, 50)")
     parser.add_argument("--memory", default=None, help="start from a saved memory (.d3m, see `dynam3d explore`)")
     parser.add_argument("--keep-memory", action="store_true",
                         help="keep the memory across episodes of one scene: save it back to --memory at the end")

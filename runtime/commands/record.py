@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from runtime.commands.arg_types import non_negative_int, positive_float, positive_int
 from runtime.errors import ConfigError, FrameTimeout
 
 HELP = "record frames and poses from a source into an MCAP file"
@@ -17,15 +18,15 @@ log = logging.getLogger(__name__)
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--source", default="sim", help="sim, realsense, or a recording (.mcap, .bag, .db3, TUM dir)")
     parser.add_argument("--scenario", default="static", choices=["static", "dynamic"], help="sim scenario")
-    parser.add_argument("--frames", type=int, default=None,
+    parser.add_argument("--frames", type=positive_int, default=None,
                         help="number of frames (sim: resample the scenario to N; default: whole scenario/recording; "
                              "realsense: 300)")
-    parser.add_argument("--seed", type=int, default=0, help="sim layout seed")
-    parser.add_argument("--width", type=int, default=640, help="colour width in pixels (sim, realsense)")
-    parser.add_argument("--height", type=int, default=480, help="colour height in pixels (sim, realsense)")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="sim layout seed")
+    parser.add_argument("--width", type=positive_int, default=640, help="colour width in pixels (sim, realsense)")
+    parser.add_argument("--height", type=positive_int, default=480, help="colour height in pixels (sim, realsense)")
     parser.add_argument("--out", type=Path, required=True, help="output .mcap file")
     parser.add_argument("--force", action="store_true", help="overwrite --out")
-    parser.add_argument("--timeout-s", type=float, default=2.0, help="per-frame read timeout (live cameras)")
+    parser.add_argument("--timeout-s", type=positive_float, default=2.0, help="per-frame read timeout (live cameras)")
 
 
 def main(args: argparse.Namespace) -> int:

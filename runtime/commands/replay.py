@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from runtime.commands.arg_types import fraction, positive_int
 from runtime.errors import EndOfStream, FrameError, FrameTimeout
 
 HELP = "play a recording back through the frame pipeline and print each frame"
@@ -13,8 +14,8 @@ HELP = "play a recording back through the frame pipeline and print each frame"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("source", type=Path, help="an .mcap, a RealSense .bag/.db3, or a TUM folder")
-    parser.add_argument("--max-frames", type=int, default=None, help="stop after N frames")
-    parser.add_argument("--min-valid-depth", type=float, default=0.01,
+    parser.add_argument("--max-frames", type=positive_int, default=None, help="stop after N frames")
+    parser.add_argument("--min-valid-depth", type=fraction, default=0.01,
                         help="a frame with less valid depth than this share is reported as bad (0 disables)")
 
 

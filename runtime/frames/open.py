@@ -33,8 +33,24 @@ def open_recording(path: Path, min_valid_depth: float = 0.0) -> FrameSource:
 
 
 def is_recording_spec(spec: str) -> bool:
-    """True when `spec` names a file or folder rather than a live or plugin source."""
-    return Path(spec).suffix.lower() in RECORDING_SUFFIXES or Path(spec).exists() or "/" in spec
+    """True when `spec` names a file or folder rather than a live or plugin source.
+
+    A bare plugin name (`sim`) stays the plugin even when a folder of that name is in the current directory (the
+    repository has a `sim/` package); write `./sim` for such a folder.
+    """
+    if spec == "realsense":
+        return False
+    if Path(spec).suffix.lower() in RECORDING_SUFFIXES or "/" in spec:
+        return True
+    return Path(spec).exists() and not _is_plugin_name(spec)
+
+
+def _is_plugin_name(spec: str) -> bool:
+    from importlib.metadata import entry_points
+
+    from runtime.frames.registry import ENTRY_POINT_GROUP, _registered
+
+    return spec in _registered or any(ep.name == spec for ep in entry_points(group=ENTRY_POINT_GROUP))
 
 
 def open_source(spec: str, options: SourceOptions | None = None) -> FrameSource:

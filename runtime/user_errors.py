@@ -1,0 +1,39 @@
+"""Turn an exception into the one-line message a user sees, or decide it is a bug (the CLI's error funnel).
+
+Project errors (`user_facing`) are printed as they are. Operating-system errors about a path the user chose (disk
+full, a folder where a file belongs, no permission) are user errors too: their message names the file and the fix.
+Everything else is a bug, shown with its traceback and where to report it.
+"""
+
+from __future__ import annotations
+
+import errno
+
+REPORT_BUGS_AT = "https://github.com/dynam3d/dynam3d-edge/issues (attach the command line and this traceback)"
+
+_OS_FIXES = {
+    errno.ENOSPC: "the disk is full: free space or write to another disk",
+    errno.EDQUOT: "the disk quota is exhausted: free space or write elsewhere",
+    errno.EFBIG: "the file is too large for this filesystem: write to another disk",
+    errno.EISDIR: "that is a folder: give a file path",
+    errno.ENOTDIR: "part of that path is a file, not a folder: give a folder",
+    errno.EACCES: "permission denied: choose a path you can write or fix its permissions",
+    errno.EPERM: "operation not permitted: choose another path or fix its permissions",
+    errno.EROFS: "the filesystem is read-only: write somewhere else",
+    errno.ENOENT: "no such file or folder: check the path",
+    errno.EEXIST: "it already exists: choose another name or remove it",
+    errno.ENAMETOOLONG: "the name is too long: choose a shorter path",
+    errno.ENOTEMPTY: "the folder is not empty: choose another or empty it",
+}
+
+
+def user_message(exc: BaseException) -> str | None:
+    """The one-line message for a user error, or None when `exc` is a bug."""
+    if getattr(exc, "user_facing", False):
+        return " ".join(str(exc).split()) or type(exc).__name__
+    if isinstance(exc, OSError) and exc.errno in _OS_FIXES:
+        where = exc.filename if exc.filename is not None else "a file"
+        if exc.filename2 is not None:
+            where = f"{where} -> {exc.filename2}"
+        return f"{where}: {exc.strerror or errno.errorcode.get(exc.errno, exc.errno)}; {_OS_FIXES[exc.errno]}"
+    return None
