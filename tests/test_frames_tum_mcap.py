@@ -210,7 +210,7 @@ def test_truncated_mcap(tmp_path: Path) -> None:
             w.write_frame(f)
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
-    with pytest.raises(RecordingError, match=r"x\.mcap: the MCAP file is damaged or truncated"):
+    with pytest.raises(RecordingError, match=r"x\.mcap: unreadable MCAP: it ends inside a record .* \(cut short\)"):
         list(McapRecording(path))
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from runtime.commands.arg_types import non_negative_int, positive_float, positive_int
-from runtime.errors import ConfigError, FrameTimeout
+from runtime.errors import ConfigError, EndOfStream, FrameTimeout, RecordingError, StorageError
 
 HELP = "record frames and poses from a source into an MCAP file"
 log = logging.getLogger(__name__)
@@ -46,23 +46,55 @@ def main(args: argparse.Namespace) -> int:
     if T_base_cam is None and getattr(source, "calibration", None) is not None:
         T_base_cam = getattr(source.calibration, "T_base_cam", None)
     fps = float(getattr(source, "fps", 30.0) or 30.0)
-    timeouts = 0
-    with source, McapWriter(args.out, T_base_cam=T_base_cam, fps=fps, overwrite=args.force) as writer:
-        from runtime.errors import EndOfStream
-
-        while limit is None or writer.count < limit:
-            try:
-                frame = source.read(args.timeout_s)
-            except EndOfStream:
-                break
-            except FrameTimeout as exc:
-                timeouts += 1
-                log.warning("%s (%d timeouts so far); still recording", exc, timeouts)
-                continue
-            if frame.T_world_cam is None and T_base_cam is not None and frame.T_world_base is not None:
-                frame.T_world_cam = frame.T_world_base @ np.asarray(T_base_cam)
-            writer.write_frame(frame)
-            for edit in frame.extras.get("edits", []) or []:
-                writer.write_json("/sim/edits", frame.stamp_s, dict(edit))
+    if args.out.is_dir():
+        raise ConfigError(f"--out {args.out}: is a folder; give the recording's file name, e.g. {args.out}/rec.mcap")
+    with source:
+        writer = McapWriter(args.out, T_base_cam=T_base_cam, fps=fps, overwrite=args.force)
+        try:
+            _record(source, writer, limit, args.timeout_s, T_base_cam)
+            writer.close()
+        except BaseException as exc:
+            _abandon(writer, args.out, exc)
+            if isinstance(exc, OSError) and exc.errno is not None:
+                raise StorageError(
+                    f"{args.out}: {exc.strerror or exc} after {writer.count} frames (errno {exc.errno}); "
+                    f"{'the frames before are kept' if args.out.exists() else 'nothing was kept'}: free space or "
+                    "record to another disk"
+                ) from exc
+            raise
+    if writer.count == 0:
+        args.out.unlink(missing_ok=True)
+        raise RecordingError(f"{args.source}: gave no frames; nothing was recorded (and {args.out} not written)")
     print(f"recorded {writer.count} frames from {args.source} into {args.out} ({args.out.stat().st_size / 1e6:.1f} MB)")
     return 0
+
+
+def _record(source, writer, limit: int | None, timeout_s: float, T_base_cam) -> None:
+    timeouts = 0
+    while limit is None or writer.count < limit:
+        try:
+            frame = source.read(timeout_s)
+        except EndOfStream:
+            break
+        except FrameTimeout as exc:
+            timeouts += 1
+            log.warning("%s (%d timeouts so far); still recording", exc, timeouts)
+            continue
+        if frame.T_world_cam is None and T_base_cam is not None and frame.T_world_base is not None:
+            frame.T_world_cam = frame.T_world_base @ np.asarray(T_base_cam)
+        writer.write_frame(frame)
+        for edit in frame.extras.get("edits", []) or []:
+            writer.write_json("/sim/edits", frame.stamp_s, dict(edit))
+
+
+def _abandon(writer, out: Path, exc: BaseException) -> None:
+    """After a failure: finish the file if it holds frames (a valid, shorter recording), else remove it."""
+    try:
+        writer.close()
+    except Exception as close_exc:  # a full disk fails the summary too: the stream reader still reads the frames
+        log.warning("%s: could not finish the file (%s); it is read back without its summary", out, close_exc)
+        writer.abort()
+    if writer.count == 0:
+        out.unlink(missing_ok=True)
+    elif not isinstance(exc, KeyboardInterrupt):
+        log.warning("%s: kept the %d frames recorded before the error", out, writer.count)

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from runtime.commands.arg_types import fraction, positive_int
-from runtime.errors import EndOfStream, FrameError, FrameTimeout
+from runtime.errors import EndOfStream, FrameError, FrameTimeout, RecordingError
 
 HELP = "play a recording back through the frame pipeline and print each frame"
 
@@ -46,5 +46,7 @@ def main(args: argparse.Namespace) -> int:
                 f"{f.depth_m.shape[0]} valid_depth={f.valid_depth_fraction:.3f} fx={f.K[0, 0]:.2f} {pose}{mask}"
             )
             n += 1
+    if n == 0:
+        raise RecordingError(f"{args.source}: gave no frames; nothing to replay (record one with `dynam3d record`)")
     print(f"{n} frames from {args.source}, {bad} bad")
     return 1 if bad else 0

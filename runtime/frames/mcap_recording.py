@@ -12,16 +12,17 @@ from __future__ import annotations
 
 import json
 import logging
-import struct
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
-from runtime.errors import EndOfStream, FrameError, RecordingError
+from runtime.errors import Dynam3DError, EndOfStream, FrameError, RecordingError
 from runtime.frames import ros2_msgs
+from runtime.frames.checks import check_depth_scale, check_intrinsics
 from runtime.frames.depth_units import depth_m_to_raw, raw_to_depth_m
 from runtime.frames.frame import Frame
+from runtime.frames.mcap_decode import image_array, pose_tq
 from runtime.frames.source import FrameSource
 from runtime.frames.stamps import from_ns, to_ns
 from runtime.geometry.transforms import pose_tq_with_hint, tq_to_pose
@@ -36,6 +37,7 @@ BASE_POSE_TOPIC = "/base/pose"
 MASK_TOPIC = "/camera/instance_mask"
 FRAME_TOPIC = "/dynam3d/frame"
 CALIBRATION_TOPIC = "/dynam3d/calibration"
+MCAP_MAGIC = b"\x89MCAP0\r\n"
 FRAME_TOPICS = {RGB_TOPIC, DEPTH_TOPIC, INFO_TOPIC, CAM_POSE_TOPIC, BASE_POSE_TOPIC, MASK_TOPIC, FRAME_TOPIC}
 
 
@@ -48,12 +50,14 @@ class McapWriter:
         T_base_cam: np.ndarray | None = None,
         fps: float = 30.0,
         overwrite: bool = False,
-        chunk_size: int = 4 * 1024 * 1024,
+        chunk_size: int = 1024 * 1024,  # about one 640x480 frame: a killed writer loses about one frame
     ) -> None:
         from mcap.well_known import MessageEncoding, SchemaEncoding
         from mcap.writer import CompressionType, Writer
 
         self.path = Path(path)
+        if self.path.is_dir():
+            raise RecordingError(f"{self.path}: is a folder; give the recording's file name (*.mcap)")
         if self.path.exists() and not overwrite:
             raise RecordingError(f"{self.path}: file exists; choose another --out or pass --force")
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -145,6 +149,14 @@ class McapWriter:
             self._w.finish()
             self._file.close()
 
+    def abort(self) -> None:
+        """Close the file without finishing it (after a write failed); what was written stays readable."""
+        self._closed = True
+        try:
+            self._file.close()
+        except OSError:
+            pass
+
     def __enter__(self) -> McapWriter:
         return self
 
@@ -175,46 +187,82 @@ class McapRecording(FrameSource):
         self.min_valid_depth = min_valid_depth
         if not self.path.exists():
             raise RecordingError(f"{self.path}: recording not found")
+        if self.path.is_dir():
+            raise RecordingError(f"{self.path}: is a folder; an MCAP recording is one file (give the .mcap inside)")
         with open(self.path, "rb") as f:
             magic = f.read(8)
-        if magic != b"\x89MCAP0\r\n":
+        if magic != MCAP_MAGIC:
             raise RecordingError(
                 f"{self.path}: not an MCAP file (bad magic {magic!r}); record one with `dynam3d record`"
             )
         self.calibration: dict = {}
+        self.lost: str | None = None  # what a damaged or unfinished file could not give (None: nothing lost)
+        self._skipped: dict[str, int] = {}
         self._index = 0
         self._messages = self._iter_frames()
 
     def _iter_messages(self) -> Iterator[tuple[str, str, int, object]]:
-        """(topic, schema name, log_time ns, decoded message or dict) in log-time order."""
-        from mcap.exceptions import McapError
-        from mcap.reader import make_reader
+        """(topic, schema name, log_time ns, decoded message or dict) in log-time order.
+
+        A file with its summary is read with the seeking reader, chunk CRCs checked; damage anywhere is a
+        `RecordingError`. A file without one (the writer was killed, or the file was cut) is read in file order with
+        the stream reader as far as it is readable; what was lost is logged as a warning.
+        """
+        from mcap.reader import NonSeekingReader, SeekingReader
         from mcap_ros2.decoder import DecoderFactory
 
         factory = DecoderFactory()
         decoders: dict[int, object] = {}
-        try:
-            with open(self.path, "rb") as f:
-                reader = make_reader(f)
-                for schema, channel, message in reader.iter_messages(log_time_order=True):
+        size = self.path.stat().st_size
+        complete = _has_footer(self.path, size)
+        yielded = 0
+        with open(self.path, "rb") as f:
+            try:
+                if complete:
+                    messages = SeekingReader(f, validate_crcs=True).iter_messages(log_time_order=True)
+                else:
+                    messages = NonSeekingReader(f, validate_crcs=True).iter_messages(log_time_order=False)
+                for schema, channel, message in messages:
                     if channel.message_encoding == "json":
-                        yield channel.topic, "json", message.log_time, json.loads(message.data)
+                        item = (channel.topic, "json", message.log_time, json.loads(message.data))
+                    elif schema is None or channel.message_encoding != "cdr":
                         continue
-                    if schema is None or channel.message_encoding != "cdr":
-                        continue
-                    dec = decoders.get(schema.id)
-                    if dec is None:
-                        dec = decoders[schema.id] = factory.decoder_for(channel.message_encoding, schema)
-                    yield channel.topic, schema.name, message.log_time, dec(message.data)  # type: ignore[operator]
-        except (McapError, EOFError, ValueError, KeyError, struct.error) as exc:
-            raise RecordingError(f"{self.path}: the MCAP file is damaged or truncated ({exc})") from exc
+                    else:
+                        dec = decoders.get(schema.id)
+                        if dec is None:
+                            dec = decoders[schema.id] = factory.decoder_for(channel.message_encoding, schema)
+                        item = (channel.topic, schema.name, message.log_time, dec(message.data))  # type: ignore
+                    yielded += 1
+                    yield item
+            except Dynam3DError:
+                raise
+            except Exception as exc:  # any parser/decompressor failure on untrusted bytes: the file is damaged
+                at = _tell(f)
+                cut = type(exc).__name__ in ("EndOfFile", "EOFError")
+                where = f"it ends inside a record at byte {size} (cut short)" if cut else (
+                    f"it is damaged near byte {at} of {size} ({type(exc).__name__}: {exc})")
+                if complete or yielded == 0:
+                    raise RecordingError(
+                        f"{self.path}: unreadable MCAP: {where}; {self._frames_read_text()}re-record it or restore a "
+                        "copy"
+                    ) from exc
+                self.lost = where
+        if not complete:
+            self.lost = self.lost or "no summary section"
+            log.warning(
+                "%s: the recording has no summary (the writer was killed or the file was cut): read %d messages "
+                "in file order; %s: anything after them is lost", self.path, yielded, self.lost
+            )
+
+    def _frames_read_text(self) -> str:
+        return f"{self._index} frame(s) were read before it; " if self._index else ""
 
     def _iter_frames(self) -> Iterator[dict]:
         group: dict = {}
         group_ns = None
         for topic, _schema, ns, msg in self._iter_messages():
             if topic == CALIBRATION_TOPIC:
-                self.calibration = dict(msg)  # type: ignore[arg-type]
+                self.calibration = dict(msg) if isinstance(msg, dict) else {}
                 continue
             if topic not in FRAME_TOPICS:
                 continue
@@ -237,25 +285,48 @@ class McapRecording(FrameSource):
         while True:
             group = next(self._messages, None)
             if group is None:
+                if self._index == 0:
+                    raise RecordingError(self._no_frames_text())
                 raise EndOfStream(f"{self.name}: end of recording after {self._index} frames")
             if RGB_TOPIC in group and DEPTH_TOPIC in group and INFO_TOPIC in group:
                 break
-            log.warning("%s: t=%d ns has no complete colour+depth+info set; skipped", self.name, group["ns"])
+            have = "+".join(sorted(t.rsplit("/", 2)[-2] if t.endswith("image_raw") else t.rsplit("/", 1)[-1]
+                                   for t in group if t != "ns"))
+            self._skipped[have] = self._skipped.get(have, 0) + 1
+            log.warning("%s: t=%d ns has no complete colour+depth+info set (only %s); skipped", self.name,
+                        group["ns"], have or "nothing")
         i = self._index
         self._index += 1
-        return self._frame(group, i)
+        try:
+            return self._frame(group, i)
+        except (ValueError, TypeError, AttributeError, IndexError, KeyError) as exc:  # a malformed message
+            raise FrameError(f"{self.path} t={group['ns']} ns: malformed frame message ({type(exc).__name__}: "
+                             f"{exc}); the recording is damaged") from exc
+
+    def _no_frames_text(self) -> str:
+        """Why a recording gave no frame at all: which topics it had instead."""
+        if self._skipped:
+            seen = ", ".join(f"{n} stamp(s) with only {k or 'nothing'}" for k, n in sorted(self._skipped.items()))
+            why = f"{seen}; a frame needs {RGB_TOPIC}, {DEPTH_TOPIC} and {INFO_TOPIC} at one stamp"
+        else:
+            why = "no messages on the frame topics"
+        lost = f" ({self.lost})" if self.lost else ""
+        return f"{self.path}: holds no complete frame{lost}: {why}; record one with `dynam3d record`"
 
     def _frame(self, g: dict, i: int) -> Frame:
         ns = g["ns"]
         where = f"{self.path} t={ns} ns"
         info = g[INFO_TOPIC]
-        rgb = _image_array(g[RGB_TOPIC], f"{where} {RGB_TOPIC}")
+        rgb = image_array(g[RGB_TOPIC], f"{where} {RGB_TOPIC}")
         if rgb.ndim != 3:
             raise FrameError(f"{where} {RGB_TOPIC}: colour must be rgb8 or bgr8, got {g[RGB_TOPIC].encoding}")
         meta = g.get(FRAME_TOPIC, {})
-        depth_scale_m = float(meta.get("depth_scale_m", self.calibration.get("depth_scale_m", 0.001)))
+        meta = meta if isinstance(meta, dict) else {}
+        cal = self.calibration if isinstance(self.calibration, dict) else {}
+        depth_scale_m = check_depth_scale(meta.get("depth_scale_m", cal.get("depth_scale_m", 0.001)),
+                                          f"{where} {FRAME_TOPIC}", FrameError)
         dmsg = g[DEPTH_TOPIC]
-        depth_raw = _image_array(dmsg, f"{where} {DEPTH_TOPIC}")
+        depth_raw = image_array(dmsg, f"{where} {DEPTH_TOPIC}")
         if depth_raw.shape != rgb.shape[:2]:
             raise FrameError(
                 f"{where} {DEPTH_TOPIC}: depth is {depth_raw.shape[1]}x{depth_raw.shape[0]} but colour is "
@@ -268,19 +339,19 @@ class McapRecording(FrameSource):
         extras: dict = {"distortion_model": info.distortion_model, "distortion_coeffs": list(info.d)}
         extras["pose_tq"] = {}
         if BASE_POSE_TOPIC in g:
-            extras["T_world_base"] = _pose(g[BASE_POSE_TOPIC])
-            extras["pose_tq"]["T_world_base"] = _tq(g[BASE_POSE_TOPIC])
+            extras["pose_tq"]["T_world_base"] = pose_tq(g[BASE_POSE_TOPIC], f"{where} {BASE_POSE_TOPIC}")
+            extras["T_world_base"] = tq_to_pose(*extras["pose_tq"]["T_world_base"])
         if CAM_POSE_TOPIC in g:
-            extras["pose_tq"]["T_world_cam"] = _tq(g[CAM_POSE_TOPIC])
-        mask = _image_array(g[MASK_TOPIC], f"{where} {MASK_TOPIC}") if MASK_TOPIC in g else None
+            extras["pose_tq"]["T_world_cam"] = pose_tq(g[CAM_POSE_TOPIC], f"{where} {CAM_POSE_TOPIC}")
+        mask = image_array(g[MASK_TOPIC], f"{where} {MASK_TOPIC}") if MASK_TOPIC in g else None
         frame = Frame(
             T_world_base=extras.pop("T_world_base", None),
             rgb=rgb,
             depth_m=depth_m,
-            K=np.asarray(info.k, dtype=np.float64).reshape(3, 3),
+            K=check_intrinsics(info.k, rgb.shape[1], rgb.shape[0], f"{where} {INFO_TOPIC}", FrameError),
             stamp_s=from_ns(ns),
             depth_scale_m=depth_scale_m,
-            T_world_cam=_pose(g[CAM_POSE_TOPIC]) if CAM_POSE_TOPIC in g else None,
+            T_world_cam=tq_to_pose(*extras["pose_tq"]["T_world_cam"]) if CAM_POSE_TOPIC in g else None,
             index=i,
             source=self.name,
             instance_mask=mask,
@@ -294,34 +365,17 @@ class McapRecording(FrameSource):
         return frame
 
 
-_ENCODINGS = {"rgb8": (np.uint8, 3), "bgr8": (np.uint8, 3), "16UC1": (np.uint16, 1), "mono16": (np.uint16, 1),
-              "32FC1": (np.float32, 1), "mono8": (np.uint8, 1)}
+def _has_footer(path: Path, size: int) -> bool:
+    """True when the file ends with the MCAP magic, i.e. the writer finished it (summary and footer written)."""
+    if size < 16:
+        return False
+    with open(path, "rb") as f:
+        f.seek(size - 8)
+        return f.read(8) == MCAP_MAGIC
 
 
-def _image_array(msg, where: str) -> np.ndarray:
-    spec = _ENCODINGS.get(msg.encoding)
-    if spec is None:
-        raise FrameError(f"{where}: unsupported image encoding {msg.encoding!r}; use rgb8, 16UC1, mono16 or 32FC1")
-    dtype, channels = spec
-    dt = np.dtype(dtype).newbyteorder(">" if msg.is_bigendian else "<")
-    expected = msg.height * msg.width * channels * dt.itemsize
-    if len(msg.data) != expected or msg.step * msg.height != expected:
-        raise FrameError(
-            f"{where}: {len(msg.data)} bytes for a {msg.width}x{msg.height} {msg.encoding} image "
-            f"(expected {expected}); the recording is damaged"
-        )
-    arr = np.frombuffer(msg.data, dtype=dt).astype(dtype)
-    shape = (msg.height, msg.width, channels) if channels > 1 else (msg.height, msg.width)
-    arr = arr.reshape(shape)
-    if msg.encoding == "bgr8":
-        arr = arr[..., ::-1]
-    return np.ascontiguousarray(arr)
-
-
-def _tq(msg) -> tuple[np.ndarray, np.ndarray]:
-    p, o = msg.pose.position, msg.pose.orientation
-    return np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w])
-
-
-def _pose(msg) -> np.ndarray:
-    return tq_to_pose(*_tq(msg))
+def _tell(f) -> int:
+    try:
+        return int(f.tell())
+    except (OSError, ValueError):
+        return -1
