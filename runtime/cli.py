@@ -29,6 +29,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("runtime.commands.replay", "play a recording back through the frame pipeline and print each frame"),
     "export-tum": ("runtime.commands.export_tum", "convert an MCAP recording into a TUM RGB-D fixture folder"),
     "explore": ("runtime.commands.explore", "build a 3D memory from a scan recording and save it (.d3m)"),
+    "calibration": ("runtime.commands.calibration", "write a TUM folder's calibration.json from fx fy cx cy, "
+                    "resolution and depth scale"),
     "memory": ("runtime.commands.memory", "inspect a saved memory: counts, bounds, top-down PNG"),
     "export": ("export.cli", "export checkpoints into a verified ONNX build (needs the [export] extra)"),
     "verify": ("runtime.commands.verify", "check a build's hashes and signatures and print its parity table"),

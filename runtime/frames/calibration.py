@@ -6,12 +6,14 @@ TUM folders have no intrinsics file of their own; this one sits next to `rgb.txt
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from runtime.errors import ConfigError, RecordingError
+from runtime.frames.checks import check_depth_scale, check_finite_number, check_intrinsics
 
 FORMAT = "dynam3d-calibration/1"
 
@@ -32,18 +34,26 @@ class Calibration:
     source: str = ""
 
     def __post_init__(self) -> None:
-        self.K = np.asarray(self.K, dtype=np.float64)
-        self.T_base_cam = np.asarray(self.T_base_cam, dtype=np.float64)
-        if self.K.shape != (3, 3):
-            raise ConfigError(f"calibration: K must be 3x3, got {self.K.shape}")
+        where = "calibration"
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value <= 0:
+                raise ConfigError(f"{where}: {name} must be a whole number of pixels > 0, got {value!r}")
+        self.K = check_intrinsics(self.K, self.width, self.height, f"{where}: K", ConfigError)
+        try:
+            self.T_base_cam = np.asarray(self.T_base_cam, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ConfigError(f"{where}: T_base_cam must be a 4x4 matrix of numbers") from None
         if self.T_base_cam.shape != (4, 4):
-            raise ConfigError(f"calibration: T_base_cam must be 4x4, got {self.T_base_cam.shape}")
-        if self.width <= 0 or self.height <= 0:
-            raise ConfigError(f"calibration: resolution must be positive, got {self.width}x{self.height}")
-        if not self.depth_scale_m > 0:
-            raise ConfigError(f"calibration: depth_scale_m must be > 0 (0.001 for a D435), got {self.depth_scale_m}")
+            raise ConfigError(f"{where}: T_base_cam must be 4x4, got {self.T_base_cam.shape}")
+        if not np.isfinite(self.T_base_cam).all():
+            raise ConfigError(f"{where}: T_base_cam has non-finite entries; write the camera's mounting")
+        self.depth_scale_m = check_depth_scale(self.depth_scale_m, where, ConfigError)
+        self.fps = check_finite_number(self.fps, "fps", where, ConfigError)
         if not self.fps > 0:
-            raise ConfigError(f"calibration: fps must be > 0, got {self.fps}")
+            raise ConfigError(f"{where}: fps must be > 0, got {self.fps}")
+        if not all(isinstance(c, int | float) and math.isfinite(c) for c in self.distortion_coeffs):
+            raise ConfigError(f"{where}: distortion_coeffs must be finite numbers, got {self.distortion_coeffs!r}")
 
     def to_dict(self) -> dict:
         return {
@@ -63,26 +73,33 @@ class Calibration:
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "calibration") -> Calibration:
+        if not isinstance(d, dict):
+            raise RecordingError(f"{where}: expected a JSON object with width, height, K and depth_scale_m")
         try:
             return cls(
-                width=int(d["width"]),
-                height=int(d["height"]),
-                K=np.asarray(d["K"], dtype=np.float64),
-                depth_scale_m=float(d["depth_scale_m"]),
-                fps=float(d.get("fps", 30.0)),
-                T_base_cam=np.asarray(d.get("T_base_cam", np.eye(4).tolist()), dtype=np.float64),
+                width=d["width"],
+                height=d["height"],
+                K=d["K"],
+                depth_scale_m=d["depth_scale_m"],
+                fps=d.get("fps", 30.0),
+                T_base_cam=d.get("T_base_cam", np.eye(4).tolist()),
                 distortion_model=str(d.get("distortion_model", "plumb_bob")),
-                distortion_coeffs=[float(c) for c in d.get("distortion_coeffs", [0.0] * 5)],
+                distortion_coeffs=list(d.get("distortion_coeffs", [0.0] * 5)),
                 depth_aligned_to_color=bool(d.get("depth_aligned_to_color", True)),
                 source=str(d.get("source", "")),
             )
         except KeyError as exc:
             raise RecordingError(f"{where}: missing key {exc}; expected width, height, K and depth_scale_m") from exc
-        except (TypeError, ValueError, ConfigError) as exc:
-            raise RecordingError(f"{where}: {exc}") from exc
+        except (TypeError, ValueError) as exc:
+            raise RecordingError(f"{where}: {exc}; fix the value or run `dynam3d calibration write`") from exc
+        except ConfigError as exc:
+            raise RecordingError(f"{where}: {str(exc).removeprefix('calibration: ')}") from exc
 
     def save(self, path: Path) -> None:
-        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+        """Write calibration.json atomically (temporary file, then rename)."""
+        from runtime.atomic_io import write_text_atomic
+
+        write_text_atomic(Path(path), json.dumps(self.to_dict(), indent=2) + "\n")
 
     @classmethod
     def load(cls, path: Path) -> Calibration:
@@ -90,10 +107,10 @@ class Calibration:
         if not path.exists():
             raise RecordingError(
                 f"{path}: calibration.json is missing; a TUM folder needs one (intrinsics, depth_scale_m, "
-                "T_base_cam): write it with `dynam3d export-tum` or copy one from a recording of the same camera"
+                "T_base_cam): write it with `dynam3d calibration write` (or `dynam3d export-tum` from an MCAP)"
             )
         try:
             d = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise RecordingError(f"{path}: not valid JSON ({exc}); regenerate it with `dynam3d export-tum`") from exc
+        except (OSError, ValueError) as exc:  # ValueError: bad JSON or not UTF-8
+            raise RecordingError(f"{path}: not valid JSON ({exc}); run `dynam3d calibration write`") from exc
         return cls.from_dict(d, where=str(path))

@@ -9,6 +9,7 @@ and written here too.
 from __future__ import annotations
 
 import bisect
+import math
 import threading
 from collections.abc import Iterable
 from pathlib import Path
@@ -16,8 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from runtime.errors import PoseError
+from runtime.frames.checks import check_pose_tq
 from runtime.frames.frame import Frame
 from runtime.frames.source import FrameSource
+from runtime.frames.stamps import text_to_ns
 from runtime.geometry.transforms import interpolate_pose, pose_tq_with_hint, tq_to_pose
 
 
@@ -46,6 +49,8 @@ class PoseSource:
         T = np.asarray(T, dtype=np.float64)
         if T.shape != (4, 4):
             raise PoseError(f"{self.name}: pose at t={stamp_s} must be 4x4, got {T.shape}")
+        if not (np.isfinite(T).all() and math.isfinite(stamp_s)):
+            raise PoseError(f"{self.name}: pose at t={stamp_s} is not finite; drop that sample")
         with self._lock:
             if self._stamps and stamp_s <= self._stamps[-1]:
                 raise PoseError(
@@ -128,10 +133,11 @@ def read_pose_file(path: Path) -> list[tuple[str, np.ndarray]]:
             if len(parts) != 8:
                 raise ValueError(f"{len(parts)} fields")
             values = [float(p) for p in parts[1:]]
-            float(parts[0])
+            text_to_ns(parts[0])
         except ValueError as exc:
             raise PoseError(
                 f"{path}:{lineno}: expected 't tx ty tz qx qy qz qw' (8 numbers), got {line!r} ({exc})"
             ) from exc
+        check_pose_tq(np.array(values[:3]), np.array(values[3:]), f"{path}:{lineno}", PoseError)
         out.append((parts[0], tq_to_pose(values[:3], values[3:])))
     return out

@@ -19,6 +19,7 @@ import numpy as np
 from runtime.errors import EndOfStream, FrameError, RecordingError
 from runtime.frames._realsense import extrinsics_T, frame_array, import_rs, intrinsics_K
 from runtime.frames.align import align_depth_to_color
+from runtime.frames.checks import check_depth_scale, check_intrinsics
 from runtime.frames.depth_units import raw_to_depth_m
 from runtime.frames.frame import Frame
 from runtime.frames.source import FrameSource
@@ -90,7 +91,11 @@ class RealSenseFile(FrameSource):
             )
         self.depth_scale_m = float(self._depth_sensor.as_depth_sensor().get_depth_scale())
         di, ci = depth_p.get_intrinsics(), color_p.get_intrinsics()
-        self.depth_K, self.K = intrinsics_K(di), intrinsics_K(ci)
+        self.depth_scale_m = check_depth_scale(self.depth_scale_m, f"{self.path}: depth sensor", RecordingError)
+        self.depth_K = check_intrinsics(intrinsics_K(di), di.width, di.height, f"{self.path}: depth intrinsics",
+                                        RecordingError)
+        self.K = check_intrinsics(intrinsics_K(ci), ci.width, ci.height, f"{self.path}: colour intrinsics",
+                                  RecordingError)
         self.color_size = (ci.width, ci.height)
         self.depth_size = (di.width, di.height)
         self.distortion_model = str(ci.model).split(".")[-1]
@@ -174,6 +179,9 @@ class RealSenseFile(FrameSource):
             self._start()
         pair = self._next_pair()
         if pair is None:
+            if self._index == 0:
+                raise RecordingError(f"{self.path}: holds no colour+depth pair within {self.max_pair_dt_s} s; "
+                                     "record both streams")
             raise EndOfStream(f"{self.name}: end of recording after {self._index} frames")
         (cnum, tc, rgb), (dnum, _td, draw) = pair
         if self._already_aligned:

@@ -25,6 +25,9 @@ def ns_to_text(ns: int) -> str:
 def text_to_ns(text: str) -> int:
     """Nanoseconds of a decimal stamp text (exact for up to 9 decimals); raises ValueError on junk."""
     try:
-        return int((Decimal(text) * 1_000_000_000).to_integral_value())
+        value = Decimal(text)
     except InvalidOperation as exc:
         raise ValueError(f"not a timestamp: {text!r}") from exc
+    if not value.is_finite():
+        raise ValueError(f"the timestamp {text!r} is not finite")
+    return int((value * 1_000_000_000).to_integral_value())

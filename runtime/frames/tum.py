@@ -82,9 +82,14 @@ class TumFolder(FrameSource):
             if not (self.root / name).exists():
                 raise RecordingError(f"{self.root / name}: missing; a TUM folder needs rgb.txt and depth.txt")
         self._rgb = _read_index(self.root / "rgb.txt")
+        if not self._rgb:
+            raise RecordingError(f"{self.root / 'rgb.txt'}: lists no images; the folder holds no frames")
         depth = _read_index(self.root / "depth.txt")
         self._depth = self._associate(depth, max_dt_s, "depth.txt")
         self._mask: list[str | None] = [None] * len(self._rgb)
+        if (self.root / "mask").is_dir() and not (self.root / "mask.txt").exists():
+            log.warning("%s: has a mask/ folder but no mask.txt index, so its masks are ignored; list them in "
+                        "mask.txt ('t mask/<t>.png' per line) to use them", self.root)
         if (self.root / "mask.txt").exists():
             masks = dict(_read_index(self.root / "mask.txt"))
             self._mask = [masks.get(ns) for ns, _ in self._rgb]

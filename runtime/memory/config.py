@@ -57,8 +57,15 @@ class MemoryConfig:
             raise ConfigError(f"memory.initial_capacity must be >= 1, got {self.initial_capacity}")
 
     def fingerprint(self) -> dict:
-        """The fields that change what the memory holds (saved in .d3m files; capacity hints excluded)."""
+        """The fields that change what the memory holds (saved in .d3m files).
+
+        Capacity hints and the runtime bounds (`RUNTIME_BOUNDS`) are excluded: a map explored without bounds loads
+        into a bounded run (which evicts its oldest points on load) and the reverse.
+        """
         d = asdict(self)
-        d.pop("initial_capacity")
-        d.pop("index_voxel_m")
+        for key in ("initial_capacity", "index_voxel_m", *RUNTIME_BOUNDS):
+            d.pop(key)
         return d
+
+
+RUNTIME_BOUNDS = ("max_points", "max_points_per_encoding")  # applied on load, never part of a map's fingerprint

@@ -22,7 +22,7 @@ from runtime.errors import ConfigError, FrameError
 from runtime.frames.frame import Frame
 from runtime.geometry.crop import CropGeometry
 from runtime.half import to_float16
-from runtime.memory.config import MemoryConfig
+from runtime.memory.config import RUNTIME_BOUNDS, MemoryConfig
 from runtime.memory.cull import frustum_cull_mask
 from runtime.memory.frame_geometry import grid_for, prepare_frame_geometry, prepared_frame_geometry
 from runtime.memory.grid import CellGeometry, GridTransform, cell_geometry, heading_of, memory_pose
@@ -463,17 +463,33 @@ class Memory:
 
         header, arrays = read_d3m(Path(path))
         mine, theirs = self.fingerprint(), header.get("fingerprint", {})
+        theirs = dict(theirs) if isinstance(theirs, dict) else {}
+        if isinstance(theirs.get("config"), dict):  # maps saved before the bounds left the fingerprint
+            theirs["config"] = {k: v for k, v in theirs["config"].items() if k not in RUNTIME_BOUNDS}
         for key in ("feature_dim", "profile", "config", "networks"):
             if theirs.get(key) != mine[key]:
                 raise MemoryFileError(
-                    f"{path}: saved with a different {key} ({_short(theirs.get(key))}) than this memory "
-                    f"({_short(mine[key])}); rebuild the map with `dynam3d explore` for this build and profile"
+                    f"{path}: saved with a different {key} ({_difference(theirs.get(key), mine[key])}); rebuild "
+                    "the map with `dynam3d explore` for this build and compat profile"
                 )
         try:  # _set_state builds everything first and assigns last, so a failure leaves this memory untouched
             self._check_arrays(arrays)
             self._set_state(arrays)
-        except (KeyError, ValueError, IndexError) as exc:
+        except (KeyError, ValueError, IndexError, TypeError) as exc:
             raise MemoryFileError(f"{path}: memory arrays are inconsistent ({exc}); the file is damaged") from None
+        self._apply_bounds(path)
+
+    def _apply_bounds(self, path: str | Path) -> None:
+        """This run's `max_points` applies to a loaded map too: evict its oldest points, with a warning."""
+        cap = self.config.max_points
+        if cap is None or self.store.n_alive <= cap:
+            return
+        over = self.store.n_alive - cap
+        stats = UpdateStats()
+        dirty = self._remove_points(self.store.oldest(over), stats)
+        self._update_zones(np.array(sorted(dirty), np.int64), stats)
+        log.warning("%s: the map holds %d points, this run's [memory] max_points is %d: evicted the %d oldest",
+                    path, cap + over, cap, over)
 
     def _check_arrays(self, st: dict[str, np.ndarray]) -> None:
         d = self.config.feature_dim
@@ -483,6 +499,16 @@ class Memory:
             raise ValueError("instance/zone features have the wrong width")
 
 
+def _difference(theirs: object, mine: object) -> str:
+    """The first differing key of two fingerprint parts, or both values when they are not dicts."""
+    if isinstance(theirs, dict) and isinstance(mine, dict):
+        for key in sorted(set(theirs) | set(mine)):
+            if theirs.get(key, "<absent>") != mine.get(key, "<absent>"):
+                a, b = theirs.get(key, "<absent>"), mine.get(key, "<absent>")
+                return f"{key}: the map has {_short(a)}, this run {_short(b)}"
+    return f"the map has {_short(theirs)}, this run {_short(mine)}"
+
+
 def _short(value: object) -> str:
     text = str(value)
-    return text if len(text) <= 120 else text[:117] + "..."
+    return text if len(text) <= 80 else text[:77] + "..."

@@ -2,20 +2,21 @@
 
 Layout: magic `D3MEMORY` (8 bytes) | format version (u32 LE) | header length (u32 LE) | header (UTF-8 JSON:
 fingerprint, summary, array table) | payload (the arrays' raw bytes, C order, back to back) | SHA-256 of everything
-before it (32 bytes). No pickle anywhere. Writing goes to a temporary file in the same folder, is fsynced, then
-renamed over the target, so a crash never leaves a half-written map under the final name.
+before it (32 bytes). No pickle anywhere. Writing goes through `runtime.atomic_io` (temporary file in the same
+folder, fsync, rename): a crash or a full disk never leaves a half-written map under the final name, and the
+previous map stays intact.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import os
 import struct
 from pathlib import Path
 
 import numpy as np
 
+from runtime.atomic_io import atomic_write
 from runtime.errors import Dynam3DError
 
 MAGIC = b"D3MEMORY"
@@ -41,35 +42,21 @@ def write_d3m(path: Path, header: dict, arrays: dict[str, np.ndarray]) -> Path:
         offset += a.nbytes
     head = dict(header, format="dynam3d-memory", version=FORMAT_VERSION, arrays=table, payload_bytes=offset)
     head_bytes = json.dumps(head, sort_keys=True).encode()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    digest = hashlib.sha256()
-    try:
-        with open(tmp, "wb") as f:
-            for chunk in (_PREFIX.pack(MAGIC, FORMAT_VERSION, len(head_bytes)), head_bytes):
-                f.write(chunk)
-                digest.update(chunk)
-            for a in blobs:
-                mv = memoryview(a).cast("B") if a.nbytes else b""
-                f.write(mv)
-                digest.update(mv)
-            f.write(digest.digest())
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    try:
-        fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-    except OSError:  # some filesystems cannot fsync a directory
-        pass
-    return path
+    prefix = _PREFIX.pack(MAGIC, FORMAT_VERSION, len(head_bytes))
+
+    def write(f) -> None:
+        digest = hashlib.sha256()
+        for chunk in (prefix, head_bytes):
+            f.write(chunk)
+            digest.update(chunk)
+        for a in blobs:
+            mv = memoryview(a).cast("B") if a.nbytes else b""
+            f.write(mv)
+            digest.update(mv)
+        f.write(digest.digest())
+
+    size = len(prefix) + len(head_bytes) + offset + 32
+    return atomic_write(Path(path), write, size_hint=size)
 
 
 def read_header(path: Path) -> dict:
@@ -108,7 +95,7 @@ def read_d3m(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
             a = np.frombuffer(payload, dtype=np.dtype(entry["dtype"]), count=int(np.prod(entry["shape"])),
                               offset=entry["offset"])
             arrays[entry["name"]] = a.reshape(entry["shape"]).copy()
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise MemoryFileError(f"{path}: bad array table ({exc}); the file is damaged") from None
     return header, arrays
 
@@ -132,6 +119,6 @@ def _parse_header(path: Path, head: bytes) -> dict:
         header = json.loads(head.decode())
     except (UnicodeDecodeError, json.JSONDecodeError):
         raise MemoryFileError(f"{path}: unreadable header; the file is damaged") from None
-    if header.get("format") != "dynam3d-memory":
+    if not isinstance(header, dict) or header.get("format") != "dynam3d-memory":
         raise MemoryFileError(f"{path}: header does not describe a dynam3d memory")
     return header

@@ -1,0 +1,54 @@
+"""`dynam3d calibration write`: write a TUM folder's `calibration.json` from the camera's intrinsics.
+
+A TUM RGB-D folder has no intrinsics file of its own; `TumFolder` needs this one next to `rgb.txt`. The values are
+checked as every reader checks them (positive focal lengths, principal point inside the image, depth scale in metres
+per unit), and the file is written atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from runtime.commands.arg_types import float_in, positive_float, positive_int
+
+HELP = "write a TUM folder's calibration.json from fx fy cx cy, resolution and depth scale"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("action", choices=["write"], help="write: create calibration.json")
+    parser.add_argument("target", type=Path, help="a TUM folder (writes FOLDER/calibration.json) or a .json path")
+    for name in ("fx", "fy"):
+        parser.add_argument(f"--{name}", type=positive_float, required=True, help=f"focal length {name} in pixels")
+    parser.add_argument("--cx", type=float_in(0.0), required=True, help="principal point x in pixels")
+    parser.add_argument("--cy", type=float_in(0.0), required=True, help="principal point y in pixels")
+    parser.add_argument("--width", type=positive_int, required=True, help="colour width in pixels")
+    parser.add_argument("--height", type=positive_int, required=True, help="colour height in pixels")
+    parser.add_argument("--depth-scale-m", type=positive_float, required=True,
+                        help="metres per raw depth unit of the original camera: 0.001 for a D435 (TUM's own PNGs "
+                             "are read at 5000 units per metre whatever this says)")
+    parser.add_argument("--fps", type=positive_float, default=30.0, help="frame rate (default 30)")
+    parser.add_argument("--force", action="store_true", help="replace an existing calibration.json")
+
+
+def main(args: argparse.Namespace) -> int:
+    from runtime.errors import ConfigError
+    from runtime.frames.calibration import Calibration
+
+    path = args.target / "calibration.json" if args.target.is_dir() else args.target
+    if path.suffix.lower() != ".json":
+        raise ConfigError(f"{path}: give a TUM folder or a path ending in .json")
+    if path.exists() and not args.force:
+        raise ConfigError(f"{path}: exists; pass --force to replace it")
+    K = np.array([[args.fx, 0.0, args.cx], [0.0, args.fy, args.cy], [0.0, 0.0, 1.0]])
+    try:
+        cal = Calibration(width=args.width, height=args.height, K=K, depth_scale_m=args.depth_scale_m, fps=args.fps,
+                          source="dynam3d calibration write")
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {str(exc).removeprefix('calibration: ')}") from None
+    cal.save(path)
+    print(f"wrote {path}: {args.width}x{args.height}, fx={args.fx:g} fy={args.fy:g} cx={args.cx:g} cy={args.cy:g}, "
+          f"depth_scale_m={args.depth_scale_m:g}")
+    return 0
