@@ -9,7 +9,11 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 DATA = REPO / "tests" / "data"
-REAL_D435_BAG = SHARED / "data" / "realsense" / "single_depth_color_640x480.bag"
+_BAG_NAME = "single_depth_color_640x480.bag"
+# tests/data/realsense/ when the fixture is in the repository, else the shared copy next to the checkout
+REAL_D435_BAG = next((p for p in (DATA / "realsense" / _BAG_NAME, SHARED / "data" / "realsense" / _BAG_NAME,
+                                  Path("/work/shared/data/realsense") / _BAG_NAME) if p.exists()),
+                     DATA / "realsense" / _BAG_NAME)
 
 
 @pytest.fixture(scope="session")
