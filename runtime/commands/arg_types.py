@@ -41,6 +41,19 @@ def float_in(low: float, high: float = math.inf, low_open: bool = False) -> Call
     return parse
 
 
+def folder_path(text: str) -> str:
+    """A folder that is created if missing: refused when a file of that name (or on its path) is in the way."""
+    from pathlib import Path
+
+    p = Path(text)
+    for q in (p, *p.parents):
+        if q.exists():
+            if not q.is_dir():
+                raise argparse.ArgumentTypeError(f"{q} is a file, not a folder; give a folder (created if missing)")
+            break
+    return text
+
+
 non_negative_int = int_at_least(0)
 positive_int = int_at_least(1)
 positive_float = float_in(0.0, low_open=True)

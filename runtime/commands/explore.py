@@ -34,6 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from runtime.artifacts.manifest import load_build
     from runtime.artifacts.sessions import SessionFactory
+    from runtime.atomic_io import check_file_target
     from runtime.compat import get_compat
     from runtime.memory import Memory, MemoryConfig
     from runtime.memory.onnx_networks import OnnxMemoryNetworks
@@ -48,6 +49,7 @@ def main(args: argparse.Namespace) -> int:
         ) from None
     if args.stride < 1:
         raise Dynam3DError(f"--stride must be >= 1, got {args.stride}")
+    check_file_target(args.save, "memory file (.d3m)")  # before the frames are read, not after
     build = load_build(args.build)
     profile = get_compat(args.compat or build.compat)
     sessions = SessionFactory(build)

@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import os
+import shutil
 from pathlib import Path
 
 import numpy as np
+
+from runtime.frames.mcap_recording import McapRecording
 
 HELP = "convert an MCAP recording into a TUM RGB-D fixture folder"
 
@@ -17,34 +21,63 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from runtime.errors import RecordingError
+
+    out = args.out
+    if out.exists() and not out.is_dir():
+        raise RecordingError(f"--out {out}: is a file; a TUM recording is a folder: give a folder path")
+    if out.exists() and any(out.iterdir()) and not args.force:
+        raise RecordingError(f"--out {out}: folder exists and is not empty; choose another --out or pass --force")
+    recording = McapRecording(args.recording)
+    # written next to --out under a hidden name and renamed at the end: a failure leaves --out as it was
+    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    try:
+        count = _export(recording, tmp)
+        if out.exists():
+            shutil.rmtree(out)
+        os.replace(tmp, out)
+    except OSError as exc:
+        from runtime.errors import StorageError
+
+        raise StorageError(f"--out {out}: could not write the TUM folder ({exc.strerror or exc}"
+                           f"{': ' + str(exc.filename) if exc.filename else ''}); nothing was changed: free space "
+                           "or export to another disk") from exc
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    print(f"exported {count} frames from {args.recording} to {out}")
+    return 0
+
+
+def _export(recording, root: Path) -> int:
     from runtime.frames.calibration import Calibration
-    from runtime.frames.mcap_recording import McapRecording
     from runtime.frames.tum import TumWriter
 
-    recording = McapRecording(args.recording)
     writer = None
-    with recording:
-        for frame in recording:
-            if writer is None:
-                cal = recording.calibration
-                T_base_cam = cal.get("T_base_cam")
-                calibration = Calibration(
-                    width=frame.width,
-                    height=frame.height,
-                    K=frame.K,
-                    depth_scale_m=frame.depth_scale_m,
-                    fps=float(cal.get("fps", 30.0)),
-                    T_base_cam=np.eye(4) if T_base_cam is None else np.asarray(T_base_cam),
-                    distortion_model=frame.extras.get("distortion_model", "plumb_bob"),
-                    distortion_coeffs=list(frame.extras.get("distortion_coeffs", [0.0] * 5)),
-                    source=str(cal.get("source", recording.name)),
-                )
-                writer = TumWriter(args.out, calibration, overwrite=args.force)
-            writer.write(frame)
+    try:
+        with recording:
+            for frame in recording:
+                if writer is None:
+                    cal = recording.calibration
+                    T_base_cam = cal.get("T_base_cam")
+                    calibration = Calibration(
+                        width=frame.width,
+                        height=frame.height,
+                        K=frame.K,
+                        depth_scale_m=frame.depth_scale_m,
+                        fps=float(cal.get("fps", 30.0)),
+                        T_base_cam=np.eye(4) if T_base_cam is None else np.asarray(T_base_cam),
+                        distortion_model=frame.extras.get("distortion_model", "plumb_bob"),
+                        distortion_coeffs=list(frame.extras.get("distortion_coeffs", [0.0] * 5)),
+                        source=str(cal.get("source", recording.name)),
+                    )
+                    writer = TumWriter(root, calibration, overwrite=True)
+                writer.write(frame)
+    finally:
+        if writer is not None:
+            writer.close()
     if writer is None:
         from runtime.errors import RecordingError
 
-        raise RecordingError(f"{args.recording}: holds no frames; nothing to export")
-    writer.close()
-    print(f"exported {writer.count} frames from {args.recording} to {args.out}")
-    return 0
+        raise RecordingError(f"{recording.path}: holds no frames; nothing to export")
+    return writer.count

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from runtime.commands.arg_types import non_negative_int, positive_int
+from runtime.commands.arg_types import folder_path, non_negative_int, positive_int
 
 DEFAULT_INSTRUCTION = (
     "Walk through the doorway into the next room, go past the table and stop next to the red box."
@@ -35,7 +35,7 @@ def add_loop_arguments(parser: argparse.ArgumentParser, build_required: bool = T
     parser.add_argument("--providers", default="cpu",
                         help="onnxruntime providers in order of preference, comma separated: cpu, cuda, tensorrt")
     parser.add_argument("--dry-run", action="store_true", help="decide every step but never move the base")
-    parser.add_argument("--runs-dir", default="runs", help="where the run folder is created")
+    parser.add_argument("--runs-dir", default="runs", type=folder_path, help="where the run folder is created")
     parser.add_argument("--no-record", action="store_true", help="do not write recording.mcap into the run folder")
     parser.add_argument("--viz", action="store_true",
                         help="log RGB, depth, memory points, path and actions with rerun into viz.rrd in the run "

@@ -17,11 +17,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+
+    from runtime.atomic_io import check_file_target
+    from runtime.memory.persist import MemoryFileError, read_d3m
+
+    if args.png is not None:
+        check_file_target(args.png, "PNG file")
+    header, arrays = read_d3m(args.path)
+    try:
+        return _inspect(args, header, arrays)
+    except (KeyError, IndexError, ValueError, TypeError) as exc:
+        raise MemoryFileError(f"{args.path}: memory arrays are inconsistent ({exc}); the file is damaged") from None
+
+
+def _inspect(args: argparse.Namespace, header: dict, arrays: dict) -> int:
     import numpy as np
 
-    from runtime.memory.persist import read_d3m
-
-    header, arrays = read_d3m(args.path)
     alive = arrays["store.alive"].astype(bool)
     pos = arrays["store.positions"][alive]
     fp = header.get("fingerprint", {})
@@ -44,7 +55,12 @@ def main(args: argparse.Namespace) -> int:
         from runtime.memory.topdown import render_topdown
 
         zone_m = fp.get("config", {}).get("zone_size_m", 2.0)
-        summary["png"] = str(render_topdown(arrays, args.png, zone_m=zone_m))
+        try:
+            summary["png"] = str(render_topdown(arrays, args.png, zone_m=zone_m))
+        except OSError as exc:
+            from runtime.errors import StorageError
+
+            raise StorageError(f"{args.png}: could not write the PNG ({exc}); check the folder and free space") from exc
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
