@@ -88,3 +88,9 @@ def test_a_signal_before_the_command_installs_its_handler_is_a_clean_stop(monkey
     err = capsys.readouterr().err
     assert f"stopped by {sig.name}" in err and "Traceback" not in err
     assert signal.getsignal(sig) == before, "the CLI restores the handlers it installed"
+
+
+def test_llm_layers_checked_before_export_starts(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["export", "--preset", "tiny", "--out", "build/never", "--llm-layers", "-1"])
+    assert exc.value.code == EXIT_USAGE and "--llm-layers" in capsys.readouterr().err

@@ -12,6 +12,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from runtime.artifacts.build_facts import BuildFactError, check_build_facts, check_manifest_types
 from runtime.artifacts.onnx_header import OnnxHeaderError, read_signature
 from runtime.errors import Dynam3DError
 
@@ -155,7 +156,9 @@ def load_build(root: Path, verify: bool = True) -> Build:
         manifest = json.loads(mpath.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise BuildError(f"{mpath}: not valid JSON ({exc}); re-export the build") from exc
-    version = manifest.get("format_version") if isinstance(manifest, dict) else None
+    if not isinstance(manifest, dict):
+        raise BuildError(f"{mpath}: must be a JSON object; re-export the build")
+    version = manifest.get("format_version")
     if version != FORMAT_VERSION:
         old = isinstance(version, int) and version in _OLD_FORMATS
         why = f" ({_OLD_FORMATS[version]})" if old else ""
@@ -167,16 +170,30 @@ def load_build(root: Path, verify: bool = True) -> Build:
     for key in ("preset", "profile", "feature_dim", "hidden_size", "decoder", "artifacts"):
         if key not in manifest:
             raise BuildError(f"{mpath}: missing {key!r}; the manifest is incomplete, re-export the build")
-    missing = [k for k in DECODER_KEYS if k not in manifest["decoder"]]
+    missing = [k for k in DECODER_KEYS if k not in manifest["decoder"]] if isinstance(manifest["decoder"], dict) \
+        else []
     if missing:
         raise BuildError(f"{mpath}: decoder section lacks {missing}; re-export the build")
+    try:
+        check_manifest_types(mpath, manifest)
+    except BuildFactError as exc:
+        raise BuildError(str(exc)) from None
     artifacts = manifest["artifacts"]
     if isinstance(artifacts.get("decoder"), dict):
         _check_last_position_logits(root, artifacts["decoder"], manifest)
     if verify:
         for name, entry in artifacts.items():
             _check_artifact(root, name, entry)
+        check_facts(root, manifest)
     return Build(root=root.resolve(), manifest=manifest, artifacts=dict(artifacts))
+
+
+def check_facts(root: Path, manifest: dict) -> None:
+    """Build facts (widths, decoder shape, preset/profile/quant) against the ONNX files; BuildError naming the key."""
+    try:
+        check_build_facts(root, manifest)
+    except BuildFactError as exc:
+        raise BuildError(str(exc)) from None
 
 
 def verify_build(root: Path) -> list[tuple[str, str]]:
@@ -190,4 +207,9 @@ def verify_build(root: Path) -> list[tuple[str, str]]:
             results.append((name, "ok"))
         except BuildError as exc:
             results.append((name, str(exc)))
+    try:
+        check_facts(root, build.manifest)
+        results.append(("build facts", "ok"))
+    except BuildError as exc:
+        results.append(("build facts", str(exc)))
     return results

@@ -65,6 +65,12 @@ def main(args: argparse.Namespace) -> int:
     print(f"{'artifact':<20} {'check':<6} {'MB':>8}  {'reference':<18} {'max abs err':<22} agreement")
     bad = 0
     for name, status in results:
+        if name not in build.artifacts:  # the build-facts row
+            bad += status != "ok"
+            print(f"{name:<20} {'ok' if status == 'ok' else 'FAIL':<6}")
+            if status != "ok":
+                print(f"    {status}")
+            continue
         entry = build.artifact(name)
         ref, err, agree = _parity_cells(entry.get("parity", {}))
         ok = status == "ok"

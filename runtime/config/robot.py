@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import math
 import tomllib
+import types
+import typing
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -98,6 +100,13 @@ class BaseConfig:
         if self.interface not in ("socketcan", "slcan", "virtual", "serial"):
             raise ConfigError(f"[base] interface must be socketcan, slcan, virtual or serial, got {self.interface!r}")
         self.base_limits()  # validates the name and the overrides now, before anything moves
+        named = get_base_limits(self.limits_preset)
+        for key, value in self.limits.items():
+            if key.startswith("max_") and isinstance(value, int | float) and value > getattr(named, key, math.inf):
+                raise ConfigError(
+                    f"[base] limits.{key} = {value} exceeds the {self.limits_preset!r} base's own limit "
+                    f"({getattr(named, key)}); a robot file may lower the named limits, not raise them"
+                )
 
     def base_limits(self) -> BaseLimits:
         """The named limits with this robot's overrides applied."""
@@ -185,18 +194,74 @@ _SECTIONS = {"camera": CameraConfig, "extrinsic": ExtrinsicConfig, "base": BaseC
              "loop": LoopConfig, "memory": MemoryLimits}
 
 
+def _type_error(key: str, want: str, value: object) -> ConfigError:
+    return ConfigError(f"{key} must be {want}, got {type(value).__name__} {value!r:.40}")
+
+
+def _check_value(key: str, hint: object, value: object) -> None:
+    """`value` (from TOML) fits the field's annotation: int, float, str, bool, tuple[float, ...], dict, X | None."""
+    args = typing.get_args(hint)
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return
+        options = [a for a in args if a is not type(None)]
+        if len(options) == 1:
+            return _check_value(key, options[0], value)
+        return
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise _type_error(key, "true or false", value)
+    elif hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise _type_error(key, "a whole number", value)
+    elif hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise _type_error(key, "a finite number", value)
+    elif hint is str:
+        if not isinstance(value, str):
+            raise _type_error(key, "a string", value)
+    elif hint is dict or origin is dict:
+        if not isinstance(value, dict):
+            raise _type_error(key, "a table ({k = v, ...})", value)
+    elif origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise _type_error(key, f"a list of {len(args)} numbers", value)
+        if args and args[-1] is not Ellipsis and len(value) != len(args):
+            raise _type_error(key, f"a list of {len(args)} numbers", value)
+        for i, v in enumerate(value):
+            _check_value(f"{key}[{i}]", args[0] if args[-1] is Ellipsis else args[i], v)
+
+
+def check_section_types(section: str, cls: type, values: dict) -> None:
+    """Check every value of a robot-file section against its dataclass field's type (so new sections are covered)."""
+    hints = typing.get_type_hints(cls)
+    for key, value in values.items():
+        if key in hints:
+            _check_value(f"[{section}] {key}", hints[key], value)
+
+
 def robot_config_from_dict(data: dict, where: str = "robot config") -> RobotConfig:
     """Build a `RobotConfig` from parsed TOML; unknown sections or keys are errors (typos must not pass silently)."""
     unknown = set(data) - set(_SECTIONS) - {"name"}
     if unknown:
         raise ConfigError(f"{where}: unknown section(s) {sorted(unknown)}; known: {sorted(_SECTIONS)}")
+    if not isinstance(data.get("name", "robot"), str):
+        raise ConfigError(f"{where}: name must be a string, got {data['name']!r:.40}")
     kwargs: dict = {"name": str(data.get("name", "robot"))}
     for section, cls in _SECTIONS.items():
-        values = dict(data.get(section, {}))
+        raw = data.get(section, {})
+        if not isinstance(raw, dict):
+            raise ConfigError(f"{where}: {section} must be a [{section}] table, got {type(raw).__name__} {raw!r:.40}")
+        values = dict(raw)
         known = {f.name for f in fields(cls)}
         bad = set(values) - known
         if bad:
             raise ConfigError(f"{where}: [{section}] has unknown key(s) {sorted(bad)}; known: {sorted(known)}")
+        try:
+            check_section_types(section, cls, values)
+        except ConfigError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
         for key in ("xyz_m", "rpy_rad"):
             if key in values:
                 values[key] = tuple(float(v) for v in values[key])

@@ -8,16 +8,27 @@ leaves a half-written summary that looks complete.
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> Path:
-    """Write `data` to `path` through a temporary file in the same folder, fsync it, then rename over `path`
-    (runtime.atomic_io: a full disk leaves no temporary file and raises StorageError naming the file)."""
-    from runtime.atomic_io import write_bytes_atomic
-
-    return write_bytes_atomic(Path(path), data)
+    """Write `data` to `path` through a temporary file in the same folder, fsync it, then rename over `path`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+    return path
 
 
 def atomic_write_json(path: Path, obj: object) -> Path:
