@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import re
 import signal
 import sys
 import threading
@@ -38,6 +39,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 log = logging.getLogger("dynam3d")
+# argparse's own pattern misses exponents (-1e9) and `inf`; such a value is a (possibly out-of-range) number
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
 
 
 def _load(name: str):
@@ -63,6 +66,7 @@ def build_parser(chosen: str | None) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (_, help_text) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
+        p._negative_number_matcher = _NEGATIVE_NUMBER  # `base forward -1e9` is a number, not an option
         if name == chosen:
             _load(name).add_arguments(p)
     return parser

@@ -94,3 +94,11 @@ def test_llm_layers_checked_before_export_starts(capsys):
     with pytest.raises(SystemExit) as exc:
         cli.main(["export", "--preset", "tiny", "--out", "build/never", "--llm-layers", "-1"])
     assert exc.value.code == EXIT_USAGE and "--llm-layers" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("amount", ["-1e9", "-2.5E-1", "-inf"])
+def test_negative_numbers_with_exponents_are_values_not_options(capsys, amount):
+    rc = cli.main(["base", "forward", amount, "--dry-run"])
+    err = capsys.readouterr().err
+    assert "unrecognized arguments" not in err and "Traceback" not in err
+    assert rc in (EXIT_OK, EXIT_ERROR)  # the bridge decides (clips, or refuses a non-finite amount in one line)
