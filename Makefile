@@ -9,8 +9,8 @@ STAMP  := $(VENV)/.setup-done
 BUILD  ?= build
 DEMO_QUANT ?= fp32
 
-.PHONY: help setup test lint demo build-tiny build-demo fixtures \
-        bench bench-memory bench-export bench-perception bench-policy bench-bridge bench-loop bench-sim clean
+.PHONY: help setup test lint fuzz demo build-tiny build-demo fixtures \
+        bench bench-soak bench-memory bench-export bench-perception bench-policy bench-bridge bench-loop bench-sim clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | column -t -s "$$(printf '\t')"
@@ -35,6 +35,9 @@ test: setup  ## run the whole test suite (what CI runs)
 	$(PY) -m pytest -q -p no:cacheprovider
 	$(VENV)/bin/ruff check .
 
+fuzz: setup  ## long fuzz run over readers and config/manifest parsers (DYNAM3D_FUZZ_CASES, default 3000 per target)
+	DYNAM3D_FUZZ_CASES=$${DYNAM3D_FUZZ_CASES:-3000} $(PY) -m pytest -q -p no:cacheprovider tests/test_fuzz_*.py
+
 lint: setup  ## ruff over the tree
 	$(VENV)/bin/ruff check .
 
@@ -53,6 +56,9 @@ fixtures: setup  ## regenerate tests/data from the sim (see tests/data/README.md
 	$(PY) -m tools.make_fixtures --out tests/data
 
 bench: bench-memory bench-export bench-perception bench-policy bench-bridge bench-loop bench-sim  ## every benchmark
+
+bench-soak: setup  ## 10,000 frames of lifelong memory: RSS, update p99, fds, points -> bench/results/soak.json
+	$(PY) -m bench.soak
 
 bench-memory: setup  ## memory update, culling scaling, naive ratio -> bench/results/memory.json
 	$(PY) -m bench.memory

@@ -30,4 +30,7 @@ def text_to_ns(text: str) -> int:
         raise ValueError(f"not a timestamp: {text!r}") from exc
     if not value.is_finite():
         raise ValueError(f"the timestamp {text!r} is not finite")
-    return int((value * 1_000_000_000).to_integral_value())
+    ns = int((value * 1_000_000_000).to_integral_value())
+    if abs(ns) >= 2**63:
+        raise ValueError(f"the timestamp {text!r} is out of range (more than 292 years from 1970)")
+    return ns

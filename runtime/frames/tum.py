@@ -40,6 +40,8 @@ def _read_index(path: Path) -> list[tuple[int, str]]:
         try:
             if len(parts) != 2:
                 raise ValueError(f"{len(parts)} fields")
+            if "\x00" in parts[1] or parts[1].startswith("/") or ".." in Path(parts[1]).parts:
+                raise ValueError("the file name must be a relative path inside the folder")
             out.append((text_to_ns(parts[0]), parts[1]))
         except ValueError as exc:
             raise RecordingError(f"{path}:{lineno}: expected 'timestamp filename', got {line!r} ({exc})") from exc

@@ -1,0 +1,79 @@
+"""Fuzz the config parsers: robot files (type changes in the parsed tree, damaged TOML text) and build manifests
+(type changes anywhere in manifest.json, through `dynam3d verify` and `load_build`).
+
+Property: a project error (or success), never another exception, and no file changed.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from runtime import cli
+from runtime.artifacts.manifest import load_build
+from runtime.config.robot import ROBOTS_DIR, load_robot_config, robot_config_from_dict
+from runtime.errors import EXIT_BUG, Dynam3DError
+from tests import fuzzing
+
+
+def _property(failures: list, seed: str, fn) -> None:
+    try:
+        fn()
+    except Dynam3DError:
+        pass
+    except Exception as exc:
+        failures.append(f"{seed}: {type(exc).__name__}: {exc}")
+
+
+@pytest.mark.parametrize("robot", ["scout_mini_d435i", "sim"])
+def test_fuzz_robot_file_types(robot):
+    data = tomllib.loads((ROBOTS_DIR / f"{robot}.toml").read_text())
+    failures: list[str] = []
+    for seed, rng in fuzzing.rngs(f"robot-{robot}"):
+        _property(failures, seed, lambda rng=rng, seed=seed: robot_config_from_dict(fuzzing.change_types(data, rng, 3),
+                                                                      where=seed))
+    assert not failures, "\n".join(failures[:10])
+
+
+def test_fuzz_robot_file_text(tmp_path):
+    text = (ROBOTS_DIR / "scout_mini_d435i.toml").read_text()
+    path = tmp_path / "r.toml"
+    failures: list[str] = []
+    for seed, rng in fuzzing.rngs("robot-text"):
+        path.write_text(fuzzing.mutate_text(text, rng))
+        before = fuzzing.snapshot(path)
+        _property(failures, seed, lambda: load_robot_config(path))
+        if fuzzing.snapshot(path) != before:
+            failures.append(f"{seed}: the robot file was changed")
+    assert not failures, "\n".join(failures[:10])
+
+
+@pytest.fixture()
+def build(tiny_build, tmp_path) -> Path:
+    root = tmp_path / "tiny"
+    root.mkdir()
+    for f in tiny_build.iterdir():
+        if f.name != "manifest.json":
+            (root / f.name).symlink_to(f)
+    return root
+
+
+def test_fuzz_manifest(build, capsys):
+    manifest = json.loads((Path(build).resolve() / "decoder.onnx").resolve().parent.joinpath("manifest.json")
+                          .read_text())
+    mpath = build / "manifest.json"
+    failures: list[str] = []
+    for seed, rng in fuzzing.rngs("manifest", max(4, fuzzing.CASES // 3)):
+        mpath.write_text(json.dumps(fuzzing.change_types(manifest, rng, 3)))
+        before = fuzzing.snapshot(build)
+        _property(failures, seed, lambda: load_build(build, verify=False))
+        rc = cli.main(["verify", str(build)])
+        err = capsys.readouterr().err
+        if rc == EXIT_BUG:
+            failures.append(f"{seed}: verify crashed: {err.strip().splitlines()[-2:]}")
+        if fuzzing.snapshot(build) != before:
+            failures.append(f"{seed}: a build file was changed")
+    assert not failures, "\n".join(failures[:10])
