@@ -8,9 +8,18 @@ import sys
 import time
 from pathlib import Path
 
-from runtime.commands.arg_types import positive_int
-
 HELP = "export checkpoints into a verified ONNX build (needs the [export] extra)"
+
+
+def _positive_int(text: str) -> int:
+    """--llm-layers N: checked while parsing, before minutes of export (export never imports runtime)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -29,7 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--llm", type=Path, help="decoder: a Llama .gguf file or an HF folder (default per preset)")
     parser.add_argument("--fastsam-onnx", type=Path, help="FastSAM ONNX exported with ultralytics (optional)")
     parser.add_argument("--random-init", action="store_true", help="paper preset without checkpoints (for sizing)")
-    parser.add_argument("--llm-layers", type=positive_int, help="random-init decoder with N layers (e.g. 4 of 32)")
+    parser.add_argument("--llm-layers", type=_positive_int, help="random-init decoder with N layers (e.g. 4 of 32)")
 
 
 def _fmt_parity(p: dict) -> str:

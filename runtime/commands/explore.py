@@ -19,6 +19,9 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from runtime.commands.pose_args import add_pose_arguments
+
+    add_pose_arguments(parser)
     parser.add_argument("recording", type=Path, help="a TUM RGB-D folder or an MCAP recording with poses")
     parser.add_argument("--save", type=Path, required=True, help="where to write the memory (.d3m)")
     parser.add_argument("--build", type=Path, default=Path("build/demo"), help="build folder (default %(default)s)")
@@ -35,6 +38,7 @@ def main(args: argparse.Namespace) -> int:
     from runtime.artifacts.manifest import load_build
     from runtime.artifacts.sessions import SessionFactory
     from runtime.atomic_io import check_file_target
+    from runtime.commands.pose_args import pose_options
     from runtime.compat import get_compat
     from runtime.memory import Memory, MemoryConfig
     from runtime.memory.onnx_networks import OnnxMemoryNetworks
@@ -56,7 +60,8 @@ def main(args: argparse.Namespace) -> int:
     nets = OnnxMemoryNetworks.from_build(build, sessions)
     mem = Memory(nets, profile, MemoryConfig(feature_dim=build.feature_dim, max_points=args.max_points))
     used = 0
-    with open_recording(args.recording) as source, Perception(sessions, profile) as perception:
+    source = open_recording(args.recording, poses=pose_options(args))
+    with source, Perception(sessions, profile) as perception:
         for i, frame in enumerate(source):
             if i % args.stride:
                 continue

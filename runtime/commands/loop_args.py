@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from runtime.commands.arg_types import folder_path, non_negative_int, positive_int
+from runtime.commands.pose_args import add_pose_arguments
 
 DEFAULT_INSTRUCTION = (
     "Walk through the doorway into the next room, go past the table and stop next to the red box."
@@ -21,6 +22,7 @@ def add_loop_arguments(parser: argparse.ArgumentParser, build_required: bool = T
     parser.add_argument("--source", default="realsense",
                         help="realsense (live D435i), sim (closed loop in the simulated world), or a recording: "
                              ".mcap file, TUM folder, .bag/.db3 file")
+    add_pose_arguments(parser)
     parser.add_argument("--scenario", default="static", choices=("static", "dynamic"),
                         help="sim world scenario (with --source sim)")
     parser.add_argument("--seed", type=non_negative_int, default=0, help="sim world layout seed (with --source sim)")

@@ -3,17 +3,34 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from runtime.errors import RecordingError
 from runtime.frames.registry import SourceOptions, source_plugin
 from runtime.frames.source import FrameSource
 
+if TYPE_CHECKING:
+    from runtime.frames.pose_file import PoseFileOptions
+
 RECORDING_SUFFIXES = (".mcap", ".bag", ".db3")
 
 
-def open_recording(path: Path, min_valid_depth: float = 0.0) -> FrameSource:
-    """The reader for a recording by its kind: MCAP file, RealSense .bag/.db3, or TUM folder."""
-    path = Path(path)
+def open_recording(path: Path, min_valid_depth: float = 0.0, poses: PoseFileOptions | None = None) -> FrameSource:
+    """The reader for a recording by its kind: MCAP file, RealSense .bag/.db3, or TUM folder; with `poses`, its
+    frames are placed by that pose file (`--poses`)."""
+    source = _open_recording(Path(path), min_valid_depth)
+    if poses is None:
+        return source
+    from runtime.frames.pose_file import PoseFileJoin
+
+    try:
+        return PoseFileJoin(source, poses)
+    except BaseException:
+        source.close()
+        raise
+
+
+def _open_recording(path: Path, min_valid_depth: float) -> FrameSource:
     if not path.exists():
         raise RecordingError(f"{path}: no such file or folder; give an .mcap, .bag, .db3 or a TUM folder")
     if path.is_dir():

@@ -1,0 +1,27 @@
+"""`--poses FILE` / `--poses-frame` for every command that reads a recording (run, profile, replay, explore)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from runtime.frames.pose_file import PoseFileOptions
+
+
+def add_pose_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--poses", type=Path, default=None,
+                        help="place the recording's frames with this pose file: a TUM trajectory (t tx ty tz qx qy "
+                             "qz qw) or an odometry .mcap; needed for a RealSense .bag, which has no poses")
+    parser.add_argument("--poses-frame", choices=("camera", "base"), default="camera",
+                        help="what a TUM pose file places: camera (T_world_cam, TUM groundtruth; default) or base "
+                             "(T_world_base, odometry; the camera is placed with the robot file's T_base_cam)")
+
+
+def pose_options(args: argparse.Namespace, T_base_cam: np.ndarray | None = None) -> PoseFileOptions | None:
+    """The pose-file options of `args`, or None without `--poses`."""
+    path = getattr(args, "poses", None)
+    if path is None:
+        return None
+    return PoseFileOptions(Path(path), getattr(args, "poses_frame", "camera"), T_base_cam)

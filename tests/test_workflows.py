@@ -1,0 +1,113 @@
+"""The documented workflows end to end on the tiny build: pre-exploration (`explore` then `run --memory` with the
+Scout robot file) and a RealSense `.bag` joined to a pose file for replay, explore and run."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from pathlib import Path
+
+import pytest
+
+from runtime import cli
+from runtime.errors import EXIT_ERROR, EXIT_OK
+from runtime.memory import Memory, MemoryConfig
+from runtime.memory.persist import read_header
+from tests import test_memory_support as support
+from tests.conftest import DATA
+
+
+def _summary(runs: Path) -> dict:
+    (run,) = [p for p in runs.iterdir() if p.is_dir()]
+    return json.loads((run / "summary.json").read_text())
+
+
+def test_pre_exploration_then_run_with_the_scout_file(tiny_build, tmp_path):
+    saved = tmp_path / "map.d3m"
+    assert cli.main(["explore", str(DATA / "static"), "--save", str(saved), "--build", str(tiny_build),
+                     "--max-frames", "4"]) == EXIT_OK
+    frames = read_header(saved)["summary"]["frames"]
+    assert frames == 4
+    before = saved.read_bytes()
+    runs = tmp_path / "runs"
+    assert cli.main(["run", "--build", str(tiny_build), "--robot", "scout_mini_d435i", "--memory", str(saved),
+                     "--source", str(DATA / "static"), "--dry-run", "--max-steps", "2", "--runs-dir", str(runs),
+                     "--no-record"]) == EXIT_OK
+    (run,) = [p for p in runs.iterdir() if p.is_dir()]
+    assert read_header(run / "memory.d3m")["summary"]["frames"] > frames, "the run started from the explored map"
+    assert saved.read_bytes() == before, "without --keep-memory the map is not written back"
+
+
+def test_a_map_larger_than_the_run_bound_is_evicted_on_load(tmp_path, caplog):
+    mem = Memory(support.OracleNetworks(16), "paper", MemoryConfig(feature_dim=16))
+    for i in range(4):
+        frame = support.make_frame(support.room_boxes(),
+                                   support.pose_looking(0.2 * i, 0, 1.0, yaw=math.pi / 2 * i, pitch_down=0.3), i)
+        labels = support.cell_labels(frame)
+        mem.update(frame, support.onehot_features(labels, 16), labels)
+    path = mem.save(tmp_path / "map.d3m")
+    cap = 600
+    assert mem.store.n_alive > cap
+    bounded = Memory(support.OracleNetworks(16), "paper", MemoryConfig(feature_dim=16, max_points=cap,
+                                                                      max_points_per_encoding=64))
+    with caplog.at_level(logging.WARNING):
+        bounded.load(path)
+    assert bounded.store.n_alive == cap and "evicted" in caplog.text and "max_points" in caplog.text
+
+
+def test_fingerprint_mismatch_names_the_key(tmp_path):
+    from runtime.memory.persist import MemoryFileError
+
+    mem = Memory(support.OracleNetworks(16), "paper", MemoryConfig(feature_dim=16))
+    path = mem.save(tmp_path / "m.d3m")
+    with pytest.raises(MemoryFileError, match=r"different config \(zone_size_m: the map has 2.0, this run 3.0\)"):
+        Memory(support.OracleNetworks(16), "paper", MemoryConfig(feature_dim=16, zone_size_m=3.0)).load(path)
+
+
+def _trajectory_for(bag: Path, tmp_path: Path) -> Path:
+    """A TUM camera trajectory covering the bag's frame stamps (a straight line, level camera)."""
+    from runtime.frames.realsense_file import RealSenseFile
+
+    with RealSenseFile(bag) as src:
+        stamps = [f.stamp_s for f in src]
+    traj = tmp_path / "trajectory.txt"
+    # camera looking along +x of the world, 1.25 m up: optical z forward = world x (rotation about the axes)
+    q = (0.5, -0.5, 0.5, -0.5)
+    lines = [f"{t:.9f} {0.1 * k:.3f} 0 1.25 {q[0]} {q[1]} {q[2]} {q[3]}"
+             for k, t in enumerate((stamps[0] - 1.0, stamps[-1] + 1.0))]
+    traj.write_text("# t tx ty tz qx qy qz qw\n" + "\n".join(lines) + "\n")
+    return traj
+
+
+def test_bag_with_a_pose_file_replays_explores_and_runs(real_d435_bag, tiny_build, tmp_path, capsys):
+    traj = _trajectory_for(real_d435_bag, tmp_path)
+    assert cli.main(["replay", str(real_d435_bag)]) == EXIT_OK
+    assert " no-pose" in capsys.readouterr().out
+    assert cli.main(["replay", str(real_d435_bag), "--poses", str(traj)]) == EXIT_OK
+    out = capsys.readouterr().out
+    assert " pose" in out and "no-pose" not in out
+    saved = tmp_path / "bag.d3m"
+    assert cli.main(["explore", str(real_d435_bag), "--poses", str(traj), "--save", str(saved), "--build",
+                     str(tiny_build)]) == EXIT_OK
+    assert read_header(saved)["summary"]["points"] > 0
+    runs = tmp_path / "runs"
+    assert cli.main(["run", "--build", str(tiny_build), "--robot", "scout_mini_d435i", "--source",
+                     str(real_d435_bag), "--poses", str(traj), "--dry-run", "--max-steps", "1", "--runs-dir",
+                     str(runs), "--no-record"]) == EXIT_OK
+    assert "no pose" not in json.dumps(_summary(runs))
+
+
+def test_a_pose_file_that_does_not_cover_the_frames(real_d435_bag, tmp_path, capsys):
+    traj = tmp_path / "early.txt"
+    traj.write_text("0.0 0 0 0 0 0 0 1\n1.0 0 0 0 0 0 0 1\n")
+    assert cli.main(["replay", str(real_d435_bag), "--poses", str(traj)]) == EXIT_ERROR
+    err = capsys.readouterr().err
+    assert "early.txt" in err and "never extrapolated" in err and "Traceback" not in err
+
+
+def test_base_poses_without_a_mounting_are_refused(real_d435_bag, tmp_path, capsys):
+    traj = tmp_path / "odom.txt"
+    traj.write_text("0.0 0 0 0 0 0 0 1\n1e6 0 0 0 0 0 0 1\n")
+    assert cli.main(["replay", str(real_d435_bag), "--poses", str(traj), "--poses-frame", "base"]) == EXIT_ERROR
+    assert "T_base_cam" in capsys.readouterr().err
