@@ -1,0 +1,225 @@
+"""Soak: 10,000 frames of lifelong memory on the tiny build with the Scout Mini file's `[memory]` bounds.
+
+The static and dynamic fixtures are replayed in a loop, lap after lap, each lap under a bounded pose drift (the
+room seen again slightly displaced and turned, as odometry drifts), so the memory keeps culling, merging, evicting
+and re-encoding. Perception runs once per fixture frame (its outputs are cached): what is soaked is the memory and
+its ONNX networks, not CLIP. Every `--save-every` frames the map is saved atomically (no temporary file may remain).
+
+Recorded: `frames`, `rss_mb` (first/last 1,000 frames), `update_ms_p50/p95/p99` (first/last 1,000), open file
+descriptors first/last, points/instances/zones over time, the saves, provenance. Goals: RSS last/first <= 1.1,
+update p99 last/first <= 1.2. Writes bench/results/soak.json and soak.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench.common import cpu_snapshot, others_share
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "bench" / "results"
+WINDOW = 1000
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
+
+
+def _open_fds() -> int:
+    return len(os.listdir("/proc/self/fd"))
+
+
+def _git(*args: str) -> str:
+    try:
+        return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ""
+
+
+def _drift(lap: int) -> np.ndarray:
+    """A bounded drift of the world for one lap: up to 0.25 m and 3 degrees, changing every lap."""
+    dx, dy = 0.25 * math.sin(lap / 7.0), 0.25 * math.sin(lap / 11.0 + 1.0)
+    yaw = math.radians(3.0) * math.sin(lap / 5.0)
+    T = np.eye(4)
+    T[:2, :2] = [[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]]
+    T[:2, 3] = dx, dy
+    return T
+
+
+def _fixture_frames(perception) -> list[tuple]:
+    from runtime.frames.tum import TumFolder
+
+    out = []
+    for name in ("static", "dynamic"):
+        src = TumFolder(REPO / "tests" / "data" / name)
+        for i in range(len(src)):
+            frame = src.frame(i)
+            result = perception(frame)
+            out.append((name, frame, result.patch_features, result.segments))
+    return out
+
+
+def _window(values: list[float], first: bool) -> list[float]:
+    return values[:WINDOW] if first else values[-WINDOW:]
+
+
+def _stats(ms: list[float]) -> dict:
+    a = np.asarray(ms)
+    return {"p50": float(np.percentile(a, 50)), "p95": float(np.percentile(a, 95)), "p99": float(np.percentile(a, 99))}
+
+
+def run(frames: int, save_every: int, time_limit_s: float) -> dict:
+    import copy
+
+    from runtime.artifacts.manifest import load_build
+    from runtime.artifacts.sessions import SessionFactory
+    from runtime.compat import get_compat
+    from runtime.config.robot import load_robot_config
+    from runtime.memory.memory import Memory
+    from runtime.memory.onnx_networks import OnnxMemoryNetworks
+    from runtime.perception.stage import Perception
+    from tools.build_cache import cached_build
+
+    build = load_build(cached_build("tiny"))
+    profile = get_compat(build.compat)
+    sessions = SessionFactory(build)
+    robot = load_robot_config("scout_mini_d435i")
+    config = robot.memory.memory_config(build.feature_dim)
+    memory = Memory(OnnxMemoryNetworks.from_build(build, sessions), profile, config)
+    with Perception(sessions, profile, overlap=False) as perception:
+        fixtures = _fixture_frames(perception)
+    update_ms: list[float] = []
+    rss: list[float] = []
+    fds: list[int] = []
+    series: list[dict] = []
+    saves: list[dict] = []
+    start = cpu_snapshot()
+    t_start = time.perf_counter()
+    stamp = 0.0
+    with tempfile.TemporaryDirectory(prefix="soak-") as tmp:
+        target = Path(tmp) / "map.d3m"
+        for k in range(frames):
+            lap, j = divmod(k, len(fixtures))
+            _, base, feats, segs = fixtures[j]
+            frame = copy.copy(base)
+            frame.T_world_cam = _drift(lap) @ base.T_world_cam
+            frame.T_world_base = None
+            stamp += 0.1
+            frame.stamp_s = stamp
+            frame.index = k
+            t0 = time.perf_counter()
+            memory.update(frame, feats, segs)
+            update_ms.append((time.perf_counter() - t0) * 1e3)
+            rss.append(_rss_mb())
+            fds.append(_open_fds())
+            if k % 50 == 0 or k == frames - 1:
+                series.append({"frame": k, "points": memory.store.n_alive, "instances": len(memory.instances),
+                               "zones": len(memory.zones), "rss_mb": round(rss[-1], 1)})
+            if save_every and (k + 1) % save_every == 0:
+                t0 = time.perf_counter()
+                memory.save(target)
+                saves.append({"frame": k + 1, "save_ms": (time.perf_counter() - t0) * 1e3,
+                              "bytes": target.stat().st_size,
+                              "temps_left": len([p for p in Path(tmp).iterdir() if p.name != "map.d3m"])})
+            if time.perf_counter() - t_start > time_limit_s:
+                print(f"time limit {time_limit_s:.0f} s reached after {k + 1} frames", flush=True)
+                break
+            if (k + 1) % 1000 == 0:
+                print(f"{k + 1} frames: {memory.store.n_alive} points, {len(memory.instances)} instances, "
+                      f"rss {rss[-1]:.0f} MB, update p99 (last 1k) {np.percentile(update_ms[-1000:], 99):.1f} ms "
+                      f"[{time.perf_counter() - t_start:.0f} s]", flush=True)
+    done = len(update_ms)
+    first_u, last_u = _stats(_window(update_ms, True)), _stats(_window(update_ms, False))
+    rss_first, rss_last = float(np.mean(_window(rss, True))), float(np.mean(_window(rss, False)))
+    return {
+        "frames": done,
+        "frames_requested": frames,
+        "fixture_frames_per_lap": len(fixtures),
+        "bounds": {"max_points": config.max_points, "max_points_per_encoding": config.max_points_per_encoding},
+        "rss_mb": {"first_1k": round(rss_first, 1), "last_1k": round(rss_last, 1),
+                   "ratio": round(rss_last / rss_first, 3)},
+        "update_ms_p99": {"first_1k": round(first_u["p99"], 2), "last_1k": round(last_u["p99"], 2),
+                          "ratio": round(last_u["p99"] / first_u["p99"], 3)},
+        "update_ms_first_1k": first_u,
+        "update_ms_last_1k": last_u,
+        "open_fds": {"first": fds[0], "last": fds[-1], "max": max(fds)},
+        "series": series,
+        "saves": saves,
+        "others_cpu_share": round(others_share(start), 3),
+        "wall_s": round(time.perf_counter() - t_start, 1),
+        "_update_ms": update_ms,
+        "_rss": rss,
+    }
+
+
+def plot(res: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    frames = np.arange(len(res["_update_ms"]))
+    axes[0].plot(frames, res["_rss"], lw=0.8)
+    axes[0].set_ylabel("RSS MB")
+    ms = np.asarray(res["_update_ms"])
+    k = 100
+    if len(ms) >= k:
+        roll = np.array([np.percentile(ms[max(0, i - k):i + 1], 99) for i in range(0, len(ms), 20)])
+        axes[1].plot(frames[::20], roll, lw=0.8, label="p99 over 100 frames")
+    axes[1].plot(frames, ms, lw=0.2, alpha=0.4, label="per frame")
+    axes[1].set_ylabel("update ms")
+    axes[1].legend(loc="upper right", fontsize=7)
+    s = res["series"]
+    axes[2].plot([r["frame"] for r in s], [r["points"] for r in s], label="points")
+    ax2 = axes[2].twinx()
+    ax2.plot([r["frame"] for r in s], [r["instances"] for r in s], color="tab:orange", label="instances")
+    axes[2].set_ylabel("points")
+    ax2.set_ylabel("instances")
+    axes[2].set_xlabel("frame")
+    fig.suptitle(f"soak: {res['frames']} frames, tiny build, Scout Mini memory bounds")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=10_000)
+    ap.add_argument("--save-every", type=int, default=2000, help="save the map atomically every N frames (0: never)")
+    ap.add_argument("--time-limit-s", type=float, default=3000.0,
+                    help="stop early (and record the real frame count) after this long")
+    ap.add_argument("--out", type=Path, default=RESULTS / "soak.json")
+    args = ap.parse_args(argv)
+    load_before = os.getloadavg()[0]
+    res = run(args.frames, args.save_every, args.time_limit_s)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    plot(res, args.out.with_suffix(".png"))
+    res = {k: v for k, v in res.items() if not k.startswith("_")}
+    res["goals"] = {"rss_ratio_max": 1.1, "update_p99_ratio_max": 1.2,
+                    "rss_met": res["rss_mb"]["ratio"] <= 1.1, "update_p99_met": res["update_ms_p99"]["ratio"] <= 1.2}
+    res["provenance"] = {
+        "command": " ".join([Path(sys.executable).name, "-m", "bench.soak", *(argv or sys.argv[1:])]),
+        "git_rev": _git("rev-parse", "--short", "HEAD"), "dirty": bool(_git("status", "--porcelain")),
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "processor": platform.machine(),
+                    "load_before": load_before, "load_after": os.getloadavg()[0]},
+        "baseline": "the run's own first 1,000 frames (same process, same map bounds)",
+    }
+    args.out.write_text(json.dumps(res, indent=2) + "\n")
+    print(json.dumps({k: res[k] for k in ("frames", "rss_mb", "update_ms_p99", "open_fds", "goals")}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
