@@ -111,3 +111,31 @@ def test_base_poses_without_a_mounting_are_refused(real_d435_bag, tmp_path, caps
     traj.write_text("0.0 0 0 0 0 0 0 1\n1e6 0 0 0 0 0 0 1\n")
     assert cli.main(["replay", str(real_d435_bag), "--poses", str(traj), "--poses-frame", "base"]) == EXIT_ERROR
     assert "T_base_cam" in capsys.readouterr().err
+
+
+def test_explore_on_a_full_disk_keeps_the_previous_map(tiny_build, tmp_path, monkeypatch, capsys):
+    import errno
+    import os
+
+    from runtime import atomic_io
+
+    saved = tmp_path / "map.d3m"
+    args = ["explore", str(DATA / "static"), "--save", str(saved), "--build", str(tiny_build), "--max-frames", "2"]
+    assert cli.main(args) == EXIT_OK
+    before = saved.read_bytes()
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(atomic_io.os, "fsync", full)
+    assert cli.main(args[:-1] + ["3"]) == EXIT_ERROR
+    err = capsys.readouterr().err
+    assert str(saved) in err and "MB" in err and "Traceback" not in err
+    assert saved.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["map.d3m"]
+
+
+def test_explore_save_is_a_folder_fails_before_reading(tiny_build, tmp_path, capsys):
+    folder = tmp_path / "map.d3m"
+    folder.mkdir()
+    assert cli.main(["explore", str(DATA / "static"), "--save", str(folder), "--build", str(tiny_build)]) == EXIT_ERROR
+    assert "is a folder" in capsys.readouterr().err and list(folder.iterdir()) == []
