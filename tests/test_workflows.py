@@ -139,3 +139,23 @@ def test_explore_save_is_a_folder_fails_before_reading(tiny_build, tmp_path, cap
     folder.mkdir()
     assert cli.main(["explore", str(DATA / "static"), "--save", str(folder), "--build", str(tiny_build)]) == EXIT_ERROR
     assert "is a folder" in capsys.readouterr().err and list(folder.iterdir()) == []
+
+
+def test_an_mcap_as_pose_file(tmp_path, capsys):
+    """The poses of a recorded MCAP placed onto the same frames read from the TUM folder match its own poses."""
+    import numpy as np
+
+    from runtime.errors import PoseError
+    from runtime.frames.open import open_recording
+    from runtime.frames.pose_file import PoseFileOptions
+    from runtime.frames.tum import TumFolder
+
+    rec = tmp_path / "odom.mcap"
+    assert cli.main(["record", "--source", str(DATA / "static"), "--frames", "6", "--out", str(rec)]) == EXIT_OK
+    own = TumFolder(DATA / "static")
+    with open_recording(DATA / "static", poses=PoseFileOptions(rec)) as joined:
+        for i in range(6):
+            frame = joined.read()
+            np.testing.assert_allclose(frame.T_world_cam, own.frame(i).T_world_cam, atol=1e-9)
+        with pytest.raises(PoseError, match="never extrapolated"):
+            joined.read()
