@@ -164,6 +164,22 @@ def run(frames: int, save_every: int, time_limit_s: float) -> dict:
     }
 
 
+def after_cap(series: list[dict], cap: int | None) -> dict | None:
+    """RSS once the map is full: the 1,000 frames after `points` first reaches 99% of `max_points` against the last
+    1,000 (from the 50-frame samples). The first 1,000 frames of a soak include the map's growth to its bound."""
+    if not cap:
+        return None
+    full = next((r["frame"] for r in series if r["points"] >= 0.99 * cap), None)
+    if full is None:
+        return None
+    first = [r["rss_mb"] for r in series if full <= r["frame"] < full + WINDOW]
+    last = [r["rss_mb"] for r in series if r["frame"] >= series[-1]["frame"] - WINDOW]
+    if not first or series[-1]["frame"] - full < 2 * WINDOW:
+        return None
+    return {"cap_reached_at_frame": full, "first_1k_after_cap": round(float(np.mean(first)), 1),
+            "last_1k": round(float(np.mean(last)), 1), "ratio": round(float(np.mean(last) / np.mean(first)), 3)}
+
+
 def plot(res: dict, out: Path) -> None:
     import matplotlib
 
@@ -207,6 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     plot(res, args.out.with_suffix(".png"))
     res = {k: v for k, v in res.items() if not k.startswith("_")}
+    res["rss_mb_after_cap"] = after_cap(res["series"], res["bounds"]["max_points"])
     res["goals"] = {"rss_ratio_max": 1.1, "update_p99_ratio_max": 1.2,
                     "rss_met": res["rss_mb"]["ratio"] <= 1.1, "update_p99_met": res["update_ms_p99"]["ratio"] <= 1.2}
     res["provenance"] = {
