@@ -9,8 +9,8 @@ STAMP  := $(VENV)/.setup-done
 BUILD  ?= build
 DEMO_QUANT ?= fp32
 
-.PHONY: help setup test test-fast test-robot-install lint demo build-tiny build-demo fixtures \
-        bench bench-memory bench-memory-quality bench-export bench-perception bench-policy bench-bridge bench-loop \
+.PHONY: help setup test test-fast test-robot-install lint fuzz demo build-tiny build-demo fixtures \
+        bench bench-soak bench-memory bench-memory-quality bench-export bench-perception bench-policy bench-bridge bench-loop \
         bench-sim bench-safety demo-remote bench-offload clean
 
 help:  ## list the targets
@@ -60,6 +60,9 @@ test-robot-install: $(BUILD)/tiny/manifest.json  ## fresh venv, `pip install .` 
 $(BUILD)/tiny/manifest.json: $(STAMP)
 	$(VENV)/bin/dynam3d export --preset tiny --quant fp32 --out $(BUILD)/tiny --force
 
+fuzz: setup  ## long fuzz run over readers and config/manifest parsers (DYNAM3D_FUZZ_CASES, default 3000 per target)
+	DYNAM3D_FUZZ_CASES=$${DYNAM3D_FUZZ_CASES:-3000} $(PY) -m pytest -q -p no:cacheprovider tests/test_fuzz_*.py
+
 lint: setup  ## ruff over the tree
 	$(VENV)/bin/ruff check .
 
@@ -82,6 +85,9 @@ fixtures: setup  ## regenerate tests/data from the sim (see tests/data/README.md
 
 bench: bench-memory bench-memory-quality bench-export bench-perception bench-policy bench-bridge bench-loop bench-offload \
        bench-sim bench-safety  ## every benchmark
+
+bench-soak: setup  ## 10,000 frames of lifelong memory: RSS, update p99, fds, points -> bench/results/soak.json
+	$(PY) -m bench.soak
 
 bench-memory: setup  ## memory update, culling scaling, naive ratio -> bench/results/memory.json
 	$(PY) -m bench.memory

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from runtime.commands.arg_types import non_negative_int, positive_int
 from runtime.errors import Dynam3DError
 
 HELP = "build a 3D memory from a scan recording and save it (.d3m)"
@@ -20,14 +21,19 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from runtime.commands.pose_args import add_pose_arguments
+
+    add_pose_arguments(parser)
     parser.add_argument("recording", type=Path, help="a TUM RGB-D folder or an MCAP recording with poses")
     parser.add_argument("--save", type=Path, required=True, help="where to write the memory (.d3m)")
     parser.add_argument("--build", type=Path, default=Path("build/demo"), help="build folder (default %(default)s)")
     parser.add_argument("--compat", default=None, help="compat profile (default: the build's)")
-    parser.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
-    parser.add_argument("--stride", type=int, default=1, help="use every N-th frame (default 1)")
-    parser.add_argument("--save-every", type=int, default=0, help="also save every N frames (0 = only at the end)")
-    parser.add_argument("--max-points", type=int, default=None, help="capacity of the map (oldest points evicted)")
+    parser.add_argument("--max-frames", type=positive_int, default=None, help="stop after this many frames")
+    parser.add_argument("--stride", type=positive_int, default=1, help="use every N-th frame (default 1)")
+    parser.add_argument("--save-every", type=non_negative_int, default=0,
+                        help="also save every N frames (0 = only at the end)")
+    parser.add_argument("--max-points", type=positive_int, default=None,
+                        help="capacity of the map (oldest points evicted)")
     parser.add_argument("--masks", choices=["auto", "gt"], default="auto",
                         help="segments from the build's segmenter (auto) or the recording's ground-truth masks (gt)")
 
@@ -35,6 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from runtime.artifacts.manifest import load_build
     from runtime.artifacts.sessions import SessionFactory
+    from runtime.atomic_io import check_file_target
+    from runtime.commands.pose_args import pose_options
     from runtime.compat import announce_compat, compat_origin, get_compat
     from runtime.frames import open_recording
     from runtime.memory import Memory, MemoryConfig
@@ -44,6 +52,7 @@ def main(args: argparse.Namespace) -> int:
 
     if args.stride < 1:
         raise Dynam3DError(f"--stride must be >= 1, got {args.stride}")
+    check_file_target(args.save, "memory file (.d3m)")  # before the frames are read, not after
     build = load_build(args.build)
     profile = get_compat(args.compat or build.compat)
     announce_compat(profile, compat_origin(args.compat, build.weights_source))
@@ -51,7 +60,8 @@ def main(args: argparse.Namespace) -> int:
     nets = OnnxMemoryNetworks.from_build(build, sessions)
     mem = Memory(nets, profile, MemoryConfig(feature_dim=build.feature_dim, max_points=args.max_points))
     used = 0
-    with open_recording(args.recording) as source, Perception(sessions, profile) as perception:
+    source = open_recording(args.recording, poses=pose_options(args))
+    with source, Perception(sessions, profile) as perception:
         total = len(source) if hasattr(source, "__len__") else None
         # a live bar on a terminal only (tqdm turns itself off without a TTY, so logs and tests stay plain)
         for i, frame in enumerate(tqdm(source, total=total, desc="explore", unit="frame", disable=None, leave=False)):

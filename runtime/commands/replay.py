@@ -6,24 +6,29 @@ import argparse
 import sys
 from pathlib import Path
 
-from runtime.errors import EndOfStream, FrameError, FrameTimeout
+from runtime.commands.arg_types import fraction, positive_int
+from runtime.errors import EndOfStream, FrameError, FrameTimeout, RecordingError
 
 HELP = "play a recording back through the frame pipeline and print each frame"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from runtime.commands.pose_args import add_pose_arguments
+
+    add_pose_arguments(parser)
     parser.add_argument("source", type=Path, help="an .mcap, a RealSense .bag/.db3, or a TUM folder")
-    parser.add_argument("--max-frames", type=int, default=None, help="stop after N frames")
-    parser.add_argument("--min-valid-depth", type=float, default=0.01,
+    parser.add_argument("--max-frames", type=positive_int, default=None, help="stop after N frames")
+    parser.add_argument("--min-valid-depth", type=fraction, default=0.01,
                         help="a frame with less valid depth than this share is reported as bad (0 disables)")
 
 
 def main(args: argparse.Namespace) -> int:
+    from runtime.commands.pose_args import pose_options
     from runtime.frames.open import open_recording
 
     bad = 0
     n = 0
-    with open_recording(args.source, min_valid_depth=args.min_valid_depth) as source:
+    with open_recording(args.source, min_valid_depth=args.min_valid_depth, poses=pose_options(args)) as source:
         while args.max_frames is None or n < args.max_frames:
             try:
                 f = source.read(2.0)
@@ -45,5 +50,7 @@ def main(args: argparse.Namespace) -> int:
                 f"{f.depth_m.shape[0]} valid_depth={f.valid_depth_fraction:.3f} fx={f.K[0, 0]:.2f} {pose}{mask}"
             )
             n += 1
+    if n == 0:
+        raise RecordingError(f"{args.source}: gave no frames; nothing to replay (record one with `dynam3d record`)")
     print(f"{n} frames from {args.source}, {bad} bad")
     return 1 if bad else 0
