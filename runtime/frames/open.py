@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from runtime.errors import RecordingError
-from runtime.frames.registry import SourceOptions, source_plugin
+from runtime.frames.registry import SourceOptions, plugin_names, source_plugin
 from runtime.frames.source import FrameSource
 
 RECORDING_SUFFIXES = (".mcap", ".bag", ".db3")
@@ -33,8 +33,15 @@ def open_recording(path: Path, min_valid_depth: float = 0.0) -> FrameSource:
 
 
 def is_recording_spec(spec: str) -> bool:
-    """True when `spec` names a file or folder rather than a live or plugin source."""
-    return Path(spec).suffix.lower() in RECORDING_SUFFIXES or Path(spec).exists() or "/" in spec
+    """True when `spec` names a file or folder rather than a live or plugin source.
+
+    A bare name that a plugin registered (e.g. `sim`) is the plugin, even where a folder of that name exists in the
+    working directory; write `./sim` for such a folder."""
+    if spec == "realsense":
+        return False
+    if Path(spec).suffix.lower() in RECORDING_SUFFIXES or "/" in spec or "\\" in spec:
+        return True
+    return spec not in plugin_names()
 
 
 def open_source(spec: str, options: SourceOptions | None = None) -> FrameSource:
@@ -44,6 +51,7 @@ def open_source(spec: str, options: SourceOptions | None = None) -> FrameSource:
         from runtime.frames.realsense_camera import RealSenseCamera
 
         return RealSenseCamera(width=options.width, height=options.height)
-    if is_recording_spec(spec):
+    bare_name = Path(spec).suffix == "" and "/" not in spec
+    if is_recording_spec(spec) and not (bare_name and not Path(spec).exists()):
         return open_recording(Path(spec))
-    return source_plugin(spec).open_frames(options)
+    return source_plugin(spec).open_frames(options)  # a bare name that is neither a path nor a plugin: lists both
