@@ -1,0 +1,127 @@
+"""The export stages of one build, in order: each small graph (fp32 checked against PyTorch, then quantized and
+checked against fp32), the embedding table, the tokenizer files, the decoder, and FastSAM when given."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from export import decoder as dec
+from export.errors import ExportError
+from export.onnx_io import export_module, external_files
+from export.parity import compare, graph_parity, session, worse
+from export.presets import Preset
+from export.quantize import quantize_dynamic_int8, quantize_matmul_nbits
+from export.writer import ArtifactWriter, sha_file
+from models.llm import decoder_facts
+from models.loaders import sha256_of
+
+
+def export_graph(w: ArtifactWriter, root: Path, spec: dict, quant: str, big: bool) -> None:
+    """One spec of `export.specs`: export, parity vs torch, int8 for the towers when `quant` is not fp32."""
+    t0 = time.time()
+    path = root / f"{spec['name']}.onnx"
+    sample = tuple(torch.from_numpy(a) for a in spec["sample"])
+    export_module(spec["module"], sample, path, spec["inputs"], spec["outputs"], spec["dyn"], external_data=big)
+    parity = graph_parity(spec["module"], session(path), spec["cases"])
+    if parity["min_cosine"] < 0.999 or not np.isfinite(parity["max_abs_err"]):
+        raise ExportError(f"{spec['name']}: ONNX does not match PyTorch (max err {parity['max_abs_err']:.3g}, "
+                          f"min cosine {parity['min_cosine']:.6f})")
+    if quant != "fp32" and spec["name"] in ("memory_clip", "vlm_vision"):
+        fp32 = path.with_name(path.stem + ".fp32.onnx")
+        os.replace(path, fp32)
+        quantize_dynamic_int8(fp32, path, per_channel=True, external_data=big)
+        qs, fs = session(path), session(fp32)
+        worst_err, worst_cos = 0.0, 1.0
+        for case in spec["cases"]:
+            for a, b in zip(fs.run(None, case), qs.run(None, case)):
+                e, c = compare(a, b)
+                worst_err, worst_cos = worse(worst_err, e), worse(worst_cos, c, larger_is_worse=False)
+        parity = {"fp32_vs_torch": parity, "int8_vs_fp32": {"vs": "fp32", "max_abs_err": worst_err,
+                                                            "min_cosine": worst_cos}}
+        for f in [fp32, *external_files(fp32)]:
+            f.unlink()
+    w.finish(spec["name"], path, spec["source"], parity, t0)
+
+
+def write_embed_table(w: ArtifactWriter, root: Path, quant: str) -> np.ndarray:
+    """`embed_tokens.npy` (fp32 for fp32 builds, fp16 otherwise); returns the fp32 table."""
+    t0 = time.time()
+    table = w.m.llm.get_input_embeddings().weight.detach().float().numpy()
+    np.save(root / "embed_tokens.npy", table.astype(np.float32 if quant == "fp32" else np.float16))
+    p = root / "embed_tokens.npy"
+    entry = {"path": p.name, "sha256": sha_file(p), "inputs": [], "outputs": [],
+             "metadata": {**w.base_meta, "dynam3d.source": w.m.source["llm"]},
+             "parity": {"exact": True}, "size_bytes": p.stat().st_size,
+             "shape": list(table.shape), "dtype": str(np.load(p, mmap_mode="r").dtype)}
+    w.add("embed_tokens", entry, t0, {})
+    return table
+
+
+def write_tokenizer(w: ArtifactWriter, root: Path) -> None:
+    """`tokenizer.json` + `tokenizer_config.json` (with the chat template) at the build's top level."""
+    t0 = time.time()
+    tok_dir = root / "tokenizer"
+    w.m.tokenizer.save_pretrained(str(tok_dir))
+    cfg_path = tok_dir / "tokenizer_config.json"
+    cfg = json.loads(cfg_path.read_text())
+    if getattr(w.m.tokenizer, "chat_template", None):
+        cfg["chat_template"] = w.m.tokenizer.chat_template
+    cfg_path.write_text(json.dumps(cfg, indent=2))
+    for fname in ("tokenizer.json", "tokenizer_config.json"):
+        shutil.move(str(tok_dir / fname), str(root / fname))
+    shutil.rmtree(tok_dir)
+    entry = {"path": "tokenizer.json", "sha256": sha_file(root / "tokenizer.json"), "inputs": [],
+             "outputs": [], "metadata": {"dynam3d.source": w.m.source["llm"]}, "parity": {},
+             "external_data": [{"path": "tokenizer_config.json", "sha256": sha_file(root / "tokenizer_config.json")}],
+             "size_bytes": (root / "tokenizer.json").stat().st_size}
+    w.add("tokenizer", entry, t0)
+
+
+def export_decoder_stage(w: ArtifactWriter, root: Path, pr: Preset, quant: str, table: np.ndarray
+                         ) -> tuple[dict, list[int]]:
+    """`decoder.onnx`: fp32 parity vs torch, then MatMulNBits for int8/int4 checked vs fp32; (facts, eos ids)."""
+    t0 = time.time()
+    m = w.m
+    facts = decoder_facts(m.llm)
+    path = root / "decoder.onnx"
+    big_dec = pr.name == "paper" and facts["hidden_size"] * facts["hidden_size"] * facts["num_layers"] * 12 * 4 > 1.5e9
+    dec.export_decoder(m.llm, path, external_data=big_dec)
+    n_prompts = 10 if pr.name == "demo" else 3
+    prompts = dec.prompt_embeds(m.tokenizer, table, n_prompts=n_prompts, n_3d=8)
+    fs = session(path)
+    parity = dec.decoder_parity_vs_torch(m.llm, fs, table, prompts)
+    if not parity["max_abs_logit_err"] < 1e-2:
+        raise ExportError(f"decoder: ONNX logits differ from PyTorch by {parity['max_abs_logit_err']:.3g}")
+    if quant != "fp32":
+        fp32 = path.with_name("decoder.fp32.onnx")
+        os.replace(path, fp32)
+        ext = external_files(fp32)
+        quantize_matmul_nbits(fp32, path, bits=4 if quant == "int4" else 8, external_data=big_dec)
+        fs = session(fp32)
+        parity = {"fp32_vs_torch": parity,
+                  f"{quant}_vs_fp32": dec.decoder_parity_vs_fp32(fs, session(path), facts, table, prompts)}
+        del fs
+        for f in [fp32, *ext]:
+            f.unlink()
+    eos = m.tokenizer.convert_tokens_to_ids([t for t in ("<|im_end|>", "<|end|>", "<|endoftext|>")
+                                             if t in m.tokenizer.get_vocab()])
+    w.finish("decoder", path, "llm", parity, t0,
+             {"dynam3d.kv_layout": "concat", "dynam3d.decoder": json.dumps(facts, sort_keys=True)})
+    return facts, eos
+
+
+def add_fastsam_stage(w: ArtifactWriter, root: Path, fastsam_onnx: Path) -> None:
+    """Copy a checked FastSAM ONNX into the build."""
+    from export.fastsam import add_fastsam
+
+    t0 = time.time()
+    path = add_fastsam(fastsam_onnx, root)
+    w.m.source["fastsam"], w.m.source_sha["fastsam"] = str(fastsam_onnx), sha256_of(fastsam_onnx)
+    w.finish("fastsam", path, "fastsam", {"copied": True}, t0)
