@@ -8,6 +8,8 @@ import sys
 import time
 from pathlib import Path
 
+from export.formats import help_text, table
+
 HELP = "export checkpoints into a verified ONNX build (needs the [export] extra)"
 
 
@@ -15,8 +17,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of `dynam3d export`."""
     parser.add_argument("--preset", choices=["tiny", "demo", "paper"], default="demo",
                         help="size preset: tiny (random, seconds), demo (SmolLM2-135M), paper (real sizes)")
-    parser.add_argument("--quant", choices=["fp32", "int8", "int4"], default="fp32",
-                        help="decoder precision (int8/int4 = MatMulNBits block 32); int8/int4 also make CLIP int8")
+    parser.add_argument("--quant", choices=table()["precisions"], default="fp32",
+                        help="build precision; what it means for each artifact on each provider is the table below")
+    parser.add_argument("--providers", default="cpu",
+                        help="execution providers the build is for, in order of preference, comma separated "
+                             f"({', '.join(table()['providers'])}); each artifact gets the recipe of the first one "
+                             "that may run it (default cpu)")
+    parser.epilog = help_text()
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.add_argument("--out", type=Path, required=True, help="output folder, e.g. build/demo")
     parser.add_argument("--force", action="store_true", help="replace --out if it exists")
     parser.add_argument("--compat", choices=["reference", "paper"], default="reference",
@@ -39,7 +47,7 @@ def _fmt_parity(p: dict) -> str:
         if "greedy_token_agreement" in v:
             return (f"{_fmt_parity(p['fp32_vs_torch'])}; {name}: rel {v['mean_rel_logit_err']:.3f} "
                     f"agree {v['greedy_token_agreement']:.0%}")
-        return f"{_fmt_parity(p['fp32_vs_torch'])}; {name}: cos {v['min_cosine']:.5f}"
+        return f"{_fmt_parity(p['fp32_vs_torch'])}; {name}: max|d| {v['max_abs_err']:.2e} cos {v['min_cosine']:.5f}"
     if "max_abs_logit_err" in p:
         return f"max|dlogit| {p['max_abs_logit_err']:.2e} greedy {p['greedy_sequences_equal']}/{p['prompts']}"
     if "max_abs_err" in p:
@@ -63,6 +71,7 @@ def main(args: argparse.Namespace) -> int:
 
     out = export_build(preset=args.preset, out=args.out, quant=args.quant, force=args.force, profile=args.compat,
                        random_init=args.random_init, llm_layers=args.llm_layers, progress=progress,
+                       providers=args.providers,
                        dynam3d_ckpt=args.dynam3d_ckpt, clip=args.clip, vln_ckpt=args.vln_ckpt, llm=args.llm,
                        fastsam_onnx=args.fastsam_onnx)
     print(f"\n{'artifact':<20} {'MB':>9} {'s':>6}  parity", file=sys.stdout)

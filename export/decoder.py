@@ -60,27 +60,32 @@ def export_decoder(model: LlamaForCausalLM, path: Path, external_data: bool) -> 
 
 
 class OrtDecoder:
-    """Minimal concat-KV loop over the ONNX decoder (export-time parity only; the runtime has its own)."""
+    """Minimal concat-KV loop over the ONNX decoder (export-time parity only; the runtime has its own). Embeddings
+    and the cache take the graph's float type (fp16 builds); logits come back as fp32."""
 
     def __init__(self, sess: ort.InferenceSession, facts: dict) -> None:
         self.sess, self.f = sess, facts
+        types = {i.name: i.type for i in sess.get_inputs()}
+        self.dtype = np.float16 if types["inputs_embeds"] == "tensor(float16)" else np.float32
+        self.kv_dtype = np.float16 if types["past_key_values.0.key"] == "tensor(float16)" else np.float32
         self.reset()
 
     def reset(self) -> None:
         f = self.f
-        self.past = [np.zeros((1, f["num_kv_heads"], 0, f["head_dim"]), np.float32) for _ in range(2 * f["num_layers"])]
+        self.past = [np.zeros((1, f["num_kv_heads"], 0, f["head_dim"]), self.kv_dtype)
+                     for _ in range(2 * f["num_layers"])]
 
     def step(self, embeds: np.ndarray) -> np.ndarray:
         """Feed `[1,S,H]` after the cache; the last position's logits `[1,1,V]`."""
         p, s = self.past[0].shape[2], embeds.shape[1]
-        feed = {"inputs_embeds": embeds.astype(np.float32), "attention_mask": np.ones((1, p + s), np.int64),
+        feed = {"inputs_embeds": embeds.astype(self.dtype), "attention_mask": np.ones((1, p + s), np.int64),
                 "position_ids": np.arange(p, p + s, dtype=np.int64)[None]}
         for i in range(self.f["num_layers"]):
             feed[f"past_key_values.{i}.key"] = self.past[2 * i]
             feed[f"past_key_values.{i}.value"] = self.past[2 * i + 1]
         out = self.sess.run(None, feed)
         self.past = out[1:]
-        return out[0]
+        return out[0].astype(np.float32)
 
 
 class TorchDecoder:

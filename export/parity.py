@@ -7,10 +7,12 @@ import onnxruntime as ort
 import torch
 
 
-def session(path) -> ort.InferenceSession:
-    """A plain CPU session for parity checks (ORT_ENABLE_ALL, as the runtime uses)."""
+def session(path, fp16: bool = False) -> ort.InferenceSession:
+    """A plain CPU session for parity checks (ORT_ENABLE_ALL, as the runtime uses; ORT_ENABLE_EXTENDED for fp16
+    graphs, as the runtime uses on CPU: ORT 1.32's CPU layout transforms crash creating the fp16 memory CLIP)."""
     so = ort.SessionOptions()
-    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    so.graph_optimization_level = (ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED if fp16
+                                   else ort.GraphOptimizationLevel.ORT_ENABLE_ALL)
     so.log_severity_level = 3
     return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from export.errors import ExportError
+from export.formats import parse_providers, plan, table
 from export.presets import Preset, get_preset
 from export.specs import artifact_specs as _artifact_specs
 from export.stages import add_fastsam_stage, export_decoder_stage, export_graph, write_embed_table, write_tokenizer
@@ -27,7 +28,7 @@ from models.errors import ModelError
 
 log = logging.getLogger(__name__)
 
-QUANTS = ("fp32", "int8", "int4")
+QUANTS = tuple(table()["precisions"])
 # 2: the decoder returns logits [1,1,V] of the last input position only (1 returned [1,S,V]); the runtime's
 # runtime.artifacts.manifest.FORMAT_VERSION must say the same
 FORMAT_VERSION = 2
@@ -37,15 +38,19 @@ __all__ = ["export_build", "QUANTS", "FORMAT_VERSION", "_Models", "_artifact_spe
 
 def export_build(preset: str, out: Path, quant: str = "fp32", force: bool = False, profile: str = "reference",
                  random_init: bool = False, llm_layers: int | None = None, progress: Progress | None = None,
-                 **sources) -> Path:
+                 providers: str | list[str] = "cpu", **sources) -> Path:
     """Export every artifact of `preset` into `out` (refused if it exists unless `force`) and return `out`.
+
+    `quant` and `providers` (the execution providers the build is for, in order of preference) choose each
+    artifact's recipe from the artifact x precision x provider table (export/formats.py); a refused combination
+    fails here, before anything is written.
 
     `sources`: dynam3d_ckpt, clip, vln_ckpt, llm (a .gguf or HF folder), fastsam_onnx; each a path or None.
     """
     t_start = time.time()
     pr = get_preset(preset)
-    if quant not in QUANTS:
-        raise ExportError(f"unknown --quant {quant!r}; choose one of {list(QUANTS)}")
+    providers = parse_providers(providers)
+    formats = plan(quant, providers)
     if profile not in ("reference", "paper"):
         raise ExportError(f"unknown compat profile {profile!r}; choose reference or paper")
     unknown = set(sources) - {"dynam3d_ckpt", "clip", "vln_ckpt", "llm", "fastsam_onnx"}
@@ -67,8 +72,8 @@ def export_build(preset: str, out: Path, quant: str = "fp32", force: bool = Fals
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
     try:
-        manifest = _export_into(tmp, pr, quant, profile, random_init, llm_layers, progress or (lambda n, i: None),
-                                sources)
+        manifest = _export_into(tmp, pr, quant, providers, formats, profile, random_init, llm_layers,
+                                progress or (lambda n, i: None), sources)
         manifest["export_seconds"] = round(time.time() - t_start, 1)
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
         if out.exists():
@@ -84,29 +89,30 @@ def export_build(preset: str, out: Path, quant: str = "fp32", force: bool = Fals
     return out
 
 
-def _export_into(root: Path, pr: Preset, quant: str, profile: str, random_init: bool, llm_layers: int | None,
-                 progress: Progress, sources: dict) -> dict:
+def _export_into(root: Path, pr: Preset, quant: str, providers: list[str], formats: dict[str, dict], profile: str,
+                 random_init: bool, llm_layers: int | None, progress: Progress, sources: dict) -> dict:
     """Run every stage into `root` and return the manifest (written by the caller)."""
     rng = np.random.default_rng(0)
     m = _Models(pr, sources, random_init, llm_layers)
-    args = {"preset": pr.name, "quant": quant, "profile": profile, "random_init": random_init,
+    args = {"preset": pr.name, "quant": quant, "providers": ",".join(providers), "profile": profile,
+            "random_init": random_init,
             "llm_layers": llm_layers, **{k: str(v) if v else None for k, v in sources.items()}}
     base_meta = {"dynam3d.preset": pr.name, "dynam3d.profile": profile, "dynam3d.quant": quant,
                  "dynam3d.export_args": json.dumps(args, sort_keys=True), "dynam3d.version": PROJECT_VERSION,
                  "dynam3d.git_revision": git_revision()}
     w = ArtifactWriter(m, base_meta, progress)
     for spec in _artifact_specs(m, pr, rng):
-        export_graph(w, root, spec, quant, big=pr.name == "paper")
-    table = write_embed_table(w, root, quant)
+        export_graph(w, root, spec, formats[spec["name"]]["recipe"], big=pr.name == "paper")
+    table = write_embed_table(w, root, formats["embed_tokens"]["recipe"])
     write_tokenizer(w, root)
-    facts, eos = export_decoder_stage(w, root, pr, quant, table)
+    facts, eos = export_decoder_stage(w, root, pr, quant, formats["decoder"]["recipe"], table)
     if sources.get("fastsam_onnx"):
         add_fastsam_stage(w, root, sources["fastsam_onnx"])
-    return _manifest(pr, profile, quant, m, facts, eos, args, w.artifacts)
+    return _manifest(pr, profile, quant, m, facts, eos, args, w.artifacts, providers, formats)
 
 
 def _manifest(pr: Preset, profile: str, quant: str, m: _Models, facts: dict, eos: list[int], args: dict,
-              artifacts: dict[str, dict]) -> dict:
+              artifacts: dict[str, dict], providers: list[str], formats: dict[str, dict]) -> dict:
     """The build's manifest.json (the one place its keys are written; `export_seconds` is added at the end)."""
     return {
         "format_version": FORMAT_VERSION, "preset": pr.name, "profile": profile, "quant": quant,
@@ -118,4 +124,6 @@ def _manifest(pr: Preset, profile: str, quant: str, m: _Models, facts: dict, eos
                           "unexpected": r.unexpected} for r in m.reports],
         "version": PROJECT_VERSION, "git_revision": git_revision(), "export_args": args,
         "artifacts": artifacts,
+        # the table's row for each artifact: recipe, the provider it was made for, the providers it may run on
+        "providers": providers, "formats": formats,
     }

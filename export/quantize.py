@@ -36,6 +36,17 @@ def quantize_dynamic_int8(src: Path, dst: Path, per_channel: bool, external_data
     return dst
 
 
+def convert_fp16(src: Path, dst: Path, keep_io_types: bool, external_data: bool = False) -> Path:
+    """fp32 -> fp16 weights and compute (onnxruntime.transformers.float16); `keep_io_types` keeps fp32 inputs and
+    outputs (the towers), else every float input and output is fp16 too (the decoder: embeds, KV cache, logits)."""
+    from onnxruntime.transformers.float16 import convert_float_to_float16
+
+    model = convert_float_to_float16(onnx.load(str(src)), keep_io_types=keep_io_types,
+                                     disable_shape_infer=external_data)
+    _save(model, dst, external_data)
+    return dst
+
+
 def _save(model: onnx.ModelProto, dst: Path, external_data: bool) -> None:
     if external_data:
         onnx.save(model, str(dst), save_as_external_data=True, all_tensors_to_one_file=True,

@@ -1,5 +1,7 @@
-"""The export stages of one build, in order: each small graph (fp32 checked against PyTorch, then quantized and
-checked against fp32), the embedding table, the tokenizer files, the decoder, and FastSAM when given."""
+"""The export stages of one build, in order: each small graph (fp32 checked against PyTorch, then converted to the
+table's recipe and checked against fp32), the embedding table, the tokenizer files, the decoder, and FastSAM when
+given. Which recipe each artifact gets comes from export/formats.py `plan` (the artifact x precision x provider table).
+"""
 
 from __future__ import annotations
 
@@ -17,14 +19,15 @@ from export.errors import ExportError
 from export.onnx_io import export_module, external_files
 from export.parity import compare, graph_parity, session, worse
 from export.presets import Preset
-from export.quantize import quantize_dynamic_int8, quantize_matmul_nbits
+from export.quantize import convert_fp16, quantize_dynamic_int8, quantize_matmul_nbits
 from export.writer import ArtifactWriter, sha_file
 from models.llm import decoder_facts
 from models.loaders import sha256_of
 
 
-def export_graph(w: ArtifactWriter, root: Path, spec: dict, quant: str, big: bool) -> None:
-    """One spec of `export.specs`: export, parity vs torch, int8 for the towers when `quant` is not fp32."""
+def export_graph(w: ArtifactWriter, root: Path, spec: dict, recipe: str, big: bool) -> None:
+    """One spec of `export.specs`: export, parity vs torch, then the table's `recipe` (export/formats.py): fp32 as is,
+    fp16 (fp32 I/O) or int8-dynamic, each checked against the fp32 graph."""
     t0 = time.time()
     path = root / f"{spec['name']}.onnx"
     sample = tuple(torch.from_numpy(a) for a in spec["sample"])
@@ -33,28 +36,36 @@ def export_graph(w: ArtifactWriter, root: Path, spec: dict, quant: str, big: boo
     if parity["min_cosine"] < 0.999 or not np.isfinite(parity["max_abs_err"]):
         raise ExportError(f"{spec['name']}: ONNX does not match PyTorch (max err {parity['max_abs_err']:.3g}, "
                           f"min cosine {parity['min_cosine']:.6f})")
-    if quant != "fp32" and spec["name"] in ("memory_clip", "vlm_vision"):
+    if recipe != "fp32":
         fp32 = path.with_name(path.stem + ".fp32.onnx")
         os.replace(path, fp32)
-        quantize_dynamic_int8(fp32, path, per_channel=True, external_data=big)
-        qs, fs = session(path), session(fp32)
+        ext = external_files(fp32)
+        if recipe == "fp16":
+            convert_fp16(fp32, path, keep_io_types=True, external_data=big)
+        elif recipe == "int8-dynamic":
+            quantize_dynamic_int8(fp32, path, per_channel=True, external_data=big)
+        else:
+            raise ExportError(f"{spec['name']}: recipe {recipe!r} is not one this stage makes")
+        qs, fs = session(path, fp16=recipe.startswith("fp16")), session(fp32)
         worst_err, worst_cos = 0.0, 1.0
         for case in spec["cases"]:
             for a, b in zip(fs.run(None, case), qs.run(None, case)):
-                e, c = compare(a, b)
+                e, c = compare(a, np.asarray(b, np.float32))
                 worst_err, worst_cos = worse(worst_err, e), worse(worst_cos, c, larger_is_worse=False)
-        parity = {"fp32_vs_torch": parity, "int8_vs_fp32": {"vs": "fp32", "max_abs_err": worst_err,
-                                                            "min_cosine": worst_cos}}
-        for f in [fp32, *external_files(fp32)]:
+        key = "int8_vs_fp32" if recipe == "int8-dynamic" else f"{recipe}_vs_fp32"
+        parity = {"fp32_vs_torch": parity, key: {"vs": "fp32", "recipe": recipe, "max_abs_err": worst_err,
+                                                 "min_cosine": worst_cos}}
+        del qs, fs
+        for f in [fp32, *ext]:
             f.unlink()
     w.finish(spec["name"], path, spec["source"], parity, t0)
 
 
-def write_embed_table(w: ArtifactWriter, root: Path, quant: str) -> np.ndarray:
-    """`embed_tokens.npy` (fp32 for fp32 builds, fp16 otherwise); returns the fp32 table."""
+def write_embed_table(w: ArtifactWriter, root: Path, recipe: str) -> np.ndarray:
+    """`embed_tokens.npy` in the table's recipe (fp32 or fp16); returns the fp32 table."""
     t0 = time.time()
     table = w.m.llm.get_input_embeddings().weight.detach().float().numpy()
-    np.save(root / "embed_tokens.npy", table.astype(np.float32 if quant == "fp32" else np.float16))
+    np.save(root / "embed_tokens.npy", table.astype(np.float32 if recipe == "fp32" else np.float16))
     p = root / "embed_tokens.npy"
     entry = {"path": p.name, "sha256": sha_file(p), "inputs": [], "outputs": [],
              "metadata": {**w.base_meta, "dynam3d.source": w.m.source["llm"]},
@@ -84,9 +95,11 @@ def write_tokenizer(w: ArtifactWriter, root: Path) -> None:
     w.add("tokenizer", entry, t0)
 
 
-def export_decoder_stage(w: ArtifactWriter, root: Path, pr: Preset, quant: str, table: np.ndarray
+def export_decoder_stage(w: ArtifactWriter, root: Path, pr: Preset, quant: str, recipe: str, table: np.ndarray
                          ) -> tuple[dict, list[int]]:
-    """`decoder.onnx`: fp32 parity vs torch, then MatMulNBits for int8/int4 checked vs fp32; (facts, eos ids)."""
+    """`decoder.onnx`: fp32 parity vs torch, then the table's `recipe` (fp16, nbits8/4 = MatMulNBits on the fp32
+    graph, fp16+nbits8/4 = MatMulNBits on the fp16 graph) checked against fp32 under `{quant}_vs_fp32`; returns
+    (facts, eos ids)."""
     t0 = time.time()
     m = w.m
     facts = decoder_facts(m.llm)
@@ -99,21 +112,29 @@ def export_decoder_stage(w: ArtifactWriter, root: Path, pr: Preset, quant: str, 
     parity = dec.decoder_parity_vs_torch(m.llm, fs, table, prompts)
     if not parity["max_abs_logit_err"] < 1e-2:
         raise ExportError(f"decoder: ONNX logits differ from PyTorch by {parity['max_abs_logit_err']:.3g}")
-    if quant != "fp32":
+    del fs
+    if recipe != "fp32":
         fp32 = path.with_name("decoder.fp32.onnx")
         os.replace(path, fp32)
         ext = external_files(fp32)
-        quantize_matmul_nbits(fp32, path, bits=4 if quant == "int4" else 8, external_data=big_dec)
+        src, tmp = fp32, []
+        if recipe.startswith("fp16"):
+            src = path if recipe == "fp16" else path.with_name("decoder.fp16.onnx")
+            convert_fp16(fp32, src, keep_io_types=False, external_data=big_dec)
+            tmp = [] if src == path else [src, *external_files(src)]
+        if "nbits" in recipe:
+            quantize_matmul_nbits(src, path, bits=int(recipe[-1]), external_data=big_dec)
         fs = session(fp32)
-        parity = {"fp32_vs_torch": parity,
-                  f"{quant}_vs_fp32": dec.decoder_parity_vs_fp32(fs, session(path), facts, table, prompts)}
+        par_q = dec.decoder_parity_vs_fp32(fs, session(path, fp16=recipe.startswith("fp16")), facts, table, prompts)
+        parity = {"fp32_vs_torch": parity, f"{quant}_vs_fp32": {**par_q, "recipe": recipe}}
         del fs
-        for f in [fp32, *ext]:
+        for f in [fp32, *ext, *tmp]:
             f.unlink()
     eos = m.tokenizer.convert_tokens_to_ids([t for t in ("<|im_end|>", "<|end|>", "<|endoftext|>")
                                              if t in m.tokenizer.get_vocab()])
     w.finish("decoder", path, "llm", parity, t0,
-             {"dynam3d.kv_layout": "concat", "dynam3d.decoder": json.dumps(facts, sort_keys=True)})
+             {"dynam3d.kv_layout": "concat", "dynam3d.decoder": json.dumps(facts, sort_keys=True),
+              "dynam3d.recipe": recipe})
     return facts, eos
 
 
