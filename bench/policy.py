@@ -30,7 +30,7 @@ from bench.common import cpu_snapshot, others_share
 from runtime.artifacts.manifest import load_build
 from runtime.artifacts.sessions import SessionFactory
 from runtime.policy.actions import is_grammatical
-from runtime.policy.decoder import OrtDecoder
+from runtime.policy.decoder import ValuesDecoder as OrtDecoder  # format-1 graphs: the host-side driver
 from runtime.policy.policy import Policy, PolicyInput, StepStats
 
 REPO = Path(__file__).resolve().parents[1]

@@ -40,6 +40,9 @@ def _load(name: str):
     except ModuleNotFoundError as exc:
         if exc.name and module_name.startswith(exc.name):
             raise SystemExit(f"dynam3d {name}: not available in this version ({module_name} is missing)") from exc
+        if exc.name == "onnxruntime":  # the runtime depends on neither ORT wheel: the install picks exactly one
+            raise SystemExit(f"dynam3d {name}: onnxruntime is not installed; install exactly one of "
+                             "`pip install 'dynam3d-edge[cpu]'` or `pip install 'dynam3d-edge[gpu]'`") from exc
         raise SystemExit(
             f"dynam3d {name}: needs the Python package '{exc.name}', which is not installed; "
             f"install the matching extra (for example `pip install 'dynam3d-edge[export]'`)"

@@ -263,9 +263,15 @@ def test_decoder_graph_with_all_position_logits_is_refused(tmp_path) -> None:
         nodes = [helper.make_node("MatMul", ["inputs_embeds", "w"], ["all"]),
                  helper.make_node("Slice", ["all", "minus1", "big", "one"], ["logits"])
                  if logits_shape[1] == 1 else helper.make_node("Identity", ["all"], ["logits"]),
-                 *[helper.make_node("Identity", [f"past_key_values.0.{kv}"], [f"present.0.{kv}"])
+                 # the new tokens' K/V appended to the past (the concat layout: present is [1,kvh,P+S,hd])
+                 helper.make_node("MatMul", ["inputs_embeds", "wkv"], ["kv_flat"]),
+                 helper.make_node("Reshape", ["kv_flat", "kv_shape"], ["kv_4d"]),
+                 helper.make_node("Transpose", ["kv_4d"], ["kv_new"], perm=[0, 2, 1, 3]),
+                 *[helper.make_node("Concat", [f"past_key_values.0.{kv}", "kv_new"], [f"present.0.{kv}"], axis=2)
                    for kv in ("key", "value")]]
         inits = [helper.make_tensor("w", TensorProto.FLOAT, [h, v], np.ones(h * v).tolist()),
+                 helper.make_tensor("wkv", TensorProto.FLOAT, [h, kvh * hd], np.ones(h * kvh * hd).tolist()),
+                 helper.make_tensor("kv_shape", TensorProto.INT64, [4], [1, -1, kvh, hd]),
                  helper.make_tensor("minus1", TensorProto.INT64, [1], [-1]),
                  helper.make_tensor("big", TensorProto.INT64, [1], [2**62]),
                  helper.make_tensor("one", TensorProto.INT64, [1], [1])]
@@ -280,3 +286,4 @@ def test_decoder_graph_with_all_position_logits_is_refused(tmp_path) -> None:
         OrtDecoder(graph([1, "S", v]), info)
     dec = OrtDecoder(graph([1, 1, v]), info)  # the same graph cut to the last position is accepted
     assert dec.prefill(np.ones((5, h), np.float32)).shape == (1, v)
+    assert dec.step(np.ones((2, h), np.float32)).shape == (1, v) and dec.past_len == 7

@@ -6,10 +6,11 @@ decoder's intra-op workers spin-wait between calls (`spinning`): it runs back to
 spinning workers would steal the CPU from the one that is running - on 2 cores, spinning in all nine sessions made
 the tiny build's networks 2.2x slower (214 vs 97 ms a step), and turning it off for the decoder too made the demo's
 7 % slower (`make bench-loop`). Providers come
-from config as short names: "cpu", "cuda", "tensorrt" (fp16, engine cache in `trt_cache_dir`). A requested provider
-this onnxruntime build does not have raises `ConfigError` listing the available ones, unless `allow_fallback=True`,
-in which case it is dropped with a warning; `CPUExecutionProvider` is always the last resort inside ORT, and
-`provider(name)` reports the provider a session really got.
+from config as short names: "cpu", "cuda", "tensorrt" (engine cache in `trt_cache_dir`, fp16 engines for fp16 graphs
+only). Each artifact gets the requested providers its row of the formats table allows (an int8-dynamic CLIP never
+goes to cuda; the decoder never to tensorrt). A requested provider this onnxruntime build does not have, or one whose
+libraries fail to load so that ORT would quietly run the session on the CPU, is an error with the fix, unless cpu is
+listed too (then a warning); `provider(name)` reports the provider a session really got.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from typing import Any
 import numpy as np
 import onnxruntime as ort
 
+from runtime.artifacts.formats import allowed_providers, build_format
 from runtime.errors import ConfigError, Dynam3DError
 
 log = logging.getLogger(__name__)
@@ -68,33 +70,47 @@ def physical_cores() -> int:
     return max(1, len(cores))
 
 
-def resolve_providers(
-    providers: Sequence[str], trt_cache_dir: Path | None = None, allow_fallback: bool = False
-) -> list[str | tuple[str, dict]]:
-    """Map short provider names to ORT provider entries (with options), CPU appended as the final fallback."""
+GPU_FIX = ("pip uninstall -y onnxruntime onnxruntime-gpu && pip install 'dynam3d-edge[gpu]' (onnxruntime-gpu; it needs "
+           "CUDA 12.x and cuDNN 9, from the driver's CUDA install or the nvidia-*-cu12 wheels its [cuda,cudnn] extras "
+           "bring); or list cpu in --providers to allow the CPU")
+
+
+def available_providers(providers: Sequence[str], allow_fallback: bool = False) -> list[str]:
+    """The short provider names of `providers` that this onnxruntime build has, in order. A missing one is a
+    ConfigError with the fix, unless cpu is listed too (or `allow_fallback`): then it is dropped with a warning."""
     if isinstance(providers, str):
         providers = (providers,)
     if not providers:
         raise ConfigError("providers is empty; set it to e.g. ('cpu',) or ('tensorrt', 'cuda')")
     available = set(ort.get_available_providers())
-    out: list[str | tuple[str, dict]] = []
+    out: list[str] = []
     for short in providers:
         if short not in PROVIDER_NAMES:
             raise ConfigError(f"unknown execution provider {short!r}; choose from {sorted(PROVIDER_NAMES)}")
         full = PROVIDER_NAMES[short]
-        if full not in available:
-            msg = (
-                f"execution provider {short!r} ({full}) is not in this onnxruntime build "
-                f"(available: {sorted(available)}); install onnxruntime-gpu for cuda/tensorrt or set providers=('cpu',)"
-            )
-            if not allow_fallback:
-                raise ConfigError(msg)
-            log.warning("%s; falling back", msg)
+        if full in available:
+            out.append(short)
             continue
+        msg = (f"execution provider {short!r} ({full}) is not in this onnxruntime build "
+               f"(available: {sorted(available)}); fix: {GPU_FIX}")
+        if not (allow_fallback or "cpu" in providers):
+            raise ConfigError(msg)
+        log.warning("%s; falling back to the next listed provider", msg)
+    return out
+
+
+def resolve_providers(
+    providers: Sequence[str], trt_cache_dir: Path | None = None, allow_fallback: bool = False, fp16: bool = False
+) -> list[str | tuple[str, dict]]:
+    """Map short provider names to ORT provider entries (with options), CPU appended last for the nodes a GPU
+    provider has no kernel for (shape arithmetic). TensorRT builds fp16 engines only for fp16 graphs (`fp16`)."""
+    out: list[str | tuple[str, dict]] = []
+    for short in available_providers(providers, allow_fallback):
+        full = PROVIDER_NAMES[short]
         if short == "tensorrt":
             cache = Path(trt_cache_dir) if trt_cache_dir is not None else Path("build") / "trt-cache"
             cache.mkdir(parents=True, exist_ok=True)
-            opts = {"trt_engine_cache_enable": True, "trt_engine_cache_path": str(cache), "trt_fp16_enable": True}
+            opts = {"trt_engine_cache_enable": True, "trt_engine_cache_path": str(cache), "trt_fp16_enable": fp16}
             out.append((full, opts))
         elif short == "cuda":
             out.append((full, {"device_id": 0}))
@@ -209,16 +225,30 @@ class SessionFactory:
             raise ConfigError(f"threads must be >= 1 or None (= physical cores), got {threads}")
         self.build = build
         self.threads = threads or physical_cores()
-        self.providers = resolve_providers(providers, trt_cache_dir, allow_fallback)
+        self.trt_cache_dir = trt_cache_dir
+        self.requested = available_providers(providers, allow_fallback)
+        self.providers = resolve_providers(self.requested, trt_cache_dir)
         self.spinning = frozenset(spinning)
         self._sessions: dict[str, ort.InferenceSession] = {}
         self._timings: dict[str, dict[str, float]] = {}
         self._lock = threading.Lock()
 
+    def providers_for(self, name: str) -> list[str]:
+        """The requested providers artifact `name` may run on (the build's formats table row), in order."""
+        return allowed_providers(self.build, name, self.requested)
+
+    def _fp16(self, name: str | None) -> bool:
+        fmt = build_format(self.build, name) if name else None
+        return bool(fmt and fmt["recipe"].startswith("fp16"))
+
     def options(self, name: str | None = None) -> ort.SessionOptions:
-        """The session options of artifact `name` (onnx-export.md §8.1); workers spin only for `self.spinning`."""
+        """The session options of artifact `name` (onnx-export.md §8.1); workers spin only for `self.spinning`.
+        An fp16 graph on the CPU gets ORT_ENABLE_EXTENDED: ORT 1.32's CPU layout transforms (level ALL) crash
+        creating the fp16 memory CLIP."""
         so = ort.SessionOptions()
-        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        cpu_first = name is None or self.providers_for(name)[0] == "cpu"
+        so.graph_optimization_level = (ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED
+                                       if cpu_first and self._fp16(name) else ort.GraphOptimizationLevel.ORT_ENABLE_ALL)
         so.intra_op_num_threads = self.threads
         so.inter_op_num_threads = 1
         so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
@@ -239,11 +269,19 @@ class SessionFactory:
         path = Path(self.build.path(name))
         if not path.is_file():
             raise SessionError(f"artifact {name!r}: {path} does not exist; re-export the build")
+        short = self.providers_for(name)
+        entries = resolve_providers(short, self.trt_cache_dir, fp16=self._fp16(name))
         t0 = time.perf_counter()
         try:
-            sess = ort.InferenceSession(str(path), self.options(name), providers=self.providers)
+            sess = ort.InferenceSession(str(path), self.options(name), providers=entries)
         except Exception as exc:  # ORT raises its own exception types (Fail, InvalidGraph, ...)
             raise SessionError(f"onnxruntime cannot open {path} ({name}): {exc}") from exc
+        got, want = sess.get_providers()[0], PROVIDER_NAMES[short[0]]
+        if got != want:  # e.g. onnxruntime-gpu without loadable CUDA libraries: ORT itself falls back to the CPU
+            msg = f"{name}: asked for {want}, onnxruntime gave {got} (its libraries did not load); fix: {GPU_FIX}"
+            if "cpu" not in short:
+                raise SessionError(msg)
+            log.warning("%s; running on %s because --providers lists cpu", msg, got)
         t1 = time.perf_counter()
         artifact = self.build.artifact(name) if hasattr(self.build, "artifact") else {}
         decoder = getattr(self.build, "decoder", None) if name == "decoder" else None

@@ -1,5 +1,8 @@
 """The LLM decoder over plain onnxruntime: one prefill on `inputs_embeds`, then decode calls with the KV cache.
 
+`OrtDecoder` is what the policy runs: IOBinding with the KV cache and the embeddings on the provider's device, only
+the last position's logits copied to the host. `ValuesDecoder` is the previous driver, kept as its parity reference.
+
 Contract (contracts.md, `decoder` artifact): `inputs_embeds [1,S,H]`, `attention_mask [1,P+S] int64`,
 `position_ids [1,S] int64`, `past_key_values.{i}.key/.value [1,kvh,P,hd]` -> `logits [1,1,V]` (the last input
 position only: greedy and constrained decoding read nothing else), `present.{i}.key/.value [1,kvh,P+S,hd]` (concat
@@ -11,6 +14,7 @@ costs about a third of the Python time per call that rebinding ~60 IOBinding slo
 from __future__ import annotations
 
 import time
+import weakref
 
 import numpy as np
 import onnxruntime as ort
@@ -25,8 +29,10 @@ def _ort_value(a: np.ndarray, dtype: type | None = None) -> ort.OrtValue:
     return ort.OrtValue.ortvalue_from_numpy(np.ascontiguousarray(a, dtype=dtype))
 
 
-class OrtDecoder:
-    """Stateful driver of the decoder graph for one generation: `prefill(embeds)`, then `step(embeds)`."""
+class ValuesDecoder:
+    """Stateful driver of the decoder graph for one generation: `prefill(embeds)`, then `step(embeds)`; the presents
+    come back as CPU values (`run_with_ort_values`): on a GPU provider the whole cache would cross to the host and back
+    every call. The reference `OrtDecoder` is checked against; drives bench/policy.py's format-1 comparison."""
 
     def __init__(self, session: ort.InferenceSession, decoder: dict) -> None:
         self.session = session
@@ -127,5 +133,130 @@ class OrtDecoder:
         """Feed one or more new tokens' embeddings `[S,H]` (or an `embeds_value`) after the cached ones; returns the
         last one's logits `[1,V]` (a multi-token fast-forward needs no more)."""
         if self._past is None:
+            raise ConfigError("decoder.step() before prefill()")
+        return self._run(embeds)
+
+
+
+_DEVICES = {"CUDAExecutionProvider": "cuda"}  # every other provider the decoder may run on keeps tensors in host memory
+
+
+class KvSnapshot:
+    """The cache after some call: which buffer set holds it and its length. While a snapshot lives its set is
+    pinned (never written to), so restoring it any number of times is exact and copies nothing."""
+
+    def __init__(self, kv_set: _KvSet | None, past_len: int) -> None:
+        self.kv_set, self.past_len = kv_set, past_len
+        if kv_set is not None:
+            kv_set.pins += 1
+            weakref.finalize(self, kv_set.unpin)
+
+
+class _KvSet:
+    """One buffer per past/present name on the decoder's device, `capacity` tokens long ([1,kvh,capacity,hd])."""
+
+    def __init__(self, n: int, kvh: int, hd: int, capacity: int, dtype: type, device: str) -> None:
+        self.capacity, self.pins = capacity, 0
+        self.values = [ort.OrtValue.ortvalue_from_shape_and_type([kvh * capacity * hd], dtype, device, 0)
+                       for _ in range(n)]
+        self.ptrs = [v.data_ptr() for v in self.values]
+
+    def unpin(self) -> None:
+        self.pins -= 1
+
+
+class OrtDecoder(ValuesDecoder):
+    """The decoder with its state on the provider's device (IOBinding), the same code on CPU and CUDA.
+
+    The concat-layout graph reads `past [1,kvh,P,hd]` and writes `present [1,kvh,P+S,hd]`, so the cache lives in
+    buffer sets bound by pointer: each call reads one set and writes another (ping-pong), neither ever crossing to
+    the host. Sets are pre-allocated for `reserve_tokens` (default the context window up to 1024 tokens) and a set
+    that is too short for a call is replaced before that call writes it (the set it reads is never touched, so
+    nothing is copied). Embeddings are bound as device values (`embeds_value`: the trie's token runs are uploaded
+    once and kept); only `logits [1,1,V]` is bound to host memory, the one copy out per call.
+    """
+
+    def __init__(self, session: ort.InferenceSession, decoder: dict, reserve_tokens: int | None = None) -> None:
+        super().__init__(session, decoder)
+        self.device = _DEVICES.get(session.get_providers()[0], "cpu")
+        self.reserve = min(self.max_context, reserve_tokens or 1024)
+        self._io = session.io_binding()
+        self._sets: list[_KvSet] = []
+        self._read: _KvSet | None = None
+        self._empty_kv = ort.OrtValue.ortvalue_from_shape_and_type([1], self.kv_dtype, self.device, 0)
+        out = next(o for o in session.get_outputs() if o.name == "logits")
+        vocab = out.shape[2] if isinstance(out.shape[2], int) else int(decoder["vocab_size"])
+        self._logits_dtype = _FLOAT.get(out.type, np.float32)
+        self._logits = np.zeros((1, 1, vocab), dtype=self._logits_dtype)
+        self._kv_shape = [1, self.num_kv_heads, 0, self.head_dim]
+        for _ in range(2):
+            self._new_set(self.reserve)
+
+    def _new_set(self, tokens: int) -> _KvSet:
+        kv = _KvSet(len(self.past_names), self.num_kv_heads, self.head_dim, tokens, self.kv_dtype, self.device)
+        self._sets.append(kv)
+        return kv
+
+    def _write_set(self, needed: int) -> _KvSet:
+        """A set that is neither read by this call nor pinned by a snapshot, at least `needed` tokens long."""
+        for i, kv in enumerate(self._sets):
+            if kv is not self._read and kv.pins == 0:
+                if kv.capacity >= needed:
+                    return kv
+                self._sets.pop(i)  # too short: replaced (its old contents are not needed by anyone)
+                return self._new_set(max(needed, min(self.max_context, 2 * kv.capacity)))
+        return self._new_set(max(needed, self.reserve))
+
+    def reset(self) -> None:
+        """Forget the KV cache (a new prompt); the buffers are kept."""
+        self._read = None
+        self.past_len = 0
+        self.calls = 0
+        self.call_ms = []
+
+    def embeds_value(self, embeds: np.ndarray) -> ort.OrtValue:
+        """`embeds` [S,H] uploaded once as the device value `step` takes (kept by `TokenEmbeds` for the trie's runs)."""
+        return ort.OrtValue.ortvalue_from_numpy(np.ascontiguousarray(np.asarray(embeds)[None], self.embed_dtype),
+                                                self.device, 0)
+
+    def _run(self, embeds: np.ndarray | ort.OrtValue) -> np.ndarray:
+        value = embeds if isinstance(embeds, ort.OrtValue) else self.embeds_value(embeds)
+        p, s = self.past_len, int(value.shape()[1])
+        if p + s > self.max_context:
+            raise ConfigError(f"{p + s} tokens exceed the decoder's context of {self.max_context}")
+        io, read, write = self._io, self._read, self._write_set(p + s)
+        past_shape, present_shape = [1, self.num_kv_heads, p, self.head_dim], [1, self.num_kv_heads, p + s,
+                                                                               self.head_dim]
+        empty = self._empty_kv.data_ptr()
+        for k, (past, present) in enumerate(zip(self.past_names, self.present_names)):
+            io.bind_input(past, self.device, 0, self.kv_dtype, past_shape, read.ptrs[k] if read else empty)
+            io.bind_output(present, self.device, 0, self.kv_dtype, present_shape, write.ptrs[k])
+        io.bind_ortvalue_input("inputs_embeds", value)
+        io.bind_cpu_input("attention_mask", self._ones[:, : p + s])
+        io.bind_cpu_input("position_ids", self._positions[:, p : p + s])
+        io.bind_output("logits", "cpu", 0, self._logits_dtype, [1, 1, self._logits.shape[2]],
+                       self._logits.ctypes.data)
+        t0 = time.perf_counter()
+        self.session.run_with_iobinding(io)
+        self.call_ms.append((time.perf_counter() - t0) * 1e3)
+        self._read = write
+        self.past_len += s
+        self.calls += 1
+        return self._logits[0].copy()  # [1, V]: the buffer is written again by the next call
+
+    def snapshot(self) -> KvSnapshot:
+        """The cache after the last call; its buffers stay untouched while the snapshot is referenced."""
+        return KvSnapshot(self._read, self.past_len)
+
+    def restore(self, state: KvSnapshot) -> None:
+        """Continue from a `snapshot()` (several prompts that share a prefix are prefilled once)."""
+        self._read, self.past_len = state.kv_set, state.past_len
+        self.calls = 0
+        self.call_ms = []
+
+    def step(self, embeds: np.ndarray | ort.OrtValue) -> np.ndarray:
+        """Feed one or more new tokens' embeddings `[S,H]` (or an `embeds_value`) after the cached ones; returns the
+        last one's logits `[1,V]`."""
+        if self._read is None:
             raise ConfigError("decoder.step() before prefill()")
         return self._run(embeds)
