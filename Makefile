@@ -10,7 +10,7 @@ BUILD  ?= build
 DEMO_QUANT ?= fp32
 
 .PHONY: help setup test lint demo build-tiny build-demo fixtures \
-        bench bench-memory bench-export bench-perception bench-policy bench-bridge bench-loop bench-sim clean
+        bench bench-memory bench-export bench-perception bench-policy bench-bridge bench-loop bench-sim bench-gpu clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | column -t -s "$$(printf '\t')"
@@ -71,6 +71,11 @@ bench-bridge: setup  ## deadman, stale/e-stop aborts, motion error -> bench/resu
 
 bench-loop: setup  ## per-stage step latency over the static fixture -> bench/results/loop.json
 	$(PY) -m bench.loop
+
+GPU_LAYERS ?= 32
+GPU_PROVIDERS ?= cuda
+bench-gpu: setup  ## device check on a GPU: paper preset fp16 + int4, 32 layers -> bench/results/gpu.json (GPU_PROVIDERS=cpu GPU_LAYERS=2 on a CPU)
+	$(PY) -m bench.gpu --layers $(GPU_LAYERS) --providers $(GPU_PROVIDERS)
 
 bench-sim: setup  ## sim render time per frame against a rooms-only baseline -> bench/results/sim.json
 	$(PY) -m sim.benchmark

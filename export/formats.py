@@ -36,30 +36,35 @@ def parse_providers(text: str | list[str] | tuple[str, ...]) -> list[str]:
     return names
 
 
+def group_row(group: str, quant: str, providers: list[str]) -> dict:
+    """{group, recipe, target, produces, runs_on} of one group: the recipe of the first listed provider that may run
+    it; ExportError when none may, with every provider's reason and the fix."""
+    t = table()
+    g = t["groups"][group]
+    cells = {p: t["formats"][group][quant][p] for p in providers}
+    ok = [p for p in providers if _refusal(group, cells[p]["recipe"], p) is None]
+    if not ok:
+        why = "; ".join(f"{p}: {_refusal(group, cells[p]['recipe'], p)}" for p in providers)
+        takers = [p for p in t["providers"] if p not in providers
+                  and _refusal(group, t["formats"][group][quant][p]["recipe"], p) is None]
+        fix = f"add {takers[0]} (--providers {','.join([*providers, takers[0]])})" if takers else "use fp32"
+        raise ExportError(f"--quant {quant} --providers {','.join(providers)}: the {g['title']} "
+                          f"({', '.join(g['artifacts'])}) is refused ({why}); choose another --quant or {fix}")
+    recipe = cells[ok[0]]["recipe"]
+    return {"group": group, "recipe": recipe, "target": ok[0], "produces": cells[ok[0]]["produces"],
+            "runs_on": [p for p in t["providers"] if _refusal(group, recipe, p) is None]}
+
+
 def plan(quant: str, providers: list[str]) -> dict[str, dict]:
-    """Per artifact: {group, recipe, target, produces, runs_on}. Each group gets the recipe of the first listed
-    provider that may run it; ExportError when none may, with every provider's reason."""
+    """Per artifact: its group's `group_row` (every group must be runnable on one of `providers`)."""
     t = table()
     if quant not in t["precisions"]:
         raise ExportError(f"unknown --quant {quant!r}; choose one of {t['precisions']}")
     providers = parse_providers(providers)
     out: dict[str, dict] = {}
     for group, g in t["groups"].items():
-        cells = {p: t["formats"][group][quant][p] for p in providers}
-        ok = [p for p in providers if _refusal(group, cells[p]["recipe"], p) is None]
-        if not ok:
-            why = "; ".join(f"{p}: {_refusal(group, cells[p]['recipe'], p)}" for p in providers)
-            takers = [p for p in t["providers"] if p not in providers
-                      and _refusal(group, t["formats"][group][quant][p]["recipe"], p) is None]
-            fix = f"add {takers[0]} (--providers {','.join([*providers, takers[0]])})" if takers else "use fp32"
-            raise ExportError(f"--quant {quant} --providers {','.join(providers)}: the {g['title']} "
-                              f"({', '.join(g['artifacts'])}) is refused ({why}); choose another --quant or {fix}")
-        target = ok[0]
-        recipe = cells[target]["recipe"]
-        runs_on = [p for p in t["providers"] if _refusal(group, recipe, p) is None]
-        for name in g["artifacts"]:
-            out[name] = {"group": group, "recipe": recipe, "target": target, "produces": cells[target]["produces"],
-                         "runs_on": runs_on}
+        row = group_row(group, quant, providers)
+        out.update({name: dict(row) for name in g["artifacts"]})
     return out
 
 
