@@ -6,7 +6,6 @@ given. Which recipe each artifact gets comes from export/formats.py `plan` (the 
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import time
 from pathlib import Path
@@ -16,7 +15,7 @@ import torch
 
 from export import decoder as dec
 from export.errors import ExportError
-from export.onnx_io import export_module, external_files
+from export.onnx_io import export_module
 from export.parity import compare, graph_parity, session, worse
 from export.presets import Preset
 from export.quantize import convert_fp16, quantize_dynamic_int8, quantize_matmul_nbits
@@ -30,16 +29,15 @@ def export_graph(w: ArtifactWriter, root: Path, spec: dict, recipe: str, big: bo
     fp16 (fp32 I/O) or int8-dynamic, each checked against the fp32 graph."""
     t0 = time.time()
     path = root / f"{spec['name']}.onnx"
+    # a converted graph's fp32 source lives in its own folder, so their external-data files never share a name
+    fp32 = path if recipe == "fp32" else _scratch(root, spec["name"]) / path.name
     sample = tuple(torch.from_numpy(a) for a in spec["sample"])
-    export_module(spec["module"], sample, path, spec["inputs"], spec["outputs"], spec["dyn"], external_data=big)
-    parity = graph_parity(spec["module"], session(path), spec["cases"])
+    export_module(spec["module"], sample, fp32, spec["inputs"], spec["outputs"], spec["dyn"], external_data=big)
+    parity = graph_parity(spec["module"], session(fp32), spec["cases"])
     if parity["min_cosine"] < 0.999 or not np.isfinite(parity["max_abs_err"]):
         raise ExportError(f"{spec['name']}: ONNX does not match PyTorch (max err {parity['max_abs_err']:.3g}, "
                           f"min cosine {parity['min_cosine']:.6f})")
     if recipe != "fp32":
-        fp32 = path.with_name(path.stem + ".fp32.onnx")
-        os.replace(path, fp32)
-        ext = external_files(fp32)
         if recipe == "fp16":
             convert_fp16(fp32, path, keep_io_types=True, external_data=big)
         elif recipe == "int8-dynamic":
@@ -56,9 +54,16 @@ def export_graph(w: ArtifactWriter, root: Path, spec: dict, recipe: str, big: bo
         parity = {"fp32_vs_torch": parity, key: {"vs": "fp32", "recipe": recipe, "max_abs_err": worst_err,
                                                  "min_cosine": worst_cos}}
         del qs, fs
-        for f in [fp32, *ext]:
-            f.unlink()
+        shutil.rmtree(fp32.parent)
     w.finish(spec["name"], path, spec["source"], parity, t0)
+
+
+def _scratch(root: Path, name: str) -> Path:
+    """An empty folder for the intermediate graphs of one artifact (removed once the artifact is written)."""
+    d = root / f".{name}-intermediate"
+    shutil.rmtree(d, ignore_errors=True)
+    d.mkdir()
+    return d
 
 
 def write_embed_table(w: ArtifactWriter, root: Path, recipe: str) -> np.ndarray:
@@ -105,31 +110,28 @@ def export_decoder_stage(w: ArtifactWriter, root: Path, pr: Preset, quant: str, 
     facts = decoder_facts(m.llm)
     path = root / "decoder.onnx"
     big_dec = pr.name == "paper" and facts["hidden_size"] * facts["hidden_size"] * facts["num_layers"] * 12 * 4 > 1.5e9
-    dec.export_decoder(m.llm, path, external_data=big_dec)
+    scratch = _scratch(root, "decoder") if recipe != "fp32" else None
+    fp32 = path if scratch is None else scratch / "decoder.onnx"
+    dec.export_decoder(m.llm, fp32, external_data=big_dec)
     n_prompts = 10 if pr.name == "demo" else 3
     prompts = dec.prompt_embeds(m.tokenizer, table, n_prompts=n_prompts, n_3d=8)
-    fs = session(path)
+    fs = session(fp32)
     parity = dec.decoder_parity_vs_torch(m.llm, fs, table, prompts)
     if not parity["max_abs_logit_err"] < 1e-2:
         raise ExportError(f"decoder: ONNX logits differ from PyTorch by {parity['max_abs_logit_err']:.3g}")
     del fs
-    if recipe != "fp32":
-        fp32 = path.with_name("decoder.fp32.onnx")
-        os.replace(path, fp32)
-        ext = external_files(fp32)
-        src, tmp = fp32, []
+    if scratch is not None:
+        src = fp32
         if recipe.startswith("fp16"):
-            src = path if recipe == "fp16" else path.with_name("decoder.fp16.onnx")
+            src = path if recipe == "fp16" else scratch / "decoder.fp16.onnx"
             convert_fp16(fp32, src, keep_io_types=False, external_data=big_dec)
-            tmp = [] if src == path else [src, *external_files(src)]
         if "nbits" in recipe:
             quantize_matmul_nbits(src, path, bits=int(recipe[-1]), external_data=big_dec)
         fs = session(fp32)
         par_q = dec.decoder_parity_vs_fp32(fs, session(path, fp16=recipe.startswith("fp16")), facts, table, prompts)
         parity = {"fp32_vs_torch": parity, f"{quant}_vs_fp32": {**par_q, "recipe": recipe}}
         del fs
-        for f in [fp32, *ext, *tmp]:
-            f.unlink()
+        shutil.rmtree(scratch)
     eos = m.tokenizer.convert_tokens_to_ids([t for t in ("<|im_end|>", "<|end|>", "<|endoftext|>")
                                              if t in m.tokenizer.get_vocab()])
     w.finish("decoder", path, "llm", parity, t0,
