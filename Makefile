@@ -11,7 +11,7 @@ DEMO_QUANT ?= fp32
 
 .PHONY: help setup test test-fast test-robot-install lint fuzz demo build-tiny build-demo fixtures \
         bench bench-soak bench-memory bench-memory-quality bench-export bench-perception bench-policy bench-bridge bench-loop \
-        bench-sim bench-safety demo-remote bench-offload clean
+        bench-sim bench-safety bench-gpu demo-remote bench-offload clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | column -t -s "$$(printf '\t')"
@@ -40,21 +40,21 @@ test: setup  ## the whole test suite, ruff, and the robot install proven in a fr
 test-fast: setup  ## the suite without the slow tier (no demo build, no whole-build torch exports)
 	$(PY) -m pytest -q -p no:cacheprovider -m "not slow"
 
-# The robot install, proven: a fresh virtualenv with `pip install .` only (then `.[realsense]`), `dynam3d verify` and a
-# dry run over the static fixture on the tiny build exported by the development environment, and no torch, pybullet
+# The robot install, proven: a fresh virtualenv with `pip install '.[cpu]'` only (then `.[cpu,realsense]`),
+# `dynam3d verify` and a dry run over the static fixture on the tiny build exported by the development environment, and no torch, pybullet
 # or transformers in it. `make test` ends with it; mostly pip's resolve and wheel installs.
 ROBOT_VENV := $(BUILD)/robot-venv
 ROBOT_PY   := $(ROBOT_VENV)/bin/python
-test-robot-install: $(BUILD)/tiny/manifest.json  ## fresh venv, `pip install .` only: verify, dry run, no torch
+test-robot-install: $(BUILD)/tiny/manifest.json  ## fresh venv, `pip install '.[cpu]'` only: verify, dry run, no torch
 	rm -rf $(ROBOT_VENV) $(BUILD)/robot-runs
 	$(PYTHON) -m venv $(ROBOT_VENV)
-	$(ROBOT_VENV)/bin/pip install -q .
+	$(ROBOT_VENV)/bin/pip install -q '.[cpu]'
 	$(ROBOT_PY) -c "import importlib.util as u, sys; bad = [m for m in ('torch', 'pybullet', 'transformers') \
 	  if u.find_spec(m)]; sys.exit(f'robot install pulled in {bad}') if bad else print('robot install: no torch, pybullet, transformers')"
 	cd $(ROBOT_VENV) && ./bin/dynam3d verify $(CURDIR)/$(BUILD)/tiny
 	cd $(ROBOT_VENV) && ./bin/dynam3d run --build $(CURDIR)/$(BUILD)/tiny --source $(CURDIR)/tests/data/static \
 	  --dry-run --max-steps 3 --instruction "go to the table" --runs-dir $(CURDIR)/$(BUILD)/robot-runs
-	$(ROBOT_VENV)/bin/pip install -q '.[realsense]'
+	$(ROBOT_VENV)/bin/pip install -q '.[cpu,realsense]'
 	cd $(ROBOT_VENV) && ./bin/dynam3d replay $(CURDIR)/tests/data/realsense/single_depth_color_640x480.bag
 
 $(BUILD)/tiny/manifest.json: $(STAMP)
@@ -112,6 +112,10 @@ bench-loop: setup  ## per-stage step latency over the static fixture -> bench/re
 
 bench-offload: setup  ## robot/workstation split over Zenoh vs local, bytes, faults -> bench/results/offload.json
 	$(PY) -m bench.offload
+GPU_LAYERS ?= 32
+GPU_PROVIDERS ?= cuda
+bench-gpu: setup  ## device check on a GPU: paper preset fp16 + int4, 32 layers -> bench/results/gpu.json (GPU_PROVIDERS=cpu GPU_LAYERS=2 on a CPU)
+	$(PY) -m bench.gpu --layers $(GPU_LAYERS) --providers $(GPU_PROVIDERS)
 
 bench-sim: setup  ## sim render time per frame against a rooms-only baseline -> bench/results/sim.json
 	$(PY) -m bench.sim

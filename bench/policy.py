@@ -32,7 +32,7 @@ from bench.common import BenchRun, cpu_snapshot, others_share
 from runtime.artifacts.manifest import load_build
 from runtime.artifacts.sessions import SessionFactory
 from runtime.policy.actions import ActionParseError, is_grammatical, parse_action
-from runtime.policy.decoder import OrtDecoder
+from runtime.policy.decoder import ValuesDecoder as OrtDecoder  # format-1 graphs: the host-side driver
 from runtime.policy.generate import greedy
 from runtime.policy.policy import Policy, PolicyInput, StepStats
 
