@@ -47,6 +47,9 @@ def test_readme_tables_cover_subcommands_and_make_targets() -> None:
 def test_ci_runs_exactly_the_readme_test_commands() -> None:
     ci = (REPO / ".ci" / "run").read_text()
     commands = [line.strip() for line in ci.splitlines() if line.strip() and not line.startswith(("#", "set ", "cd "))]
-    assert commands == ["make test", "make test-robot-install"]
+    assert commands == ["make test"]
     readme = (REPO / "README.md").read_text()
     assert all(f"`{c}`" in readme or f"{c} " in readme for c in commands)
+    # the robot install is proven by the same command: `make test` ends with the fresh-virtualenv check
+    test_recipe = re.search(r"^test:.*\n((?:\t.*\n)+)", (REPO / "Makefile").read_text(), flags=re.M).group(1)
+    assert "test-robot-install" in test_recipe

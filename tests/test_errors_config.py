@@ -25,9 +25,10 @@ BAD = [
     ("[camera]\nframe_timeout_s = nan", "[camera] frame_timeout_s must be a finite number"),
     ("[camera]\nserial = 123", "[camera] serial must be a string"),
     ("[base]\nlimits = 3", "[base] limits must be a table"),
-    ("[base]\nlimits = { max_linear_mps = 100 }", "limits.max_linear_mps = 100 exceeds"),
+    ("[base]\nlimits = { max_linear_mps = 100 }", "max_linear_mps = 100 is outside"),
     ("[memory]\nmax_points = \"many\"", "[memory] max_points must be a whole number"),
-    ("[safety]\nrobot_width_m = \"wide\"", "[safety] robot_width_m must be a finite number"),
+    ("[safety]\nstop_distance_m = \"wide\"", "[safety] stop_distance_m must be a finite number"),
+    ("[body]\nwidth_m = \"wide\"", "[body] width_m must be a finite number"),
     ("name = 3", "name must be a string"),
 ]
 
