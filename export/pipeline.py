@@ -23,10 +23,10 @@ from export.presets import Preset, get_preset
 from export.specs import artifact_specs as _artifact_specs
 from export.stages import add_fastsam_stage, export_decoder_stage, export_graph, write_embed_table, write_tokenizer
 from export.torch_models import Models as _Models
-from export.weights import default_compat_for, weights_source_of
 from export.writer import ArtifactWriter, Progress, git_revision
 from formats import MANIFEST_FORMAT_VERSION as FORMAT_VERSION
 from formats import project_version
+from formats.weights import default_compat_for, weights_source_of
 from models.errors import ModelError
 
 log = logging.getLogger(__name__)
@@ -45,11 +45,11 @@ def export_build(preset: str, out: Path, quant: str = "fp32", force: bool = Fals
     fails here, before anything is written.
 
     `sources`: dynam3d_ckpt, clip, vln_ckpt, llm (a .gguf or HF folder), fastsam_onnx; each a path or None.
-    `profile` None: `reference` for a VLN checkpoint, else `paper` (issue 18, `default_compat_for`).
+    `profile` None: `reference` for a VLN checkpoint, else `paper` (`formats.weights.default_compat_for`).
     """
     t_start = time.time()
     pr = get_preset(preset)
-    profile = profile or default_compat_for(weights_source_of(sources))  # issue 18: the profile follows the weights
+    profile = profile or default_compat_for(weights_source_of(sources))  # the profile follows the weights
     if quant not in QUANTS:
         raise ExportError(f"unknown --quant {quant!r}; choose one of {list(QUANTS)}")
     providers = parse_providers(providers)
@@ -123,7 +123,7 @@ def _manifest(pr: Preset, profile: str, quant: str, m: _Models, facts: dict, eos
         "decoder": {**facts, "eos_token_ids": sorted(set(int(i) for i in eos)), "kv_layout": "concat"},
         "preset_config": json.loads(json.dumps(asdict(pr), default=str)),
         "sources": m.source, "sources_sha256": m.source_sha,
-        "weights_source": weights_source_of(sources),  # issue 18: runtime Build.weights_source / .compat
+        "weights_source": weights_source_of(sources),  # runtime Build.weights_source / .compat
         "load_reports": [{"source": r.source, "loaded": len(r.loaded), "missing": r.missing,
                           "unexpected": r.unexpected} for r in m.reports],
         "version": project_version(), "git_revision": git_revision(), "export_args": args,

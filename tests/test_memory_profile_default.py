@@ -1,4 +1,4 @@
-"""Issue 18: the default compat profile follows the build's weights, and the commands say which one they use."""
+"""The default compat profile follows the build's weights, and the commands say which one they use."""
 
 from __future__ import annotations
 
@@ -10,24 +10,22 @@ from pathlib import Path
 import pytest
 
 import runtime.compat as compat
-from export import weights as export_weights
-from runtime.artifacts import manifest as rt_manifest
+from formats import weights
 from runtime.artifacts.manifest import Build, load_build
 from runtime.compat import REFERENCE_WARNING, announce_compat, get_compat
 
 
 @pytest.mark.parametrize(
-    ("sources", "weights", "profile"),
+    ("sources", "weights_name", "profile"),
     [
         ({"vln_ckpt": "ckpt.iter1.pth", "dynam3d_ckpt": "dynam3d.pth"}, "vln-checkpoint", "reference"),
         ({"dynam3d_ckpt": "dynam3d.pth", "vln_ckpt": None}, "pretraining-checkpoint", "paper"),
         ({}, "random-init", "paper"),
     ],
 )
-def test_export_and_runtime_agree_on_weights_and_default_profile(sources, weights, profile) -> None:
-    for side in (export_weights, rt_manifest):
-        assert side.weights_source_of(sources) == weights
-        assert side.default_compat_for(weights) == profile
+def test_weights_source_and_default_profile(sources, weights_name, profile) -> None:
+    assert weights.weights_source_of(sources) == weights_name
+    assert weights.default_compat_for(weights_name) == profile
 
 
 def test_manifest_without_weights_source_follows_its_export_args() -> None:

@@ -14,6 +14,7 @@ from pathlib import Path
 from formats.files import sha256_file
 from formats.manifest import MANIFEST_FORMAT_VERSION as FORMAT_VERSION
 from formats.manifest import OLD_MANIFEST_FORMATS as _OLD_FORMATS
+from formats.weights import default_compat_for, weights_source_of
 from runtime.artifacts.build_facts import BuildFactError, check_build_facts, check_manifest_types
 from runtime.artifacts.onnx_header import OnnxHeaderError, read_signature
 from runtime.errors import Dynam3DError
@@ -21,30 +22,6 @@ from runtime.errors import Dynam3DError
 MANIFEST_NAME = "manifest.json"
 DECODER_KEYS = ("num_layers", "num_kv_heads", "head_dim", "hidden_size", "vocab_size", "max_context", "eos_token_ids",
                 "kv_layout")
-
-
-# where a build's memory and VLM weights came from (manifest key "weights_source", written by the export)
-WEIGHTS_VLN = "vln-checkpoint"  # trained VLN weights: they expect the reference's inputs (reference §11)
-WEIGHTS_PRETRAINING = "pretraining-checkpoint"  # dynam3d.pth without the VLN heads
-WEIGHTS_RANDOM = "random-init"  # tiny/demo builds: random memory and VLM heads
-
-
-def weights_source_of(sources: dict) -> str:
-    """The weights' origin from the export sources (`vln_ckpt`, `dynam3d_ckpt`: paths or None)."""
-    if sources.get("vln_ckpt"):
-        return WEIGHTS_VLN
-    if sources.get("dynam3d_ckpt"):
-        return WEIGHTS_PRETRAINING
-    return WEIGHTS_RANDOM
-
-
-def default_compat_for(weights_source: str) -> str:
-    """`reference` only for VLN-checkpoint weights (trained on the public code's inputs), else `paper`.
-
-    Weights that never saw the reference's inputs have no reason to get its 24x24 depth from image row 0, whose
-    weak culling leaves moved objects in the memory (issue 18).
-    """
-    return "reference" if weights_source == WEIGHTS_VLN else "paper"
 
 
 class BuildError(Dynam3DError):

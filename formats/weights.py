@@ -1,7 +1,7 @@
-"""Where a build's memory and VLM weights came from, and the compat profile that follows (issue 18).
+"""Where a build's memory and VLM weights came from, and the compat profile that follows from it.
 
-Written into the manifest as `weights_source`; the runtime reads it back (runtime/artifacts/manifest.py keeps the
-same three names, since export may not import runtime; tests/test_memory_profile_default.py checks they agree).
+The export writes it into the manifest as `weights_source`; the runtime reads it back to pick the default compat
+profile. Both import it from here, so the names and the rule exist once.
 """
 
 from __future__ import annotations
@@ -21,5 +21,8 @@ def weights_source_of(sources: dict) -> str:
 
 
 def default_compat_for(weights_source: str) -> str:
-    """`reference` only for VLN-checkpoint weights, else `paper`."""
+    """`reference` only for VLN-checkpoint weights (trained on the public code's inputs), else `paper`.
+
+    Weights that never saw the reference's inputs have no reason to get its 24x24 depth from image row 0, whose
+    weak culling leaves moved objects in the memory."""
     return "reference" if weights_source == WEIGHTS_VLN else "paper"
