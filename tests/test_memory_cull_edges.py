@@ -102,3 +102,14 @@ def test_voxel_gather_reaches_the_pixels_truncation_keeps():
     idx.insert(np.array([0]), codes, p)
     assert codes[0] not in idx.frustum_voxels(T, K, W, H, 3.0, margin_px=0.5)
     assert codes[0] in idx.frustum_voxels(T, K, W, H, 3.0, margin_px=1.0)
+
+
+def test_paper_profile_reads_the_pixel_a_boundary_cell_read_its_depth_from():
+    """A cell centre on a pixel boundary (continuous u = 5.0, OpenCV 4.5) read its depth from pixel 5; the point made
+    from it projects back a float32 rounding error short of 4.5 and must still be compared with pixel 5."""
+    depth = np.full((H, W), 2.0, np.float32)
+    depth[:, 4] = 0.0  # the pixel to the left is invalid: comparing with it would keep the point forever
+    p = at_pixel(4.5 - 2e-5, 3.0, 1.5)
+    assert frustum_cull_mask(p, T, K, depth, **flags("paper"))[0]
+    q = at_pixel(4.49, 3.0, 1.5)  # a real sub-pixel offset still reads pixel 4
+    assert not frustum_cull_mask(q, T, K, depth, **flags("paper"))[0]

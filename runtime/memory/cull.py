@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+PIXEL_EPS = 1e-3  # pixels; far above float32 projection error, far below any real sub-pixel offset
+
 
 def fill_depth_holes(depth_m: np.ndarray) -> np.ndarray:
     """`preprocess_depth`'s hole filling (reference §1.2 step 2/4): each 0 pixel gets the max of its column (float32).
@@ -68,8 +70,10 @@ def frustum_cull_mask(
         inv = 1.0 / zc
         x = (p @ Rt[0] + shift[0]) * inv
         y = (p @ Rt[1] + shift[1]) * inv
-        u = np.floor(np.float32(K[0, 0]) * x + np.float32(K[0, 2] + 0.5))
-        v = np.floor(np.float32(K[1, 1]) * y + np.float32(K[1, 2] + 0.5))
+        # + PIXEL_EPS: a point inserted from a cell centre that lies on a pixel boundary (320x240 frames) projects back
+        # a float32 rounding error to either side of it; the cell read its depth from the pixel to the right/below
+        u = np.floor(np.float32(K[0, 0]) * x + np.float32(K[0, 2] + 0.5 + PIXEL_EPS))
+        v = np.floor(np.float32(K[1, 1]) * y + np.float32(K[1, 2] + 0.5 + PIXEL_EPS))
         inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
     idx = np.flatnonzero(inside)
     d = depth_m[v[idx].astype(np.intp), u[idx].astype(np.intp)]
