@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import errno
 
-REPORT_BUGS_AT = "https://github.com/dynam3d/dynam3d-edge/issues (attach the command line and this traceback)"
+REPORT_BUGS_AT = ("the dynam3d-edge issue tracker (attach the command line, `dynam3d verify` of the build and "
+                  "this traceback)")
 
 _OS_FIXES = {
     errno.ENOSPC: "the disk is full: free space or write to another disk",

@@ -80,9 +80,9 @@ def test_a_step_that_raises_still_writes_the_run_folder(tiny_build, tmp_path, mo
 
     monkeypatch.setattr(Navigator, "step", failing_step)
     runs = tmp_path / "runs"
-    with pytest.raises(RuntimeError, match="perception blew up"):
-        cli.main(["run", "--build", str(tiny_build), "--source", "sim", "--max-steps", "3", "--dry-run",
-                  "--runs-dir", str(runs), "--no-record"])
+    rc = cli.main(["run", "--build", str(tiny_build), "--source", "sim", "--max-steps", "3", "--dry-run",
+                   "--runs-dir", str(runs), "--no-record"])
+    assert rc == 3  # a bug, not a user error: the CLI prints the traceback and exits 3 (README, exit codes)
     (run,) = list(runs.iterdir())
     summary = json.loads((run / "summary.json").read_text())
     assert summary["status"] == "incomplete" and "perception blew up" in summary["ended_by"]

@@ -183,6 +183,6 @@ def test_camera_that_stops_during_a_motion_stops_the_base(models, rig) -> None:
     result = rig.navigator(models, policy, source=camera).run(max_steps=1)
     (motion,) = result.steps[0].motions
     (silent,) = [i for i in result.steps[0].safety if i["kind"] == "camera_silent"]
-    assert silent["silent_ms"] > ROBOT.safety.camera_silence_s * 1e3
+    assert silent["silent_ms"] >= ROBOT.safety.camera_silence_s * 1e3  # reported rounded to 0.1 ms
     assert motion["reason"] == "monitor_stop" and motion["achieved"] < 1.5
     assert rig.firmware.true_velocity() == (0.0, 0.0)
