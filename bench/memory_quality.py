@@ -15,16 +15,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from bench.common import BenchRun, cpu_snapshot, others_share
+from bench.common import BenchRun
 
 CODE_PATHS = ("bench/memory_quality.py", "runtime/memory", "runtime/perception", "runtime/geometry",
               "runtime/compat.py", "sim")
@@ -35,14 +31,6 @@ OUT = Path(__file__).resolve().parent / "results" / "memory_quality.json"
 ENCODE_CAP = 256
 METRICS = ("purity_weighted", "coverage", "instances_per_object", "background_share", "flagged_background_share",
            "removed_points_after_revisit", "new_place_instance_found")
-
-
-def _git() -> dict:
-    def run(*a: str) -> str:
-        return subprocess.run(["git", *a], capture_output=True, text=True, cwd=OUT.parents[2]).stdout.strip()
-
-    return {"rev": run("rev-parse", "--short", "HEAD"), "dirty": bool(run("status", "--porcelain", "--", "runtime",
-                                                                          "sim", "bench", "export"))}
 
 
 def _frames(seed: int, scenario: str, n: int) -> list:
@@ -152,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args(argv)
-    start, t0, load0 = cpu_snapshot(), time.time(), os.getloadavg()[0]
+    t0 = time.time()
     try:  # the cached build without importing the export stage (torch) when it is there and verifies
         build = load_build(CACHE_DIR / "tiny-fp32")
     except BuildError:
@@ -175,11 +163,6 @@ def main(argv: list[str] | None = None) -> int:
             tuning["ious"] += sc["ious"]
             tuning["small_found"] += sc["small_found"]
     results = {
-        "benchmark": "memory_quality",
-        "command": " ".join([Path(sys.executable).name, "-m", "bench.memory_quality", *(argv or sys.argv[1:])]),
-        "git": _git(),
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "load_before": load0,
-                    "load_after": os.getloadavg()[0], "others_cpu_share": round(others_share(start), 3)},
         "build": {"preset": build.preset, "weights_source": build.weights_source, "default_profile": build.compat},
         "seeds_heldout": args.seeds, "seeds_tuning": list(TUNING_SEEDS), "max_points_per_encoding": ENCODE_CAP,
         "frames_per_scenario": args.frames, "image": [320, 240],
