@@ -36,10 +36,7 @@ OUT = REPO / "bench" / "results" / "offload.json"
 CODE_PATHS = ("bench/offload.py", "runtime/remote", "runtime/loop", "runtime/commands/serve.py",
               "tools/serve_process.py")
 FIXTURE = REPO / "tests" / "data" / "static"
-# the shared D435 recording: in the checkout's shared/, or in a shared/ beside the checkout or its parent folder
-REAL_D435_BAG = next((p for p in (REPO / "shared", REPO.parent / "shared", REPO.parent.parent / "shared")
-                      if (p / "data" / "realsense").is_dir()), REPO / "shared") / "data" / "realsense" / \
-    "single_depth_color_640x480.bag"
+REAL_D435_BAG = REPO / "tests" / "data" / "realsense" / "single_depth_color_640x480.bag"  # in the repository
 SERVER_LOST_S = 1.0
 SOURCES = {"static_320x240": str(FIXTURE), "sim_640x480": "sim"}
 PLAN = {"tiny": (6, 2), "demo": (3, 1)}  # (timed steps per run, local/remote pairs): the demo LLM is slow on CPU
