@@ -11,7 +11,7 @@ import pytest
 
 import runtime.compat as compat
 from formats import weights
-from runtime.artifacts.manifest import Build, load_build
+from runtime.artifacts.manifest import Build, BuildError, load_build
 from runtime.compat import REFERENCE_WARNING, announce_compat, get_compat
 
 
@@ -43,16 +43,28 @@ def test_tiny_build_defaults_to_paper(tiny_build: Path) -> None:
     assert b.weights_source == "random-init" and b.compat == "paper"
 
 
-def test_fresh_tiny_export_records_its_weights_and_paper(tiny_build: Path, tmp_path: Path) -> None:
-    """What the export writes now: `weights_source` and the profile derived from it (a manifest edit, so the test
-    needs no second export: the export's own rule is checked above, and this checks the runtime reads the key)."""
+def test_runtime_reads_the_recorded_weights_source(tiny_build: Path, tmp_path: Path) -> None:
+    """The runtime reads `weights_source` from the manifest (an edit, so the test needs no second export); the
+    profile stays the one the ONNX files were exported with, which the build-facts check holds the manifest to."""
     copy = tmp_path / "tiny"
     shutil.copytree(tiny_build, copy)
     m = json.loads((copy / "manifest.json").read_text())
-    m["weights_source"], m["profile"] = "vln-checkpoint", "reference"
+    m["weights_source"] = "vln-checkpoint"
     (copy / "manifest.json").write_text(json.dumps(m))
     b = load_build(copy)
-    assert b.weights_source == "vln-checkpoint" and b.compat == "reference"
+    assert b.weights_source == "vln-checkpoint" and b.compat == "paper"
+
+
+def test_manifest_profile_edit_is_refused_against_the_onnx_metadata(tiny_build: Path, tmp_path: Path) -> None:
+    copy = tmp_path / "tiny"
+    shutil.copytree(tiny_build, copy)
+    m = json.loads((copy / "manifest.json").read_text())
+    m["profile"] = "reference"
+    (copy / "manifest.json").write_text(json.dumps(m))
+    before = (copy / "manifest.json").read_bytes()
+    with pytest.raises(BuildError, match="profile is 'reference' but .*exported as 'paper'"):
+        load_build(copy)
+    assert (copy / "manifest.json").read_bytes() == before
 
 
 def test_announce_prints_profile_and_warns_once_in_reference(caplog, monkeypatch) -> None:

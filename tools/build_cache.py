@@ -1,22 +1,44 @@
 """One machine-local cache of exported builds for tests and benchmarks: `build/test-cache/<preset>-<quant>`.
 
-A cached build is reused while it still verifies against its manifest, and exported again otherwise, so a fresh
-clone builds each preset once and a tampered or half-written cache entry can never be used.
+A cached build is reused while it still verifies against its manifest and was exported by the same export code
+(a fingerprint of `export/`, `models/` and `formats/` kept beside it), and exported again otherwise: a fresh clone
+builds each preset once, a tampered or half-written entry is never used, and a cache left by older export code cannot
+hide what a fresh clone would see.
 """
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
-CACHE_DIR = Path(__file__).resolve().parents[1] / "build" / "test-cache"
+REPO = Path(__file__).resolve().parents[1]
+CACHE_DIR = REPO / "build" / "test-cache"
+EXPORT_CODE_DIRS = ("export", "models", "formats")
+FINGERPRINT_NAME = ".export-code.sha256"
+
+
+def export_code_fingerprint(repo: Path = REPO) -> str:
+    """sha256 over the paths and bytes of every Python file the export runs (not the runtime, which only reads)."""
+    digest = hashlib.sha256()
+    for folder in EXPORT_CODE_DIRS:
+        for path in sorted((repo / folder).rglob("*.py")):
+            digest.update(path.relative_to(repo).as_posix().encode())
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def _fingerprint_path(out: Path) -> Path:
+    return out.parent / f"{out.name}{FINGERPRINT_NAME}"
 
 
 def cached_build(preset: str, quant: str = "fp32", cache_dir: Path = CACHE_DIR) -> Path:
-    """Path of a verified `preset`/`quant` build, exporting it on first use."""
+    """Path of a verified `preset`/`quant` build, exporting it on first use or when the export code changed."""
     from runtime.artifacts.manifest import BuildError, load_build
 
     out = Path(cache_dir) / f"{preset}-{quant}"
-    if out.exists():
+    fingerprint = export_code_fingerprint()
+    stamp = _fingerprint_path(out)
+    if out.exists() and stamp.exists() and stamp.read_text().strip() == fingerprint:
         try:
             load_build(out)
             return out
@@ -24,5 +46,7 @@ def cached_build(preset: str, quant: str = "fp32", cache_dir: Path = CACHE_DIR) 
             pass
     from export.pipeline import export_build  # only to export: a verified cache needs no torch
 
+    stamp.unlink(missing_ok=True)
     export_build(preset=preset, quant=quant, out=out, force=True)
+    stamp.write_text(fingerprint + "\n")
     return out
