@@ -1,8 +1,9 @@
 """Offload benchmark: the robot/workstation split over Zenoh on loopback against the same loop run locally.
 
 For each build, the same dry-run `dynam3d profile` is run locally (`--build`) and remotely (`--remote`, against a
-`dynam3d serve` process on 127.0.0.1), alternating, on the static fixture (320x240) and on the sim's 640x480 camera
-held still (`--source sim --dry-run`: every step sees the same view, so local and remote do the same work). The
+`dynam3d serve` process on 127.0.0.1), alternating, on the static fixture (320x240) and on a 640x480 sim recording
+made once at the start (`dynam3d record --source sim`): both sides replay the same frames, so they do the same work
+and neither pays the sim's render time, whose run-to-run noise would otherwise swamp a few milliseconds. The
 step's wall time (`step_ms` of each recorded step, the warm-up step left out) is compared in the same run:
 `offload_overhead_ms_p50` = remote p50 - local p50 (goal <= 15 ms at 640x480). Bytes each way per step come from
 the robot's `profile.json` (goal up <= 300 kB at 640x480, JPEG 90 + lossless depth). Then, with the tiny build:
@@ -38,8 +39,8 @@ CODE_PATHS = ("bench/offload.py", "runtime/remote", "runtime/loop", "runtime/com
 FIXTURE = REPO / "tests" / "data" / "static"
 REAL_D435_BAG = REPO / "tests" / "data" / "realsense" / "single_depth_color_640x480.bag"  # in the repository
 SERVER_LOST_S = 1.0
-SOURCES = {"static_320x240": str(FIXTURE), "sim_640x480": "sim"}
-PLAN = {"tiny": (6, 2), "demo": (3, 1)}  # (timed steps per run, local/remote pairs): the demo LLM is slow on CPU
+SIM_FRAMES = 16  # enough for the longest profile run (steps + the warm-up step)
+PLAN = {"tiny": (8, 3), "demo": (3, 1)}  # (timed steps per run, local/remote pairs): the demo LLM is slow on CPU
 
 
 def robot_file(folder: Path, name: str = "bench", **remote: object) -> Path:
@@ -92,15 +93,26 @@ def _p(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
-def bench_build(preset: str, steps: int, rounds: int, work: Path) -> dict:
+def record_sim(work: Path) -> Path:
+    """The 640x480 source: the sim's static scenario recorded once into an MCAP (frames and poses)."""
+    out = work / "sim_640x480.mcap"
+    cmd = [sys.executable, "-m", "runtime.cli", "record", "--source", "sim", "--scenario", "static",
+           "--frames", str(SIM_FRAMES), "--width", "640", "--height", "480", "--out", str(out)]
+    done = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=600)
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{done.stderr[-3000:]}")
+    return out
+
+
+def bench_build(preset: str, steps: int, rounds: int, work: Path, sources: dict[str, str]) -> dict:
     from tools.build_cache import cached_build
 
     build = cached_build(preset, "fp32")
     local_robot = robot_file(work, jpeg_quality=90)
-    ids = [f"bench{i}" for i in range(len(SOURCES) * rounds)]  # a fresh robot id (empty memory) per remote run,
+    ids = [f"bench{i}" for i in range(len(sources) * rounds)]  # a fresh robot id (empty memory) per remote run,
     out: dict[str, Any] = {}  # as each local run starts with an empty memory
     with ServeProcess(build, free_port(), work / f"mem-{preset}", ",".join(ids)) as server:
-        for name, source in SOURCES.items():
+        for name, source in sources.items():
             local: list[float] = []
             remote: list[float] = []
             networks: list[dict] = []
@@ -230,9 +242,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--builds", default="tiny,demo", help="comma-separated presets")
     parser.add_argument("--steps", type=int, default=None,
-                        help="timed steps per profile run, after one warm-up (default: tiny 6, demo 3)")
+                        help="timed steps per profile run, after one warm-up (default: tiny 8, demo 3)")
     parser.add_argument("--rounds", type=int, default=None,
-                        help="local/remote pairs per build and source (default: tiny 2, demo 1)")
+                        help="local/remote pairs per build and source (default: tiny 3, demo 1)")
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args(argv)
     run = BenchRun.start()
@@ -241,9 +253,13 @@ def main(argv: list[str] | None = None) -> int:
                                "builds": {}}
     with tempfile.TemporaryDirectory(prefix="bench-offload-") as tmp:
         work = Path(tmp)
+        sources = {"static_320x240": str(FIXTURE), "sim_640x480": str(record_sim(work))}
+        results["sources"] = {"static_320x240": "tests/data/static (TUM folder)",
+                              "sim_640x480": f"sim static scenario, {SIM_FRAMES} frames recorded to MCAP once per run"}
         for preset in [b.strip() for b in args.builds.split(",") if b.strip()]:
             steps, rounds = PLAN.get(preset, (6, 2))
-            results["builds"][preset] = bench_build(preset, args.steps or steps, args.rounds or rounds, work)
+            results["builds"][preset] = bench_build(preset, args.steps or steps, args.rounds or rounds, work,
+                                                     sources)
         results["real_d435_640x480"] = bench_real_frame()
         results["faults"] = bench_faults(work)
     run.write(args.out, results, CODE_PATHS)

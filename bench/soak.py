@@ -16,20 +16,18 @@ import argparse
 import json
 import math
 import os
-import platform
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from bench.common import cpu_snapshot, others_share
+from bench.common import BenchRun, cpu_snapshot, others_share
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results"
 WINDOW = 1000
+CODE_PATHS = ("bench/soak.py", "runtime/memory", "runtime/geometry", "runtime/frames", "runtime/perception")
 
 
 def _rss_mb() -> float:
@@ -39,13 +37,6 @@ def _rss_mb() -> float:
 
 def _open_fds() -> int:
     return len(os.listdir("/proc/self/fd"))
-
-
-def _git(*args: str) -> str:
-    try:
-        return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True, timeout=10).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return ""
 
 
 def _drift(lap: int) -> np.ndarray:
@@ -218,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="stop early (and record the real frame count) after this long")
     ap.add_argument("--out", type=Path, default=RESULTS / "soak.json")
     args = ap.parse_args(argv)
-    load_before = os.getloadavg()[0]
+    bench_run = BenchRun.start()
     res = run(args.frames, args.save_every, args.time_limit_s)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     plot(res, args.out.with_suffix(".png"))
@@ -226,14 +217,8 @@ def main(argv: list[str] | None = None) -> int:
     res["rss_mb_after_cap"] = after_cap(res["series"], res["bounds"]["max_points"])
     res["goals"] = {"rss_ratio_max": 1.1, "update_p99_ratio_max": 1.2,
                     "rss_met": res["rss_mb"]["ratio"] <= 1.1, "update_p99_met": res["update_ms_p99"]["ratio"] <= 1.2}
-    res["provenance"] = {
-        "command": " ".join([Path(sys.executable).name, "-m", "bench.soak", *(argv or sys.argv[1:])]),
-        "git_rev": _git("rev-parse", "--short", "HEAD"), "dirty": bool(_git("status", "--porcelain")),
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "processor": platform.machine(),
-                    "load_before": load_before, "load_after": os.getloadavg()[0]},
-        "baseline": "the run's own first 1,000 frames (same process, same map bounds)",
-    }
-    args.out.write_text(json.dumps(res, indent=2) + "\n")
+    res["baseline"] = "the run's own first 1,000 frames (same process, same map bounds)"
+    bench_run.write(args.out, res, CODE_PATHS)
     print(json.dumps({k: res[k] for k in ("frames", "rss_mb", "update_ms_p99", "open_fds", "goals")}, indent=2))
     return 0
 

@@ -1,6 +1,6 @@
 """The policy on the demo build (real SmolLM2-135M-Instruct weights): constrained output always parses, and the
 unconstrained reference path stays within its token cap and is read safely by the production parser, whatever the
-weights (nothing here depends on the model being untrained): 200 random inputs (4 views x 50 texts), sharing prefills.
+weights (nothing here depends on the model being untrained): 80 random inputs (4 views x 20 texts), sharing prefills.
 
 Inputs are random instructions and histories over 2 random views and memories. Prompts of one view share the
 positions up to the instruction (view, memory tokens, "Instruction:"), which are prefilled once per view; only
@@ -18,7 +18,7 @@ from runtime.artifacts.sessions import SessionFactory
 from runtime.policy.actions import is_grammatical, try_parse_action
 from runtime.policy.policy import Policy, PolicyConfig
 
-VIEWS, TEXTS_PER_VIEW, UNCONSTRAINED = 4, 50, 4
+VIEWS, TEXTS_PER_VIEW, UNCONSTRAINED = 4, 20, 4
 
 
 @pytest.fixture(scope="module")

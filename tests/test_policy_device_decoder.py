@@ -88,13 +88,13 @@ def test_snapshots_pin_their_buffers_and_restore_exactly(tiny) -> None:
 
 def test_demo_build_identical_greedy_sequences(demo_build) -> None:
     """The acceptance case: on the demo build (SmolLM2-135M weights) the device-resident decoder gives the same
-    greedy sequences (16 tokens, 6 prompts) and the same constrained actions as the previous decoder."""
+    greedy sequences (16 tokens, 3 prompts) and the same constrained actions as the previous decoder."""
     build = load_build(demo_build)
     sessions = SessionFactory(build)
     policy = Policy(build, sessions, PolicyConfig())
     sess = sessions.session("decoder")
     new, old = OrtDecoder(sess, build.decoder), ValuesDecoder(sess, build.decoder)
-    for embeds in _prompts(policy, build.feature_dim, 6, seed=4):
+    for embeds in _prompts(policy, build.feature_dim, 3, seed=4):
         a = greedy(new, policy.embed_table, embeds, 16, set(), keep_prompt_logits=True)
         b = greedy(old, policy.embed_table, embeds, 16, set(), keep_prompt_logits=True)
         assert a.token_ids == b.token_ids

@@ -8,7 +8,10 @@ hide what a fresh clone would see.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -31,11 +34,29 @@ def _fingerprint_path(out: Path) -> Path:
     return out.parent / f"{out.name}{FINGERPRINT_NAME}"
 
 
+@contextmanager
+def _locked(out: Path) -> Iterator[None]:
+    """One process at a time per cache entry (the suite and the robot-install check may ask for it together):
+    the second waits for the first's export and then reuses it."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(out.parent / f".{out.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
 def cached_build(preset: str, quant: str = "fp32", cache_dir: Path = CACHE_DIR) -> Path:
     """Path of a verified `preset`/`quant` build, exporting it on first use or when the export code changed."""
+    out = Path(cache_dir) / f"{preset}-{quant}"
+    with _locked(out):
+        return _cached_build_locked(preset, quant, out)
+
+
+def _cached_build_locked(preset: str, quant: str, out: Path) -> Path:
     from runtime.artifacts.manifest import BuildError, load_build
 
-    out = Path(cache_dir) / f"{preset}-{quant}"
     fingerprint = export_code_fingerprint()
     stamp = _fingerprint_path(out)
     if out.exists() and stamp.exists() and stamp.read_text().strip() == fingerprint:
@@ -50,3 +71,19 @@ def cached_build(preset: str, quant: str = "fp32", cache_dir: Path = CACHE_DIR) 
     export_build(preset=preset, quant=quant, out=out, force=True)
     stamp.write_text(fingerprint + "\n")
     return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m tools.build_cache PRESET [QUANT]`: print the cached build's path, exporting it when needed."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description="print the path of a verified cached build, exporting it when needed")
+    ap.add_argument("preset")
+    ap.add_argument("quant", nargs="?", default="fp32")
+    args = ap.parse_args(argv)
+    print(cached_build(args.preset, args.quant))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

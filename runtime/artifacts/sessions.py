@@ -50,6 +50,15 @@ _ORT_DTYPES = {
 }
 
 
+# Graphs whose input shapes change from call to call (point sets of any size, instance and zone counts, the decoder's
+# growing KV cache). ORT's memory-pattern planner keeps one plan per input shape seen, and its CPU arena keeps the
+# peak of every shape: over a long run both grow without bound (`make bench-soak`). These sessions plan per call
+# instead; the memory networks also allocate without the arena. The vision towers see one shape and keep both.
+_SHAPE_VARYING = frozenset({"instance_encoder", "zone_encoder", "merge_discriminator", "patch_position_head",
+                            "instance_head", "zone_head", "decoder"})
+_NO_ARENA = _SHAPE_VARYING - {"decoder"}
+
+
 class SessionError(Dynam3DError):
     """An artifact could not be opened or run by onnxruntime; the message names the file."""
 
@@ -254,6 +263,10 @@ class SessionFactory:
         so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         so.log_severity_level = 3
         so.add_session_config_entry("session.intra_op.allow_spinning", "1" if name in self.spinning else "0")
+        if name in _SHAPE_VARYING:
+            so.enable_mem_pattern = False
+        if name in _NO_ARENA:
+            so.enable_cpu_mem_arena = False
         return so
 
     def session(self, name: str) -> ort.InferenceSession:
