@@ -17,7 +17,6 @@ Results measured on anything but a GPU provider are never written as gpu.json.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import subprocess
@@ -28,12 +27,14 @@ from typing import Any
 
 import numpy as np
 
-from bench.common import cpu_snapshot, others_share
+from bench.common import BenchRun, cpu_snapshot, others_share
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results"
 FIXTURE = REPO / "tests" / "data" / "static"
 GPU_PROVIDERS = {"cuda", "tensorrt"}
+CODE_PATHS = ("bench/gpu.py", "runtime/policy", "runtime/artifacts", "runtime/perception", "runtime/memory", "export",
+              "models")
 
 
 def _git() -> dict:
@@ -228,9 +229,10 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or RESULTS / ("gpu.json" if on_gpu else "gpu-cpu-check.json")
     if out.name == "gpu.json" and not on_gpu:
         parser.error("gpu.json holds GPU measurements only; pass another --out for a run on the CPU")
+    bench_run = BenchRun.start()
     results = run(args)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(results, indent=2) + "\n")
+    bench_run.write(out, results, CODE_PATHS)  # adds `provenance` (git state, code paths, machine, versions)
     print(f"wrote {out}")
     return 0
 

@@ -21,6 +21,7 @@ def test_bench_gpu_runs_tiny_on_cpu(tmp_path: Path) -> None:
                      "--decode-tokens", "3", "--out", str(out)]) == 0
     r = json.loads(out.read_text())
     assert r["device"] and r["providers"] == "cpu" and r["git"]["revision"]
+    assert r["provenance"]["git_rev"] and "bench/gpu.py" in r["provenance"]["code_paths"]
     b = r["builds"]["fp16"]
     assert b["formats"]["decoder"] == "fp16"
     dec = b["decoder"]

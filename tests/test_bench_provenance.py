@@ -21,8 +21,6 @@ RESULTS = REPO / "bench" / "results"
 NOT_RERUN = {
     "export": "needs the torch exports of the demo and paper-width decoders (~7 min on an idle machine); not rerun yet",
     "policy": "needs demo builds at fp32/int8/int4 and ~9 min of decoding; not rerun yet",
-    "gpu-cpu-check": "the GPU script run on the CPU (paper widths, 2 layers): its exports take about 14 min here; "
-                     "rerun with `make bench-gpu GPU_PROVIDERS=cpu GPU_LAYERS=2`",
     "soak": "10,000 frames take about an hour on a 2-core machine; the committed run (7,081 frames, issue 16's tree) "
             "predates the memory changes merged after it and carries no code_paths",
 }
