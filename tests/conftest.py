@@ -49,8 +49,20 @@ def demo_build() -> Path:
     return _cached_build("demo")
 
 
+# Whole files in the slow tier: closed-loop sim episodes, two-process (Zenoh, firmware) runs and real-time bridge
+# timing, and whole-build exports at other precisions. They are the heart of the safety checks and CI runs them all;
+# the fast tier is for the edit-test loop.
+SLOW_FILES = frozenset({
+    "test_bench_gpu.py", "test_bridge_cli.py", "test_bridge_faults.py", "test_bridge_freeze.py",
+    "test_bridge_heading.py", "test_bridge_link.py", "test_bridge_motion.py", "test_export_fp16.py",
+    "test_loop_cli.py", "test_loop_sim.py", "test_models_memory.py", "test_remote_faults.py", "test_remote_loop.py",
+    "test_safety_sim.py", "test_workflows.py",
+})
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Every test that needs the demo build is `slow` (its export alone takes minutes): `pytest -m "not slow"`."""
+    """Tests that need the demo build (its export alone takes minutes) or live in `SLOW_FILES` are `slow`:
+    `pytest -m "not slow"` leaves them out."""
     for item in items:
-        if "demo_build" in getattr(item, "fixturenames", ()):
+        if "demo_build" in getattr(item, "fixturenames", ()) or item.path.name in SLOW_FILES:
             item.add_marker(pytest.mark.slow)

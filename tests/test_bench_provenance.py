@@ -21,8 +21,6 @@ RESULTS = REPO / "bench" / "results"
 NOT_RERUN = {
     "export": "needs the torch exports of the demo and paper-width decoders (~7 min on an idle machine); not rerun yet",
     "policy": "needs demo builds at fp32/int8/int4 and ~9 min of decoding; not rerun yet",
-    "soak": "10,000 frames take about an hour on a 2-core machine; the committed run (7,081 frames, issue 16's tree) "
-            "predates the memory changes merged after it and carries no code_paths",
 }
 
 

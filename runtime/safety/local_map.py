@@ -3,17 +3,24 @@
 The model memory's points are one per image patch, too sparse to show a box beside the robot, and they follow the
 compat profile's frames. The gate needs denser evidence around the body: the blind zone in front of the bumper and the
 sides a turn sweeps. So every decision frame's depth obstacle points (between the floor clearance and the body's
-height) are put into the world frame with the frame's pose, thinned to one per `voxel_m` cube, and kept for the last
-`keep_frames` frames (an object that moved away leaves its old points only that long) and within `radius_m` of the
-robot. The collision monitor's frames during a motion go in too, placed with the odometry read when each arrives
-(at 0.8 m/s a frame 30 ms old is placed 2.4 cm off): they show the sides while the robot turns and an object's near
+height, within `radius_m` of the robot) are put into the world frame with the frame's pose and kept as voxels of
+`voxel_m`, each with the capture time it was last seen. A kept voxel that a new frame sees through (it projects into
+the image in front of the measured depth, by more than `clear_margin_m` plus 2 % of the depth) is cleared at once: an
+object that moved out of view of nothing. One not seen again for `keep_s` seconds is dropped (what moved while out of
+view leaves its old points only that long), and so is one farther than `radius_m` from the robot.
+The collision monitor's frames during a motion go in too, placed with the odometry read when each arrives (at
+0.8 m/s a frame 30 ms old is placed 2.4 cm off): they show the sides while the robot turns and an object's near
 parts while it approaches, before they fall into the blind zone.
+
+Retention is by time, not by frame count: the monitor adds frames at camera rate, so a count of frames would forget
+an object seen on the way in after a second or two of driving, just when it is beside the body a turn will sweep.
 """
 
 from __future__ import annotations
 
-import collections
+import math
 
+import cv2
 import numpy as np
 
 from runtime.frames import Frame
@@ -21,36 +28,86 @@ from runtime.safety.config import SafetyConfig
 from runtime.safety.footprint import Footprint
 from runtime.safety.gate import depth_points_base
 
+_OFFSET = 1 << 20  # voxel indices are packed into one int64 key, 21 bits per axis (+-5 km at 5 cm)
+
+
+def _pack(keys: np.ndarray) -> np.ndarray:
+    k = keys.astype(np.int64) + _OFFSET
+    return (k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2]
+
+
+def _unpack(packed: np.ndarray) -> np.ndarray:
+    mask = (1 << 21) - 1
+    return np.stack([(packed >> 42) & mask, (packed >> 21) & mask, packed & mask], axis=1) - _OFFSET
+
 
 class LocalObstacleMap:
-    """World-frame obstacle points of the last few posed frames."""
+    """World-frame obstacle voxels seen in the last `keep_s` seconds within `radius_m` of the robot."""
 
     def __init__(self, T_base_cam: np.ndarray, footprint: Footprint, config: SafetyConfig, voxel_m: float = 0.05,
-                 keep_frames: int = 60, radius_m: float = 4.0) -> None:
+                 keep_s: float = 30.0, radius_m: float = 4.0, clear_margin_m: float = 0.1) -> None:
         self.T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
         self.footprint, self.config = footprint, config
-        self.voxel_m, self.radius_m = voxel_m, radius_m
-        self._frames: collections.deque[np.ndarray] = collections.deque(maxlen=keep_frames)
+        self.voxel_m, self.keep_s, self.radius_m, self.clear_margin_m = voxel_m, keep_s, radius_m, clear_margin_m
+        self._keys = np.zeros(0, np.int64)  # packed voxel index, sorted and unique
+        self._seen_s = np.zeros(0, np.float64)  # capture time each voxel was last seen
+        self._newest_s = -math.inf
+
+    def __len__(self) -> int:
+        return int(self._keys.size)
 
     def add(self, frame: Frame) -> int:
-        """Add `frame`'s obstacle points (it needs `T_world_base`); returns how many voxels it contributed."""
-        if frame.T_world_base is None:
+        """Add `frame`'s obstacle points (it needs `T_world_base`); returns how many voxels it showed."""
+        if frame.T_world_base is None or not math.isfinite(frame.stamp_s):
             return 0
         pts = depth_points_base(frame, self.T_base_cam, self.config.pixel_stride)
         keep = (pts[:, 2] > self.config.floor_clearance_m) & (pts[:, 2] < self.footprint.height_m)
         keep &= np.hypot(pts[:, 0], pts[:, 1]) <= self.radius_m
-        pts = pts[keep]
         T = np.asarray(frame.T_world_base, dtype=np.float64)
-        world = pts @ T[:3, :3].T + T[:3, 3]
-        if len(world):
-            keys = np.floor(world / self.voxel_m).astype(np.int64)
-            _, first = np.unique(keys, axis=0, return_index=True)
-            world = (keys[first] + 0.5) * self.voxel_m
-        self._frames.append(world.astype(np.float32))
-        return len(world)
+        world = pts[keep] @ T[:3, :3].T + T[:3, 3]
+        new = np.unique(_pack(np.floor(world / self.voxel_m)))
+        stamp = float(frame.stamp_s)
+        self._newest_s = max(self._newest_s, stamp)
+        if self._keys.size:
+            see_through = self._seen_through(frame, T)
+            self._keys, self._seen_s = self._keys[~see_through], self._seen_s[~see_through]
+        keys = np.concatenate([self._keys, new])
+        seen = np.concatenate([self._seen_s, np.full(new.size, stamp)])
+        order = np.lexsort((-seen, keys))  # per key, the latest sighting first
+        keys, seen = keys[order], seen[order]
+        first = np.ones(keys.size, bool)
+        first[1:] = keys[1:] != keys[:-1]
+        keys, seen = keys[first], seen[first]
+        live = seen >= self._newest_s - self.keep_s
+        centres = (_unpack(keys) + 0.5) * self.voxel_m
+        live &= np.hypot(centres[:, 0] - T[0, 3], centres[:, 1] - T[1, 3]) <= self.radius_m
+        self._keys, self._seen_s = keys[live], seen[live]
+        return int(new.size)
+
+    def _seen_through(self, frame: Frame, T_world_base: np.ndarray) -> np.ndarray:
+        """Mask of kept voxels that `frame` shows free space at: in the image, in front of its valid depth."""
+        T_cam_world = np.linalg.inv(T_world_base @ self.T_base_cam)
+        p = self.points_world().astype(np.float64) @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
+        z = p[:, 2]
+        out = np.zeros(len(p), bool)
+        front = z > 0.05
+        K = frame.K
+        u = np.full(len(p), -1, np.int64)
+        v = np.full(len(p), -1, np.int64)
+        u[front] = np.round(K[0, 0] * p[front, 0] / z[front] + K[0, 2]).astype(np.int64)
+        v[front] = np.round(K[1, 1] * p[front, 1] / z[front] + K[1, 2]).astype(np.int64)
+        inside = front & (u >= 0) & (u < frame.width) & (v >= 0) & (v < frame.height)
+        if not inside.any():
+            return out
+        # the nearest valid depth in a 5x5 window: a thin post's voxel that projects a pixel beside the post onto the
+        # wall behind it is not taken as seen through
+        depth = np.where(frame.depth_m > 0, frame.depth_m, np.float32(np.inf)).astype(np.float32)
+        nearest = cv2.erode(depth, np.ones((5, 5), np.uint8))
+        measured = nearest[v[inside], u[inside]].astype(np.float64)
+        zi = z[inside]
+        out[inside] = np.isfinite(measured) & (zi < measured - self.clear_margin_m - 0.02 * measured)
+        return out
 
     def points_world(self) -> np.ndarray:
-        """All kept points, Nx3 world frame."""
-        if not self._frames:
-            return np.zeros((0, 3), np.float32)
-        return np.concatenate(list(self._frames))
+        """The centres of all kept voxels, Nx3 world frame."""
+        return ((_unpack(self._keys) + 0.5) * self.voxel_m).astype(np.float32)
