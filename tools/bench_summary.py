@@ -46,6 +46,24 @@ FIGURES = [
     ("bridge", "estop_abort_ms.p50", "e-stop -> abort, p50", "ms"),
     ("sim", "cases.640x480.scene.median_ms", "sim render 640x480, full scene, p50", "ms"),
     ("sim", "cases.640x480.objects_overhead_ratio", "sim render, full scene / rooms only", "x"),
+    ("safety", "episodes", "safety: randomized sim episodes", ""),
+    ("safety", "contacts_total", "safety: body contacts, all episodes (goal 0)", ""),
+    ("safety", "contacts_never_in_view", "safety: of those, with an object no frame had shown", ""),
+    ("safety", "baseline_old_gate.contacts_total", "safety baseline: contacts with the old gate, same episodes", ""),
+    ("safety", "popup_stop.latency_ms.max", "pop-up obstacle: first frame showing it -> zero command, max", "ms"),
+    ("safety", "popup_stop.margin_m.min", "pop-up obstacle: distance left at rest, min", "m"),
+    ("safety", "camera_loss_stop_ms.max", "camera silent during a motion -> zero command, max", "ms"),
+    ("offload", "builds.tiny.sim_640x480.offload_overhead_ms_p50", "offload: remote - local step p50, tiny, 640x480",
+     "ms"),
+    ("offload", "builds.tiny.sim_640x480.offload_in_step_ms_p50", "offload: split's own spans per step p50, tiny, "
+     "640x480", "ms"),
+    ("offload", "real_d435_640x480.jpeg90.bytes_up_per_step", "offload: bytes up per real D435 640x480 frame", "B"),
+    ("offload", "faults.server_lost_to_halt_ms", "offload: server killed -> robot halted", "ms"),
+    ("offload", "faults.reconnect_s", "offload: server restarted -> first answer", "s"),
+    ("soak", "frames", "soak: frames of lifelong memory (tiny build, Scout bounds)", ""),
+    ("soak", "rss_mb.ratio", "soak: RSS last 1k / first 1k frames (goal <= 1.1)", "x"),
+    ("soak", "update_ms_p99.ratio", "soak: update p99 last 1k / first 1k frames (goal <= 1.2)", "x"),
+    ("soak", "update_ms_p99.last_1k", "soak: update p99, last 1k frames", "ms"),
 ]
 
 

@@ -23,8 +23,9 @@ def free_port() -> int:
 class ServeProcess:
     """`dynam3d serve` in its own process listening on 127.0.0.1:`port`; its merged output is kept line by line."""
 
-    def __init__(self, build: Path, port: int, memory_dir: Path, robots: str = "r1", *extra: str) -> None:
-        self.endpoint = f"tcp/127.0.0.1:{port}"
+    def __init__(self, build: Path, port: int, memory_dir: Path, robots: str = "r1", *extra: str,
+                 scheme: str = "tcp") -> None:
+        self.endpoint = f"{scheme}/127.0.0.1:{port}"
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "runtime.cli", "serve", "--build", str(build), "--listen", self.endpoint,
              "--robots", robots, "--memory-dir", str(memory_dir), *extra],
