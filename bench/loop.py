@@ -13,9 +13,12 @@ Goal: `overhead_ms_p50` <= 10.
 Each build runs in three variants, so what a real run adds is measured too: `plain` (no recorder; the untrained
 policy mostly says "stop.", so the safety gate is idle), `recorder` (every frame and step record written to an MCAP
 file as `dynam3d run` does) and `gate_active` (each decided action is replaced by a 0.75 m forward motion after the
-policy ran, so the obstacle gate checks the corridor every step). p95 is reported beside every p50.
+policy ran, so the obstacle gate checks the corridor every step). Two more answer whether making the CLIP input and
+the cell geometry ahead of the step (the "prepare ahead" chain) pays: `loaded` and `loaded_no_prepare` run the plain
+loop while one busy process holds a core, with and without it; `prepare_p95_gain_ms` is the difference of their step
+p95. p95 is reported beside every p50.
 
-    python -m bench.loop [--builds tiny,demo] [--steps N] [--variants plain,recorder,gate_active]
+    python -m bench.loop [--builds tiny,demo] [--steps N] [--variants plain,recorder,gate_active,loaded,...]
                                                                                -> bench/results/loop.json
 """
 
@@ -75,7 +78,16 @@ class TimedSession:
         return getattr(self._session, name)
 
 
-VARIANTS = ("plain", "recorder", "gate_active")
+VARIANTS = ("plain", "recorder", "gate_active", "loaded", "loaded_no_prepare")
+LOADED = ("loaded", "loaded_no_prepare")
+
+
+def _busy_process() -> Any:
+    """One process spinning on a core for the loaded variants (the machine's other work, e.g. a ROS stack)."""
+    import subprocess
+    import sys
+
+    return subprocess.Popen([sys.executable, "-c", "while True: pass"])
 GATE_FORWARD_M = 0.75
 
 
@@ -144,8 +156,12 @@ def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path |
 
     # as `dynam3d run/profile --source` replays it: decoded, the CLIP input and cell geometry made ahead, at idle
     # priority
-    prepare = chain_prepares(perception.prepare, memory.prepare)
+    prepare = None if variant == "loaded_no_prepare" else chain_prepares(perception.prepare, memory.prepare)
     with contextlib.ExitStack() as stack:
+        if variant in LOADED:
+            busy = _busy_process()
+            stack.callback(busy.wait)
+            stack.callback(busy.kill)
         source = stack.enter_context(ReadAhead(open_recording(FIXTURE), prepare=prepare))
         recorder = None
         if variant == "recorder":
@@ -235,6 +251,12 @@ def main(argv: list[str] | None = None) -> int:
             parts = sorted(r["overhead_by_stage_ms_p50"].items(), key=lambda kv: -kv[1])
             print("  overhead by stage, p50 ms: " + ", ".join(f"{k} {v:.2f}" for k, v in parts if v >= 0.05),
                   flush=True)
+        if all(v in per_variant for v in LOADED):
+            with_p, without = per_variant["loaded"], per_variant["loaded_no_prepare"]
+            per_variant["prepare_p95_gain_ms"] = without["step_ms_p95"] - with_p["step_ms_p95"]
+            per_variant["prepare_p50_gain_ms"] = without["step_ms_p50"] - with_p["step_ms_p50"]
+            print(f"{preset}: prepare ahead under load saves {per_variant['prepare_p50_gain_ms']:.1f} ms p50, "
+                  f"{per_variant['prepare_p95_gain_ms']:.1f} ms p95", flush=True)
     path = run.write(args.out, results, CODE_PATHS)
     print(f"wrote {path}")
     return 0
