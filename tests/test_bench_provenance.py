@@ -19,7 +19,6 @@ from bench.common import BenchRun
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results"
 NOT_RERUN = {
-    "export": "needs the torch exports of the demo and paper-width decoders (~7 min on an idle machine); not rerun yet",
     "policy": "needs demo builds at fp32/int8/int4 and ~9 min of decoding; not rerun yet",
 }
 
