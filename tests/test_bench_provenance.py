@@ -18,9 +18,7 @@ from bench.common import BenchRun
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results"
-NOT_RERUN = {
-    "policy": "needs demo builds at fp32/int8/int4 and ~9 min of decoding; not rerun yet",
-}
+NOT_RERUN: dict[str, str] = {}  # every committed result has been rerun with provenance
 
 
 def _git(*args: str) -> subprocess.CompletedProcess:
