@@ -45,6 +45,7 @@ def test_yaw_of_the_camera_turns_its_axis_left() -> None:
         ("[memory]\nmax_points_per_encoding = 0\n", r"\[memory\] max_points_per_encoding"),
         ("[memory]\nmax_points = 1e6\n", "whole number"),
         ("[memory]\nmax_point = 1000\n", "max_point"),
+        ("[loop]\nprepare_ahead = 'yes'\n", r"\[loop\] prepare_ahead must be true or false"),
     ],
 )
 def test_bad_files_are_refused(tmp_path, text: str, match: str) -> None:
@@ -79,3 +80,10 @@ def test_memory_limits_reach_the_memory(tiny_build) -> None:
     assert (cfg.feature_dim, cfg.max_points, cfg.max_points_per_encoding) == (build.feature_dim, 500_000, 2048)
     plain = load_robot_config("sim").memory
     assert plain.memory_config(build.feature_dim).max_points is None
+
+
+def test_prepare_ahead_is_opt_in(tmp_path) -> None:
+    assert load_robot_config("sim").loop.prepare_ahead is False
+    p = tmp_path / "robot.toml"
+    p.write_text("[loop]\nprepare_ahead = true\n")
+    assert load_robot_config(p).loop.prepare_ahead is True

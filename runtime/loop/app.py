@@ -184,8 +184,8 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
         models = load_models(build, profile, args.providers, max_steps, robot.loop.llm_stall_s, args.memory,
                              args.keep_memory, robot.memory)
         memory, perception, policy = models.memory, models.perception, models.policy
-        # what a reader thread makes ahead of each step: the CLIP input and the memory's cell geometry
-        prepare = chain_prepares(perception.prepare, memory.prepare)
+        # opt-in ([loop] prepare_ahead): a reader thread makes the CLIP input and the memory's cell geometry ahead
+        prepare = chain_prepares(perception.prepare, memory.prepare) if robot.loop.prepare_ahead else None
         label = f"{build.preset} build ({profile.name} profile)"
     run = RunFolder(args.runs_dir, name=mode)
     timer = StageTimer()
