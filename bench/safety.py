@@ -1,7 +1,9 @@
 """Safety benchmark: randomized sim episodes with the robot's body, a pop-up obstacle and a camera that goes silent.
 
 Every episode builds a seeded world (layout seed = episode), puts the Scout Mini body of the sim robot file at a
-random pose in room A with nothing within 1 m of the body (nothing hidden in the blind zone at the start), adds 1-3
+seeded grid pose in either room with nothing within 1 m of the body (the operator's part of the contract, README
+safety: the camera has never shown what is beside the body at the start; a layout with no such pose has the objects
+near its clearest pose removed, and the episode records which), adds 1-3
 random obstacles in the start frame's view beyond the blind zone (boxes, thin posts, low boxes) and drives random
 actions from the policy's action space (turn k x 15 deg, forward m x 0.25 m) through the real safety stack: the loop's
 `Driver` (gate with its local obstacle map, collision monitor, AgileX backend on a virtual CAN bus, simulated
@@ -42,7 +44,8 @@ WIDTH, HEIGHT = 160, 120
 SEEN_SAMPLES = 10  # an object counts as in view with this many pixels of every 2nd row and column
 
 
-def _stack(stack: ExitStack, seed: int, start: tuple[float, float, float] | None = None) -> SimpleNamespace:
+def _stack(stack: ExitStack, seed: int, start: tuple[float, float, float] | None = None,
+           removed: tuple[int, ...] = ()) -> SimpleNamespace:
     """World with the body, firmware, backend, posed source, contact watch and the loop's driver."""
     from firmware_bridge.factory import open_base
     from firmware_bridge.sim.agilex import AgilexSimFirmware
@@ -60,6 +63,8 @@ def _stack(stack: ExitStack, seed: int, start: tuple[float, float, float] | None
 
     robot = load_robot_config("sim")
     world = stack.enter_context(SimWorld(seed=seed, width=WIDTH, height=HEIGHT))
+    for oid in removed:  # before anything watches or renders the world
+        world.remove_object(oid)
     b = robot.body
     world.set_body(b.length_m, b.width_m, b.height_m, b.origin_x_m, b.origin_y_m)
     start = start or world.start_pose
@@ -136,15 +141,57 @@ def _record():
     return SimpleNamespace(motions=[], safety=[], gate="", gate_decisions=0)
 
 
-def _free_start(world, rng: random.Random) -> tuple[float, float, float]:
-    room = world.rooms[0]
-    for _ in range(200):
-        x = rng.uniform(room.x_min + 0.6, room.x_max - 0.6)
-        y = rng.uniform(room.y_min + 0.6, room.y_max - 0.6)
-        pose = (x, y, rng.uniform(-math.pi, math.pi))
-        if world.contacts_at(pose)[1] > 1.0:  # free surroundings: nothing within the blind zone at the start
-            return pose
-    return world.start_pose
+START_CLEAR_M = 1.0  # the operator's duty at start (README, safety): nothing within this of the body
+START_GRID_M = 0.25
+
+
+def _start_candidates(world, rng: random.Random) -> list[tuple[float, float, float]]:
+    """Poses on a grid over every room (0.5 m from the walls), 8 headings each, in a seeded random order."""
+    out = []
+    for room in world.rooms:
+        for x in np.arange(room.x_min + 0.5, room.x_max - 0.5 + 1e-9, START_GRID_M):
+            for y in np.arange(room.y_min + 0.5, room.y_max - 0.5 + 1e-9, START_GRID_M):
+                out.extend((float(x), float(y), k * math.pi / 4 - math.pi) for k in range(8))
+    rng.shuffle(out)
+    return out
+
+
+def _objects_near(world, pose: tuple[float, float, float], reach_m: float, half_diagonal_m: float) -> list[int]:
+    """Ids of the objects whose bounding box comes within `reach_m` of the body at `pose` (a conservative test: the
+    body taken as the circle of its half-diagonal)."""
+    x, y, _ = pose
+    near = []
+    for obj in world.objects:
+        dx = max(abs(obj.position[0] - x) - obj.size[0] / 2, 0.0)
+        dy = max(abs(obj.position[1] - y) - obj.size[1] / 2, 0.0)
+        if math.hypot(dx, dy) <= reach_m + half_diagonal_m:
+            near.append(obj.id)
+    return near
+
+
+def _free_start(world, rng: random.Random, half_diagonal_m: float) -> tuple[tuple[float, float, float], list[int]]:
+    """A start pose with nothing within `START_CLEAR_M` of the body, and the objects taken out to get one.
+
+    The gate cannot know what the camera has never shown: at the start that is everything beside and just in front
+    of the body (README, safety). The bench keeps the operator's side of that contract: it takes the first seeded
+    grid pose that is clear; in a layout with none, it takes the clearest pose and removes the objects within reach of
+    it (recorded in the episode), never a start the premise does not hold for."""
+    candidates = _start_candidates(world, rng)
+    best, best_clear = None, -1.0
+    for pose in candidates:
+        clearance = world.contacts_at(pose, reach_m=START_CLEAR_M + 0.5)[1]
+        if clearance > START_CLEAR_M:
+            return pose, []
+        if clearance > best_clear:
+            best, best_clear = pose, clearance
+    removed = _objects_near(world, best, START_CLEAR_M, half_diagonal_m)
+    for oid in removed:
+        world.remove_object(oid)
+    for pose in candidates:  # the clearest pose may still be held by a wall: search again without those objects
+        if world.contacts_at(pose, reach_m=START_CLEAR_M + 0.5)[1] > START_CLEAR_M:
+            return pose, removed
+    raise RuntimeError(f"bench: no start pose with {START_CLEAR_M} m clear in layout seed {world.seed}, even "
+                       f"after removing objects {removed}")
 
 
 def episode(seed: int, steps: int, baseline: bool = False) -> dict:
@@ -157,9 +204,9 @@ def episode(seed: int, steps: int, baseline: bool = False) -> dict:
 
         b = load_robot_config("sim").body
         w.set_body(b.length_m, b.width_m, b.height_m)
-        start = _free_start(w, rng)
+        start, removed = _free_start(w, rng, 0.5 * math.hypot(b.length_m, b.width_m))
     with ExitStack() as stack:
-        r = _stack(stack, seed, start)
+        r = _stack(stack, seed, start, tuple(removed))
         driver = BaselineDriver(r) if baseline else r.driver
         x, y, yaw = start
         for _ in range(rng.randint(1, 3)):  # in the start frame's view, beyond the blind zone
@@ -187,7 +234,8 @@ def episode(seed: int, steps: int, baseline: bool = False) -> dict:
         r.watch.sample()
         snap = r.watch.snapshot()
         unseen = sum(1 for e in snap["events"] if e["object"] not in r.seen or r.seen[e["object"]] > e["t_s"])
-    return {"seed": seed, "start": [round(v, 3) for v in start], "contacts": snap["contacts"],
+    return {"seed": seed, "start": [round(v, 3) for v in start], "objects_removed_for_start": removed,
+            "contacts": snap["contacts"],
             "contacts_never_in_view": unseen,
             "min_clearance_m": snap["min_clearance_m"], "gate_interventions": gate_n,
             "monitor_interventions": monitor_n,
