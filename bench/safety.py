@@ -36,6 +36,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from bench.common import BenchRun
+from runtime.safety.mount_check import START_CLEAR_M  # the operator's part at start: nothing this near the body
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "bench" / "results" / "safety.json"
@@ -141,7 +142,6 @@ def _record():
     return SimpleNamespace(motions=[], safety=[], gate="", gate_decisions=0)
 
 
-START_CLEAR_M = 1.0  # the operator's duty at start (README, safety): nothing within this of the body
 START_GRID_M = 0.25
 
 

@@ -34,7 +34,7 @@ from runtime.policy.actions import MOVE_STEP_M, TURN_STEP_RAD
 from runtime.profiling import StageTimer
 from runtime.safety.collision_monitor import CollisionMonitor
 from runtime.safety.gate import ObstacleGate
-from runtime.safety.mount_check import check_mount
+from runtime.safety.mount_check import START_CLEAR_M, check_mount
 
 log = logging.getLogger(__name__)
 
@@ -159,6 +159,8 @@ def _check_mount(args: argparse.Namespace, robot: RobotConfig) -> Any:
     mount = check_mount(robot.extrinsic.T_base_cam(), robot.camera.nominal_K(), robot.camera.color_width,
                         robot.camera.color_height, robot.body, robot.safety, where=robot.path)
     log.info("camera mount: floor visible from %.2f m ahead of the bumper", mount.blind_zone_m)
+    log.info("safety: at the start the gate knows only what this first view shows; nothing may stand within "
+             "%.1f m of the body beside or just ahead of it (README, Safety)", START_CLEAR_M)
     return mount
 
 

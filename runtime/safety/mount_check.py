@@ -18,6 +18,8 @@ from runtime.errors import ConfigError
 from runtime.safety.config import SafetyConfig
 from runtime.safety.footprint import Footprint
 
+START_CLEAR_M = 1.0  # the operator keeps this much clear around the body at start: no frame has shown it yet
+
 
 @dataclass(frozen=True)
 class MountReport:
