@@ -38,3 +38,22 @@ def test_insert_into_one_run_and_into_interleaved_free_slots() -> None:
     more, data3 = _insert(store, 12, 2, rng)  # grows the buffers
     _check(store, more, data3, 2)
     assert store.n_alive == 10 + 12
+
+
+def test_age_fifo_drops_dead_slots_and_oldest_answers_the_same():
+    from runtime.memory.store import PatchStore
+
+    rng = np.random.default_rng(3)
+    a, b = PatchStore(4, 16), PatchStore(4, 16)
+    for seq in range(400):
+        for s in (a, b):
+            n = 300
+            s.insert(np.zeros((n, 3), np.float32), np.zeros(n, np.float32), np.zeros(n, np.float32),
+                     np.zeros((n, 4), np.float16), seq=seq)
+        dead = rng.choice(np.flatnonzero(a.alive[: a.high_water]), 290, replace=False)
+        a.release(dead)
+        b.release(dead)
+        b._compact_batches()  # b compacts every step, a only when its FIFO outgrows the live points
+    assert a._batch_entries <= 2 * a.n_alive + 65536
+    assert sum(x.size for _, x in b.batches) == b.n_alive
+    np.testing.assert_array_equal(a.oldest(1500), b.oldest(1500))

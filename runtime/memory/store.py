@@ -42,6 +42,7 @@ class PatchStore:
         self.high_water = 0  # slots [0, high_water) have ever been used
         self.n_alive = 0
         self.batches: deque[tuple[int, np.ndarray]] = deque()  # (seq, slots) in insertion order
+        self._batch_entries = 0  # slots held by `batches`, dead ones included (compacted in `_compact_batches`)
         self._grow(max(1, int(capacity)))
 
     def _grow(self, new_capacity: int) -> None:
@@ -49,9 +50,13 @@ class PatchStore:
         for name, dtype, shape, fill in _FIELDS:
             arr = getattr(self, name)
             shape = (self.feature_dim,) if shape is None else shape
-            new = np.empty((new_capacity, *shape), dtype=dtype)
+            # zero-filled fields come from calloc: the kernel maps the new tail lazily, so a doubled buffer's unused
+            # half (the fp16 features are most of a slot) costs no resident memory until slots are written
+            alloc = np.zeros if fill == 0 else np.empty
+            new = alloc((new_capacity, *shape), dtype=dtype)
             new[:old] = arr[:old]
-            new[old:] = fill
+            if fill != 0:
+                new[old:] = fill
             setattr(self, name, new)
         fresh = np.arange(new_capacity - 1, old - 1, -1, dtype=np.int64)
         self._free = np.concatenate([fresh, self._free[: self.n_free]])
@@ -93,7 +98,22 @@ class PatchStore:
         self.n_alive += n
         if n:
             self.batches.append((seq, slots))
+            self._batch_entries += n
+            if self._batch_entries > 2 * self.n_alive + 65536:
+                self._compact_batches()
         return slots
+
+    def _compact_batches(self) -> None:
+        """Drop the dead slots from the age FIFO (culled points never leave it otherwise: without eviction it grew
+        by one frame of slots per update, ~4.6 kB). Order is kept, so `oldest` answers the same; amortised O(1)."""
+        kept: deque[tuple[int, np.ndarray]] = deque()
+        total = 0
+        for seq, slots in self.batches:
+            live = slots[self.alive[slots] & (self.seq[slots] == seq)]
+            if live.size:
+                kept.append((seq, live))
+                total += live.size
+        self.batches, self._batch_entries = kept, total
 
     def release(self, slots: np.ndarray) -> None:
         """Mark slots dead and return them to the free list (slots must be alive and unique)."""
@@ -116,6 +136,7 @@ class PatchStore:
         got = 0
         while got < n and self.batches:
             seq, slots = self.batches.popleft()
+            self._batch_entries -= slots.size
             live = slots[self.alive[slots] & (self.seq[slots] == seq)]
             if live.size == 0:
                 continue
@@ -124,6 +145,7 @@ class PatchStore:
             got += take
             if take < live.size:
                 self.batches.appendleft((seq, live[take:]))
+                self._batch_entries += live.size - take
         return np.concatenate(out) if out else np.zeros(0, np.int64)
 
     def nbytes_per_slot(self) -> float:
@@ -161,4 +183,5 @@ class PatchStore:
         self.batches = deque(
             (int(s), flat[offs[i] : offs[i + 1]].copy()) for i, s in enumerate(st["store.batch_seq"])
         )
+        self._batch_entries = int(flat.size)
         return self
