@@ -11,7 +11,7 @@ import pytest
 from runtime.compat import CompatProfile, get_compat
 from runtime.errors import ConfigError, FrameError, PoseError
 from runtime.memory import Memory, MemoryConfig
-from runtime.memory.instances import SIZE_CLASS_RATIO, SMALL_SET_POINTS, size_classes
+from runtime.memory.instances import SIZE_CLASS_RATIO, SMALL_SET_POINTS, bounded_calls, size_classes
 from runtime.memory.zones import cell_codes
 from tests.test_memory_support import (
     Box,
@@ -237,3 +237,13 @@ def test_bad_inputs_raise_clear_errors():
         MemoryConfig(cull_near_m=4.0)
     with pytest.raises(ConfigError, match="compat profile"):
         Memory(nets, "nonsense")
+
+
+def test_bounded_calls_cap_point_pairs_per_call_and_keep_every_set_once():
+    sizes = np.array([2048, 2000, 1100, 1030, 1500, 40, 3])
+    for cls in size_classes(sizes):
+        calls = bounded_calls(sizes, cls, max_pairs=2049 * 2049)
+        assert np.concatenate(calls).tolist() == cls.tolist()  # same sets, same order
+        for c in calls:
+            assert c.size == 1 or c.size * (sizes[c].max() + 1) ** 2 <= 2049 * 2049
+    assert [c.tolist() for c in bounded_calls(np.array([5000, 4000]), np.array([0, 1]), max_pairs=100)] == [[0], [1]]

@@ -29,6 +29,10 @@ def centre_of(store: PatchStore, slots: np.ndarray) -> np.ndarray:
 # A padded key is masked, so the embeddings are the same bits either way (tests/test_memory_instances.py).
 SIZE_CLASS_RATIO = 2.0
 SMALL_SET_POINTS = 64
+# The encoder's attention scratch is batch x heads x (padded length + 1)^2 floats, and onnxruntime keeps the largest
+# call's scratch (arena) or faults it in afresh on every call (no arena): a size class is split so that no call holds
+# more point pairs than this (one set at the Scout's max_points_per_encoding of 2048); a larger single set is one call.
+MAX_PAIRS_PER_CALL = 2049 * 2049
 
 
 def size_classes(sizes: np.ndarray, ratio: float = SIZE_CLASS_RATIO,
@@ -44,6 +48,21 @@ def size_classes(sizes: np.ndarray, ratio: float = SIZE_CLASS_RATIO,
             top = int(sizes[i])
         batches[-1].append(i)
     return [np.asarray(b, dtype=np.int64) for b in batches]
+
+
+def bounded_calls(sizes: np.ndarray, idx: np.ndarray, max_pairs: int = MAX_PAIRS_PER_CALL) -> list[np.ndarray]:
+    """`idx` (one size class, largest first) cut into consecutive calls of at most `max_pairs` padded point pairs
+    (batch x (longest + 1)^2); a single set above the bound is a call of its own. Embeddings are the same bits."""
+    out: list[np.ndarray] = []
+    start, top = 0, 0
+    for j, i in enumerate(idx.tolist()):
+        if j > start and (j - start + 1) * (top + 1) ** 2 > max_pairs:
+            out.append(idx[start:j])
+            start = j
+        if j == start:
+            top = int(sizes[i])
+    out.append(idx[start:])
+    return out
 
 
 def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray, norm_of_world_position: bool
@@ -95,7 +114,7 @@ def encode_point_sets(
     sets = [_subsample(s, cap) for s in sets]
     sizes = np.fromiter((s.size for s in sets), dtype=np.int64, count=len(sets))
     out = np.empty((len(sets), store.feature_dim), np.float32)
-    for idx in size_classes(sizes):
+    for idx in (call for cls in size_classes(sizes) for call in bounded_calls(sizes, cls)):
         batch = _padded_batch(store, [sets[i] for i in idx], centres[idx], norm_of_world_position)
         emb = np.asarray(networks.encode_instances(*batch), dtype=np.float32)
         if emb.shape != (idx.size, store.feature_dim):
