@@ -53,3 +53,33 @@ def test_size_classes_give_the_same_embeddings_as_one_padded_call(tiny_build):
                       for i, s in enumerate(sets)])
     np.testing.assert_allclose(by_class, one_call, atol=1e-6)
     np.testing.assert_allclose(by_class, alone, atol=1e-6)
+
+
+class _Recording:
+    """The real ORT networks, with the instance encoder's input shapes written down."""
+
+    def __init__(self, nets: OnnxMemoryNetworks) -> None:
+        self.nets, self.feature_dim, self.shapes = nets, nets.feature_dim, []
+
+    def encode_instances(self, features, pos_features, mask):
+        self.shapes.append(features.shape)
+        return self.nets.encode_instances(features, pos_features, mask)
+
+    def encode_zones(self, *args):
+        return self.nets.encode_zones(*args)
+
+    def discriminate(self, *args):
+        return self.nets.discriminate(*args)
+
+
+def test_warm_up_runs_the_largest_capped_call_once_and_stores_nothing(tiny_build):
+    build = load_build(tiny_build)
+    nets = _Recording(OnnxMemoryNetworks.from_build(build))
+    d = nets.feature_dim
+    capped = Memory(nets, build.compat, MemoryConfig(feature_dim=d, max_points_per_encoding=300))
+    capped.warm_up()
+    assert nets.shapes == [(1, 300, d)]
+    assert capped.store.n_alive == 0 and len(capped.instances) == 0 and capped.frame_count == 0
+    nets.shapes.clear()
+    Memory(nets, build.compat, MemoryConfig(feature_dim=d)).warm_up()  # no cap: no largest call to make
+    assert nets.shapes == []

@@ -90,11 +90,12 @@ def test_only_the_named_sessions_spin(scale_build: FolderBuild) -> None:
 
 
 def test_shape_varying_graphs_plan_per_call_and_the_vision_towers_keep_their_plan(scale_build: FolderBuild) -> None:
-    """Memory-pattern plans and the CPU arena are kept per input shape by ORT: off for the graphs whose shapes vary
-    (the soak's RSS grows without bound otherwise), on for the fixed-shape vision towers."""
+    """Memory-pattern plans are kept per input shape by ORT: off for the graphs whose shapes vary (the soak's RSS grows
+    without bound otherwise), on for the fixed-shape vision towers. Every session keeps the CPU arena (the memory
+    bounds its encoder calls, `instances.MAX_PAIRS_PER_CALL`)."""
     factory = SessionFactory(scale_build)
     instance, decoder, clip = (factory.options(n) for n in ("instance_encoder", "decoder", "memory_clip"))
-    assert not instance.enable_mem_pattern and not instance.enable_cpu_mem_arena
+    assert not instance.enable_mem_pattern and instance.enable_cpu_mem_arena
     assert not decoder.enable_mem_pattern and decoder.enable_cpu_mem_arena
     assert clip.enable_mem_pattern and clip.enable_cpu_mem_arena
 

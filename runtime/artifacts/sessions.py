@@ -51,12 +51,14 @@ _ORT_DTYPES = {
 
 
 # Graphs whose input shapes change from call to call (point sets of any size, instance and zone counts, the decoder's
-# growing KV cache). ORT's memory-pattern planner keeps one plan per input shape seen, and its CPU arena keeps the
-# peak of every shape: over a long run both grow without bound (`make bench-soak`). These sessions plan per call
-# instead; the memory networks also allocate without the arena. The vision towers see one shape and keep both.
+# growing KV cache). ORT's memory-pattern planner keeps one plan per input shape seen: over a long run it grows without
+# bound (`make bench-soak`), so these sessions plan per call. They keep the CPU arena: it holds the largest call's
+# scratch, which the memory bounds (`instances.MAX_PAIRS_PER_CALL`, `max_points_per_encoding`); without it every call
+# mallocs its attention scratch afresh, and above glibc's 32 MB mmap threshold the kernel zero-faults it in each time
+# (a [1,2048] instance encoding: 180 ms, 124 ms of it system time, against 75 ms with the arena, 2-core VM).
 _SHAPE_VARYING = frozenset({"instance_encoder", "zone_encoder", "merge_discriminator", "patch_position_head",
                             "instance_head", "zone_head", "decoder"})
-_NO_ARENA = _SHAPE_VARYING - {"decoder"}
+_NO_ARENA: frozenset[str] = frozenset()
 
 
 class SessionError(Dynam3DError):

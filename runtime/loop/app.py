@@ -64,6 +64,7 @@ def load_models(build: Any, profile: CompatProfile, providers: str = "cpu", max_
     t0 = time.perf_counter()
     config = memory_limits.memory_config(build.feature_dim) if memory_limits is not None else None
     memory = Memory(OnnxMemoryNetworks.from_build(build, sessions), profile, config)
+    memory.warm_up()
     if memory_path and Path(memory_path).exists():
         memory.load(memory_path)
         log.info("memory loaded from %s: %s", memory_path, memory.summary())

@@ -74,6 +74,18 @@ class Memory(MemorySnapshot):
         self.last_geometry: CellGeometry | None = None
         self._points_world: np.ndarray | None = None
 
+    def warm_up(self) -> None:
+        """Run the instance encoder once at its largest call (`max_points_per_encoding` points), before the robot
+        moves: onnxruntime's arena then holds the largest call's scratch from the start, so the resident size is
+        known at start-up and does not step up when the first instance reaches the cap an hour into a run. Without
+        a cap there is no largest call, and nothing is run."""
+        cap = self.config.max_points_per_encoding
+        if cap is None:
+            return
+        d = self.config.feature_dim
+        self.networks.encode_instances(np.zeros((1, cap, d), np.float32), np.zeros((1, cap, 7), np.float32),
+                                       np.ones((1, cap), bool))
+
     # ------------------------------------------------------------------------------------------ update
     def prepare(self, frame: Frame) -> Frame:
         """Make the frame's cell geometry and depth summary ahead of its update (for a reader thread; reads only
