@@ -49,6 +49,17 @@ def _drift(lap: int) -> np.ndarray:
     return T
 
 
+def _map_mb(memory) -> float:
+    """Bytes the map's own data holds: the store's touched slots and its age list, the voxel index, the instance
+    and zone tables. RSS minus this is the process around the map (runtime, ORT, allocator)."""
+    store = memory.store
+    total = store.nbytes_per_slot() * store.high_water + sum(b.nbytes for _, b in store.batches)
+    total += sum(b.slots.nbytes + b.positions.nbytes for b in memory.index.buckets.values())
+    for table in (memory.instances, memory.zones):
+        total += table.features.nbytes + table.positions.nbytes
+    return total / 1e6
+
+
 def _fixture_frames(perception) -> list[tuple]:
     from runtime.frames.tum import TumFolder
 
@@ -89,6 +100,7 @@ def run(frames: int, save_every: int, time_limit_s: float) -> dict:
     robot = load_robot_config("scout_mini_d435i")
     config = robot.memory.memory_config(build.feature_dim)
     memory = Memory(OnnxMemoryNetworks.from_build(build, sessions), profile, config)
+    memory.warm_up()  # as the runtime does at start (runtime/loop/app.py)
     with Perception(sessions, profile, overlap=False) as perception:
         fixtures = _fixture_frames(perception)
     update_ms: list[float] = []
@@ -117,7 +129,8 @@ def run(frames: int, save_every: int, time_limit_s: float) -> dict:
             fds.append(_open_fds())
             if k % 50 == 0 or k == frames - 1:
                 series.append({"frame": k, "points": memory.store.n_alive, "instances": len(memory.instances),
-                               "zones": len(memory.zones), "rss_mb": round(rss[-1], 1)})
+                               "zones": len(memory.zones), "rss_mb": round(rss[-1], 1),
+                               "map_mb": round(_map_mb(memory), 1)})
             if save_every and (k + 1) % save_every == 0:
                 t0 = time.perf_counter()
                 memory.save(target)
@@ -141,6 +154,7 @@ def run(frames: int, save_every: int, time_limit_s: float) -> dict:
         "bounds": {"max_points": config.max_points, "max_points_per_encoding": config.max_points_per_encoding},
         "rss_mb": {"first_1k": round(rss_first, 1), "last_1k": round(rss_last, 1),
                    "ratio": round(rss_last / rss_first, 3)},
+        "rss_minus_map_mb": _minus_map(series, done),
         "update_ms_p99": {"first_1k": round(first_u["p99"], 2), "last_1k": round(last_u["p99"], 2),
                           "ratio": round(last_u["p99"] / first_u["p99"], 3)},
         "update_ms_first_1k": first_u,
@@ -153,6 +167,15 @@ def run(frames: int, save_every: int, time_limit_s: float) -> dict:
         "_update_ms": update_ms,
         "_rss": rss,
     }
+
+
+def _minus_map(series: list[dict], frames: int) -> dict:
+    """RSS minus the map's own bytes (`_map_mb`), first vs last 1,000 frames from the 50-frame samples: what grows
+    besides the map itself (a leak, the allocator, ORT's caches)."""
+    first = [r["rss_mb"] - r["map_mb"] for r in series if r["frame"] < WINDOW]
+    last = [r["rss_mb"] - r["map_mb"] for r in series if r["frame"] >= frames - WINDOW]
+    f, la = float(np.mean(first)), float(np.mean(last))
+    return {"first_1k": round(f, 1), "last_1k": round(la, 1), "ratio": round(la / f, 3)}
 
 
 def after_cap(series: list[dict], cap: int | None) -> dict | None:
