@@ -62,6 +62,7 @@ FIGURES = [
     ("offload", "faults.reconnect_s", "offload: server restarted -> first answer", "s"),
     ("soak", "frames", "soak: frames of lifelong memory (tiny build, Scout bounds)", ""),
     ("soak", "rss_mb.ratio", "soak: RSS last 1k / first 1k frames (goal <= 1.1)", "x"),
+    ("soak", "rss_minus_map_mb.ratio", "soak: RSS minus the map's own bytes, last 1k / first 1k frames", "x"),
     ("soak", "update_ms_p99.ratio", "soak: update p99 last 1k / first 1k frames (goal <= 1.2)", "x"),
     ("soak", "update_ms_p99.last_1k", "soak: update p99, last 1k frames", "ms"),
 ]
