@@ -7,12 +7,15 @@ its ONNX networks, not CLIP. Every `--save-every` frames the map is saved atomic
 
 Recorded: `frames`, `rss_mb` (first/last 1,000 frames), `update_ms_p50/p95/p99` (first/last 1,000), open file
 descriptors first/last, points/instances/zones over time, the saves, provenance. Goals: RSS last/first <= 1.1,
-update p99 last/first <= 1.2. Writes bench/results/soak.json and soak.png.
+update p99 last/first <= 1.2. Writes bench/results/soak.json and soak.png. With `--max-points N` (`make
+bench-soak-capped`: 20,000, written to soak_capped.json) the map reaches its bound early, so the windows compare a
+full map with a full map; `rss_mb_after_cap` compares the 1,000 frames after the bound was reached with the last.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -82,7 +85,7 @@ def _stats(ms: list[float]) -> dict:
     return {"p50": float(np.percentile(a, 50)), "p95": float(np.percentile(a, 95)), "p99": float(np.percentile(a, 99))}
 
 
-def run(frames: int, save_every: int, time_limit_s: float) -> dict:
+def run(frames: int, save_every: int, time_limit_s: float, max_points: int | None = None) -> dict:
     import copy
 
     from runtime.artifacts.manifest import load_build
@@ -99,6 +102,8 @@ def run(frames: int, save_every: int, time_limit_s: float) -> dict:
     sessions = SessionFactory(build)
     robot = load_robot_config("scout_mini_d435i")
     config = robot.memory.memory_config(build.feature_dim)
+    if max_points is not None:  # a bound the map reaches early: the windows then compare a full map with a full map
+        config = dataclasses.replace(config, max_points=max_points)
     memory = Memory(OnnxMemoryNetworks.from_build(build, sessions), profile, config)
     memory.warm_up()  # as the runtime does at start (runtime/loop/app.py)
     with Perception(sessions, profile, overlap=False) as perception:
@@ -178,9 +183,10 @@ def _minus_map(series: list[dict], frames: int) -> dict:
     return {"first_1k": round(f, 1), "last_1k": round(la, 1), "ratio": round(la / f, 3)}
 
 
-def after_cap(series: list[dict], cap: int | None) -> dict | None:
-    """RSS once the map is full: the 1,000 frames after `points` first reaches 99% of `max_points` against the last
-    1,000 (from the 50-frame samples). The first 1,000 frames of a soak include the map's growth to its bound."""
+def after_cap(series: list[dict], cap: int | None, update_ms: list[float]) -> dict | None:
+    """RSS and update p99 once the map is full: the 1,000 frames after `points` first reaches 99% of `max_points`
+    against the last 1,000 (RSS from the 50-frame samples). The first 1,000 frames of a soak include the map's growth
+    to its bound."""
     if not cap:
         return None
     full = next((r["frame"] for r in series if r["points"] >= 0.99 * cap), None)
@@ -190,8 +196,12 @@ def after_cap(series: list[dict], cap: int | None) -> dict | None:
     last = [r["rss_mb"] for r in series if r["frame"] >= series[-1]["frame"] - WINDOW]
     if not first or series[-1]["frame"] - full < 2 * WINDOW:
         return None
+    p99_first = float(np.percentile(update_ms[full : full + WINDOW], 99))
+    p99_last = float(np.percentile(update_ms[-WINDOW:], 99))
     return {"cap_reached_at_frame": full, "first_1k_after_cap": round(float(np.mean(first)), 1),
-            "last_1k": round(float(np.mean(last)), 1), "ratio": round(float(np.mean(last) / np.mean(first)), 3)}
+            "last_1k": round(float(np.mean(last)), 1), "ratio": round(float(np.mean(last) / np.mean(first)), 3),
+            "update_ms_p99": {"first_1k_after_cap": round(p99_first, 2), "last_1k": round(p99_last, 2),
+                              "ratio": round(p99_last / p99_first, 3)}}
 
 
 def plot(res: dict, out: Path) -> None:
@@ -230,14 +240,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--save-every", type=int, default=2000, help="save the map atomically every N frames (0: never)")
     ap.add_argument("--time-limit-s", type=float, default=3000.0,
                     help="stop early (and record the real frame count) after this long")
+    ap.add_argument("--max-points", type=int, default=None,
+                    help="memory bound instead of the Scout file's 500,000 (a bound the map reaches early)")
     ap.add_argument("--out", type=Path, default=RESULTS / "soak.json")
     args = ap.parse_args(argv)
     bench_run = BenchRun.start()
-    res = run(args.frames, args.save_every, args.time_limit_s)
+    if args.max_points is not None and args.max_points < 576:
+        raise SystemExit("bench-soak: --max-points must be at least one frame of cells (576)")
+    res = run(args.frames, args.save_every, args.time_limit_s, args.max_points)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     plot(res, args.out.with_suffix(".png"))
+    res["rss_mb_after_cap"] = after_cap(res["series"], res["bounds"]["max_points"], res["_update_ms"])
     res = {k: v for k, v in res.items() if not k.startswith("_")}
-    res["rss_mb_after_cap"] = after_cap(res["series"], res["bounds"]["max_points"])
     res["goals"] = {"rss_ratio_max": 1.1, "update_p99_ratio_max": 1.2,
                     "rss_met": res["rss_mb"]["ratio"] <= 1.1, "update_p99_met": res["update_ms_p99"]["ratio"] <= 1.2}
     res["baseline"] = "the run's own first 1,000 frames (same process, same map bounds)"
