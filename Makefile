@@ -96,8 +96,8 @@ bench: bench-memory bench-memory-quality bench-export bench-perception bench-pol
 bench-soak: setup  ## 10,000 frames of lifelong memory: RSS, update p99, fds, points -> bench/results/soak.json
 	$(PY) -m bench.soak
 
-bench-soak-capped: setup  ## the soak with a 20,000-point bound the map reaches early (steady state) -> bench/results/soak_capped.json
-	$(PY) -m bench.soak --max-points 20000 --out bench/results/soak_capped.json
+bench-soak-capped: setup  ## the soak on the max_points bound alone (20,000, reached early; no density bound) -> bench/results/soak_capped.json
+	$(PY) -m bench.soak --max-points 20000 --no-density-bound --out bench/results/soak_capped.json
 
 bench-memory: setup  ## memory update, culling scaling, naive ratio -> bench/results/memory.json
 	$(PY) -m bench.memory

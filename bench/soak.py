@@ -7,9 +7,11 @@ its ONNX networks, not CLIP. Every `--save-every` frames the map is saved atomic
 
 Recorded: `frames`, `rss_mb` (first/last 1,000 frames), `update_ms_p50/p95/p99` (first/last 1,000), open file
 descriptors first/last, points/instances/zones over time, the saves, provenance. Goals: RSS last/first <= 1.1,
-update p99 last/first <= 1.2. Writes bench/results/soak.json and soak.png. With `--max-points N` (`make
-bench-soak-capped`: 20,000, written to soak_capped.json) the map reaches its bound early, so the windows compare a
-full map with a full map; `rss_mb_after_cap` compares the 1,000 frames after the bound was reached with the last.
+update p99 last/first <= 1.2. The Scout file's bounds include the density bound (8 points per 0.25 m cube), which
+is what keeps the map of a room seen again and again at a steady size. Writes bench/results/soak.json and soak.png.
+`make bench-soak-capped` (`--max-points 20000 --no-density-bound`, written to soak_capped.json) soaks the other
+bound alone: the map reaches 20,000 points early and then lives on oldest-first eviction; `rss_mb_after_cap`
+compares the 1,000 frames after the bound was reached with the last.
 """
 
 from __future__ import annotations
@@ -30,7 +32,8 @@ from bench.common import BenchRun, cpu_snapshot, others_share
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results"
 WINDOW = 1000
-CODE_PATHS = ("bench/soak.py", "runtime/memory", "runtime/geometry", "runtime/frames", "runtime/perception")
+CODE_PATHS = ("bench/soak.py", "runtime/memory", "runtime/geometry", "runtime/frames", "runtime/perception",
+              "runtime/config")
 
 
 def _rss_mb() -> float:
@@ -85,7 +88,8 @@ def _stats(ms: list[float]) -> dict:
     return {"p50": float(np.percentile(a, 50)), "p95": float(np.percentile(a, 95)), "p99": float(np.percentile(a, 99))}
 
 
-def run(frames: int, save_every: int, time_limit_s: float, max_points: int | None = None) -> dict:
+def run(frames: int, save_every: int, time_limit_s: float, max_points: int | None = None,
+        density_bound: bool = True) -> dict:
     import copy
 
     from runtime.artifacts.manifest import load_build
@@ -104,6 +108,8 @@ def run(frames: int, save_every: int, time_limit_s: float, max_points: int | Non
     config = robot.memory.memory_config(build.feature_dim)
     if max_points is not None:  # a bound the map reaches early: the windows then compare a full map with a full map
         config = dataclasses.replace(config, max_points=max_points)
+    if not density_bound:  # the max_points bound alone (bench-soak-capped)
+        config = dataclasses.replace(config, max_points_per_voxel=None)
     memory = Memory(OnnxMemoryNetworks.from_build(build, sessions), profile, config)
     memory.warm_up()  # as the runtime does at start (runtime/loop/app.py)
     with Perception(sessions, profile, overlap=False) as perception:
@@ -156,7 +162,8 @@ def run(frames: int, save_every: int, time_limit_s: float, max_points: int | Non
         "frames": done,
         "frames_requested": frames,
         "fixture_frames_per_lap": len(fixtures),
-        "bounds": {"max_points": config.max_points, "max_points_per_encoding": config.max_points_per_encoding},
+        "bounds": {"max_points": config.max_points, "max_points_per_encoding": config.max_points_per_encoding,
+                   "max_points_per_voxel": config.max_points_per_voxel, "density_voxel_m": config.density_voxel_m},
         "rss_mb": {"first_1k": round(rss_first, 1), "last_1k": round(rss_last, 1),
                    "ratio": round(rss_last / rss_first, 3)},
         "rss_minus_map_mb": _minus_map(series, done),
@@ -229,7 +236,9 @@ def plot(res: dict, out: Path) -> None:
     axes[2].set_ylabel("points")
     ax2.set_ylabel("instances")
     axes[2].set_xlabel("frame")
-    fig.suptitle(f"soak: {res['frames']} frames, tiny build, Scout Mini memory bounds")
+    b = res["bounds"]
+    fig.suptitle(f"soak: {res['frames']} frames, tiny build, max_points {b['max_points']}, "
+                 f"max_points_per_voxel {b['max_points_per_voxel']} ({b['density_voxel_m']} m)", fontsize=9)
     fig.tight_layout()
     fig.savefig(out, dpi=110)
 
@@ -242,12 +251,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="stop early (and record the real frame count) after this long")
     ap.add_argument("--max-points", type=int, default=None,
                     help="memory bound instead of the Scout file's 500,000 (a bound the map reaches early)")
+    ap.add_argument("--no-density-bound", action="store_true",
+                    help="drop the Scout file's max_points_per_voxel (soak the max_points bound alone)")
     ap.add_argument("--out", type=Path, default=RESULTS / "soak.json")
     args = ap.parse_args(argv)
     bench_run = BenchRun.start()
     if args.max_points is not None and args.max_points < 576:
         raise SystemExit("bench-soak: --max-points must be at least one frame of cells (576)")
-    res = run(args.frames, args.save_every, args.time_limit_s, args.max_points)
+    res = run(args.frames, args.save_every, args.time_limit_s, args.max_points, not args.no_density_bound)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     plot(res, args.out.with_suffix(".png"))
     res["rss_mb_after_cap"] = after_cap(res["series"], res["bounds"]["max_points"], res["_update_ms"])

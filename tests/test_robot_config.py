@@ -45,6 +45,12 @@ def test_yaw_of_the_camera_turns_its_axis_left() -> None:
         ("[memory]\nmax_points_per_encoding = 0\n", r"\[memory\] max_points_per_encoding"),
         ("[memory]\nmax_points = 1e6\n", "whole number"),
         ("[memory]\nmax_point = 1000\n", "max_point"),
+        ("[memory]\nmax_points_per_voxel = 0\n", r"\[memory\] max_points_per_voxel must be None or >= 1"),
+        ("[memory]\nmax_points_per_voxel = 2.5\n", r"\[memory\] max_points_per_voxel must be a whole number"),
+        ("[memory]\ndensity_voxel_m = 0.3\n", r"\[memory\] density_voxel_m \(0.3\) must divide index_voxel_m"),
+        ("[memory]\ndensity_voxel_m = 'fine'\n", r"\[memory\] density_voxel_m must be a finite number"),
+        ("[memory]\ndensity_voxel_m = nan\n", r"\[memory\] density_voxel_m must be a finite number"),
+        ("[memory]\ndensity_voxel_m = -0.25\n", r"\[memory\] density_voxel_m must be > 0"),
         ("[loop]\nprepare_ahead = 'yes'\n", r"\[loop\] prepare_ahead must be true or false"),
     ],
 )
@@ -78,6 +84,7 @@ def test_memory_limits_reach_the_memory(tiny_build) -> None:
     models = load_models(build, get_compat(build.compat), memory_limits=scout.memory)
     cfg = models.memory.config
     assert (cfg.feature_dim, cfg.max_points, cfg.max_points_per_encoding) == (build.feature_dim, 500_000, 2048)
+    assert (cfg.max_points_per_voxel, cfg.density_voxel_m) == (8, 0.25)
     plain = load_robot_config("sim").memory
     assert plain.memory_config(build.feature_dim).max_points is None
 

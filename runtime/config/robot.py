@@ -154,21 +154,27 @@ class MemoryLimits:
     """Bounds for a long run; absent = the reference's behaviour (no bound). See `runtime.memory.MemoryConfig`.
 
     `max_points` caps the stored patch points (oldest evicted first); `max_points_per_encoding` caps the member points
-    an instance re-encoding sees, so its encoder call stops growing with the instance (attention over N points).
+    an instance re-encoding sees, so its encoder call stops growing with the instance (attention over N points);
+    `max_points_per_voxel` keeps at most that many points (the newest) per cube of `density_voxel_m`, so the map of
+    rooms the robot stays in stops growing (`runtime.memory.density`).
     """
 
     max_points: int | None = None
     max_points_per_encoding: int | None = None
+    max_points_per_voxel: int | None = None
+    density_voxel_m: float = 0.25
 
     def __post_init__(self) -> None:
-        from runtime.memory.config import MemoryConfig
 
-        for name in ("max_points", "max_points_per_encoding"):
+        for name in ("max_points", "max_points_per_encoding", "max_points_per_voxel"):
             value = getattr(self, name)
             if value is not None and (isinstance(value, bool) or not isinstance(value, int)):
                 raise ConfigError(f"[memory] {name} must be a whole number, got {value!r}")
+        v = self.density_voxel_m
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ConfigError(f"[memory] density_voxel_m must be a finite number of metres, got {v!r}")
         try:
-            MemoryConfig(max_points=self.max_points, max_points_per_encoding=self.max_points_per_encoding)
+            self.memory_config(768)
         except ConfigError as exc:
             raise ConfigError(f"[memory] {str(exc).removeprefix('memory.')}") from None
 
@@ -177,7 +183,9 @@ class MemoryLimits:
         from runtime.memory.config import MemoryConfig
 
         return MemoryConfig(feature_dim=feature_dim, max_points=self.max_points,
-                            max_points_per_encoding=self.max_points_per_encoding)
+                            max_points_per_encoding=self.max_points_per_encoding,
+                            max_points_per_voxel=self.max_points_per_voxel,
+                            density_voxel_m=float(self.density_voxel_m))
 
 
 @dataclass(frozen=True)

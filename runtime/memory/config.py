@@ -14,7 +14,9 @@ class MemoryConfig:
     `max_points` bounds a lifelong map: when an insertion would exceed it, the oldest stored points (by insertion
     frame) are evicted first and their instances/zones updated as if culled. `None` means unbounded.
     `max_points_per_encoding` optionally caps how many member points an instance re-encoding sees (evenly strided
-    subsample); the reference has no cap (None).
+    subsample); the reference has no cap (None). `max_points_per_voxel` optionally bounds the stored points per
+    cube of `density_voxel_m` (the newest kept, see `runtime.memory.density`), so a map of a bounded space stops
+    growing; the reference has no bound (None).
     """
 
     feature_dim: int = 768
@@ -28,6 +30,8 @@ class MemoryConfig:
     index_voxel_m: float = 0.5
     max_points: int | None = None
     max_points_per_encoding: int | None = None
+    max_points_per_voxel: int | None = None
+    density_voxel_m: float = 0.25
     floor_z_m: float = 0.0
     initial_capacity: int = 4096
 
@@ -42,7 +46,7 @@ class MemoryConfig:
             )
         if self.cull_noise_m < 0:
             raise ConfigError(f"memory.cull_noise_m must be >= 0 (reference 0.1 m), got {self.cull_noise_m}")
-        for name in ("zone_size_m", "instance_radius_m", "zone_radius_m", "index_voxel_m"):
+        for name in ("zone_size_m", "instance_radius_m", "zone_radius_m", "index_voxel_m", "density_voxel_m"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"memory.{name} must be > 0, got {getattr(self, name)}")
         if self.max_points is not None and self.max_points < self.grid_size**2:
@@ -53,6 +57,14 @@ class MemoryConfig:
         if self.max_points_per_encoding is not None and self.max_points_per_encoding < 1:
             cap = self.max_points_per_encoding
             raise ConfigError(f"memory.max_points_per_encoding must be None or >= 1, got {cap}")
+        if self.max_points_per_voxel is not None and self.max_points_per_voxel < 1:
+            raise ConfigError(f"memory.max_points_per_voxel must be None or >= 1, got {self.max_points_per_voxel}")
+        ratio = self.index_voxel_m / self.density_voxel_m
+        if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:  # the density voxels must nest in the index voxels
+            raise ConfigError(
+                f"memory.density_voxel_m ({self.density_voxel_m}) must divide index_voxel_m ({self.index_voxel_m}) "
+                "a whole number of times, e.g. 0.25 or 0.125"
+            )
         if self.initial_capacity < 1:
             raise ConfigError(f"memory.initial_capacity must be >= 1, got {self.initial_capacity}")
 
@@ -68,4 +80,5 @@ class MemoryConfig:
         return d
 
 
-RUNTIME_BOUNDS = ("max_points", "max_points_per_encoding")  # applied on load, never part of a map's fingerprint
+# never part of a map's fingerprint: max_points applies on load, the others from the next update on
+RUNTIME_BOUNDS = ("max_points", "max_points_per_encoding", "max_points_per_voxel", "density_voxel_m")

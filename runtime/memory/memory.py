@@ -22,6 +22,7 @@ from runtime.half import to_float16
 from runtime.memory.background import background_segments
 from runtime.memory.config import MemoryConfig
 from runtime.memory.cull import frustum_cull_mask
+from runtime.memory.density import superseded
 from runtime.memory.frame_geometry import grid_for, prepare_frame_geometry, prepared_frame_geometry
 from runtime.memory.grid import CellGeometry, GridTransform, cell_geometry, memory_pose
 from runtime.memory.index import VoxelIndex
@@ -120,14 +121,17 @@ class Memory(MemorySnapshot):
         stats = UpdateStats()
         t0 = time.perf_counter()
 
-        dirty_cells = self._cull(frame, T, stats)  # 1. cull (reference §3)
+        stale: set[int] = set()  # instances that lost some points in steps 1-2, re-encoded with step 3's merges
+        dirty_cells = self._cull(frame, T, stats, stale)  # 1. cull (reference §3)
         t1 = time.perf_counter()
-        slots, flat_labels, keep, geom = self._insert(frame, T, feats, labels, grid, stats, dirty_cells)  # 2.
+        slots, flat_labels, keep, geom = self._insert(frame, T, feats, labels, grid, stats, dirty_cells, stale)  # 2.
+        stale = {r for r in stale if self.instances.alive[r]}
         t2 = time.perf_counter()
 
         # 3. 2D instances of this frame -> merge or create (reference §4.2-§4.4)
         dz = float(frame.T_world_cam[2, 3]) - float(T[2, 3])
-        frame_cells = self._group_segments(flat_labels[keep], slots, stats, dz, float(frame.T_world_cam[2, 3]))
+        frame_cells = self._group_segments(flat_labels[keep], slots, stats, dz, float(frame.T_world_cam[2, 3]),
+                                           stale, dirty_cells)
         t3 = time.perf_counter()
 
         # 4. zones of the cells this frame touched (+ cells changed by culling in the paper profile)
@@ -145,8 +149,9 @@ class Memory(MemorySnapshot):
         }
         return stats
 
-    def _cull(self, frame: Frame, T: np.ndarray, stats: UpdateStats) -> set[int]:
+    def _cull(self, frame: Frame, T: np.ndarray, stats: UpdateStats, stale: set[int]) -> set[int]:
         """Step 1: frustum culling before insertion (reference §3; "do not change the order"); returns zone cells.
+        Instances the profile re-encodes after a partial cull go to `stale` (re-encoded once, in step 3).
 
         A point can only be culled in front of depth + noise, so the farthest valid depth bounds the voxels to look at.
         """
@@ -167,7 +172,7 @@ class Memory(MemorySnapshot):
         )
         culled = cand[hit]
         stats.culled = int(culled.size)
-        return self._remove_points(culled, stats)
+        return self._remove_points(culled, stats, stale)
 
     def _insert(
         self,
@@ -178,8 +183,11 @@ class Memory(MemorySnapshot):
         grid: GridTransform | CropGeometry | None,
         stats: UpdateStats,
         dirty_cells: set[int],
+        stale: set[int],
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, CellGeometry]:
-        """Step 2: evict over capacity (adding to `dirty_cells`), store the frame's valid labelled cells.
+        """Step 2: drop what the new cells supersede (density bound) and evict over capacity (both adding to
+        `dirty_cells`), store the frame's valid labelled cells. Instances that lose some points are added to
+        `stale` (the profile re-encodes them in step 3, in one call with the instances it merges into).
 
         The cells are back-projected ahead by a reader thread where one ran `prepare`.
         """
@@ -192,12 +200,17 @@ class Memory(MemorySnapshot):
             geom = cell_geometry(frame, T, self.compat, grid)
         flat_labels = labels.reshape(-1)
         keep = np.flatnonzero(geom.valid & (flat_labels >= 0))
+        if cfg.max_points_per_voxel is not None:
+            replaced = superseded(self.store, self.index, geom.points_mem[keep], cfg.density_voxel_m,
+                                  cfg.max_points_per_voxel)
+            stats.replaced = int(replaced.size)
+            dirty_cells |= self._remove_points(replaced, stats, stale)
         if self.config.max_points is not None:
             over = self.store.n_alive + keep.size - self.config.max_points
             if over > 0:
                 evicted = self.store.oldest(over)
                 stats.evicted = int(evicted.size)
-                dirty_cells |= self._remove_points(evicted, stats)
+                dirty_cells |= self._remove_points(evicted, stats, stale)
         slots = self.store.insert(
             geom.points_mem[keep], geom.theta[keep], geom.scale_m[keep], to_float16(feats[keep]),
             seq=self.frame_count,
@@ -210,14 +223,18 @@ class Memory(MemorySnapshot):
         return slots, flat_labels, keep, geom
 
     def _group_segments(
-        self, labels: np.ndarray, slots: np.ndarray, stats: UpdateStats, dz: float, cam_z_world: float
+        self, labels: np.ndarray, slots: np.ndarray, stats: UpdateStats, dz: float, cam_z_world: float,
+        stale: set[int], dirty_cells: set[int],
     ) -> np.ndarray:
-        """Encode the frame's segments, decide merges, apply them; returns the zone cells of the segment centres.
+        """Encode the frame's segments, decide merges, apply them, and re-encode the merged and the `stale`
+        instances in one call (their old and new zone cells go to `dirty_cells`); returns the zone cells of the
+        segment centres.
 
         Floor/wall/ceiling segments (`background.py`) are flagged per point; the `paper` profile keeps them out of
         the instance layer (their points stay stored, for culling and the obstacle gate), `reference` keeps them.
         """
         if slots.size == 0:
+            self._reencode_stale(sorted(stale), dirty_cells)
             return np.zeros(0, np.int64)
         uniq, inv = np.unique(labels, return_inverse=True)
         order = np.argsort(inv, kind="stable")  # raster order within a segment
@@ -231,6 +248,7 @@ class Memory(MemorySnapshot):
         if self.compat.background == "drop":
             sets = [s for g, s in enumerate(sets) if not bg[g]]
             if not sets:
+                self._reencode_stale(sorted(stale), dirty_cells)
                 return np.zeros(0, np.int64)
         centres = np.stack([centre_of(self.store, s) for s in sets])
         prof, cfg = self.compat, self.config
@@ -254,11 +272,17 @@ class Memory(MemorySnapshot):
                 if t not in touched:
                     touched.append(t)
                 stats.merged += 1
-        self._reencode(touched)
+        self._reencode(touched + sorted(stale.difference(touched)), dirty_cells, stale)
         return np.unique(codes)
 
-    def _reencode(self, rows: list[int]) -> list[int]:
-        """Re-centre and re-encode instances from all their member points (one batched call); returns old cells."""
+    def _reencode_stale(self, rows: list[int], dirty_cells: set[int]) -> None:
+        """Re-encode instances that lost points to the density bound, their old and new zone cells made dirty."""
+        self._reencode(rows, dirty_cells, set(rows))
+
+    def _reencode(self, rows: list[int], dirty_cells: set[int] | None = None, stale: set[int] = frozenset()
+                  ) -> list[int]:
+        """Re-centre and re-encode instances from all their member points (one batched call); returns old cells.
+        The old and new zone cells of the rows in `stale` are added to `dirty_cells`."""
         if not rows:
             return []
         inst = self.instances
@@ -275,10 +299,15 @@ class Memory(MemorySnapshot):
             inst.positions[r] = centres[i]
             inst.set_cell(r, int(new_cells[i]))
         inst.mark_moved(rows)
+        if dirty_cells is not None:
+            for i, r in enumerate(rows):
+                if r in stale:
+                    dirty_cells.update((old_cells[i], int(new_cells[i])))
         return old_cells
 
-    def _remove_points(self, slots: np.ndarray, stats: UpdateStats) -> set[int]:
-        """Drop points (culled or evicted) and update their instances/zones; returns zone cells to refresh.
+    def _remove_points(self, slots: np.ndarray, stats: UpdateStats, defer: set[int] | None = None) -> set[int]:
+        """Drop points (culled, evicted or superseded) and update their instances/zones; returns zone cells to
+        refresh. With `defer`, the instances the profile re-encodes after a partial loss are added to it instead.
 
         Owners only get their live counts lowered (their member arrays are filtered lazily on the next read), so the
         cost does not grow with the number of instances a cull touches.
@@ -305,7 +334,9 @@ class Memory(MemorySnapshot):
                     dirty.add(cell)
             inst.delete(r)
             stats.discarded += 1
-        if self.compat.reencode_on_partial_cull and partial.size:
+        if self.compat.reencode_on_partial_cull and partial.size and defer is not None:
+            defer.update(partial.tolist())
+        elif self.compat.reencode_on_partial_cull and partial.size:
             rows = partial.tolist()
             old_cells = self._reencode(rows)
             dirty.update(old_cells)

@@ -15,7 +15,8 @@ class UpdateStats:
     """What one update did, and how long its stages took (ms)."""
 
     culled: int = 0
-    evicted: int = 0
+    evicted: int = 0  # oldest points dropped for max_points
+    replaced: int = 0  # points dropped for the density bound: newer points of the same voxel took their place
     inserted: int = 0
     segments: int = 0
     merged: int = 0

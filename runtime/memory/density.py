@@ -1,0 +1,47 @@
+"""The density bound: at most N stored points per small voxel, newest kept, so a lifelong map reaches a steady size.
+
+The public code keeps every cell of every frame until it is culled (reference §2.3); its episodes are 50 frames long.
+A robot that patrols the same rooms for hours re-observes the same surfaces thousands of times, and the copies that
+culling cannot reach (behind a surface seen again under odometry drift, beyond the 3 m culling depth) pile up until
+`max_points` evicts the oldest points of the whole map, which are the places visited first, not the copies. Bounding
+the points per voxel makes a new observation replace the oldest observations of the same place only, so the map of a
+bounded space stops growing and what lies elsewhere is kept.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from runtime.memory.index import VoxelIndex, voxel_codes
+from runtime.memory.store import PatchStore
+
+
+def superseded(
+    store: PatchStore, index: VoxelIndex, new_positions: np.ndarray, voxel_m: float, max_per_voxel: int
+) -> np.ndarray:
+    """Slots of stored points to drop before inserting `new_positions` [n,3] so no voxel of `voxel_m` holds more
+    than `max_per_voxel` points afterwards (the newest stored points of a voxel are kept first).
+
+    The new points are all kept, even where one frame alone puts more than `max_per_voxel` cells into a voxel (close
+    to a surface): a frame is never thinned against itself. Candidates come from the index voxels of the new
+    points, so the cost grows with the points near the new ones, not with the map.
+    """
+    if new_positions.shape[0] == 0 or store.n_alive == 0:
+        return np.zeros(0, np.int64)
+    new_codes = voxel_codes(np.floor(new_positions / voxel_m))
+    wanted, n_new = np.unique(new_codes, return_counts=True)
+    cand, cand_pos = index.gather_with_positions(np.unique(index.codes_of(new_positions)))
+    if cand.size == 0:
+        return np.zeros(0, np.int64)
+    old_codes = voxel_codes(np.floor(cand_pos / voxel_m))
+    at = np.clip(np.searchsorted(wanted, old_codes), 0, wanted.size - 1)
+    shared = wanted[at] == old_codes
+    cand, old_codes, at = cand[shared], old_codes[shared], at[shared]
+    if cand.size == 0:
+        return np.zeros(0, np.int64)
+    room = np.maximum(0, max_per_voxel - n_new[at])  # old points a voxel may keep beside the new ones
+    order = np.lexsort((-cand, -store.seq[cand], old_codes))  # per voxel, newest first (later slot first on a tie)
+    codes_sorted = old_codes[order]
+    starts = np.flatnonzero(np.r_[True, codes_sorted[1:] != codes_sorted[:-1]])
+    rank = np.arange(codes_sorted.size) - np.repeat(starts, np.diff(np.r_[starts, codes_sorted.size]))
+    return np.sort(cand[order][rank >= room[order]])
