@@ -3,7 +3,8 @@
 For each held-out seed (`sim.scenarios.HELDOUT_SEEDS`, never used to tune the segmenter) and each scenario (static;
 dynamic: one object removed, one moved while the robot is away), the tiny build's CLIP features and the weight-free
 segmenter's segments are computed once per frame; the memory is then built four times from the same inputs: both
-compat profiles x ground-truth masks / the segmenter. Metrics (runtime/memory/evaluation.py): purity_weighted,
+compat profiles x ground-truth masks / the segmenter, and once more per profile with GT masks under the Scout Mini
+file's density bound (`PROFILE/gt+density`). Metrics (runtime/memory/evaluation.py): purity_weighted,
 coverage, instances_per_object, background_share, removed_points_after_revisit (goal 0), new_place_instance_found
 (goal true); and the segmenter's mean best-match IoU on the held-out frames (goal >= 0.75), with the share of small
 objects (2-5 % of the image) it finds (best IoU >= 0.5). The tiny build's default profile is marked.
@@ -23,7 +24,7 @@ import numpy as np
 from bench.common import BenchRun
 
 CODE_PATHS = ("bench/memory_quality.py", "runtime/memory", "runtime/perception", "runtime/geometry",
-              "runtime/compat.py", "sim")
+              "runtime/compat.py", "runtime/config/robots/scout_mini_d435i.toml", "sim")
 
 OUT = Path(__file__).resolve().parent / "results" / "memory_quality.json"
 # re-encodings see at most this many member points (evenly strided): big structure instances would otherwise cost
@@ -58,6 +59,18 @@ def segmenter_scores(frames: list) -> dict:
     return {"ious": ious, "small_found": small}
 
 
+def _density_config(build):
+    """The comparison runs' config: the Scout Mini file's density bound, the same encoding cap as the others."""
+    import dataclasses
+
+    from runtime.config.robot import load_robot_config
+    from runtime.memory import MemoryConfig
+
+    scout = load_robot_config("scout_mini_d435i").memory
+    return dataclasses.replace(MemoryConfig(feature_dim=build.feature_dim, max_points_per_encoding=ENCODE_CAP),
+                               max_points_per_voxel=scout.max_points_per_voxel, density_voxel_m=scout.density_voxel_m)
+
+
 def run_seed(seed: int, scenario: str, n: int, build, sessions, nets) -> dict:
     from runtime.compat import get_compat
     from runtime.memory import MemoryConfig
@@ -84,6 +97,9 @@ def run_seed(seed: int, scenario: str, n: int, build, sessions, nets) -> dict:
                                    MemoryConfig(feature_dim=build.feature_dim, max_points_per_encoding=ENCODE_CAP))
             rep["seconds"] = round(time.perf_counter() - t0, 2)
             out["runs"][f"{profile}/{masks}"] = rep
+        # the same GT-mask run under the Scout file's density bound: what the lifelong bound costs an episode
+        rep, _ = run_and_score(frames, feats, gt, nets, get_compat(profile), truth, _density_config(build))
+        out["runs"][f"{profile}/gt+density"] = rep
     out["segmenter"] = segmenter_scores(frames)
     return out
 
@@ -165,6 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     results = {
         "build": {"preset": build.preset, "weights_source": build.weights_source, "default_profile": build.compat},
         "seeds_heldout": args.seeds, "seeds_tuning": list(TUNING_SEEDS), "max_points_per_encoding": ENCODE_CAP,
+        "density_bound": {k: getattr(_density_config(build), k) for k in ("max_points_per_voxel", "density_voxel_m")},
         "frames_per_scenario": args.frames, "image": [320, 240],
         "seconds": round(time.time() - t0, 1),
         **summarise(per, build.compat),

@@ -15,12 +15,15 @@ __all__ = ["ServeProcess", "free_port", "robot_cmd", "robot_file", "run_robot", 
 STATIC = str(DATA / "static")
 
 
-def robot_file(tmp_path: Path, name: str, **remote: object) -> Path:
-    """A robot TOML for the sim base with a `[remote]` section (values as TOML literals)."""
+def robot_file(tmp_path: Path, name: str, memory: dict | None = None, **remote: object) -> Path:
+    """A robot TOML for the sim base with a `[remote]` section (values as TOML literals) and, given `memory`, a
+    `[memory]` section."""
     lines = [f'name = "{name}"', "[base]", 'backend = "agilex"', 'interface = "virtual"',
              f'channel = "remote-test-{name}"', 'limits_preset = "scout_mini"',
-             "[extrinsic]", "xyz_m = [0.0, 0.0, 1.25]", "rpy_rad = [0.0, 0.25, 0.0]",  # the sim's pitched mount
-             "[remote]"]
+             "[extrinsic]", "xyz_m = [0.0, 0.0, 1.25]", "rpy_rad = [0.0, 0.25, 0.0]"]  # the sim's pitched mount
+    if memory:
+        lines += ["[memory]", *(f"{k} = {json.dumps(v)}" for k, v in memory.items())]
+    lines += ["[remote]"]
     lines += [f"{k} = {json.dumps(v)}" for k, v in remote.items()]
     path = tmp_path / f"{name}.toml"
     path.write_text("\n".join(lines) + "\n")

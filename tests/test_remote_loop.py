@@ -53,6 +53,35 @@ def test_two_robots_on_one_server_keep_separate_memories(tiny_build, tmp_path) -
     assert the_run(tmp_path / "runs-r2")[1]["memory"]["frames"] == 2
 
 
+def test_the_server_bounds_each_robots_memory_by_its_robot_file(tiny_build, tmp_path) -> None:
+    """The robot file's [memory] section travels with the frames: the server's map of r1 stays within r1's
+    max_points, while r2 (no section) keeps the reference's unbounded memory on the same fixture."""
+    port = free_port()
+    r1 = robot_file(tmp_path, "r1", memory={"max_points": 700, "max_points_per_voxel": 8, "density_voxel_m": 0.25})
+    r2 = robot_file(tmp_path, "r2")
+    with ServeProcess(tiny_build, port, tmp_path / "mem", "r1,r2") as server:
+        for robot in (r1, r2):
+            out = run_robot(server.endpoint, robot, tmp_path / f"runs-{robot.stem}", steps=3)
+            assert out.returncode == 0, out.stderr[-3000:]
+    points = {r: read_header(tmp_path / "mem" / f"{r}.d3m")["summary"]["points"] for r in ("r1", "r2")}
+    assert points["r1"] <= 700 < points["r2"], points
+    assert "robot r1: memory bounds MemoryLimits(max_points=700" in server.log, server.log[-2000:]
+
+
+def test_bad_memory_limits_from_a_robot_are_a_config_error() -> None:
+    import pytest
+
+    from runtime.errors import ConfigError
+    from runtime.remote.robots import parse_memory_limits
+
+    assert parse_memory_limits(None).max_points is None
+    assert parse_memory_limits({"max_points_per_voxel": 8}).max_points_per_voxel == 8
+    for raw, match in (([1, 2], "must be a table"), ({"max_pts": 5}, r"unknown \[memory\] key\(s\) \['max_pts'\]"),
+                       ({"max_points": "many"}, "whole number"), ({"density_voxel_m": 0.3}, "must divide")):
+        with pytest.raises(ConfigError, match=match):
+            parse_memory_limits(raw)
+
+
 def test_run_without_build_or_remote_is_refused(tmp_path) -> None:
     out = subprocess.run([*robot_cmd("tcp/127.0.0.1:1", robot_file(tmp_path, "r1"), tmp_path / "runs")[:4],
                           "--source", "sim"], cwd=REPO, capture_output=True, text=True, timeout=120)

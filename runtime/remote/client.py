@@ -36,8 +36,10 @@ RETRY_PAUSE_S = 0.05  # between attempts while the server is away (a closed chan
 class RemoteStepProvider:
     """Decides frames on the server at `config`'s endpoint for robot `robot_id`, trusting only `settings.server_id`."""
 
-    def __init__(self, config: Any, robot_id: str, settings: RemoteConfig, max_steps: int = 50) -> None:
+    def __init__(self, config: Any, robot_id: str, settings: RemoteConfig, max_steps: int = 50,
+                 memory_limits: dict | None = None) -> None:
         self.robot_id, self.settings, self.max_steps = robot_id, settings, max_steps
+        self.memory_limits = dict(memory_limits or {})  # the robot file's [memory]: the server bounds our map with it
         self.episode = uuid.uuid4().hex[:12]
         self.seq = 0
         self.history: list[str] = []
@@ -116,6 +118,7 @@ class RemoteStepProvider:
             payload = encode_frame(frame, {
                 "robot_id": self.robot_id, "episode": self.episode, "seq": self.seq, "step": index,
                 "instruction": instruction, "max_steps": self.max_steps, "history": self.history,
+                "memory_limits": self.memory_limits,
             }, self.settings.jpeg_quality)
         match = {"seq": self.seq, "frame_stamp_s": float(frame.stamp_s)}
         lost_since: float | None = None

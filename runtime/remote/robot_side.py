@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 
 from runtime.config.robot import RobotConfig
@@ -25,7 +26,7 @@ def open_remote(args: argparse.Namespace, robot: RobotConfig, max_steps: int) ->
     settings = robot.remote
     robot_id = check_id(settings.robot_id or robot.name, "[remote] robot_id (or the robot file's name)")
     config = make_config(connect=[args.remote], config_file=getattr(args, "zenoh_config", None))
-    provider = RemoteStepProvider(config, robot_id, settings, max_steps)
+    provider = RemoteStepProvider(config, robot_id, settings, max_steps, dataclasses.asdict(robot.memory))
     try:
         welcome = provider.hello()
     except BaseException:

@@ -13,12 +13,14 @@ from __future__ import annotations
 import logging
 import queue
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from runtime.config.robot import MemoryLimits
+from runtime.errors import ConfigError
 from runtime.loop.step_provider import LocalStepProvider
 
 log = logging.getLogger(__name__)
@@ -35,6 +37,20 @@ class RobotState:
     memory_path: Path
     episode: str = ""
     frames: int = 0
+    limits: MemoryLimits = field(default_factory=MemoryLimits)
+
+
+def parse_memory_limits(raw: Any) -> MemoryLimits:
+    """A robot's `[memory]` section as sent in its frame header (a dict; absent or empty = no bounds)."""
+    if raw is None:
+        return MemoryLimits()
+    if not isinstance(raw, dict):
+        raise ConfigError(f"memory_limits must be a table of [memory] keys, got {type(raw).__name__}")
+    known = {f.name for f in fields(MemoryLimits)}
+    unknown = sorted(set(raw) - known)
+    if unknown:
+        raise ConfigError(f"memory_limits: unknown [memory] key(s) {unknown}; known: {sorted(known)}")
+    return MemoryLimits(**raw)
 
 
 class RobotTable:
@@ -47,19 +63,30 @@ class RobotTable:
         self.robots: dict[str, RobotState] = {}
         self.saver = MemorySaver()
 
-    def get(self, robot_id: str) -> RobotState:
-        """The robot's state, made (and its memory loaded from disk) the first time it is asked for."""
+    def get(self, robot_id: str, memory_limits: Any = None) -> RobotState:
+        """The robot's state, made (and its memory loaded from disk) the first time it is asked for, its memory
+        bounded by the robot file's `[memory]` section as the robot sent it (`memory_limits`; none: the reference's
+        unbounded memory). Bad limits are a ConfigError, and the robot's state is then left as it was."""
+        limits = parse_memory_limits(memory_limits)
         state = self.robots.get(robot_id)
         if state is None:
-            state = self.robots[robot_id] = self._make(robot_id)
+            state = self.robots[robot_id] = self._make(robot_id, limits)
+        elif limits != state.limits:  # the bounds apply from this update (max_points evicts the excess in it)
+            state.memory.config = limits.memory_config(self.build.feature_dim)
+            if limits.max_points_per_encoding != state.limits.max_points_per_encoding:
+                state.memory.warm_up()
+            log.info("robot %s: memory bounds %s (the robot's [memory] section)", robot_id, limits)
+            state.limits = limits
         return state
 
-    def _make(self, robot_id: str) -> RobotState:
+    def _make(self, robot_id: str, limits: MemoryLimits) -> RobotState:
         from runtime.memory.memory import Memory
         from runtime.memory.onnx_networks import OnnxMemoryNetworks
         from runtime.policy.policy import Policy, PolicyConfig
 
-        memory = Memory(OnnxMemoryNetworks.from_build(self.build, self.sessions), self.profile)
+        memory = Memory(OnnxMemoryNetworks.from_build(self.build, self.sessions), self.profile,
+                        limits.memory_config(self.build.feature_dim))
+        memory.warm_up()  # as the robot's own loop does: the largest encoding's scratch is reserved up front
         path = self.memory_dir / f"{robot_id}.d3m"
         if path.exists():
             memory.load(path)
@@ -67,7 +94,9 @@ class RobotTable:
         else:
             log.info("robot %s is new: empty memory, kept in %s", robot_id, path)
         policy = Policy(self.build, self.sessions, PolicyConfig())
-        return RobotState(robot_id, memory, policy, LocalStepProvider(self.perception, memory, policy), path)
+        log.info("robot %s: memory bounds %s", robot_id, limits)
+        return RobotState(robot_id, memory, policy, LocalStepProvider(self.perception, memory, policy), path,
+                          limits=limits)
 
     def sync_episode(self, state: RobotState, header: dict) -> None:
         """Match the policy to the robot's episode: a new episode resets it, a resumed one reloads its history."""

@@ -105,7 +105,11 @@ class Server:
             os._exit(3)
         if self.faults.fail_at_frame and self.frames_seen == self.faults.fail_at_frame:
             raise RuntimeError(f"fault injection: step failed at frame {self.frames_seen}")
-        state = self.table.get(robot_id)
+        try:
+            state = self.table.get(robot_id, msg.header.get("memory_limits"))
+        except Dynam3DError as exc:  # the robot's [memory] section is refused: say so to the robot, serve the others
+            self._refuse(query, robot_id, f"robot {robot_id}'s [memory] section: {exc}")
+            return
         timer = StageTimer()
         base_s = timer.now_s() - (time.perf_counter() - t_recv)  # the frame's receipt in the timer's time base
         try:
