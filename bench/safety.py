@@ -7,13 +7,13 @@ near its clearest pose removed, and the episode records which), adds 1-3 random 
 beyond the blind zone (boxes, thin posts, low boxes) and drives random actions from the policy's action space (turn
 k x 15 deg, forward m x 0.25 m) through the real safety stack: the loop's `Driver` (gate with its local obstacle
 map, collision monitor, AgileX backend on a virtual CAN bus, simulated firmware). The simulated base is not the
-host's model of it (`_imperfect_base`: another true track, slip, noisy encoders and rate, jittered feedback), so the
-gate's map, placed with odometry, drifts from the world as it would. The models are left out: the tiny build's
-random-weight policy answers `stop.` on the first step, so it would never move, and perception does not change what
-the gate sees. The contact watch counts every touch of the body with a wall or an object; `contacts_never_in_view`
-counts those with an object no frame had shown before the touch (in view: at least 40 of its pixels in one frame;
-the blind zone's limit). The baseline is the same episodes with the gate as it was before the body.
-Goals: contacts_total 0, popup latency max <= 150 ms + one frame period, popup margin min > 0,
+host's model of it (`sim.base_model.BaseImperfection`: another true track, slip, noisy encoders and rate,
+jittered feedback), so the gate's map, placed with odometry, drifts from the world as it would. The models are left
+out: the tiny build's random-weight policy answers `stop.` on the first step, so it would never move, and perception
+does not change what the gate sees. The contact watch counts every touch of the body with a wall or an object;
+`contacts_never_in_view` counts those with an object no frame had shown before the touch (in view: at least 40 of
+its pixels in one frame; the blind zone's limit). The baseline is the same episodes with the gate as it was before
+the body. Goals: contacts_total 0, popup latency max <= 150 ms + one frame period, popup margin min > 0,
 camera_loss_stop_ms max <= 300 ms + one control period.
 
     python -m bench.safety [--episodes 50] [--steps 2] [--trials 8]   -> bench/results/safety.json
@@ -46,21 +46,10 @@ WIDTH, HEIGHT = 160, 120
 SEEN_SAMPLES = 10  # an object counts as in view with this many pixels of every 2nd row and column
 
 
-def _imperfect_base(rng: random.Random, host_track_m: float) -> dict:
-    """A base that is not the host's model of it, drawn per episode: its true track differs from the robot file's by
-    up to 5 %, the floor takes 0-5 % of forward and 5-20 % of turning motion (skid steer), the encoders and the
-    reported body rate are noisy, feedback jitters. The gate's local map is placed with the resulting odometry; the
-    contact watch follows the true pose."""
-    return {"true_track_m": round(host_track_m * rng.uniform(0.95, 1.05), 4),
-            "slip_linear": round(rng.uniform(0.0, 0.05), 3), "slip_angular": round(rng.uniform(0.05, 0.2), 3),
-            "odom_noise_m": 0.0005, "rate_noise_radps": 0.01, "feedback_jitter_s": 0.004}
-
-
 def _stack(stack: ExitStack, seed: int, start: tuple[float, float, float] | None = None,
            removed: tuple[int, ...] = ()) -> SimpleNamespace:
     """World with the body, firmware, backend, posed source, contact watch and the loop's driver."""
     from firmware_bridge.factory import open_base
-    from firmware_bridge.sim.agilex import AgilexSimFirmware
     from runtime.config.robot import load_robot_config
     from runtime.frames.odometry_join import odometry_pose_join
     from runtime.geometry.transforms import T_from_xy_yaw
@@ -68,6 +57,7 @@ def _stack(stack: ExitStack, seed: int, start: tuple[float, float, float] | None
     from runtime.policy.actions import MOVE_STEP_M, TURN_STEP_RAD
     from runtime.safety.collision_monitor import CollisionMonitor
     from runtime.safety.gate import ObstacleGate
+    from sim.base_model import BaseImperfection
     from sim.contacts import ContactWatch
     from sim.plugin import MonitorView
     from sim.source import SimFrameSource
@@ -82,13 +72,8 @@ def _stack(stack: ExitStack, seed: int, start: tuple[float, float, float] | None
     start = start or world.start_pose
     channel = f"bench-safety-{os.getpid()}-{time.monotonic_ns()}"
     limits = robot.base.base_limits()
-    base_rng = random.Random(7000 + seed)
-    imperfect = _imperfect_base(base_rng, limits.track_m)
-    firmware = AgilexSimFirmware(channel=channel, interface="virtual", track_m=imperfect["true_track_m"],
-                                 jitter_s=imperfect["feedback_jitter_s"], seed=seed)
-    firmware.set_slip(linear=imperfect["slip_linear"], angular=imperfect["slip_angular"])
-    firmware.set_noise(imperfect["odom_noise_m"], rate_noise_radps=imperfect["rate_noise_radps"])
-    firmware.start()
+    imperfect = BaseImperfection.for_seed(seed, limits.track_m)  # the same base `run --source sim` drives
+    firmware = imperfect.firmware(channel, seed=seed).start()
     stack.callback(firmware.stop)
     base = stack.enter_context(open_base("agilex", channel=channel, interface="virtual", limits=limits))
     seen: dict = {}
@@ -253,7 +238,7 @@ def episode(seed: int, steps: int, baseline: bool = False) -> dict:
         snap = r.watch.snapshot()
         unseen = sum(1 for e in snap["events"] if e["object"] not in r.seen or r.seen[e["object"]] > e["t_s"])
     return {"seed": seed, "start": [round(v, 3) for v in start], "objects_removed_for_start": removed,
-            "base": r.imperfect,
+            "base": r.imperfect.as_dict(),
             "contacts": snap["contacts"],
             "contacts_never_in_view": unseen,
             "min_clearance_m": snap["min_clearance_m"], "gate_interventions": gate_n,
@@ -359,9 +344,9 @@ def main(argv: list[str] | None = None) -> dict:
         "setup": {"image": f"{WIDTH}x{HEIGHT}", "robot": "sim", "body": vars(robot.body),
                   "stop_zone_m": round(robot.safety.zones_m(limits.max_linear_mps)[0], 3),
                   "actions": "random turn k x 15 deg (|k| <= 4) then forward m x 0.25 m (1..8)",
-                  "base": "per episode (_imperfect_base): true track +-5 % of the robot file's, slip 0-5 % forward "
-                          "and 5-20 % turning, wheel noise 0.5 mm a 20 ms step, body-rate noise 0.01 rad/s, "
-                          "feedback jitter 4 ms"},
+                  "base": "per episode (sim.base_model.BaseImperfection, as run --source sim): true track "
+                          "+-5 % of the robot file's, slip 0-5 % forward and 5-20 % turning, wheel noise 0.5 mm "
+                          "a 20 ms step, body-rate noise 0.01 rad/s, feedback jitter 4 ms"},
     }
     run.write(OUT, results, CODE_PATHS)
     print(json.dumps({k: v for k, v in results.items() if k not in ("per_episode", "provenance")}, indent=2))

@@ -7,6 +7,7 @@ name. pybullet is imported only when a source is opened.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import time
 from typing import Any
@@ -14,6 +15,8 @@ from typing import Any
 from runtime.errors import ConfigError
 from runtime.frames.registry import ClosedLoop, SourceOptions
 from runtime.frames.source import FrameSource
+
+log = logging.getLogger(__name__)
 
 
 def _needs_pybullet(exc: ModuleNotFoundError) -> ConfigError:
@@ -65,21 +68,25 @@ class SimSourcePlugin:
 
     def open_closed_loop(self, options: SourceOptions, limits: Any, dry_run: bool,
                          stack: contextlib.ExitStack) -> ClosedLoop:
-        """Sim world + AgilexSimFirmware on a virtual CAN bus + the real AgileX backend over it."""
+        """Sim world + AgilexSimFirmware on a virtual CAN bus + the real AgileX backend over it. The firmware moves
+        like a real base, not like the robot file (`sim.base_model`: track, slip, noise, jitter drawn from the seed),
+        so the odometry that places the gate's map drifts from the world as it would on the robot."""
         try:
+            from sim.base_model import BaseImperfection
             from sim.contacts import ContactWatch
             from sim.source import SimFrameSource
             from sim.world import SimWorld
         except ModuleNotFoundError as exc:
             raise _needs_pybullet(exc) from exc
         from firmware_bridge.factory import open_base
-        from firmware_bridge.sim.agilex import AgilexSimFirmware
         from runtime.frames.odometry_join import odometry_pose_join
         from runtime.geometry.transforms import T_from_xy_yaw
 
         world = stack.enter_context(SimWorld(seed=options.seed, width=options.width, height=options.height))
-        firmware = AgilexSimFirmware(channel=f"dynam3d-sim-{os.getpid()}", interface="virtual",
-                                     track_m=getattr(limits, "track_m", 0.5)).start()  # odometry == truth
+        host_track_m = getattr(limits, "track_m", 0.5)
+        imperfect = BaseImperfection.for_seed(options.seed, host_track_m)  # odometry drifts from the truth
+        log.info("sim base (seed %d): %s", options.seed, imperfect.describe(host_track_m))
+        firmware = imperfect.firmware(f"dynam3d-sim-{os.getpid()}", seed=options.seed).start()
         stack.callback(firmware.stop)
         b = options.body
         if b is not None:
