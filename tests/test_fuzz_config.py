@@ -77,3 +77,18 @@ def test_fuzz_manifest(build, capsys):
         if fuzzing.snapshot(build) != before:
             failures.append(f"{seed}: a build file was changed")
     assert not failures, "\n".join(failures[:10])
+
+
+def test_fuzz_memory_limits_from_a_robot_header():
+    """The `[memory]` section a robot sends with its frames is network input to `dynam3d serve`: any value of any
+    type in it is a ConfigError (refused to that robot) or valid bounds, never another exception."""
+    from runtime.remote.robots import parse_memory_limits
+
+    section = tomllib.loads((ROBOTS_DIR / "scout_mini_d435i.toml").read_text())["memory"]
+    failures: list[str] = []
+    for seed, rng in fuzzing.rngs("memory-limits"):
+        changed = fuzzing.change_types(section, rng, 2)
+        _property(failures, seed, lambda changed=changed: parse_memory_limits(changed))
+    for value in fuzzing.ODD_VALUES:  # the whole section replaced by an odd value
+        _property(failures, repr(value), lambda value=value: parse_memory_limits(value))
+    assert not failures, "\n".join(failures[:10])

@@ -87,6 +87,8 @@ def test_bound_holds_against_a_brute_force_count() -> None:
 def test_voxel_must_nest_in_the_index_voxel() -> None:
     with pytest.raises(ConfigError, match="density_voxel_m .* must divide index_voxel_m"):
         MemoryConfig(density_voxel_m=0.3)
+    with pytest.raises(ConfigError, match="density_voxel_m must be at least 0.01 m"):
+        MemoryConfig(density_voxel_m=1e-300)  # divides 0.5 m "a whole number of times", but no key could hold it
     with pytest.raises(ConfigError, match="max_points_per_voxel must be None or >= 1"):
         MemoryConfig(max_points_per_voxel=0)
 

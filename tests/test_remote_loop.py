@@ -77,7 +77,8 @@ def test_bad_memory_limits_from_a_robot_are_a_config_error() -> None:
     assert parse_memory_limits(None).max_points is None
     assert parse_memory_limits({"max_points_per_voxel": 8}).max_points_per_voxel == 8
     for raw, match in (([1, 2], "must be a table"), ({"max_pts": 5}, r"unknown \[memory\] key\(s\) \['max_pts'\]"),
-                       ({"max_points": "many"}, "whole number"), ({"density_voxel_m": 0.3}, "must divide")):
+                       ({"max_points": "many"}, "whole number"), ({"density_voxel_m": 0.3}, "must divide"),
+                       ({"density_voxel_m": 1e-300}, "at least 0.01 m"), ({"max_points_per_voxel": True}, "whole")):
         with pytest.raises(ConfigError, match=match):
             parse_memory_limits(raw)
 

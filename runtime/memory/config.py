@@ -59,6 +59,8 @@ class MemoryConfig:
             raise ConfigError(f"memory.max_points_per_encoding must be None or >= 1, got {cap}")
         if self.max_points_per_voxel is not None and self.max_points_per_voxel < 1:
             raise ConfigError(f"memory.max_points_per_voxel must be None or >= 1, got {self.max_points_per_voxel}")
+        if self.density_voxel_m < 0.01:  # finer than the depth noise of a D435i at 1 m, and past the voxel keys' range
+            raise ConfigError(f"memory.density_voxel_m must be at least 0.01 m, got {self.density_voxel_m}")
         ratio = self.index_voxel_m / self.density_voxel_m
         if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:  # the density voxels must nest in the index voxels
             raise ConfigError(
