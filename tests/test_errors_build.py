@@ -43,7 +43,7 @@ def _set(path: str, value):
         *head, last = path.split(".")
         d = m
         for k in head:
-            d = d[k]
+            d = d[int(k)] if isinstance(d, list) else d[k]
         d[last] = value
     return fn
 
@@ -70,6 +70,10 @@ def _drop(path: str):
     (_set("feature_dim", 128.5), "feature_dim must be a whole number"),
     (_set("artifacts", ["memory_clip"]), "artifacts must be an object"),
     (_set("artifacts.instance_encoder.inputs", "features"), "artifacts.instance_encoder.inputs must be"),
+    (_set("artifacts.instance_encoder.inputs.0.shape", 7), "artifacts.instance_encoder.inputs must be"),
+    (_set("artifacts.decoder.outputs.0.shape", {"b": 1}), "artifacts.decoder.outputs must be"),
+    (_set("artifacts.zone_encoder.inputs.0.dtype", 1), "artifacts.zone_encoder.inputs must be"),
+    (_set("artifacts.zone_head.size_bytes", [1]), "artifacts.zone_head.size_bytes must be a whole number"),
     (_drop("artifacts.instance_encoder.parity.min_cosine"), "instance_encoder.parity lacks a number 'min_cosine'"),
     (_set("artifacts.decoder.parity.prompts", None), "decoder.parity lacks a number 'prompts'"),
     (_set("decoder", []), "decoder must be an object"),

@@ -82,13 +82,28 @@ def test_fuzz_manifest(build, capsys):
 def test_fuzz_memory_limits_from_a_robot_header():
     """The `[memory]` section a robot sends with its frames is network input to `dynam3d serve`: any value of any
     type in it is a ConfigError (refused to that robot) or valid bounds, never another exception."""
+    import numpy as np
+
+    from runtime.memory.density import superseded
+    from runtime.memory.index import VoxelIndex
+    from runtime.memory.store import PatchStore
     from runtime.remote.robots import parse_memory_limits
+
+    def accepted_bounds_run(raw) -> None:  # what it parses to must also run: one density-bound update's arithmetic
+        cfg = parse_memory_limits(raw).memory_config(8)
+        if cfg.max_points_per_voxel is not None:
+            store, index = PatchStore(8, 4), VoxelIndex(cfg.index_voxel_m)
+            slots = store.insert(np.zeros((3, 3), np.float32), np.zeros(3), np.zeros(3), np.zeros((3, 8)), seq=0)
+            index.insert(slots, index.codes_of(store.positions[slots]), store.positions[slots])
+            superseded(store, index, np.zeros((2, 3), np.float32), cfg.density_voxel_m, cfg.max_points_per_voxel)
 
     section = tomllib.loads((ROBOTS_DIR / "scout_mini_d435i.toml").read_text())["memory"]
     failures: list[str] = []
     for seed, rng in fuzzing.rngs("memory-limits"):
         changed = fuzzing.change_types(section, rng, 2)
-        _property(failures, seed, lambda changed=changed: parse_memory_limits(changed))
-    for value in fuzzing.ODD_VALUES:  # the whole section replaced by an odd value
-        _property(failures, repr(value), lambda value=value: parse_memory_limits(value))
+        _property(failures, seed, lambda changed=changed: accepted_bounds_run(changed))
+    for value in fuzzing.ODD_VALUES:  # the whole section replaced by an odd value, or one key set to it
+        _property(failures, repr(value), lambda value=value: accepted_bounds_run(value))
+        for key in section:
+            _property(failures, f"{key}={value!r}", lambda key=key, value=value: accepted_bounds_run({key: value}))
     assert not failures, "\n".join(failures[:10])

@@ -89,8 +89,9 @@ def test_voxel_must_nest_in_the_index_voxel() -> None:
         MemoryConfig(density_voxel_m=0.3)
     with pytest.raises(ConfigError, match="density_voxel_m must be at least 0.01 m"):
         MemoryConfig(density_voxel_m=1e-300)  # divides 0.5 m "a whole number of times", but no key could hold it
-    with pytest.raises(ConfigError, match="max_points_per_voxel must be None or >= 1"):
-        MemoryConfig(max_points_per_voxel=0)
+    for bad in (0, 10**20):  # 10**20: no int64 holds it, the bound's arithmetic would overflow at the first update
+        with pytest.raises(ConfigError, match="max_points_per_voxel must be None or >= 1"):
+            MemoryConfig(max_points_per_voxel=bad)
 
 
 def _watch(mem: Memory, poses: list[np.ndarray], start: int, boxes) -> int:

@@ -47,6 +47,7 @@ def test_yaw_of_the_camera_turns_its_axis_left() -> None:
         ("[memory]\nmax_point = 1000\n", "max_point"),
         ("[memory]\nmax_points_per_voxel = 0\n", r"\[memory\] max_points_per_voxel must be None or >= 1"),
         ("[memory]\nmax_points_per_voxel = 2.5\n", r"\[memory\] max_points_per_voxel must be a whole number"),
+        ("[memory]\nmax_points_per_voxel = 100000000000000000000\n", r"\[memory\] max_points_per_voxel .* below 2\^31"),
         ("[memory]\ndensity_voxel_m = 0.3\n", r"\[memory\] density_voxel_m \(0.3\) must divide index_voxel_m"),
         ("[memory]\ndensity_voxel_m = 'fine'\n", r"\[memory\] density_voxel_m must be a finite number"),
         ("[memory]\ndensity_voxel_m = nan\n", r"\[memory\] density_voxel_m must be a finite number"),

@@ -44,6 +44,14 @@ def _is_int(v: object) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
+def _is_tensor_entry(t: object) -> bool:
+    """One tensor of an artifact's signature: a string name and dtype, a shape of null or [int | symbol, ...]."""
+    if not (isinstance(t, dict) and isinstance(t.get("name"), str) and isinstance(t.get("dtype"), str)):
+        return False
+    shape = t.get("shape")
+    return shape is None or (isinstance(shape, list) and all(_is_int(d) or isinstance(d, str) for d in shape))
+
+
 def check_manifest_types(mpath: Path, m: dict) -> None:
     """Every field the runtime reads has the right type; `BuildFactError` names the key."""
     def bad(key: str, want: str, got: object) -> BuildFactError:
@@ -81,9 +89,12 @@ def check_manifest_types(mpath: Path, m: dict) -> None:
                 raise bad(f"{where}.{key}", "a string", entry[key])
         for side in ("inputs", "outputs"):
             tensors = entry.get(side, [])
-            if not isinstance(tensors, list) or not all(isinstance(t, dict) and isinstance(t.get("name"), str)
-                                                        and "dtype" in t for t in tensors):
-                raise bad(f"{where}.{side}", "a list of {name, dtype, shape}", tensors)
+            if not isinstance(tensors, list) or not all(_is_tensor_entry(t) for t in tensors):
+                raise bad(f"{where}.{side}", "a list of {name, dtype, shape} (shape: null or a list of sizes and "
+                          "symbols)", tensors)
+        size = entry.get("size_bytes", 0)
+        if not _is_int(size) or size < 0:
+            raise bad(f"{where}.size_bytes", "a whole number >= 0", size)
         for ext in entry.get("external_data", []) if isinstance(entry.get("external_data", []), list) else [None]:
             if not (isinstance(ext, dict) and isinstance(ext.get("path"), str) and isinstance(ext.get("sha256"), str)):
                 raise bad(f"{where}.external_data", "a list of {path, sha256}", entry.get("external_data"))

@@ -57,8 +57,9 @@ class MemoryConfig:
         if self.max_points_per_encoding is not None and self.max_points_per_encoding < 1:
             cap = self.max_points_per_encoding
             raise ConfigError(f"memory.max_points_per_encoding must be None or >= 1, got {cap}")
-        if self.max_points_per_voxel is not None and self.max_points_per_voxel < 1:
-            raise ConfigError(f"memory.max_points_per_voxel must be None or >= 1, got {self.max_points_per_voxel}")
+        if self.max_points_per_voxel is not None and not 1 <= self.max_points_per_voxel <= 2**31 - 1:
+            raise ConfigError(f"memory.max_points_per_voxel must be None or >= 1 (and below 2^31), "
+                              f"got {self.max_points_per_voxel}")
         if self.density_voxel_m < 0.01:  # finer than the depth noise of a D435i at 1 m, and past the voxel keys' range
             raise ConfigError(f"memory.density_voxel_m must be at least 0.01 m, got {self.density_voxel_m}")
         ratio = self.index_voxel_m / self.density_voxel_m
