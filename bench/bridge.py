@@ -24,13 +24,13 @@ import time
 from pathlib import Path
 
 from bench.common import BenchRun
-from firmware_bridge.sim import guard_scenarios, scenarios
-from firmware_bridge.sim.freeze_scenarios import freeze_resume
-from firmware_bridge.sim.heading_scenarios import turn_error
-from firmware_bridge.sim.load_scenarios import motions_under_load
+from tests.bridge_scenarios import guard_scenarios, scenarios
+from tests.bridge_scenarios.freeze_scenarios import freeze_resume
+from tests.bridge_scenarios.heading_scenarios import turn_error
+from tests.bridge_scenarios.load_scenarios import motions_under_load
 
 RESULTS = Path(__file__).resolve().parent / "results" / "bridge.json"
-CODE_PATHS = ("bench/bridge.py", "firmware_bridge")
+CODE_PATHS = ("bench/bridge.py", "firmware_bridge", "tests/bridge_scenarios")
 REPO = Path(__file__).resolve().parents[1]
 
 

@@ -15,7 +15,7 @@ import pytest
 
 from firmware_bridge.errors import BridgeError, ResetRefused
 from firmware_bridge.factory import open_base
-from firmware_bridge.sim import scenarios
+from tests.bridge_scenarios import scenarios
 from tests.conftest import REPO
 
 

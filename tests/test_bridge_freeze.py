@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import time
 
-from firmware_bridge.sim import scenarios
-from firmware_bridge.sim.freeze_scenarios import freeze_resume
+from tests.bridge_scenarios import scenarios
+from tests.bridge_scenarios.freeze_scenarios import freeze_resume
 
 
 def test_frozen_host_never_resumes_driving_until_reset() -> None:
@@ -40,7 +40,7 @@ def test_feedback_arrival_gap_latches_host_stalled() -> None:
 
 
 def test_frozen_firmware_process_latches_stale_and_the_base_stays_put() -> None:
-    from firmware_bridge.sim.freeze_scenarios import sim_freeze
+    from tests.bridge_scenarios.freeze_scenarios import sim_freeze
 
     out = sim_freeze(freeze_s=0.6)
     assert out["result"].reason == "feedback_stale" and out["latched"] == "feedback_stale", out

@@ -12,7 +12,7 @@ import time
 import pytest
 
 from firmware_bridge.errors import ResetRefused
-from firmware_bridge.sim import guard_scenarios, scenarios
+from tests.bridge_scenarios import guard_scenarios, scenarios
 
 
 @pytest.mark.parametrize("backend", ["agilex", "kobuki"])

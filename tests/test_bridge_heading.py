@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from firmware_bridge.sim.heading_scenarios import turn_error
+from tests.bridge_scenarios.heading_scenarios import turn_error
 
 
 @pytest.mark.parametrize("source", ["base_rate", "gyro"])

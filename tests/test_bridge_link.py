@@ -14,9 +14,9 @@ import pytest
 from firmware_bridge.agilex import codec
 from firmware_bridge.agilex.slcan import parse_line
 from firmware_bridge.factory import open_base
-from firmware_bridge.sim import scenarios
 from firmware_bridge.sim.agilex import AgilexSimFirmware
-from firmware_bridge.sim.load_scenarios import motions_under_load
+from tests.bridge_scenarios import scenarios
+from tests.bridge_scenarios.load_scenarios import motions_under_load
 
 
 def test_slcan_under_two_busy_threads_has_no_false_link_faults() -> None:

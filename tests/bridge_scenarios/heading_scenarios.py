@@ -11,7 +11,7 @@ import time
 from firmware_bridge.factory import open_base
 from firmware_bridge.limits import get_base_limits
 from firmware_bridge.sim.agilex import AgilexSimFirmware
-from firmware_bridge.sim.scenarios import _ids
+from tests.bridge_scenarios.scenarios import _ids
 
 
 def turn_error(heading_source: str = "base_rate", angle_deg: float = 90.0, track_error: float = 0.2,

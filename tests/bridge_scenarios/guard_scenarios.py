@@ -7,7 +7,7 @@ import math
 import threading
 import time
 
-from firmware_bridge.sim.scenarios import _in_background, _wait_moving, rig
+from tests.bridge_scenarios.scenarios import _in_background, _wait_moving, rig
 
 
 class InjectedFault(RuntimeError):

@@ -12,7 +12,7 @@ import serial
 
 from firmware_bridge.errors import ResetRefused
 from firmware_bridge.factory import open_base
-from firmware_bridge.sim.freeze_scenarios import JsonProcess
+from tests.bridge_scenarios.freeze_scenarios import JsonProcess
 
 
 def _busy(stop: threading.Event) -> None:

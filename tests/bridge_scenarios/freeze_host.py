@@ -1,7 +1,7 @@
 """A host process for the freeze scenarios: opens a base and runs motions asked for on stdin, one JSON line out per
 request, so a test can SIGSTOP / SIGCONT this process mid-motion (a swap storm, a long GC) many times in a row.
 
-`python -m firmware_bridge.sim.freeze_host --channel /dev/pts/N --interface slcan` then stdin lines:
+`python -m tests.bridge_scenarios.freeze_host --channel /dev/pts/N --interface slcan` then stdin lines:
 `forward METRES`, `turn DEGREES`, `reset`, `status`, `quit`.
 """
 

@@ -1,5 +1,5 @@
 """Freeze the host: the AgileX simulated firmware in its own process behind an SLCAN pty, the host
-(`firmware_bridge.sim.freeze_host`) in another; SIGSTOP the host mid-motion for `freeze_s`, SIGCONT it, and watch
+(`tests.bridge_scenarios.freeze_host`) in another; SIGSTOP the host mid-motion for `freeze_s`, SIGCONT it, and watch
 whether the base drives again before `reset()`. Shared by tests (which assert) and `bench.bridge` (which counts)."""
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ def freeze_resume(freezes: int = 3, freeze_s: float = 1.0, distance_m: float = 1
     host = None
     try:
         channel = sim.read()["channel"]
-        host = JsonProcess(["firmware_bridge.sim.freeze_host", "--channel", channel, "--interface", "slcan"])
+        host = JsonProcess(["tests.bridge_scenarios.freeze_host", "--channel", channel, "--interface", "slcan"])
         host.read(timeout_s=20)
         records = []
         for _ in range(freezes):
@@ -101,7 +101,7 @@ def sim_freeze(freeze_s: float = 0.6, distance_m: float = 1.5) -> dict:
     """The other side freezes: SIGSTOP the simulated firmware's process mid-motion (host in this process over SLCAN),
     SIGCONT it. The host must latch `feedback_stale`; the base must not move after it continues."""
     from firmware_bridge.factory import open_base
-    from firmware_bridge.sim.scenarios import _in_background
+    from tests.bridge_scenarios.scenarios import _in_background
 
     sim = JsonProcess(["firmware_bridge.sim.agilex"])
     try:
