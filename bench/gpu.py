@@ -141,9 +141,7 @@ def bench_steps(build: Any, sessions: Any, steps: int) -> dict:
     """Dry-run steps of the real loop over the static fixture; per-stage p50/p95 (the first step is not counted)."""
     from runtime.compat import get_compat
     from runtime.config.robot import load_robot_config
-    from runtime.frames import open_recording
     from runtime.frames.prepare import chain_prepares
-    from runtime.frames.read_ahead import ReadAhead
     from runtime.loop.navigator import Navigator
     from runtime.memory.memory import Memory
     from runtime.memory.onnx_networks import OnnxMemoryNetworks
@@ -151,6 +149,8 @@ def bench_steps(build: Any, sessions: Any, steps: int) -> dict:
     from runtime.policy.policy import Policy, PolicyConfig
     from runtime.profiling import StageTimer
     from runtime.safety.gate import ObstacleGate
+    from runtime.sources import open_recording
+    from runtime.sources.read_ahead import ReadAhead
 
     memory = Memory(OnnxMemoryNetworks.from_build(build, sessions), get_compat(build.compat))
     perception = Perception(sessions, get_compat(build.compat), overlap=False)

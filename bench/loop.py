@@ -37,9 +37,10 @@ REPO = Path(__file__).resolve().parents[1]
 FIXTURE = REPO / "tests" / "data" / "static"
 OUT = REPO / "bench" / "results" / "loop.json"
 # everything a step runs (the commands, cli and viz excepted), and the exported graphs
-CODE_PATHS = ("bench/loop.py", "runtime/frames", "runtime/perception", "runtime/memory", "runtime/policy",
-              "runtime/safety", "runtime/geometry", "runtime/artifacts", "runtime/loop/navigator.py",
-              "runtime/profiling", "runtime/compat.py", "export", "models", "tests/data/static")
+CODE_PATHS = ("bench/loop.py", "runtime/frames", "runtime/sources", "runtime/poses", "runtime/perception",
+              "runtime/memory", "runtime/policy", "runtime/safety", "runtime/geometry", "runtime/artifacts",
+              "runtime/loop/navigator.py", "runtime/profiling", "runtime/compat.py", "export", "models",
+              "tests/data/static")
 
 
 class TimedSession:
@@ -118,9 +119,7 @@ def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path |
     from runtime.artifacts.sessions import SessionFactory
     from runtime.compat import get_compat
     from runtime.config.robot import load_robot_config
-    from runtime.frames import open_recording
     from runtime.frames.prepare import chain_prepares
-    from runtime.frames.read_ahead import ReadAhead
     from runtime.loop.navigator import Navigator
     from runtime.memory.memory import Memory
     from runtime.memory.onnx_networks import OnnxMemoryNetworks
@@ -128,6 +127,8 @@ def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path |
     from runtime.policy.policy import Policy, PolicyConfig
     from runtime.profiling import StageTimer
     from runtime.safety.gate import ObstacleGate
+    from runtime.sources import open_recording
+    from runtime.sources.read_ahead import ReadAhead
     from tools.build_cache import cached_build
 
     build = load_build(cached_build(preset))
@@ -165,7 +166,7 @@ def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path |
         source = stack.enter_context(ReadAhead(open_recording(FIXTURE), prepare=prepare))
         recorder = None
         if variant == "recorder":
-            from runtime.frames.mcap_recording import McapWriter
+            from runtime.sources.mcap_recording import McapWriter
 
             folder = Path(stack.enter_context(tempfile.TemporaryDirectory(dir=workdir)))
             recorder = McapWriter(folder / "recording.mcap", T_base_cam=robot.extrinsic.T_base_cam())

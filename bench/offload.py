@@ -76,7 +76,7 @@ def offload_ms(run: Path) -> list[float]:
 def one_run(cmd: list[str], runs: Path) -> tuple[list[float], dict]:
     """Run one profile; the step_ms of its recorded steps (warm-up left out) and its profile.json (with `offload_ms`
     per step added for a remote run)."""
-    from runtime.frames.mcap_recording import McapRecording
+    from runtime.sources.mcap_recording import McapRecording
 
     before = set(runs.iterdir()) if runs.exists() else set()
     out = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=1200)
@@ -153,8 +153,8 @@ def bench_build(preset: str, steps: int, rounds: int, work: Path, sources: dict[
 
 def bench_real_frame(repeats: int = 5) -> dict:
     """Bytes of a real D435 640x480 frame (the sim's rendered views compress far better) at JPEG 90 and 80."""
-    from runtime.frames.open import open_recording
     from runtime.remote.codec import frame_blobs
+    from runtime.sources.open import open_recording
 
     if not REAL_D435_BAG.exists():
         return {"skipped": f"{REAL_D435_BAG} not present"}

@@ -51,10 +51,10 @@ def _stack(stack: ExitStack, seed: int, start: tuple[float, float, float] | None
     """World with the body, firmware, backend, posed source, contact watch and the loop's driver."""
     from firmware_bridge.factory import open_base
     from runtime.config.robot import load_robot_config
-    from runtime.frames.odometry_join import odometry_pose_join
     from runtime.geometry.transforms import T_from_xy_yaw
     from runtime.loop.drive import Driver
     from runtime.policy.actions import MOVE_STEP_M, TURN_STEP_RAD
+    from runtime.poses.odometry_join import odometry_pose_join
     from runtime.safety.collision_monitor import CollisionMonitor
     from runtime.safety.gate import ObstacleGate
     from sim.base_model import BaseImperfection

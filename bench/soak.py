@@ -32,8 +32,8 @@ from bench.common import BenchRun, cpu_snapshot, others_share
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results"
 WINDOW = 1000
-CODE_PATHS = ("bench/soak.py", "runtime/memory", "runtime/geometry", "runtime/frames", "runtime/perception",
-              "runtime/config")
+CODE_PATHS = ("bench/soak.py", "runtime/memory", "runtime/geometry", "runtime/frames", "runtime/sources",
+              "runtime/poses", "runtime/perception", "runtime/config")
 
 
 def _rss_mb() -> float:
@@ -67,7 +67,7 @@ def _map_mb(memory) -> float:
 
 
 def _fixture_frames(perception) -> list[tuple]:
-    from runtime.frames.tum import TumFolder
+    from runtime.sources.tum import TumFolder
 
     out = []
     for name in ("static", "dynamic"):

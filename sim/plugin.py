@@ -13,8 +13,8 @@ import time
 from typing import Any
 
 from runtime.errors import ConfigError
-from runtime.frames.registry import ClosedLoop, SourceOptions
-from runtime.frames.source import FrameSource
+from runtime.sources.registry import ClosedLoop, SourceOptions
+from runtime.sources.source import FrameSource
 
 log = logging.getLogger(__name__)
 
@@ -79,8 +79,8 @@ class SimSourcePlugin:
         except ModuleNotFoundError as exc:
             raise _needs_pybullet(exc) from exc
         from firmware_bridge.factory import open_base
-        from runtime.frames.odometry_join import odometry_pose_join
         from runtime.geometry.transforms import T_from_xy_yaw
+        from runtime.poses.odometry_join import odometry_pose_join
 
         world = stack.enter_context(SimWorld(seed=options.seed, width=options.width, height=options.height))
         host_track_m = getattr(limits, "track_m", 0.5)

@@ -15,7 +15,8 @@ from collections.abc import Callable
 import numpy as np
 
 from runtime.errors import ConfigError, EndOfStream
-from runtime.frames import Frame, FrameSource
+from runtime.frames import Frame
+from runtime.sources import FrameSource
 from sim.scenarios import Scenario, build_scenario
 from sim.world import SimWorld
 

@@ -12,11 +12,11 @@ import pytest
 
 from runtime import cli
 from runtime.errors import EXIT_ERROR, EXIT_OK, EXIT_USAGE, FrameError, PoseError, RecordingError
-from runtime.frames import ros2_msgs
 from runtime.frames.calibration import Calibration
-from runtime.frames.mcap_recording import CAM_POSE_TOPIC, McapRecording, McapWriter
-from runtime.frames.poses import read_pose_file
-from runtime.frames.tum import TumFolder
+from runtime.poses.poses import read_pose_file
+from runtime.sources import ros2_msgs
+from runtime.sources.mcap_recording import CAM_POSE_TOPIC, McapRecording, McapWriter
+from runtime.sources.tum import TumFolder
 from tests.conftest import DATA
 
 

@@ -13,9 +13,9 @@ import pytest
 
 from runtime import cli
 from runtime.errors import EXIT_ERROR, EXIT_OK, Dynam3DError, RecordingError
-from runtime.frames import ros2_msgs
-from runtime.frames.mcap_recording import CAM_POSE_TOPIC, RGB_TOPIC, McapRecording, McapWriter
-from runtime.frames.tum import TumFolder
+from runtime.sources import ros2_msgs
+from runtime.sources.mcap_recording import CAM_POSE_TOPIC, RGB_TOPIC, McapRecording, McapWriter
+from runtime.sources.tum import TumFolder
 from tests.conftest import DATA
 
 

@@ -14,8 +14,8 @@ import pytest
 
 from runtime import atomic_io, cli
 from runtime.errors import EXIT_ERROR, EXIT_USAGE, StorageError
-from runtime.frames.mcap_recording import McapRecording, McapWriter
 from runtime.memory import Memory, MemoryConfig
+from runtime.sources.mcap_recording import McapRecording, McapWriter
 from tests.conftest import DATA
 from tests.test_memory_support import OracleNetworks, cell_labels, make_frame, onehot_features, pose_looking, room_boxes
 
@@ -127,7 +127,7 @@ def test_export_tum_full_disk_changes_nothing(short_mcap, tmp_path, monkeypatch,
     out = tmp_path / "tum"
     assert cli.main(["export-tum", str(short_mcap), "--out", str(out)]) == 0
     before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
-    from runtime.frames import tum
+    from runtime.sources import tum
 
     calls = {"n": 0}
     real = tum.write_rgb

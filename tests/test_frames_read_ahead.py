@@ -11,9 +11,9 @@ import pytest
 
 from runtime.errors import EndOfStream, FrameError, FrameTimeout
 from runtime.frames.frame import Frame
-from runtime.frames.read_ahead import ReadAhead
-from runtime.frames.source import FrameSource
-from runtime.frames.tum import TumFolder
+from runtime.sources.read_ahead import ReadAhead
+from runtime.sources.source import FrameSource
+from runtime.sources.tum import TumFolder
 from tests.conftest import REPO
 
 STATIC = REPO / "tests" / "data" / "static"
@@ -115,7 +115,7 @@ def test_reads_ahead_no_further_than_its_depth() -> None:
 
 def test_an_mcap_recording_reads_the_same_ahead(tmp_path: Path) -> None:
     """The loop's other replay format: frames of an MCAP written from the fixture come back identical."""
-    from runtime.frames.mcap_recording import McapRecording, McapWriter
+    from runtime.sources.mcap_recording import McapRecording, McapWriter
 
     path = tmp_path / "run.mcap"
     with McapWriter(path) as writer:

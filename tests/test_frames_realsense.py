@@ -13,8 +13,8 @@ pytest.importorskip("pyrealsense2", reason="needs the [realsense] extra")
 
 from runtime.errors import FrameError, RecordingError
 from runtime.frames.align import align_depth_to_color
-from runtime.frames.realsense_camera import NoCameraError, RealSenseCamera
-from runtime.frames.realsense_file import RealSenseFile
+from runtime.sources.realsense_camera import NoCameraError, RealSenseCamera
+from runtime.sources.realsense_file import RealSenseFile
 
 W, H, N = 64, 48, 12
 

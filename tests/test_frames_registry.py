@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from runtime.errors import ConfigError
-from runtime.frames import Frame, FrameSource
-from runtime.frames.open import is_recording_spec, open_source
-from runtime.frames.registry import ClosedLoop, SourceOptions, plugin_names, register_source
+from runtime.frames import Frame
+from runtime.sources import FrameSource
+from runtime.sources.open import is_recording_spec, open_source
+from runtime.sources.registry import ClosedLoop, SourceOptions, plugin_names, register_source
 from tests.conftest import REPO
 
 

@@ -13,11 +13,11 @@ import pytest
 from PIL import Image
 
 from runtime.errors import EndOfStream, FrameError, FrameTimeout, PoseError, RecordingError
-from runtime.frames.background import BackgroundReader
 from runtime.frames.calibration import Calibration
 from runtime.frames.frame import Frame
-from runtime.frames.mcap_recording import DEPTH_TOPIC, McapRecording, McapWriter
-from runtime.frames.tum import TumFolder, TumWriter
+from runtime.sources.background import BackgroundReader
+from runtime.sources.mcap_recording import DEPTH_TOPIC, McapRecording, McapWriter
+from runtime.sources.tum import TumFolder, TumWriter
 
 H, W = 24, 32
 K = np.array([[30.0, 0, 16], [0, 30.0, 12], [0, 0, 1]])
@@ -153,7 +153,7 @@ def test_all_zero_depth_frame(tmp_path: Path) -> None:
 
 def test_nan_depth_frame_in_mcap(tmp_path: Path) -> None:
     """A 32FC1 depth topic (metres, as many ROS drivers publish) that is all NaN."""
-    from runtime.frames import ros2_msgs
+    from runtime.sources import ros2_msgs
 
     path = tmp_path / "nan.mcap"
     f = _frames(1)[0]

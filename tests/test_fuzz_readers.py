@@ -15,8 +15,8 @@ import pytest
 
 from runtime.errors import Dynam3DError
 from runtime.frames.calibration import Calibration
-from runtime.frames.mcap_recording import McapRecording, McapWriter
-from runtime.frames.tum import TumFolder
+from runtime.sources.mcap_recording import McapRecording, McapWriter
+from runtime.sources.tum import TumFolder
 from tests import fuzzing
 from tests.conftest import DATA
 

@@ -14,10 +14,11 @@ import firmware_bridge.factory
 from runtime import cli
 from runtime.config.robot import ROBOTS_DIR, load_robot_config
 from runtime.errors import ConfigError
-from runtime.frames import Frame, FrameSource
+from runtime.frames import Frame
 from runtime.loop.navigator import Navigator
 from runtime.safety.gate import ObstacleGate
 from runtime.safety.mount_check import blind_zone_m, check_mount
+from runtime.sources import FrameSource
 from tests.test_loop_cli import _cli
 
 

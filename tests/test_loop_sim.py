@@ -24,8 +24,6 @@ from firmware_bridge.sim.agilex import AgilexSimFirmware
 from runtime.artifacts.manifest import load_build
 from runtime.compat import get_compat
 from runtime.errors import FrameTimeout
-from runtime.frames import FrameSource
-from runtime.frames.odometry_join import odometry_pose_join
 from runtime.geometry.transforms import T_from_xy_yaw
 from runtime.loop.app import load_models
 from runtime.loop.navigator import Navigator
@@ -33,9 +31,11 @@ from runtime.memory.memory import Memory
 from runtime.memory.onnx_networks import OnnxMemoryNetworks
 from runtime.policy.actions import MOVE_STEP_M, TURN_STEP_RAD, Action
 from runtime.policy.policy import PolicyStep, StepStats
+from runtime.poses.odometry_join import odometry_pose_join
 from runtime.safety.config import SafetyConfig
 from runtime.safety.footprint import Footprint
 from runtime.safety.gate import ObstacleGate
+from runtime.sources import FrameSource
 from sim.contacts import ContactWatch
 from sim.source import SimFrameSource
 from sim.world import SimWorld

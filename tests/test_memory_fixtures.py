@@ -25,9 +25,9 @@ import pytest
 pytest.importorskip("pybullet", reason="needs the [sim] extra")
 
 from runtime.compat import CompatProfile, get_compat
-from runtime.frames import TumFolder
 from runtime.geometry.crop import CropGeometry
 from runtime.memory import Memory, MemoryConfig
+from runtime.sources import TumFolder
 from sim.scenarios import build_scenario
 from sim.world import SimWorld
 from tests.conftest import DATA

@@ -12,12 +12,12 @@ from runtime.compat import get_compat
 from runtime.errors import FrameError
 from runtime.frames.frame import DEPTH_STATS_KEY, Frame
 from runtime.frames.prepare import chain_prepares
-from runtime.frames.read_ahead import ReadAhead
-from runtime.frames.tum import TumFolder
 from runtime.memory.frame_geometry import KEY, grid_for, prepared_frame_geometry
 from runtime.memory.grid import cell_geometry, memory_pose
 from runtime.memory.memory import Memory
 from runtime.perception.clip_input import prepare_clip_input, prepared_clip_input
+from runtime.sources.read_ahead import ReadAhead
+from runtime.sources.tum import TumFolder
 from tests.conftest import REPO
 from tests.test_memory_support import (
     OracleNetworks,

@@ -14,14 +14,14 @@ from runtime.artifacts.manifest import load_build
 from runtime.artifacts.sessions import SessionFactory
 from runtime.compat import get_compat
 from runtime.errors import FrameError
-from runtime.frames.background import BackgroundReader
 from runtime.frames.frame import Frame
-from runtime.frames.read_ahead import ReadAhead
-from runtime.frames.tum import TumFolder
 from runtime.loop.app import _open_recording
 from runtime.perception.clip_input import KEY, prepare_clip_input, prepared_clip_input
 from runtime.perception.preprocess import clip_pixel_values, resize_and_crop
 from runtime.perception.stage import Perception
+from runtime.sources.background import BackgroundReader
+from runtime.sources.read_ahead import ReadAhead
+from runtime.sources.tum import TumFolder
 from tests.conftest import REPO
 
 STATIC = REPO / "tests" / "data" / "static"

@@ -9,8 +9,8 @@ import pytest
 
 from runtime.errors import PoseError
 from runtime.frames.frame import Frame
-from runtime.frames.poses import PoseJoin, PoseSource
-from runtime.frames.source import FrameSource
+from runtime.poses.poses import PoseJoin, PoseSource
+from runtime.sources.source import FrameSource
 
 
 def _T(yaw: float, x: float, y: float = 0.0) -> np.ndarray:

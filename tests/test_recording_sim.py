@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from runtime.cli import main
-from runtime.frames.mcap_recording import McapRecording
-from runtime.frames.tum import TumFolder
+from runtime.sources.mcap_recording import McapRecording
+from runtime.sources.tum import TumFolder
 from tests.conftest import DATA
 
 

@@ -7,7 +7,6 @@ import pytest
 
 from runtime.config.robot import robot_config_from_dict
 from runtime.errors import ConfigError
-from runtime.frames.open import open_recording
 from runtime.policy.actions import Action
 from runtime.remote.codec import DecisionReply, decode_decision, decode_frame, encode_decision, encode_frame
 from runtime.remote.schema import DECISION, FRAME, SCHEMA_VERSION, RemoteError, SchemaMismatch, pack, unpack
@@ -19,6 +18,7 @@ from runtime.remote.transport import (
     make_config,
     scouting_off,
 )
+from runtime.sources.open import open_recording
 from tests.conftest import DATA
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 
-from runtime.frames.mcap_recording import McapRecording
+from runtime.sources.mcap_recording import McapRecording
 from tests.conftest import REPO
 from tests.remote_procs import ServeProcess, free_port, robot_cmd, robot_file, run_robot, the_run
 

@@ -21,16 +21,16 @@ from runtime.artifacts.manifest import load_build
 from runtime.compat import get_compat
 from runtime.config.robot import load_robot_config
 from runtime.errors import FrameTimeout
-from runtime.frames import FrameSource
-from runtime.frames.odometry_join import odometry_pose_join
 from runtime.geometry.transforms import T_from_xy_yaw
 from runtime.loop.app import load_models
 from runtime.loop.navigator import Navigator
 from runtime.memory.memory import Memory
 from runtime.memory.onnx_networks import OnnxMemoryNetworks
 from runtime.policy.actions import MOVE_STEP_M, TURN_STEP_RAD, Action
+from runtime.poses.odometry_join import odometry_pose_join
 from runtime.safety.collision_monitor import CollisionMonitor
 from runtime.safety.gate import ObstacleGate
+from runtime.sources import FrameSource
 from sim.contacts import ContactWatch
 from sim.source import SimFrameSource
 from sim.world import SimWorld

@@ -33,7 +33,7 @@ def test_odometry_of_the_sim_closed_loop_drifts_from_the_truth(seed: int) -> Non
     the world, a few centimetres, as a skid-steer base's wheel odometry is; a quarter turn stays within a degree
     (the base reports its body rate from a rate sensor, which sees the true turn)."""
     from runtime.config.robot import load_robot_config
-    from runtime.frames.registry import SourceOptions
+    from runtime.sources.registry import SourceOptions
     from sim.plugin import plugin
 
     robot = load_robot_config("sim")

@@ -8,8 +8,9 @@ import pytest
 pytest.importorskip("pybullet", reason="needs the [sim] extra")
 
 from runtime.errors import ConfigError, EndOfStream
-from runtime.frames import Frame, FrameSource
+from runtime.frames import Frame
 from runtime.geometry.transforms import T_from_xy_yaw as T_world_base_from_pose
+from runtime.sources import FrameSource
 from sim.source import SimFrameSource
 from sim.world import SimWorld
 

@@ -67,7 +67,7 @@ def test_fingerprint_mismatch_names_the_key(tmp_path):
 
 def _trajectory_for(bag: Path, tmp_path: Path) -> Path:
     """A TUM camera trajectory covering the bag's frame stamps (a straight line, level camera)."""
-    from runtime.frames.realsense_file import RealSenseFile
+    from runtime.sources.realsense_file import RealSenseFile
 
     with RealSenseFile(bag) as src:
         stamps = [f.stamp_s for f in src]
@@ -146,9 +146,9 @@ def test_an_mcap_as_pose_file(tmp_path, capsys):
     import numpy as np
 
     from runtime.errors import PoseError
-    from runtime.frames.open import open_recording
-    from runtime.frames.pose_file import PoseFileOptions
-    from runtime.frames.tum import TumFolder
+    from runtime.poses.pose_file import PoseFileOptions
+    from runtime.sources.open import open_recording
+    from runtime.sources.tum import TumFolder
 
     rec = tmp_path / "odom.mcap"
     assert cli.main(["record", "--source", str(DATA / "static"), "--frames", "6", "--out", str(rec)]) == EXIT_OK

@@ -1,6 +1,6 @@
 """`dynam3d explore <recording> --save map.d3m`: build a memory from a scan recording (paper Table 3, pre-exploration).
 
-Frames come from `runtime.frames.open_recording` (TUM folder or MCAP), features and segments from the build's
+Frames come from `runtime.sources.open_recording` (TUM folder or MCAP), features and segments from the build's
 perception stage, the three memory networks from the build's ONNX sessions. The map is saved atomically at the end
 (and every `--save-every` frames), so `dynam3d run --memory map.d3m` can start from it.
 """
@@ -44,11 +44,11 @@ def main(args: argparse.Namespace) -> int:
     from runtime.atomic_io import check_file_target
     from runtime.commands.pose_args import pose_options
     from runtime.compat import announce_compat, compat_origin, get_compat
-    from runtime.frames import open_recording
     from runtime.memory import Memory, MemoryConfig
     from runtime.memory.onnx_networks import OnnxMemoryNetworks
     from runtime.perception.gt_masks import gt_segments
     from runtime.perception.stage import Perception
+    from runtime.sources import open_recording
 
     if args.stride < 1:
         raise Dynam3DError(f"--stride must be >= 1, got {args.stride}")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.frames.mcap_recording import McapRecording
+from runtime.sources.mcap_recording import McapRecording
 
 HELP = "convert an MCAP recording into a TUM RGB-D fixture folder"
 
@@ -51,7 +51,7 @@ def main(args: argparse.Namespace) -> int:
 
 def _export(recording, root: Path) -> int:
     from runtime.frames.calibration import Calibration
-    from runtime.frames.tum import TumWriter
+    from runtime.sources.tum import TumWriter
 
     writer = None
     try:

@@ -104,9 +104,9 @@ def _truth(path: Path | None):
 
 
 def evaluate(args: argparse.Namespace) -> dict:
-    from runtime.frames import open_recording
     from runtime.memory.eval_run import posed_frames, run_and_score, score_saved, write_labelled_topdown
     from runtime.memory.evaluation import light_state
+    from runtime.sources import open_recording
 
     if (args.memory is None) == (args.build is None):
         raise Dynam3DError("memory eval needs exactly one of --memory MAP.d3m or --build BUILD")

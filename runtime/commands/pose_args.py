@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.frames.pose_file import PoseFileOptions
+from runtime.poses.pose_file import PoseFileOptions
 
 
 def add_pose_arguments(parser: argparse.ArgumentParser) -> None:

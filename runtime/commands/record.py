@@ -31,9 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from runtime.frames.mcap_recording import McapWriter
-    from runtime.frames.open import is_recording_spec, open_source
-    from runtime.frames.registry import SourceOptions
+    from runtime.sources.mcap_recording import McapWriter
+    from runtime.sources.open import is_recording_spec, open_source
+    from runtime.sources.registry import SourceOptions
 
     if args.frames is not None and args.frames < 1:
         raise ConfigError(f"--frames must be >= 1, got {args.frames}")

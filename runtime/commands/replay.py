@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from runtime.commands.pose_args import pose_options
-    from runtime.frames.open import open_recording
+    from runtime.sources.open import open_recording
 
     bad = 0
     n = 0

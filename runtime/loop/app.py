@@ -22,19 +22,20 @@ from runtime.artifacts.sessions import SessionFactory
 from runtime.compat import CompatProfile, announce_compat, compat_origin, get_compat
 from runtime.config.robot import RobotConfig, load_robot_config
 from runtime.errors import ConfigError
-from runtime.frames import Frame, FrameSource
-from runtime.frames.odometry_join import odometry_pose_join
-from runtime.frames.open import is_recording_spec
+from runtime.frames import Frame
 from runtime.frames.prepare import chain_prepares
-from runtime.frames.registry import SourceOptions, source_plugin
 from runtime.loop.navigator import EpisodeResult, Navigator, StepRecord, _host_monotonic
 from runtime.loop.run_folder import RunFolder, atomic_write_json
 from runtime.loop.shutdown import StopRequest
 from runtime.policy.actions import MOVE_STEP_M, TURN_STEP_RAD
+from runtime.poses.odometry_join import odometry_pose_join
 from runtime.profiling import StageTimer
 from runtime.safety.collision_monitor import CollisionMonitor
 from runtime.safety.gate import ObstacleGate
 from runtime.safety.mount_check import START_CLEAR_M, check_mount
+from runtime.sources import FrameSource
+from runtime.sources.open import is_recording_spec
+from runtime.sources.registry import SourceOptions, source_plugin
 
 log = logging.getLogger(__name__)
 
@@ -84,8 +85,8 @@ def _open_recording(path: str, prepare: Callable[[Frame], object] | None = None,
     """A recording as a frame source: MCAP file, TUM folder, RealSense .bag/.db3. File readers that decode in `read`
     decode the next frames on a worker thread, as a live camera's reader thread does on the robot, and `prepare`
     (the perception's) makes each frame's model input there too."""
-    from runtime.frames.open import open_recording
-    from runtime.frames.read_ahead import ReadAhead
+    from runtime.sources.open import open_recording
+    from runtime.sources.read_ahead import ReadAhead
 
     source = open_recording(path, poses=poses)  # poses: `--poses FILE` (runtime.commands.pose_args)
     return ReadAhead(source, prepare=prepare) if source.decodes_in_read else source
@@ -93,7 +94,7 @@ def _open_recording(path: str, prepare: Callable[[Frame], object] | None = None,
 
 def _open_live(robot: RobotConfig, args: argparse.Namespace, stack: Session,
                prepare: Callable[[Frame], object] | None = None) -> tuple[FrameSource, object]:
-    from runtime.frames.realsense_camera import RealSenseCamera
+    from runtime.sources.realsense_camera import RealSenseCamera
 
     source = stack.enter_context(RealSenseCamera(
         serial=robot.camera.serial or None, width=robot.camera.color_width, height=robot.camera.color_height,
@@ -226,7 +227,7 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
                 capture_time = _stamp_is_monotonic  # the sim stamps frames with time.monotonic at render
             recorder = None
             if not args.no_record:
-                from runtime.frames.mcap_recording import McapWriter
+                from runtime.sources.mcap_recording import McapWriter
 
                 recorder = McapWriter(run.recording, T_base_cam=T_base_cam)
                 stack.callback(recorder.close)

@@ -20,13 +20,14 @@ from typing import Any
 import numpy as np
 
 from runtime.errors import EndOfStream, FrameError, FrameTimeout
-from runtime.frames import Frame, FrameSource
+from runtime.frames import Frame
 from runtime.loop.drive import Driver
 from runtime.loop.shutdown import StopRequest
 from runtime.loop.step_provider import LocalStepProvider, StepHalted, StepProvider
 from runtime.profiling import StageTimer
 from runtime.safety.collision_monitor import CollisionMonitor
 from runtime.safety.gate import ObstacleGate
+from runtime.sources import FrameSource
 
 log = logging.getLogger(__name__)
 

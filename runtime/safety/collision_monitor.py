@@ -28,10 +28,10 @@ from typing import Any
 import numpy as np
 
 from runtime.errors import EndOfStream, FrameError, FrameTimeout
-from runtime.frames import FrameSource
 from runtime.safety.config import SafetyConfig
 from runtime.safety.footprint import Footprint
 from runtime.safety.gate import depth_points_base
+from runtime.sources import FrameSource
 
 log = logging.getLogger(__name__)
 

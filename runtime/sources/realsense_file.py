@@ -17,12 +17,12 @@ from pathlib import Path
 import numpy as np
 
 from runtime.errors import EndOfStream, FrameError, RecordingError
-from runtime.frames._realsense import extrinsics_T, frame_array, import_rs, intrinsics_K
 from runtime.frames.align import align_depth_to_color
 from runtime.frames.checks import check_depth_scale, check_intrinsics
 from runtime.frames.depth_units import raw_to_depth_m
 from runtime.frames.frame import Frame
-from runtime.frames.source import FrameSource
+from runtime.sources._realsense import extrinsics_T, frame_array, import_rs, intrinsics_K
+from runtime.sources.source import FrameSource
 
 log = logging.getLogger(__name__)
 

@@ -20,9 +20,9 @@ from runtime.frames.calibration import Calibration
 from runtime.frames.depth_units import TUM_UNITS_PER_M, depth_m_to_raw, is_lossless, raw_to_depth_m
 from runtime.frames.frame import Frame
 from runtime.frames.images import read_rgb, read_u16, write_rgb, write_u16
-from runtime.frames.poses import PoseSource, format_pose_line, read_pose_file
-from runtime.frames.source import FrameSource
-from runtime.frames.stamps import from_ns, ns_to_text, text_to_ns, to_ns
+from runtime.poses.poses import PoseSource, format_pose_line, read_pose_file
+from runtime.poses.stamps import from_ns, ns_to_text, text_to_ns, to_ns
+from runtime.sources.source import FrameSource
 
 log = logging.getLogger(__name__)
 

@@ -6,11 +6,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from runtime.errors import RecordingError
-from runtime.frames.registry import SourceOptions, plugin_names, source_plugin
-from runtime.frames.source import FrameSource
+from runtime.sources.registry import SourceOptions, plugin_names, source_plugin
+from runtime.sources.source import FrameSource
 
 if TYPE_CHECKING:
-    from runtime.frames.pose_file import PoseFileOptions
+    from runtime.poses.pose_file import PoseFileOptions
 
 RECORDING_SUFFIXES = (".mcap", ".bag", ".db3")
 
@@ -21,7 +21,7 @@ def open_recording(path: Path, min_valid_depth: float = 0.0, poses: PoseFileOpti
     source = _open_recording(Path(path), min_valid_depth)
     if poses is None:
         return source
-    from runtime.frames.pose_file import PoseFileJoin
+    from runtime.poses.pose_file import PoseFileJoin
 
     try:
         return PoseFileJoin(source, poses)
@@ -34,16 +34,16 @@ def _open_recording(path: Path, min_valid_depth: float) -> FrameSource:
     if not path.exists():
         raise RecordingError(f"{path}: no such file or folder; give an .mcap, .bag, .db3 or a TUM folder")
     if path.is_dir():
-        from runtime.frames.tum import TumFolder
+        from runtime.sources.tum import TumFolder
 
         return TumFolder(path, min_valid_depth=min_valid_depth)
     suffix = path.suffix.lower()
     if suffix == ".mcap":
-        from runtime.frames.mcap_recording import McapRecording
+        from runtime.sources.mcap_recording import McapRecording
 
         return McapRecording(path, min_valid_depth=min_valid_depth)
     if suffix in (".bag", ".db3"):
-        from runtime.frames.realsense_file import RealSenseFile
+        from runtime.sources.realsense_file import RealSenseFile
 
         return RealSenseFile(path, min_valid_depth=min_valid_depth)
     raise RecordingError(f"{path}: unknown recording type {suffix!r}; give an .mcap, .bag, .db3 or a TUM folder")
@@ -65,7 +65,7 @@ def open_source(spec: str, options: SourceOptions | None = None) -> FrameSource:
     """A `FrameSource` for `spec`; RealSense and plugins are imported only when chosen."""
     options = options or SourceOptions()
     if spec == "realsense":
-        from runtime.frames.realsense_camera import RealSenseCamera
+        from runtime.sources.realsense_camera import RealSenseCamera
 
         return RealSenseCamera(width=options.width, height=options.height)
     bare_name = Path(spec).suffix == "" and "/" not in spec

@@ -19,9 +19,9 @@ import numpy as np
 from runtime.errors import PoseError
 from runtime.frames.checks import check_pose_tq
 from runtime.frames.frame import Frame
-from runtime.frames.source import FrameSource
-from runtime.frames.stamps import text_to_ns
 from runtime.geometry.transforms import interpolate_pose, pose_tq_with_hint, tq_to_pose
+from runtime.poses.stamps import text_to_ns
+from runtime.sources.source import FrameSource
 
 
 class PoseSource:

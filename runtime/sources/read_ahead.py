@@ -18,8 +18,8 @@ from typing import Any
 
 from runtime.errors import FrameTimeout
 from runtime.frames.frame import Frame
-from runtime.frames.idle_priority import run_at_idle_priority
-from runtime.frames.source import FrameSource
+from runtime.sources.idle_priority import run_at_idle_priority
+from runtime.sources.source import FrameSource
 
 log = logging.getLogger(__name__)
 

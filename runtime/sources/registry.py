@@ -17,7 +17,7 @@ import numpy as np
 
 from runtime.errors import ConfigError
 from runtime.frames.frame import Frame
-from runtime.frames.source import FrameSource
+from runtime.sources.source import FrameSource
 
 ENTRY_POINT_GROUP = "dynam3d.sources"
 

@@ -17,9 +17,9 @@ import numpy as np
 
 from runtime.errors import ConfigError, PoseError
 from runtime.frames.frame import Frame
-from runtime.frames.poses import PoseSource, read_pose_file
-from runtime.frames.source import FrameSource
-from runtime.frames.stamps import from_ns, text_to_ns
+from runtime.poses.poses import PoseSource, read_pose_file
+from runtime.poses.stamps import from_ns, text_to_ns
+from runtime.sources.source import FrameSource
 
 
 @dataclass(frozen=True)
@@ -51,8 +51,8 @@ def load_pose_history(options: PoseFileOptions) -> tuple[PoseSource, str]:
 
 
 def _mcap_history(path: Path) -> tuple[PoseSource, str]:
-    from runtime.frames.mcap_decode import pose
-    from runtime.frames.mcap_recording import BASE_POSE_TOPIC, CAM_POSE_TOPIC, McapRecording
+    from runtime.sources.mcap_decode import pose
+    from runtime.sources.mcap_recording import BASE_POSE_TOPIC, CAM_POSE_TOPIC, McapRecording
 
     samples: dict[str, list] = {CAM_POSE_TOPIC: [], BASE_POSE_TOPIC: []}
     with McapRecording(path) as rec:

@@ -19,7 +19,7 @@ from collections.abc import Callable
 
 from runtime.errors import FrameTimeout
 from runtime.frames.frame import Frame
-from runtime.frames.idle_priority import run_at_idle_priority
+from runtime.sources.idle_priority import run_at_idle_priority
 
 log = logging.getLogger(__name__)
 

@@ -18,14 +18,14 @@ from pathlib import Path
 import numpy as np
 
 from runtime.errors import Dynam3DError, EndOfStream, FrameError, RecordingError
-from runtime.frames import ros2_msgs
 from runtime.frames.checks import check_depth_scale, check_intrinsics
 from runtime.frames.depth_units import depth_m_to_raw, raw_to_depth_m
 from runtime.frames.frame import Frame
-from runtime.frames.mcap_decode import image_array, pose_tq
-from runtime.frames.source import FrameSource
-from runtime.frames.stamps import from_ns, to_ns
 from runtime.geometry.transforms import pose_tq_with_hint, tq_to_pose
+from runtime.poses.stamps import from_ns, to_ns
+from runtime.sources import ros2_msgs
+from runtime.sources.mcap_decode import image_array, pose_tq
+from runtime.sources.source import FrameSource
 
 log = logging.getLogger(__name__)
 

@@ -15,11 +15,11 @@ from collections.abc import Callable
 import numpy as np
 
 from runtime.errors import FrameError
-from runtime.frames._realsense import import_rs, intrinsics_K
-from runtime.frames.background import BackgroundReader
 from runtime.frames.depth_units import raw_to_depth_m
 from runtime.frames.frame import Frame
-from runtime.frames.source import FrameSource
+from runtime.sources._realsense import import_rs, intrinsics_K
+from runtime.sources.background import BackgroundReader
+from runtime.sources.source import FrameSource
 
 log = logging.getLogger(__name__)
 
