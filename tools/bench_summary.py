@@ -1,15 +1,27 @@
-"""Print the "Current results" table of docs/performance.md from the committed bench JSON: every figure with the file
-and key it comes from and the commit and machine that produced it, so the docs cite only what a JSON holds.
+"""The generated tables of docs/performance.md, from the committed bench JSON: "Current results" (every figure with
+the file and key it comes from and the commit and machine that produced it, so the docs cite only what a JSON holds)
+and "Goals not met" (every goal of `bench/goals.py` a committed figure misses, with the reason and the remedy).
 
-    .venv/bin/python -m tools.bench_summary > /tmp/current.md
+    .venv/bin/python -m tools.bench_summary               # print the current-results table
+    .venv/bin/python -m tools.bench_summary --goals       # print the goals-not-met table
+    .venv/bin/python -m tools.bench_summary --write-docs  # rewrite both tables in docs/performance.md
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import re
 from pathlib import Path
 
-RESULTS = Path(__file__).resolve().parents[1] / "bench" / "results"
+from bench.goals import not_met_table
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "bench" / "results"
+DOCS = REPO / "docs" / "performance.md"
+# each generated table sits between its two markers in docs/performance.md
+MARKERS = {"current-results": ("<!-- generated: current-results -->", "<!-- end: current-results -->"),
+           "goals-not-met": ("<!-- generated: goals-not-met -->", "<!-- end: goals-not-met -->")}
 
 # (file, dotted key, label, unit)
 FIGURES = [
@@ -88,10 +100,10 @@ def _fmt(value: object, unit: str) -> str:
     return f"{text} {unit}".strip() if unit != "x" else f"{text}x"
 
 
-def main() -> int:
+def results_table(results: Path = RESULTS) -> str:
     rows = ["| figure | value | from | commit, machine |", "|---|---|---|---|"]
     for name, key, label, unit in FIGURES:
-        path = RESULTS / f"{name}.json"
+        path = results / f"{name}.json"
         if not path.exists():
             continue
         data = json.loads(path.read_text())
@@ -103,7 +115,36 @@ def main() -> int:
         where = (f"{prov.get('git_rev', '')[:10]}, {machine.get('model', '?')} x{machine.get('cores', '?')}, "
                  f"others {machine.get('others_cpu_share', '?')}") if prov else "old run, no provenance"
         rows.append(f"| {label} | {_fmt(value, unit)} | `bench/results/{name}.json` → `{key}` | {where} |")
-    print("\n".join(rows))
+    return "\n".join(rows)
+
+
+def generated_block(name: str, text: str) -> str | None:
+    """The table between `name`'s markers in `text`, or None when the markers are missing."""
+    start, end = MARKERS[name]
+    m = re.search(re.escape(start) + r"\n(.*?)\n" + re.escape(end), text, flags=re.S)
+    return m.group(1) if m else None
+
+
+def write_docs(docs: Path = DOCS, results: Path = RESULTS) -> None:
+    text = docs.read_text()
+    for name, table in (("current-results", results_table(results)), ("goals-not-met", not_met_table(results))):
+        start, end = MARKERS[name]
+        if generated_block(name, text) is None:
+            raise SystemExit(f"{docs}: markers {start} ... {end} not found; add them where the table belongs")
+        block = f"{start}\n{table}\n{end}"
+        text = re.sub(re.escape(start) + r"\n.*?\n" + re.escape(end), lambda _m, b=block: b, text, flags=re.S)
+    docs.write_text(text)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--goals", action="store_true", help="print the goals-not-met table instead")
+    p.add_argument("--write-docs", action="store_true", help="rewrite both tables in docs/performance.md")
+    args = p.parse_args(argv)
+    if args.write_docs:
+        write_docs()
+    else:
+        print(not_met_table() if args.goals else results_table())
     return 0
 
 

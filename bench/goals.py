@@ -1,0 +1,168 @@
+"""Every benchmark goal in one table, compared with the committed figures (`tests/test_bench_goals.py`).
+
+A goal names the result file and the dotted key of its figure, how it compares and with what target; `per` makes the
+target relative to another figure of the same file (p95 <= 1.5 x p50). A goal that a committed JSON misses fails the
+test unless `NOT_MET` names it with the reason and what would close it; `docs/performance.md`'s "Goals not met"
+table is generated from this module and the JSON (`python -m tools.bench_summary --write-docs`), so a missed goal is
+always written down beside its measured value, and an entry of `NOT_MET` whose goal is met again fails too (remove it).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import operator
+from dataclasses import dataclass
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+_OPS = {"<=": operator.le, ">=": operator.ge, "==": operator.eq}
+
+
+@dataclass(frozen=True)
+class Goal:
+    """One goal: `figure OP target` (or `figure OP target x per` when `per` names a figure)."""
+
+    id: str
+    result: str
+    figure: str
+    op: str
+    target: float
+    unit: str
+    label: str
+    per: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.op not in _OPS:
+            raise ValueError(f"goal {self.id}: op must be one of {sorted(_OPS)}, not {self.op!r}")
+
+
+@dataclass(frozen=True)
+class Verdict:
+    goal: Goal
+    value: float | None  # None: the figure is missing from the JSON (rerun the bench)
+    bound: float | None
+    met: bool
+
+    @property
+    def measured(self) -> str:
+        if self.value is None:
+            return "not measured"
+        per = f" (bound {fmt(self.bound, self.goal.unit)})" if self.goal.per else ""
+        return f"{fmt(self.value, self.goal.unit)}{per}"
+
+
+def fmt(value: float | None, unit: str) -> str:
+    if value is None:
+        return "?"
+    if isinstance(value, bool):
+        text = str(value).lower()
+    elif isinstance(value, int) or float(value).is_integer() and abs(value) >= 10:
+        text = f"{value:.0f}"
+    elif abs(value) < 10:
+        text = f"{value:.3g}"
+    else:
+        text = f"{value:.1f}"
+    return f"{text}x" if unit == "x" else f"{text} {unit}".strip()
+
+
+def lookup(data: dict, dotted: str) -> object:
+    """`data["a"]["b"]` for "a.b"; a level may itself hold dots only where it is a number ("update_ms_p50.100000")."""
+    node: object = data
+    for part in dotted.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return None
+        node = node[part]
+    return node
+
+
+GOALS: tuple[Goal, ...] = (
+    # memory (bench/memory.py): the update in the configuration a robot runs, and the like-for-like baseline
+    Goal("memory_update_p50_1e5", "memory", "update_ms_p50.100000", "<=", 5.0, "ms",
+         "memory update p50, 1e5 stored points"),
+    Goal("memory_update_p50_1e6", "memory", "update_ms_p50.1000000", "<=", 15.0, "ms",
+         "memory update p50, 1e6 stored points"),
+    Goal("memory_update_p95_spread_1e5", "memory", "map_100000.update_ms_p95", "<=", 1.5, "ms",
+         "memory update p95 <= 1.5 x p50, 1e5 points", per="map_100000.update_ms_p50"),
+    Goal("memory_outside_scaling", "memory", "outside_scaling", "<=", 1.5, "x",
+         "update time with 10x more points outside the view"),
+    Goal("memory_naive_ratio", "memory", "naive_ratio_cull_insert_only", ">=", 10.0, "x",
+         "public code's cull + append / our cull + insert + density bound, 1e5 points"),
+    # the loop (bench/loop.py): step overhead with the gate, the recorder and the monitor
+    Goal("loop_tiny_overhead_p95", "loop", "builds.tiny.gate_active.overhead_ms_p95", "<=", 15.0, "ms",
+         "tiny step overhead p95, gate active"),
+    Goal("loop_demo_overhead_p95", "loop", "builds.demo.gate_active.overhead_ms_p95", "<=", 15.0, "ms",
+         "demo step overhead p95, gate active"),
+    # offload (bench/offload.py)
+    Goal("offload_overhead_p50_640", "offload", "builds.tiny.sim_640x480.offload_overhead_ms_p50", "<=", 15.0, "ms",
+         "offload: remote - local step p50, tiny, 640x480"),
+    Goal("offload_bytes_up_d435", "offload", "real_d435_640x480.jpeg90.bytes_up_per_step", "<=", 300000, "B",
+         "offload: bytes up per real D435 640x480 frame"),
+    Goal("offload_server_lost_to_halt", "offload", "faults.server_lost_to_halt_ms", "<=", 1100.0, "ms",
+         "offload: server killed -> robot halted"),
+    # perception (bench/perception.py)
+    Goal("segmenter_ms_p50", "perception", "segmenter_ms_p50", "<=", 15.0, "ms",
+         "weight-free segmenter p50 per 640x480 frame"),
+    # soak (bench/soak.py)
+    Goal("soak_rss_ratio", "soak", "rss_mb.ratio", "<=", 1.1, "x", "soak: RSS last 1k / first 1k frames"),
+    Goal("soak_update_p99_ratio", "soak", "update_ms_p99.ratio", "<=", 1.2, "x",
+         "soak: update p99 last 1k / first 1k frames"),
+    Goal("soak_capped_rss_ratio", "soak_capped", "rss_mb.ratio", "<=", 1.1, "x",
+         "soak, max_points alone: RSS last 1k / first 1k"),
+    Goal("soak_capped_update_p99_ratio", "soak_capped", "update_ms_p99.ratio", "<=", 1.2, "x",
+         "soak, max_points alone: update p99 last 1k / first 1k"),
+    # safety (bench/safety.py)
+    Goal("safety_contacts", "safety", "contacts_total", "==", 0, "", "safety: body contacts, all episodes"),
+    Goal("safety_popup_stop_ms", "safety", "popup_stop.latency_ms.max", "<=", 183.3, "ms",
+         "pop-up obstacle: first frame showing it -> zero command, max"),
+    Goal("safety_camera_loss_ms", "safety", "camera_loss_stop_ms.max", "<=", 320.0, "ms",
+         "camera silent during a motion -> zero command, max"),
+)
+
+# goal id -> (why it is not met, what would close it). Only goals a committed JSON misses may be listed.
+NOT_MET: dict[str, tuple[str, str]] = {}
+
+
+def load_result(name: str, results: Path = RESULTS) -> dict | None:
+    path = results / f"{name}.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def judge(goal: Goal, data: dict | None) -> Verdict:
+    """Compare one goal with its figure; a missing file or figure is not met (there is nothing to trust)."""
+    value = lookup(data, goal.figure) if data is not None else None
+    if not isinstance(value, int | float) or (isinstance(value, float) and math.isnan(value)):
+        return Verdict(goal, None, None, False)
+    bound: float | None = float(goal.target)
+    if goal.per is not None:
+        ref = lookup(data, goal.per)
+        if not isinstance(ref, int | float):
+            return Verdict(goal, float(value), None, False)
+        bound = goal.target * float(ref)
+    return Verdict(goal, float(value), bound, bool(_OPS[goal.op](value, bound)))
+
+
+def verdicts(results: Path = RESULTS) -> list[Verdict]:
+    cache: dict[str, dict | None] = {}
+    out = []
+    for goal in GOALS:
+        if goal.result not in cache:
+            cache[goal.result] = load_result(goal.result, results)
+        out.append(judge(goal, cache[goal.result]))
+    return out
+
+
+def not_met_table(results: Path = RESULTS) -> str:
+    """The "Goals not met" table of docs/performance.md: every missed goal with its value, reason and remedy."""
+    rows = ["| goal | target | measured | from | why | what would close it |", "|---|---|---|---|---|---|"]
+    for v in verdicts(results):
+        if v.met:
+            continue
+        why, close = NOT_MET.get(v.goal.id, ("**not explained**", "**add it to bench/goals.py NOT_MET**"))
+        target = f"{v.goal.op} {fmt(v.goal.target, v.goal.unit)}" + (f" x `{v.goal.per}`" if v.goal.per else "")
+        rows.append(f"| {v.goal.label} (`{v.goal.id}`) | {target} | {v.measured} | "
+                    f"`bench/results/{v.goal.result}.json` → `{v.goal.figure}` | {why} | {close} |")
+    if len(rows) == 2:
+        rows.append("| (none: every goal in `bench/goals.py` is met by the committed JSON) | | | | | |")
+    return "\n".join(rows)
