@@ -42,7 +42,7 @@ def main(args: argparse.Namespace) -> int:
     from runtime.artifacts.manifest import load_build
     from runtime.artifacts.sessions import SessionFactory
     from runtime.atomic_io import check_file_target
-    from runtime.commands.pose_args import pose_options
+    from runtime.commands.pose_args import pose_options, world_up_mode
     from runtime.compat import announce_compat, compat_origin, get_compat
     from runtime.memory import Memory, MemoryConfig
     from runtime.memory.onnx_networks import OnnxMemoryNetworks
@@ -60,7 +60,7 @@ def main(args: argparse.Namespace) -> int:
     nets = OnnxMemoryNetworks.from_build(build, sessions)
     mem = Memory(nets, profile, MemoryConfig(feature_dim=build.feature_dim, max_points=args.max_points))
     used = 0
-    source = open_recording(args.recording, poses=pose_options(args))
+    source = open_recording(args.recording, poses=pose_options(args), world_up=world_up_mode(args))
     with source, Perception(sessions, profile) as perception:
         total = len(source) if hasattr(source, "__len__") else None
         # a live bar on a terminal only (tqdm turns itself off without a TTY, so logs and tests stay plain)

@@ -1,4 +1,4 @@
-"""`--poses FILE` / `--poses-frame` for every command that reads a recording (run, profile, replay, explore)."""
+"""`--poses FILE`, `--poses-frame`, `--world-up` for commands that read recordings (run, profile, replay, explore)."""
 
 from __future__ import annotations
 
@@ -17,6 +17,20 @@ def add_pose_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--poses-frame", choices=("camera", "base"), default="camera",
                         help="what a TUM pose file places: camera (T_world_cam, TUM groundtruth; default) or base "
                              "(T_world_base, odometry; the camera is placed with the robot file's T_base_cam)")
+    add_world_up_argument(parser)
+
+
+def add_world_up_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--world-up", choices=("auto", "z", "refuse"), default="auto",
+                        help="is the recording's world z-up? auto (default): estimate from the first frames (gravity, "
+                             "base poses, or the floor/table plane) and, if more than 10 deg off, rotate every pose so "
+                             "it is (logged, and kept in the run's summary); z: trust the poses as they are (robot "
+                             "odometry is z-up); refuse: stop with an error when it is not")
+
+
+def world_up_mode(args: argparse.Namespace) -> str:
+    """`--world-up` of `args` (z where a command has no such flag)."""
+    return getattr(args, "world_up", "z")
 
 
 def pose_options(args: argparse.Namespace, T_base_cam: np.ndarray | None = None) -> PoseFileOptions | None:

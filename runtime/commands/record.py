@@ -28,6 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="output .mcap file")
     parser.add_argument("--force", action="store_true", help="overwrite --out")
     parser.add_argument("--timeout-s", type=positive_float, default=2.0, help="per-frame read timeout (live cameras)")
+    from runtime.commands.pose_args import add_world_up_argument
+
+    add_world_up_argument(parser)  # a recording's poses only; the sim and a live camera are z-up by construction
 
 
 def main(args: argparse.Namespace) -> int:
@@ -41,8 +44,13 @@ def main(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out {args.out}: the recording format is MCAP; name the file *.mcap")
     plugin = args.source != "realsense" and not is_recording_spec(args.source)
     limit = args.frames if args.frames is not None else (300 if args.source == "realsense" else None)
-    source = open_source(args.source, SourceOptions(scenario=args.scenario, seed=args.seed, width=args.width,
-                                                    height=args.height, num_frames=args.frames if plugin else None))
+    if args.source != "realsense" and not plugin:
+        from runtime.sources.open import open_recording
+
+        source = open_recording(Path(args.source), world_up=args.world_up)
+    else:
+        source = open_source(args.source, SourceOptions(scenario=args.scenario, seed=args.seed, width=args.width,
+                                                        height=args.height, num_frames=args.frames if plugin else None))
     T_base_cam = getattr(source, "T_base_cam", None)
     if T_base_cam is None and getattr(source, "calibration", None) is not None:
         T_base_cam = getattr(source.calibration, "T_base_cam", None)

@@ -23,12 +23,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from runtime.commands.pose_args import pose_options
+    from runtime.commands.pose_args import pose_options, world_up_mode
     from runtime.sources.open import open_recording
 
     bad = 0
     n = 0
-    with open_recording(args.source, min_valid_depth=args.min_valid_depth, poses=pose_options(args)) as source:
+    with open_recording(args.source, min_valid_depth=args.min_valid_depth, poses=pose_options(args),
+                        world_up=world_up_mode(args)) as source:
         while args.max_frames is None or n < args.max_frames:
             try:
                 f = source.read(2.0)

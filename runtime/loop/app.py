@@ -81,15 +81,22 @@ class Session(contextlib.ExitStack):
     """Owns everything opened for one run (source, base, a plugin's world and firmware); closes it in reverse."""
 
 
-def _open_recording(path: str, prepare: Callable[[Frame], object] | None = None, poses=None) -> FrameSource:
+def _open_recording(path: str, prepare: Callable[[Frame], object] | None = None, poses=None,
+                    world_up: str = "z") -> FrameSource:
     """A recording as a frame source: MCAP file, TUM folder, RealSense .bag/.db3. File readers that decode in `read`
     decode the next frames on a worker thread, as a live camera's reader thread does on the robot, and `prepare`
-    (the perception's) makes each frame's model input there too."""
+    (the perception's) makes each frame's model input there too. `world_up_summary` says what `--world-up` found
+    (None with `z`)."""
     from runtime.sources.open import open_recording
     from runtime.sources.read_ahead import ReadAhead
 
-    source = open_recording(path, poses=poses)  # poses: `--poses FILE` (runtime.commands.pose_args)
-    return ReadAhead(source, prepare=prepare) if source.decodes_in_read else source
+    # poses: `--poses FILE`, world_up: `--world-up` (runtime.commands.pose_args)
+    source = open_recording(path, poses=poses, world_up=world_up)
+    summary = source.summary() if world_up != "z" and hasattr(source, "summary") else None
+    if source.decodes_in_read:
+        source = ReadAhead(source, prepare=prepare)
+    source.world_up_summary = summary
+    return source
 
 
 def _open_live(robot: RobotConfig, args: argparse.Namespace, stack: Session,
@@ -200,6 +207,7 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
             if provider is not None:
                 stack.callback(provider.close)
             pose_of = None
+            world_up = None  # what `--world-up` found for a recording (the live paths' world is the odometry's)
             contacts = None
             capture_time = None
             monitor_source = None
@@ -212,9 +220,11 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
                 else:
                     pose_of = odometry_pose_join(base, T_base_cam)
             elif is_recording_spec(args.source):
-                from runtime.commands.pose_args import pose_options
+                from runtime.commands.pose_args import pose_options, world_up_mode
 
-                source = stack.enter_context(_open_recording(args.source, prepare, pose_options(args, T_base_cam)))
+                source = stack.enter_context(_open_recording(args.source, prepare, pose_options(args, T_base_cam),
+                                                             world_up_mode(args)))
+                world_up = source.world_up_summary
                 base = None
             else:  # a plugin that simulates the robot too (the sim)
                 options = SourceOptions(scenario=getattr(args, "scenario", "static"), seed=args.seed,
@@ -253,7 +263,7 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
             )
             print(f"episode: {args.instruction!r} on {label}, "
                   f"source {args.source}, up to {max_steps} steps -> {run.path}", flush=True)
-            extra = {"mount": mount.as_dict() if mount else None}
+            extra = {"mount": mount.as_dict() if mount else None, "world_up": world_up}
             try:
                 result = navigator.run(max_steps, stop_on_action=stop_on_action)
             except BaseException as exc:  # the run folder is written for a failed episode too, then it propagates

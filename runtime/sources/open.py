@@ -15,16 +15,22 @@ if TYPE_CHECKING:
 RECORDING_SUFFIXES = (".mcap", ".bag", ".db3")
 
 
-def open_recording(path: Path, min_valid_depth: float = 0.0, poses: PoseFileOptions | None = None) -> FrameSource:
+def open_recording(path: Path, min_valid_depth: float = 0.0, poses: PoseFileOptions | None = None,
+                   world_up: str = "z") -> FrameSource:
     """The reader for a recording by its kind: MCAP file, RealSense .bag/.db3, or TUM folder; with `poses`, its
-    frames are placed by that pose file (`--poses`)."""
+    frames are placed by that pose file (`--poses`); `world_up` (`--world-up`: z, auto, refuse) checks that the
+    poses' world is z-up and aligns it or refuses (runtime.poses.world_up)."""
     source = _open_recording(Path(path), min_valid_depth)
-    if poses is None:
-        return source
-    from runtime.poses.pose_file import PoseFileJoin
-
     try:
-        return PoseFileJoin(source, poses)
+        if poses is not None:
+            from runtime.poses.pose_file import PoseFileJoin
+
+            source = PoseFileJoin(source, poses)
+        if world_up != "z":
+            from runtime.poses.world_up import WorldUpAlign
+
+            source = WorldUpAlign(source, world_up)
+        return source
     except BaseException:
         source.close()
         raise
