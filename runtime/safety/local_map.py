@@ -100,12 +100,16 @@ class LocalObstacleMap:
         if not inside.any():
             return out
         # the nearest valid depth in a 5x5 window: a thin post's voxel that projects a pixel beside the post onto the
-        # wall behind it is not taken as seen through
+        # wall behind it is not taken as seen through. Beyond the image's edge is unknown, like a hole (OpenCV's
+        # default border for erode is FLT_MAX, a finite depth: holes along a Kinect's edge would clear what they hide)
         depth = np.where(frame.depth_m > 0, frame.depth_m, np.float32(np.inf)).astype(np.float32)
-        nearest = cv2.erode(depth, np.ones((5, 5), np.uint8))
+        nearest = cv2.erode(depth, np.ones((5, 5), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=np.inf)
         measured = nearest[v[inside], u[inside]].astype(np.float64)
         zi = z[inside]
-        out[inside] = np.isfinite(measured) & (zi < measured - self.clear_margin_m - 0.02 * measured)
+        finite = np.isfinite(measured)  # a hole (inf) shows nothing: never free space
+        clear = np.zeros(len(measured), bool)
+        clear[finite] = zi[finite] < measured[finite] - self.clear_margin_m - 0.02 * measured[finite]
+        out[inside] = clear
         return out
 
     def points_world(self) -> np.ndarray:
