@@ -121,8 +121,11 @@ def _largest_plane_near(points: np.ndarray, prior: np.ndarray, iterations: int =
     return normal if normal @ prior > 0 else -normal
 
 
-def estimate_up(frames: list[Frame], T_base_cam: np.ndarray | None = None) -> UpEstimate | None:
-    """The world's up from posed `frames` (see the module docstring), or None when none of them has a pose."""
+def estimate_up(frames: list[Frame], T_base_cam: np.ndarray | None = None, base_measured: bool = True
+                ) -> UpEstimate | None:
+    """The world's up from posed `frames` (see the module docstring), or None when none of them has a pose.
+    `base_measured` False: the frames' `T_world_base` was derived from camera poses and a mounting (`--poses` of
+    camera poses with a robot file), so it says no more than the camera does."""
     posed = [f for f in frames if f.T_world_cam is not None]
     if not posed:
         return None
@@ -130,7 +133,7 @@ def estimate_up(frames: list[Frame], T_base_cam: np.ndarray | None = None) -> Up
                for f in posed if f.extras.get("accel_cam") is not None]
     if gravity and (up := _unit(np.mean([g / np.linalg.norm(g) for g in gravity], axis=0))) is not None:
         return UpEstimate(up, "gravity", len(gravity))
-    bases = [f.T_world_base[:3, 2] for f in posed if f.T_world_base is not None]
+    bases = [f.T_world_base[:3, 2] for f in posed if f.T_world_base is not None and base_measured]
     if bases and (up := _unit(np.mean(bases, axis=0))) is not None:
         return UpEstimate(up, "base", len(bases))
     up_cam = np.array([0.0, -1.0, 0.0])
@@ -166,8 +169,12 @@ class WorldUpAlign(FrameSource):
         if mode == "z":
             return
         frames = self._read_ahead(window)
-        cal_T = getattr(self.calibration, "T_base_cam", None)
-        self.estimate = estimate_up(frames, None if cal_T is None else np.asarray(cal_T))
+        derived = getattr(source, "frame_kind", None) == "camera"  # a PoseFileJoin of camera poses
+        T_base_cam = getattr(source, "T_base_cam", None) if derived else None
+        if T_base_cam is None:
+            T_base_cam = getattr(self.calibration, "T_base_cam", None)
+        self.estimate = estimate_up(frames, None if T_base_cam is None else np.asarray(T_base_cam),
+                                    base_measured=not derived)
         if self.estimate is None or self.estimate.tilt_deg <= tolerance_deg:
             if self.estimate is not None:
                 log.info("%s: the world is z-up (up %.1f deg from +z, by %s over %d frames)", self.name,
