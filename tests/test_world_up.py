@@ -185,3 +185,33 @@ def test_replay_and_run_record_the_alignment(tilted, tiny_build, tmp_path, capsy
     (run,) = list(runs.iterdir())
     up = json.loads((run / "summary.json").read_text())["world_up"]
     assert up["aligned"] and up["estimate"]["method"] == "plane" and abs(up["estimate"]["tilt_deg"] - TILT_DEG) < 5
+
+
+def _zone_layers(tiny_build, source) -> set[float]:
+    """Heights (cell centres, m) of the zone cells an explore of every 2nd frame of `source` makes."""
+    from runtime.artifacts.manifest import load_build
+    from runtime.artifacts.sessions import SessionFactory
+    from runtime.compat import get_compat
+    from runtime.memory import Memory, MemoryConfig
+    from runtime.memory.onnx_networks import OnnxMemoryNetworks
+    from runtime.memory.zones import cell_centres
+    from runtime.perception.stage import Perception
+
+    build = load_build(tiny_build)
+    profile = get_compat(build.compat)
+    sessions = SessionFactory(build)
+    mem = Memory(OnnxMemoryNetworks.from_build(build, sessions), profile, MemoryConfig(feature_dim=build.feature_dim))
+    with source, Perception(sessions, profile) as perception:
+        for i, frame in enumerate(source):
+            if i % 2 == 0:
+                result = perception(frame)
+                mem.update(frame, result.patch_features, result.segments)
+    centres = cell_centres(np.array(sorted(mem.zone_of_cell), np.int64), mem.config.zone_size_m)
+    return {round(float(z), 2) for z in centres[:, 2]}
+
+
+def test_the_zones_lie_on_the_aligned_floor(tilted, tiny_build):
+    """An office 0-2 m high fills one layer of 2 m zone cells when z is up; tilted 30 deg, it spills into another."""
+    options = PoseFileOptions(tilted)
+    assert len(_zone_layers(tiny_build, open_recording(TUM, poses=options, world_up="z"))) > 1
+    assert len(_zone_layers(tiny_build, open_recording(TUM, poses=options, world_up="auto"))) == 1
