@@ -4,8 +4,14 @@ The image is reduced to a working size (320x240 for VGA), then neighbouring pixe
 jumps (relative to the depth, so far surfaces are not shattered), where surface normals from the depth turn sharply,
 or where the CIELAB colour changes by more than a threshold. Pixels with a cut to their right or lower neighbour
 form a one-pixel boundary; OpenCV's 4-connected components of the rest are the segments. Boundary pixels and
-regions smaller than `min_area_frac` of the image join the nearest segment (`distanceTransformWithLabels`), and the
-label image is scaled back to full resolution. Runs in a few ms per VGA frame on one core.
+regions smaller than `min_area_frac` of the image join the nearest segment (`distanceTransformWithLabels`).
+
+Regions then join where they meet without a depth step at a flat or convex edge and their mean colours match by a
+shading-tolerant CIELAB test (chroma distance and lightness ratio: a box's shaded side joins its lit top, a black car
+stays apart from a white floor), or where they form a repeating pattern (each of two unlike regions has several
+neighbours like the other: checker squares, stripes). Last, a region behind one that frames most of its boundary,
+of a similar colour, joins it (a shelf's compartments seen through its frame). The label image is scaled back to
+full resolution. Runs in about 10 ms CPU per VGA frame on one core.
 """
 
 from __future__ import annotations
@@ -23,18 +29,23 @@ from runtime.geometry.crop import CropGeometry
 class SegmenterConfig:
     """Thresholds of the weight-free segmenter.
 
-    Defaults tuned on views of sim seeds 0-2 (`sim.scenarios.TUNING_SEEDS`, bench/perception.py); held-out seeds 5-7
-    give the same mean best-match IoU (bench/memory_quality.py, docs/memory-quality.md), so they were kept.
+    Defaults tuned on the tuning seeds of both sim families only (`sim.scenarios.TUNING_SEEDS`,
+    `sim.looks.LOOKS_TUNING_SEEDS`); bench/perception.py reports them on the held-out seeds of each.
     """
 
     work_width: int = 320  # working resolution (px); height follows the aspect ratio
     depth_abs_m: float = 0.03  # a depth step larger than depth_abs_m + depth_rel * depth is a cut
     depth_rel: float = 0.04
-    normal_deg: float = 35.0  # normals turning by more than this between neighbours is a cut (0 disables)
+    normal_deg: float = 55.0  # normals turning by more than this between neighbours is a cut (0 disables)
     color_delta: float = 9.0  # CIELAB distance (OpenCV 8-bit Lab units) between neighbours that is a cut
     min_area_frac: float = 0.002  # regions smaller than this share of the image join their nearest neighbour
     merge: bool = True  # join faces of one object (convex edge, no depth step, similar chroma)
-    merge_chroma: float = 12.0  # max distance of mean CIELAB (a, b) between regions that may join
+    merge_chroma: float = 18.0  # max distance of mean CIELAB (a, b) between regions that may join
+    merge_lab: bool = True  # lightness counts too: regions join only if their lightness ratio >= lightness_ratio_min
+    lightness_ratio_min: float = 0.55  # (L + 8) ratio two faces of one object under the sim's light stay above
+    pattern_min: int = 2  # unlike neighbours join when each has this many neighbours like the other (0 disables)
+    enclosed_frac: float = 0.6  # a region behind one framing this share of its boundary joins it (0 disables)
+    convex_any_colour: bool = False  # faces meeting at a convex crease without a depth step join whatever the colour
     convex_min: float = 0.02  # (n1 - n2) . (c1 - c2) / |c1 - c2| above this is a convex edge
     max_jump_frac: float = 0.3  # regions whose shared boundary is more than this share depth steps stay apart
     min_edge_px: int = 4  # shared boundary (working px) needed before two regions may join
@@ -48,6 +59,12 @@ class SegmenterConfig:
             raise ConfigError(f"segmenter normal_deg={self.normal_deg} must be in [0, 180] (0 disables normals)")
         if self.color_delta <= 0:
             raise ConfigError(f"segmenter color_delta={self.color_delta} must be > 0 (e.g. 9)")
+        if not 0 < self.lightness_ratio_min <= 1:
+            raise ConfigError(f"segmenter lightness_ratio_min={self.lightness_ratio_min} must be in (0, 1] (e.g. 0.55)")
+        if self.pattern_min < 0:
+            raise ConfigError(f"segmenter pattern_min={self.pattern_min} must be >= 0 (2; 0 disables pattern joins)")
+        if not 0 <= self.enclosed_frac <= 1:
+            raise ConfigError(f"segmenter enclosed_frac={self.enclosed_frac} must be in [0, 1] (0.6; 0 disables)")
         if not 0 <= self.min_area_frac < 0.5:
             raise ConfigError(f"segmenter min_area_frac={self.min_area_frac} must be in [0, 0.5) (e.g. 0.002)")
 
@@ -88,6 +105,71 @@ def _default_K(width: int, height: int) -> np.ndarray:
     return np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1]], np.float64)
 
 
+def _region_sums(cc: np.ndarray, k: int, pts: list[np.ndarray], normals: list[np.ndarray],
+                 lab: list[np.ndarray]) -> np.ndarray:
+    """[k, 11] per-region sums: pixel count, valid-depth count, point (3), normal (3), Lab (3)."""
+    flat = cc.ravel()
+    cols = [np.bincount(flat, minlength=k).astype(np.float64), np.bincount(flat, weights=(pts[2] > 0).ravel(),
+                                                                           minlength=k)]
+    cols += [np.bincount(flat, weights=c.ravel(), minlength=k) for c in (*pts, *normals, *lab)]
+    return np.stack(cols, 1)
+
+
+def _region_means(sums: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(count, valid count, mean point, mean unit normal, mean Lab) from `_region_sums`."""
+    cnt, vcnt = sums[:, 0], sums[:, 1]
+    cen = sums[:, 2:5] / np.maximum(vcnt, 1)[:, None]
+    nrm = sums[:, 5:8] / np.maximum(np.linalg.norm(sums[:, 5:8], axis=1, keepdims=True), 1e-9)
+    col = sums[:, 8:11] / np.maximum(cnt, 1)[:, None]
+    return cnt, vcnt, cen, nrm, col
+
+
+def _edges(cc: np.ndarray, k: int, jump_x: np.ndarray, jump_y: np.ndarray):
+    """Shared boundary length and depth-step count per unordered region pair (flat key lo * k + hi), and the image
+    border length per region."""
+    a = np.concatenate([cc[:, :-1].ravel(), cc[:-1].ravel()])
+    b = np.concatenate([cc[:, 1:].ravel(), cc[1:].ravel()])
+    j = np.concatenate([jump_x.ravel(), jump_y.ravel()])
+    diff = a != b
+    lo, hi, j = np.minimum(a, b)[diff], np.maximum(a, b)[diff], j[diff]
+    key = lo.astype(np.int64) * k + hi
+    keys, inv = np.unique(key, return_inverse=True)
+    length = np.bincount(inv)
+    jumps = np.bincount(inv, weights=j)
+    border = np.bincount(np.concatenate([cc[0], cc[-1], cc[:, 0], cc[:, -1]]), minlength=k)
+    return keys, length, jumps, border
+
+
+class _UnionFind:
+    def __init__(self, k: int) -> None:
+        self.parent = np.arange(k)
+
+    def find(self, x: int) -> int:
+        parent = self.parent
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    def union(self, a: int, b: int) -> None:
+        self.parent[self.find(a)] = self.find(b)
+
+    def roots(self) -> np.ndarray:
+        return np.array([self.find(i) for i in range(len(self.parent))])
+
+
+def _similar(col: np.ndarray, cfg: SegmenterConfig, scale: float = 1.0) -> np.ndarray:
+    """[k, k] perceptual colour match of region mean Lab colours that tolerates shading: chroma (a, b) within
+    merge_chroma and, with merge_lab, a lightness ratio within what the light falling on two faces of one object
+    makes (a black car is not the white floor; a box's shaded side is its lit top)."""
+    ab = col[:, 1:3]
+    ok = np.linalg.norm(ab[:, None] - ab[None], axis=2) <= cfg.merge_chroma * scale
+    if cfg.merge_lab:
+        L = col[:, 0] + 8.0
+        ok &= np.minimum(L[:, None], L[None]) / np.maximum(L[:, None], L[None]) >= cfg.lightness_ratio_min**scale
+    return ok
+
+
 def _merge_regions(
     cc: np.ndarray,
     pts: list[np.ndarray],
@@ -97,55 +179,78 @@ def _merge_regions(
     jump_y: np.ndarray,
     cfg: SegmenterConfig,
 ) -> np.ndarray:
-    """Join adjacent regions that meet without a depth step, at a convex (or flat) edge, with similar chroma: the
-    faces of one object (a box's lit top and shaded side), never a wall and the floor (a concave edge)."""
+    """Join adjacent regions that meet without a depth step at a convex (or flat) edge when their colours match or
+    when they form a repeating pattern (checker squares, stripes); then join regions seen through another (a shelf's
+    compartments): never a wall and the floor (a concave edge), nor an object and what lies behind it."""
     k = int(cc.max()) + 1
     if k < 2:
         return cc
-    flat = cc.ravel()
-    valid = (pts[2] > 0).ravel()
-    cnt = np.bincount(flat, minlength=k).astype(np.float64)
-    vcnt = np.bincount(flat, weights=valid, minlength=k)
-    cen = np.stack([np.bincount(flat, weights=pts[i].ravel(), minlength=k) for i in range(3)], 1)
-    cen /= np.maximum(vcnt, 1)[:, None]
-    nrm = np.stack([np.bincount(flat, weights=normals[i].ravel(), minlength=k) for i in range(3)], 1)
-    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-9)
-    ab = np.stack([np.bincount(flat, weights=lab[i].ravel(), minlength=k) for i in (1, 2)], 1)
-    ab /= np.maximum(cnt, 1)[:, None]
-
-    a = np.concatenate([cc[:, :-1].ravel(), cc[:-1].ravel()])
-    b = np.concatenate([cc[:, 1:].ravel(), cc[1:].ravel()])
-    j = np.concatenate([jump_x.ravel(), jump_y.ravel()])
-    diff = a != b
-    lo, hi, j = np.minimum(a, b)[diff], np.maximum(a, b)[diff], j[diff]
-    key = lo.astype(np.int64) * k + hi
-    length = np.bincount(key, minlength=k * k)
-    jumps = np.bincount(key, weights=j, minlength=k * k)
-    parent = np.arange(k)
-
-    def find(x: int) -> int:
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
-
+    sums = _region_sums(cc, k, pts, normals, lab)
+    cnt, vcnt, cen, nrm, col = _region_means(sums)
+    keys, length, jumps, _ = _edges(cc, k, jump_x, jump_y)
+    uf = _UnionFind(k)
     cos_flat = np.cos(np.deg2rad(10.0))
-    for kk in np.flatnonzero(length >= cfg.min_edge_px):
-        r1, r2 = divmod(int(kk), k)
-        if jumps[kk] > cfg.max_jump_frac * length[kk]:
+    geo: list[tuple[int, int]] = []
+    for kk, ln, jp in zip(keys.tolist(), length.tolist(), jumps.tolist()):
+        r1, r2 = divmod(kk, k)
+        if ln < cfg.min_edge_px or jp > cfg.max_jump_frac * ln:
             continue
         if vcnt[r1] < 0.5 * cnt[r1] or vcnt[r2] < 0.5 * cnt[r2]:
-            continue
-        if np.linalg.norm(ab[r1] - ab[r2]) > cfg.merge_chroma:
             continue
         if float(nrm[r1] @ nrm[r2]) < cos_flat:
             v = cen[r1] - cen[r2]
             conv = float((nrm[r1] - nrm[r2]) @ v) / max(float(np.linalg.norm(v)), 1e-6)
             if conv < cfg.convex_min:
                 continue
-        parent[find(r1)] = find(r2)
-    roots = np.array([find(i) for i in range(k)])
-    return roots[cc]
+            if cfg.convex_any_colour:
+                uf.union(r1, r2)
+        geo.append((r1, r2))
+    nbrs: dict[int, list[int]] = {}
+    for r1, r2 in geo:
+        nbrs.setdefault(r1, []).append(r2)
+        nbrs.setdefault(r2, []).append(r1)
+    sim = _similar(col, cfg)
+    for r1, r2 in geo:
+        if sim[r1, r2]:
+            uf.union(r1, r2)
+        elif cfg.pattern_min > 0:
+            n1 = int(sim[nbrs[r1], r2].sum())
+            n2 = int(sim[nbrs[r2], r1].sum())
+            if n1 >= cfg.pattern_min and n2 >= cfg.pattern_min:
+                uf.union(r1, r2)
+    roots = uf.roots()
+    if cfg.enclosed_frac <= 0:
+        return roots[cc]
+    lut = _dense(roots)
+    k_g = int(lut.max()) + 1
+    group_sums = np.stack([np.bincount(lut, weights=sums[:, i], minlength=k_g) for i in range(sums.shape[1])], 1)
+    return _merge_enclosed(lut[cc], group_sums, jump_x, jump_y, cfg)
+
+
+def _merge_enclosed(
+    g: np.ndarray, sums: np.ndarray, jump_x: np.ndarray, jump_y: np.ndarray, cfg: SegmenterConfig
+) -> np.ndarray:
+    """A region behind another that frames most of its boundary, of a similar colour, is seen through it (a shelf's
+    compartment through its frame): join them. Regions on the image border are never framed."""
+    k = len(sums)
+    if k < 2:
+        return g
+    cnt, vcnt, cen, _, col = _region_means(sums)
+    keys, length, _, border = _edges(g, k, jump_x, jump_y)
+    total = border.astype(np.float64).copy()
+    lo, hi = keys // k, keys % k
+    np.add.at(total, lo, length)
+    np.add.at(total, hi, length)
+    uf = _UnionFind(k)
+    sim = _similar(col, cfg, scale=2.0)
+    for a, b, ln in zip(lo.tolist(), hi.tolist(), length.tolist()):
+        for inner, outer in ((a, b), (b, a)):
+            if ln < cfg.enclosed_frac * total[inner] or vcnt[inner] < 0.5 * cnt[inner]:
+                continue
+            if cen[inner, 2] <= cen[outer, 2] or not sim[inner, outer]:
+                continue
+            uf.union(inner, outer)
+    return uf.roots()[g]
 
 
 def segment_image(
