@@ -2,17 +2,20 @@
 
 Per-component p50 latency (pre-processing, memory CLIP, LLaVA vision tower, weight-free segmenter, whole stage) for
 the tiny and demo builds; a paper-size random-weight CLIP ViT-L/14@336 at fp32 and int8 (per-channel dynamic);
-the weight-free segmenter's mean best-match IoU and p50 time on sim views (one OpenCV thread); and the time the
+the weight-free segmenter's mean best-match IoU per scene family and seed set (tuning vs held-out) beside the
+methods it is compared with (bench/segmentation.py; FastSAM where --fastsam-onnx gives a file), and its CPU ms
+p50/p95 (one OpenCV thread); and the time the
 overlapped stage saves over running CLIP and the segmenter back to back, measured in the same run on the same frames.
 
     .venv/bin/python -m bench.perception [--skip-paper-clip] [--repeats N] [--builds tiny,demo]
+        [--fastsam-onnx PATH] [--segmenter-only]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
+import time
 from pathlib import Path
 
 import cv2
@@ -23,54 +26,63 @@ from bench.common import BenchRun, p50_ms
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results" / "perception.json"
 # the exported graphs are timed too, so the export code and the model definitions count
-CODE_PATHS = ("bench/perception.py", "runtime/perception", "runtime/geometry", "runtime/artifacts", "export",
-              "models")
+CODE_PATHS = ("bench/perception.py", "bench/segmentation.py", "sim/looks.py", "sim/layout.py", "runtime/perception",
+              "runtime/geometry", "runtime/artifacts", "export", "models")
 CACHE = REPO / "build" / "bench-cache"
 
 
-def sim_views(max_frames: int = 24) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
-    """(rgb, depth_m, instance_mask, K) for views 1.8 m from every sim object, seeds 0..2, where objects > 2% show."""
-    from sim.world import SimWorld
+def sim_views() -> dict[str, dict[int, list]]:
+    """{family: {seed: views}} for every seed of both families' tuning and held-out sets (bench/segmentation.py)."""
+    from bench.segmentation import seed_sets, views_of
 
-    views = []
-    for seed in range(3):
-        with SimWorld(seed=seed) as w:
-            K = w.K if hasattr(w, "K") else None
-            for o in w.objects:
-                for ang in (0.3, 2.5):
-                    a = ang + o.id
-                    x, y = o.xy[0] - 1.8 * math.cos(a), o.xy[1] - 1.8 * math.sin(a)
-                    if w.room_at(x, y) is None or w.collides(x, y, 0.25):
-                        continue
-                    w.set_base_pose(x, y, a)
-                    rgb, depth, mask = w.render()
-                    if any(i and (mask == i).mean() > 0.02 for i in np.unique(mask)):
-                        views.append((rgb, depth, mask, K))
-                    if len(views) >= max_frames:
-                        return views
-    return views
+    return {fam: {s: views_of(fam, s) for seeds in sets.values() for s in seeds} for fam, sets in seed_sets().items()}
 
 
-def bench_segmenter(views, repeats: int) -> dict:
-    from runtime.perception.segmenter import best_match_iou, segment_image
+def bench_segmenter(views: dict[str, dict[int, list]], repeats: int, fastsam_onnx: str | None) -> dict:
+    """Mean best-match IoU per method, family and seed set (mean and per seed) and CPU ms per 640x480 frame (one
+    OpenCV thread; CPU time, since wall time on a shared machine measures the other processes too)."""
+    from bench.segmentation import fastsam_method, method_table, quality_table, seed_sets
 
+    sets = seed_sets()
     cv2.setNumThreads(1)
-    ious, times = [], []
-    for rgb, depth, mask, K in views:
-        labels = segment_image(rgb, depth, K=K)
-        ious += list(best_match_iou(labels, mask).values())
-        times.append(p50_ms(lambda r=rgb, d=depth, k=K: segment_image(r, d, K=k), max(3, repeats // 3)))
+    methods = method_table()
+    methods["fastsam"] = fastsam_method(fastsam_onnx) if fastsam_onnx else "not given (--fastsam-onnx PATH)"
+    table = quality_table(methods, views, sets)
+    from runtime.perception.segmenter import segment_image
+
+    cpu_ms, wall_ms = [], []
+    for fam in views.values():
+        for vs in fam.values():
+            for rgb, depth, _, K in vs:
+                for _ in range(max(1, repeats // 4)):
+                    t0, w0 = time.process_time(), time.perf_counter()
+                    segment_image(rgb, depth, K=K)
+                    cpu_ms.append(1e3 * (time.process_time() - t0))
+                    wall_ms.append(1e3 * (time.perf_counter() - w0))
     cv2.setNumThreads(0)
-    return {
-        "segmenter_iou_mean": float(np.mean(ious)),
-        "segmenter_iou_min": float(np.min(ious)),
-        "segmenter_objects": len(ious),
-        "segmenter_frames": len(views),
-        "segmenter_ms_p50": float(np.median(times)),
-        "segmenter_ms_max_frame_p50": float(np.max(times)),
+    ours = table["depth_color"]
+    held = {fam: ours[fam]["heldout"]["mean"] for fam in sets}
+    n_held = {fam: ours[fam]["heldout"]["objects"] for fam in sets}
+    out = {
+        "segmenter_methods": table,
+        "segmenter_seed_sets": {fam: {k: list(v) for k, v in s.items()} for fam, s in sets.items()},
+        "segmenter_iou_heldout_mean": round(sum(held[f] * n_held[f] for f in sets) / max(sum(n_held.values()), 1), 4),
+        "segmenter_iou_heldout_min_family": round(min(held.values()), 4),
+        **{f"segmenter_iou_heldout_{fam}": held[fam] for fam in sets},
+        "segmenter_cpu_ms_p50": round(float(np.percentile(cpu_ms, 50)), 2),
+        "segmenter_cpu_ms_p95": round(float(np.percentile(cpu_ms, 95)), 2),
+        "segmenter_wall_ms_p50": round(float(np.percentile(wall_ms, 50)), 2),
+        "segmenter_wall_ms_p95": round(float(np.percentile(wall_ms, 95)), 2),
+        "segmenter_frames": sum(len(vs) for fam in views.values() for vs in fam.values()),
         "segmenter_threads": 1,
-        "targets": {"segmenter_iou_mean": ">= 0.6", "segmenter_ms_p50": "<= 30 ms (640x480, one core)"},
     }
+    out["goals"] = {
+        "segmenter_iou_heldout_mean": {"goal": ">= 0.75", "met": out["segmenter_iou_heldout_mean"] >= 0.75},
+        "segmenter_iou_heldout_min_family": {"goal": ">= 0.72",
+                                             "met": out["segmenter_iou_heldout_min_family"] >= 0.72},
+        "segmenter_cpu_ms_p50": {"goal": "<= 15 ms (640x480, one core)", "met": out["segmenter_cpu_ms_p50"] <= 15},
+    }
+    return out
 
 
 def _build(preset: str, export_missing: bool) -> Path | None:
@@ -98,7 +110,6 @@ def bench_build(root: Path, views, repeats: int) -> dict:
     f = SessionFactory(build)
     prof = get_compat(build.compat)
     rgb, depth, _, K = views[0]
-    K = K if K is not None else np.array([[600.0, 0, 319.5], [0, 600.0, 239.5], [0, 0, 1]])
     frame = Frame(rgb=rgb, depth_m=depth, K=K, stamp_s=0.0, depth_scale_m=0.001)
     pv = clip_pixel_values(resize_and_crop(rgb))
     clip, vis = f.session("memory_clip"), f.session("vlm_vision")
@@ -162,13 +173,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--builds", default="tiny,demo", help="comma-separated presets to time (cached builds reused)")
     ap.add_argument("--skip-paper-clip", action="store_true", help="do not export/time the paper-size random CLIP")
     ap.add_argument("--no-export", action="store_true", help="skip builds that are not exported yet")
+    ap.add_argument("--fastsam-onnx", default=None, help="a FastSAM ONNX file to score beside the segmenter")
+    ap.add_argument("--segmenter-only", action="store_true", help="only the segmenter figures (no builds, no CLIP)")
     args = ap.parse_args(argv)
 
     run = BenchRun.start()
-    views = sim_views()
+    if args.fastsam_onnx and not Path(args.fastsam_onnx).is_file():
+        ap.error(f"--fastsam-onnx {args.fastsam_onnx}: no such file; give a FastSAM ONNX export or leave the flag out")
+    by_family = sim_views()
+    views = [v for fam in by_family.values() for vs in fam.values() for v in vs]
     result: dict = {"frame": "640x480 sim views"}
-    result.update(bench_segmenter(views, args.repeats))
+    result.update(bench_segmenter(by_family, args.repeats, args.fastsam_onnx))
     result["builds"] = {}
+    if args.segmenter_only:
+        args.builds, args.skip_paper_clip = "", True
     for preset in [p for p in args.builds.split(",") if p]:
         root = _build(preset, export_missing=not args.no_export)
         result["builds"][preset] = bench_build(root, views, args.repeats) if root else {"skipped": "not exported"}

@@ -143,3 +143,23 @@ def quality_table(methods: dict, views: dict[str, dict[int, list[View]]], sets: 
         res["cpu_ms_p95"] = round(float(np.percentile(cpu, 95)), 2)
         out[name] = res
     return out
+
+
+def fastsam_method(onnx_path: str) -> Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
+    """FastSAM "everything" masks on the whole frame from a user-given ONNX file (CPU), as a label image."""
+    import onnxruntime as ort
+
+    from runtime.perception import fastsam
+    from runtime.perception.preprocess import fastsam_input
+
+    sess = ort.InferenceSession(onnx_path, providers=["CPUExecutionProvider"])
+    s = sess.get_inputs()[0].shape[2]
+    size = s if isinstance(s, int) and s > 0 else 576
+
+    def run(rgb: np.ndarray, d: np.ndarray, K: np.ndarray) -> np.ndarray:
+        x, lb = fastsam_input(rgb, size, bgr=True)
+        out0, out1 = sess.run(["output0", "output1"], {"images": x})
+        det = fastsam.postprocess(out0, out1, lb)
+        return fastsam.label_image(det.masks, rgb.shape[0], rgb.shape[1])
+
+    return run
