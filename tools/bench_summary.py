@@ -31,8 +31,12 @@ FIGURES = [
     ("loop", "builds.demo.recorder.overhead_ms_p95", "demo step overhead p95 (recorder on)", "ms"),
     ("loop", "builds.demo.gate_active.overhead_ms_p50", "demo step overhead p50 (gate active)", "ms"),
     ("loop", "builds.demo.gate_active.overhead_ms_p95", "demo step overhead p95 (gate active)", "ms"),
-    ("perception", "segmenter_iou_mean", "weight-free segmenter mean best-match IoU (tuning seeds)", ""),
-    ("perception", "segmenter_ms_p50", "weight-free segmenter p50 per 640x480 frame", "ms"),
+    ("perception", "segmenter_iou_heldout_primitives", "weight-free segmenter mean best-match IoU (held-out seeds, "
+     "primitives family)", ""),
+    ("perception", "segmenter_iou_heldout_looks", "weight-free segmenter mean best-match IoU (held-out seeds, looks "
+     "family)", ""),
+    ("perception", "segmenter_cpu_ms_p50", "weight-free segmenter CPU p50 per 640x480 frame", "ms"),
+    ("perception", "segmenter_cpu_ms_p95", "weight-free segmenter CPU p95 per 640x480 frame", "ms"),
     ("perception", "builds.demo.stage_sequential_ms_p50", "demo perception stage p50, sequential", "ms"),
     ("perception", "builds.demo.stage_overlapped_ms_p50", "demo perception stage p50, CLIP and segmenter overlapped",
      "ms"),
