@@ -60,7 +60,9 @@ def method_table() -> dict[str, Callable[[np.ndarray, np.ndarray, np.ndarray], n
     """name -> labels(rgb, depth_m, K), or a string saying why the method is not available here."""
     from runtime.perception.segmenter import SegmenterConfig, segment_image
 
-    legacy = SegmenterConfig(merge_lab=False, pattern_min=0, enclosed_frac=0.0)
+    legacy = SegmenterConfig(
+        normal_deg=35.0, merge_chroma=12.0, merge_lab=False, pattern_min=0, enclosed_frac=0.0, part_max_frac=0.0
+    )
     methods: dict[str, Callable | str] = {
         "depth_color": lambda rgb, d, K: segment_image(rgb, d, K=K),
         "depth_color_chroma_merge": lambda rgb, d, K: segment_image(rgb, d, legacy, K=K),

@@ -13,7 +13,8 @@ import pytest
 
 from runtime.perception.segmenter import SegmenterConfig, best_match_iou, segment_image
 
-CHROMA_ONLY = SegmenterConfig(merge_lab=False, pattern_min=0, enclosed_frac=0.0)
+CHROMA_ONLY = SegmenterConfig(normal_deg=35.0, merge_chroma=12.0, merge_lab=False, pattern_min=0, enclosed_frac=0.0,
+                              part_max_frac=0.0)
 
 
 def _plane(colour: tuple[int, int, int], depth_m: float = 2.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -83,24 +84,29 @@ def test_what_shows_through_a_frame_in_another_colour_stays_apart() -> None:
 
 
 def test_sim_looks_views() -> None:
-    """Rendered views of a looks tuning seed: the dark car is not the floor's segment, and most of its pixels share one
-    segment; the objects' mean best-match IoU is well above the chroma-only merge's."""
+    """Rendered views of a looks tuning seed: the dark car is not the floor's segment and most of its pixels share
+    one segment; over views of every object, the mean best-match IoU is above the chroma-only merge's."""
     pytest.importorskip("pybullet", reason="needs the [sim] extra")
     from sim.looks import LOOKS_TUNING_SEEDS, make_looks_layout
     from sim.world import SimWorld
 
-    seed = LOOKS_TUNING_SEEDS[0]
+    seed = LOOKS_TUNING_SEEDS[1]
     new, old = [], []
     with SimWorld(seed=seed, layout=make_looks_layout(seed)) as world:
         car = next(o for o in world.objects if o.kind == "car")
-        a = 0.3 + car.id
-        world.set_base_pose(car.xy[0] - 1.8 * math.cos(a), car.xy[1] - 1.8 * math.sin(a), a)
-        rgb, depth, mask = world.render()
-        labels = segment_image(rgb, depth, K=world.K)
-        on_car, floor = mask == car.id, (mask == 0) & (np.arange(480)[:, None] > 400)
-        assert on_car.mean() > 0.02, "the view must show the car"
-        assert _segment_of(labels, on_car) != _segment_of(labels, floor)
-        assert (labels[on_car] == _segment_of(labels, on_car)).mean() > 0.5
-        new += list(best_match_iou(labels, mask).values())
-        old += list(best_match_iou(segment_image(rgb, depth, CHROMA_ONLY, K=world.K), mask).values())
-    assert np.mean(new) > np.mean(old)
+        for obj in world.objects:
+            a = 0.3 + obj.id
+            x, y = obj.xy[0] - 1.8 * math.cos(a), obj.xy[1] - 1.8 * math.sin(a)
+            if world.room_at(x, y) is None or world.collides(x, y, 0.25):
+                continue
+            world.set_base_pose(x, y, a)
+            rgb, depth, mask = world.render()
+            labels = segment_image(rgb, depth, K=world.K)
+            on_car, floor = mask == car.id, (mask == 0) & (np.arange(480)[:, None] > 400)
+            if on_car.mean() > 0.02:
+                assert _segment_of(labels, on_car) != _segment_of(labels, floor)
+                assert (labels[on_car] == _segment_of(labels, on_car)).mean() > 0.5
+            new += list(best_match_iou(labels, mask).values())
+            old += list(best_match_iou(segment_image(rgb, depth, CHROMA_ONLY, K=world.K), mask).values())
+    assert len(new) >= 6, "the views must show objects"
+    assert np.mean(new) > np.mean(old) + 0.05

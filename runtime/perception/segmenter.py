@@ -6,12 +6,14 @@ or where the CIELAB colour changes by more than a threshold. Pixels with a cut t
 form a one-pixel boundary; OpenCV's 4-connected components of the rest are the segments. Boundary pixels and
 regions smaller than `min_area_frac` of the image join the nearest segment (`distanceTransformWithLabels`).
 
-Regions then join where they meet without a depth step at a flat or convex edge and their mean colours match by a
-shading-tolerant CIELAB test (chroma distance and lightness ratio: a box's shaded side joins its lit top, a black car
-stays apart from a white floor), or where they form a repeating pattern (each of two unlike regions has several
-neighbours like the other: checker squares, stripes). Last, a region behind one that frames most of its boundary,
-of a similar colour, joins it (a shelf's compartments seen through its frame). The label image is scaled back to
-full resolution. Runs in about 10 ms CPU per VGA frame on one core.
+Regions then join where they meet without a depth step (a step within a pixel of their boundary counts) at a flat
+or convex edge and their mean colours match by a shading-tolerant CIELAB test (chroma distance and lightness ratio:
+a box's shaded side joins its lit top, a black car stays apart from a white floor), or where they form a repeating
+pattern (each of two unlike regions has several neighbours like the other: checker squares, stripes). Two small
+regions join as parts of one object at a convex crease whatever their colours, and at a concave one when their
+colours match; large ones (floor, walls) never join across a concave crease. Last, a region behind one that frames
+most of its boundary, of a similar colour, joins it (a shelf's compartments seen through its frame). The label
+image is scaled back to full resolution. Runs in about 10 ms CPU per VGA frame on one core.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ class SegmenterConfig:
     work_width: int = 320  # working resolution (px); height follows the aspect ratio
     depth_abs_m: float = 0.03  # a depth step larger than depth_abs_m + depth_rel * depth is a cut
     depth_rel: float = 0.04
-    normal_deg: float = 55.0  # normals turning by more than this between neighbours is a cut (0 disables)
+    normal_deg: float = 45.0  # normals turning by more than this between neighbours is a cut (0 disables)
     color_delta: float = 9.0  # CIELAB distance (OpenCV 8-bit Lab units) between neighbours that is a cut
     min_area_frac: float = 0.002  # regions smaller than this share of the image join their nearest neighbour
     merge: bool = True  # join faces of one object (convex edge, no depth step, similar chroma)
@@ -45,7 +47,9 @@ class SegmenterConfig:
     lightness_ratio_min: float = 0.55  # (L + 8) ratio two faces of one object under the sim's light stay above
     pattern_min: int = 2  # unlike neighbours join when each has this many neighbours like the other (0 disables)
     enclosed_frac: float = 0.6  # a region behind one framing this share of its boundary joins it (0 disables)
-    convex_any_colour: bool = False  # faces meeting at a convex crease without a depth step join whatever the colour
+    part_max_frac: float = 0.06  # regions both below this share of the image may join as parts of one object:
+    convex_any_colour: bool = True  # at a convex crease whatever their colours (a two-tone robot's body and lid),
+    # and at a concave crease when their colours match (a lid and the head on it); 0 disables both
     convex_min: float = 0.02  # (n1 - n2) . (c1 - c2) / |c1 - c2| above this is a convex edge
     max_jump_frac: float = 0.3  # regions whose shared boundary is more than this share depth steps stay apart
     min_edge_px: int = 4  # shared boundary (working px) needed before two regions may join
@@ -65,6 +69,8 @@ class SegmenterConfig:
             raise ConfigError(f"segmenter pattern_min={self.pattern_min} must be >= 0 (2; 0 disables pattern joins)")
         if not 0 <= self.enclosed_frac <= 1:
             raise ConfigError(f"segmenter enclosed_frac={self.enclosed_frac} must be in [0, 1] (0.6; 0 disables)")
+        if not 0 <= self.part_max_frac <= 1:
+            raise ConfigError(f"segmenter part_max_frac={self.part_max_frac} must be in [0, 1] (0.06; 0 disables)")
         if not 0 <= self.min_area_frac < 0.5:
             raise ConfigError(f"segmenter min_area_frac={self.min_area_frac} must be in [0, 0.5) (e.g. 0.002)")
 
@@ -189,6 +195,7 @@ def _merge_regions(
     cnt, vcnt, cen, nrm, col = _region_means(sums)
     keys, length, jumps, _ = _edges(cc, k, jump_x, jump_y)
     uf = _UnionFind(k)
+    sim = _similar(col, cfg)
     cos_flat = np.cos(np.deg2rad(10.0))
     geo: list[tuple[int, int]] = []
     for kk, ln, jp in zip(keys.tolist(), length.tolist(), jumps.tolist()):
@@ -201,15 +208,16 @@ def _merge_regions(
             v = cen[r1] - cen[r2]
             conv = float((nrm[r1] - nrm[r2]) @ v) / max(float(np.linalg.norm(v)), 1e-6)
             if conv < cfg.convex_min:
+                if max(cnt[r1], cnt[r2]) < cfg.part_max_frac * cc.size and sim[r1, r2]:
+                    uf.union(r1, r2)  # two small faces of a like colour in a concave crease: parts of one object
                 continue
-            if cfg.convex_any_colour:
-                uf.union(r1, r2)
+            if cfg.convex_any_colour and max(cnt[r1], cnt[r2]) < cfg.part_max_frac * cc.size:
+                uf.union(r1, r2)  # two small faces at a convex crease: one object, whatever their colours
         geo.append((r1, r2))
     nbrs: dict[int, list[int]] = {}
     for r1, r2 in geo:
         nbrs.setdefault(r1, []).append(r2)
         nbrs.setdefault(r2, []).append(r1)
-    sim = _similar(col, cfg)
     for r1, r2 in geo:
         if sim[r1, r2]:
             uf.union(r1, r2)
@@ -313,7 +321,13 @@ def segment_image(
         seeds = cc[~unlabeled]  # DIST_LABEL_PIXEL numbers the zero pixels 1.. in raster order
         cc = seeds[nearest - 1]
     if cfg.merge:
-        cc = _merge_regions(_dense(cc), pts, n, lab, jump_x, jump_y, cfg)
+        near = np.zeros((wh, ww), np.uint8)  # pixels within one of a depth step: a region boundary that the fill
+        near[:, :-1] |= jump_x  # moved off the step by a pixel still counts as a step
+        near[:, 1:] |= jump_x
+        near[:-1] |= jump_y
+        near[1:] |= jump_y
+        near = cv2.dilate(near, np.ones((3, 3), np.uint8)).astype(bool)
+        cc = _merge_regions(_dense(cc), pts, n, lab, near[:, :-1] | near[:, 1:], near[:-1] | near[1:], cfg)
     labels = _dense(cc)
     if (ww, wh) != (W, H):
         labels = cv2.resize(labels, (W, H), interpolation=cv2.INTER_NEAREST)
