@@ -50,6 +50,18 @@ def test_checkered_patch_is_one_segment() -> None:
     assert best_match_iou(segment_image(rgb, depth, CHROMA_ONLY), gt)[1] < 0.5, "squares stay apart without"
 
 
+def test_fine_checker_far_away_is_one_segment() -> None:
+    """8 px squares (4 px at the working size, each below the smallest region kept): the patch is still one segment,
+    not shared out among whatever lies nearest."""
+    rgb, depth, gt = _plane((40, 70, 170))
+    yy, xx = np.mgrid[0:192, 0:256]
+    checker = ((yy // 8 + xx // 8) % 2 == 0)[..., None]
+    rgb[144:336, 192:448] = np.where(checker, np.array([245, 245, 245], np.uint8), np.array([220, 40, 40], np.uint8))
+    gt[144:336, 192:448] = 1
+    assert best_match_iou(segment_image(rgb, depth), gt)[1] > 0.9
+    assert best_match_iou(segment_image(rgb, depth, SegmenterConfig(texture_blobs=False)), gt)[1] < 0.5
+
+
 def _shelf(back_colour: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A wood frame at 2.0 m with a 2x2 grid of compartments whose back (0.3 m deeper) is `back_colour`, in front of
     a grey wall at 3.0 m."""

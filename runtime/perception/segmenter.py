@@ -41,6 +41,7 @@ class SegmenterConfig:
     normal_deg: float = 45.0  # normals turning by more than this between neighbours is a cut (0 disables)
     color_delta: float = 9.0  # CIELAB distance (OpenCV 8-bit Lab units) between neighbours that is a cut
     min_area_frac: float = 0.002  # regions smaller than this share of the image join their nearest neighbour
+    texture_blobs: bool = True  # a solid patch of regions too small to keep becomes one region (a far checker)
     merge: bool = True  # join faces of one object (convex edge, no depth step, similar chroma)
     merge_chroma: float = 18.0  # max distance of mean CIELAB (a, b) between regions that may join
     merge_lab: bool = True  # lightness counts too: regions join only if their lightness ratio >= lightness_ratio_min
@@ -261,6 +262,30 @@ def _merge_enclosed(
     return uf.roots()[g]
 
 
+def _texture_blobs(
+    cc: np.ndarray, n_cc: int, unlabeled: np.ndarray, small_px: np.ndarray, step: np.ndarray, min_area: int,
+    min_pieces: int = 6,
+) -> tuple[np.ndarray, np.ndarray]:
+    """A fine pattern (a checker too far away for its squares to pass `min_area`) leaves a solid patch of small regions
+    and cuts; rather than fill it from whatever lies nearest, each such patch larger than `min_area`, bounded by depth
+    steps and with one-pixel cut lines opened away, made mostly of `min_pieces` or more small regions, becomes a
+    region of its own."""
+    blob = cv2.morphologyEx((unlabeled & ~step).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    n_b, bl, stats, _ = cv2.connectedComponentsWithStats(blob, connectivity=4)
+    keep = stats[:, cv2.CC_STAT_AREA] >= min_area
+    keep[0] = False
+    if not keep.any():
+        return cc, unlabeled
+    inside = (bl > 0) & small_px  # a pattern: several small regions make most of the patch
+    pairs = np.unique(bl[inside].astype(np.int64) * n_cc + cc[inside])
+    keep &= np.bincount(pairs // n_cc, minlength=n_b) >= min_pieces
+    keep &= np.bincount(bl[inside], minlength=n_b) >= 0.5 * stats[:, cv2.CC_STAT_AREA]
+    if not keep.any():
+        return cc, unlabeled
+    hit = keep[bl]
+    return np.where(hit, n_cc + bl, cc), unlabeled & ~hit
+
+
 def segment_image(
     rgb: np.ndarray, depth_m: np.ndarray, config: SegmenterConfig | None = None, K: np.ndarray | None = None
 ) -> np.ndarray:
@@ -312,6 +337,13 @@ def segment_image(
     is_small = np.zeros(n_cc, bool)
     is_small[small_ids] = True
     unlabeled = boundary | is_small[cc]
+    step = np.zeros((wh, ww), np.uint8)  # pixels at a depth step
+    step[:, :-1] |= jump_x
+    step[:, 1:] |= jump_x
+    step[:-1] |= jump_y
+    step[1:] |= jump_y
+    if cfg.texture_blobs:
+        cc, unlabeled = _texture_blobs(cc, n_cc, unlabeled, is_small[cc] & ~boundary, step.astype(bool), min_area)
     if unlabeled.all():
         return np.zeros((H, W), np.int32)
     if unlabeled.any():
@@ -321,13 +353,8 @@ def segment_image(
         seeds = cc[~unlabeled]  # DIST_LABEL_PIXEL numbers the zero pixels 1.. in raster order
         cc = seeds[nearest - 1]
     if cfg.merge:
-        near = np.zeros((wh, ww), np.uint8)  # pixels within one of a depth step: a region boundary that the fill
-        near[:, :-1] |= jump_x  # moved off the step by a pixel still counts as a step
-        near[:, 1:] |= jump_x
-        near[:-1] |= jump_y
-        near[1:] |= jump_y
-        near = cv2.dilate(near, np.ones((3, 3), np.uint8)).astype(bool)
-        cc = _merge_regions(_dense(cc), pts, n, lab, near[:, :-1] | near[:, 1:], near[:-1] | near[1:], cfg)
+        near = cv2.dilate(step, np.ones((3, 3), np.uint8)).astype(bool)  # a region boundary the fill moved a pixel
+        cc = _merge_regions(_dense(cc), pts, n, lab, near[:, :-1] | near[:, 1:], near[:-1] | near[1:], cfg)  # off
     labels = _dense(cc)
     if (ww, wh) != (W, H):
         labels = cv2.resize(labels, (W, H), interpolation=cv2.INTER_NEAREST)
