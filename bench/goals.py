@@ -102,8 +102,12 @@ GOALS: tuple[Goal, ...] = (
     Goal("offload_server_lost_to_halt", "offload", "faults.server_lost_to_halt_ms", "<=", 1100.0, "ms",
          "offload: server killed -> robot halted"),
     # perception (bench/perception.py)
-    Goal("segmenter_ms_p50", "perception", "segmenter_ms_p50", "<=", 15.0, "ms",
-         "weight-free segmenter p50 per 640x480 frame"),
+    Goal("segmenter_iou_heldout_mean", "perception", "segmenter_iou_heldout_mean", ">=", 0.75, "",
+         "weight-free segmenter mean best-match IoU, held-out seeds of both families"),
+    Goal("segmenter_iou_heldout_min_family", "perception", "segmenter_iou_heldout_min_family", ">=", 0.72, "",
+         "weight-free segmenter mean best-match IoU, held-out seeds, weakest family"),
+    Goal("segmenter_cpu_ms_p50", "perception", "segmenter_cpu_ms_p50", "<=", 15.0, "ms",
+         "weight-free segmenter CPU p50 per 640x480 frame"),
     # soak (bench/soak.py)
     Goal("soak_rss_ratio", "soak", "rss_mb.ratio", "<=", 1.1, "x", "soak: RSS last 1k / first 1k frames"),
     Goal("soak_update_p99_ratio", "soak", "update_ms_p99.ratio", "<=", 1.2, "x",
