@@ -26,10 +26,13 @@ def test_nested_holders_keep_the_handlers_until_the_outer_one_exits() -> None:
     assert signal.getsignal(signal.SIGINT) is before
 
 
-def test_a_second_signal_aborts_a_hung_shutdown() -> None:
+def test_a_second_signal_is_ignored_and_a_third_aborts_a_hung_shutdown(caplog) -> None:
     stop = StopRequest()
     with stop:
         signal.raise_signal(signal.SIGINT)
+        signal.raise_signal(signal.SIGINT)  # Ctrl-C twice in a hurry: the saves go on
+        assert stop.requested and "still stopping the base and saving the run" in caplog.text
         with pytest.raises(KeyboardInterrupt):
             signal.raise_signal(signal.SIGINT)
+        assert "aborting the shutdown; the run folder may be incomplete" in caplog.text
     signal.signal(signal.SIGINT, signal.default_int_handler)

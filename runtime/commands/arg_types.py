@@ -54,6 +54,16 @@ def folder_path(text: str) -> str:
     return text
 
 
+def nonblank_text(text: str) -> str:
+    """Text with something in it: `--instruction ""` is a usage error, not a run with nothing to follow."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must not be empty; give the instruction in quotes, e.g. 'go to the kitchen'")
+    return text
+
+
+nonblank_text.__name__ = "text"
+
+
 non_negative_int = int_at_least(0)
 positive_int = int_at_least(1)
 positive_float = float_in(0.0, low_open=True)

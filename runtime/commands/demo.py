@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 
 from runtime.commands.loop_args import add_loop_arguments
+from runtime.commands.start_checks import check_before_start
 
 HELP = "the embedded default: closed-loop episode in the sim on the demo build"
 
@@ -20,6 +21,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    check_before_start(args)  # before the loop's imports, which need onnxruntime
     from runtime.loop.app import run_from_args
 
     return run_from_args(args, mode="demo")

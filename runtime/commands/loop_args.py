@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from runtime.commands.arg_types import folder_path, non_negative_int, positive_int
+from runtime.commands.arg_types import folder_path, non_negative_int, nonblank_text, positive_int
 from runtime.commands.pose_args import add_pose_arguments
 
 DEFAULT_INSTRUCTION = (
@@ -26,7 +26,8 @@ def add_loop_arguments(parser: argparse.ArgumentParser, build_required: bool = T
     parser.add_argument("--scenario", default="static", choices=("static", "dynamic"),
                         help="sim world scenario (with --source sim)")
     parser.add_argument("--seed", type=non_negative_int, default=0, help="sim world layout seed (with --source sim)")
-    parser.add_argument("--instruction", default=DEFAULT_INSTRUCTION, help="the navigation instruction")
+    parser.add_argument("--instruction", default=DEFAULT_INSTRUCTION, type=nonblank_text,
+                        help="the navigation instruction")
     parser.add_argument("--max-steps", type=positive_int, default=None,
                         help="episode step limit (default: robot config, 50)")
     parser.add_argument("--memory", default=None, help="start from a saved memory (.d3m, see `dynam3d explore`)")

@@ -10,6 +10,7 @@ import argparse
 from runtime.commands.arg_types import positive_int
 from runtime.commands.loop_args import add_loop_arguments
 from runtime.commands.remote_args import add_remote_arguments, check_build_or_remote
+from runtime.commands.start_checks import check_before_start
 
 HELP = "run the loop N steps and print per-stage latency, trace and chart"
 
@@ -24,6 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    check_before_start(args)  # before the loop's imports, which need onnxruntime
     from runtime.loop.app import run_from_args
 
     check_build_or_remote(args, "profile")

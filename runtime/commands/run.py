@@ -6,6 +6,7 @@ import argparse
 
 from runtime.commands.loop_args import add_loop_arguments
 from runtime.commands.remote_args import add_remote_arguments, check_build_or_remote
+from runtime.commands.start_checks import check_before_start
 
 HELP = "navigate: live D435i, a recording or the sim, base over CAN or serial"
 
@@ -24,6 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    check_before_start(args)  # before the loop's imports, which need onnxruntime
     from runtime.loop.app import run_from_args
 
     check_build_or_remote(args, "run")

@@ -21,7 +21,7 @@ from runtime.artifacts.manifest import load_build
 from runtime.artifacts.sessions import SessionFactory
 from runtime.compat import CompatProfile, announce_compat, compat_origin, get_compat
 from runtime.config.robot import RobotConfig, load_robot_config
-from runtime.errors import ConfigError
+from runtime.errors import ConfigError, StorageError
 from runtime.frames import Frame
 from runtime.frames.prepare import chain_prepares
 from runtime.loop.navigator import EpisodeResult, Navigator, StepRecord, _host_monotonic
@@ -36,6 +36,7 @@ from runtime.safety.mount_check import START_CLEAR_M, check_mount
 from runtime.sources import FrameSource
 from runtime.sources.open import is_recording_spec
 from runtime.sources.registry import SourceOptions, source_plugin
+from runtime.user_errors import user_message
 
 log = logging.getLogger(__name__)
 
@@ -191,7 +192,6 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
         # opt-in ([loop] prepare_ahead): a reader thread makes the CLIP input and the memory's cell geometry ahead
         prepare = chain_prepares(perception.prepare, memory.prepare) if robot.loop.prepare_ahead else None
         label = f"{build.preset} build ({profile.name} profile)"
-    run = RunFolder(args.runs_dir, name=mode)
     timer = StageTimer()
     stop = StopRequest()
     # the handlers hold from before the base opens until the run is saved: a signal at any point is a clean stop
@@ -225,6 +225,7 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
                 source, base, pose_of, T_base_cam = rig.source, rig.base, rig.pose_of, rig.T_base_cam
                 contacts, monitor_source = rig.contacts, rig.monitor_source
                 capture_time = _stamp_is_monotonic  # the sim stamps frames with time.monotonic at render
+            run = RunFolder(args.runs_dir, name=mode)  # once the source is open: a failed start leaves no folder
             recorder = None
             if not args.no_record:
                 from runtime.sources.mcap_recording import McapWriter
@@ -294,21 +295,13 @@ def _finish(result: EpisodeResult, run: RunFolder, timer: StageTimer, memory: An
 
     `status` is "complete" for an episode that ended (by any `ended_by`), "incomplete" when a step raised. A remote
     run has no memory here (the server keeps it): its profile gains the network time and bytes per step."""
-    if memory is not None:
-        memory.save(run.memory)
-    if memory is not None and args.keep_memory and args.memory:
-        memory.save(args.memory)
-        log.info("memory kept in %s", args.memory)
     skip = 1 if len(result.steps) > 1 else 0  # the first step pays session and cache warm-up
     summary = timer.summary(skip_steps=skip)
     profile = {"skip_steps": skip, "stages": summary}
     network = getattr(provider, "stats", None)
     if network is not None:
         profile["network"] = network.summary(skip_steps=skip)
-    atomic_write_json(run.profile_json, profile)
-    timer.write_chrome_trace(run.trace_json)
-    timer.write_png(run.chart_png)
-    atomic_write_json(run.summary_json, {
+    summary_doc = {
         "status": status, "mode": mode, "instruction": args.instruction, "ended_by": result.ended_by,
         "steps": len(result.steps), "frame_timeouts": result.frame_timeouts, "stalls": result.stalls,
         "stale_frames": result.stale_frames, "gate_interventions": result.gate_interventions,
@@ -316,7 +309,22 @@ def _finish(result: EpisodeResult, run: RunFolder, timer: StageTimer, memory: An
         "actions": [s.action for s in result.steps],
         "memory": memory.summary() if memory is not None else getattr(provider, "memory_summary", {}),
         **(extra or {}),
-    })
+    }
+    # each artifact on its own, the small ones first: one that cannot be written (disk full, a size limit) is
+    # reported and the others still land
+    saves: list[tuple[Path, Callable[[], None]]] = [
+        (run.summary_json, lambda: atomic_write_json(run.summary_json, summary_doc)),
+        (run.profile_json, lambda: atomic_write_json(run.profile_json, profile)),
+        (run.trace_json, lambda: timer.write_chrome_trace(run.trace_json)),
+        (run.chart_png, lambda: timer.write_png(run.chart_png)),
+    ]
+    if memory is not None:
+        saves.append((run.memory, lambda: memory.save(run.memory)))
+        if args.keep_memory and args.memory:
+            saves.append((Path(args.memory), lambda: memory.save(args.memory)))
+    failed = save_each(saves)
+    if memory is not None and args.keep_memory and args.memory and Path(args.memory) not in failed:
+        log.info("memory kept in %s", args.memory)
     print(f"\nepisode ended by {result.ended_by} after {len(result.steps)} steps; run folder {run.path}")
     if extra and "contacts" in extra:
         print(f"safety: {extra['contacts']} contacts of the robot's body, min clearance {extra['min_clearance_m']} m, "
@@ -324,4 +332,23 @@ def _finish(result: EpisodeResult, run: RunFolder, timer: StageTimer, memory: An
     print(f"per-stage latency (ms, first {skip} step excluded):")
     print(timer.format_table(skip_steps=skip))
     sys.stdout.flush()
+    if failed:
+        raise StorageError(
+            f"could not save {'; '.join(f'{p}: {why}' for p, why in failed.items())}; the rest of the run folder "
+            f"{run.path} was saved. Free space or lift the file size limit (`ulimit -f`), or write the runs "
+            f"elsewhere (--runs-dir)"
+        )
     return result.exit_code
+
+
+def save_each(saves: list[tuple[Path, Callable[[], None]]]) -> dict[Path, str]:
+    """Run every save even when some fail; the failures as {path: one-line reason}, each logged as it happens."""
+    failed: dict[Path, str] = {}
+    for path, save in saves:
+        try:
+            save()
+        except Exception as exc:  # noqa: BLE001 (each artifact on its own: a failure must not skip the others)
+            why = user_message(exc) or f"{type(exc).__name__}: {exc}"
+            log.error("could not save %s: %s", path, why)
+            failed[path] = why
+    return failed

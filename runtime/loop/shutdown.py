@@ -15,8 +15,9 @@ log = logging.getLogger(__name__)
 class StopRequest:
     """Installs handlers for SIGINT and SIGTERM while active; `requested` is set by the first signal.
 
-    A second signal while shutting down restores the default handler's behaviour (KeyboardInterrupt for SIGINT),
-    so a hung shutdown can still be broken by pressing Ctrl-C twice. Re-entrant: the command holds it from before the
+    A second signal while shutting down is noted and ignored (Ctrl-C pressed twice in a hurry must not cut the saves
+    short); a third restores the default handler's behaviour (KeyboardInterrupt for SIGINT) and says that the run
+    folder may be incomplete, so a hung shutdown can still be broken. Re-entrant: the command holds it from before the
     base is opened (a signal during start-up is a clean stop too), and the loop's own `with` inside changes nothing.
     """
 
@@ -26,6 +27,7 @@ class StopRequest:
         self._previous: dict[int, object] = {}
         self._callbacks: list[Callable[[], None]] = []
         self._depth = 0
+        self._late_signals = 0  # signals received after the stop was requested
 
     def on_request(self, callback: Callable[[], None]) -> None:
         """Run `callback` as soon as a stop is requested (the base's `stop()`: a running motion must not finish)."""
@@ -50,7 +52,13 @@ class StopRequest:
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         name = signal.Signals(signum).name
         if self.event.is_set():
-            log.warning("%s again: aborting the shutdown", name)
+            self._late_signals += 1
+        if self._late_signals == 1:
+            log.warning("%s again: still stopping the base and saving the run; send it once more to abort the "
+                        "shutdown (the run folder may then be incomplete)", name)
+            return
+        if self._late_signals > 1:
+            log.warning("%s again: aborting the shutdown; the run folder may be incomplete", name)
             signal.signal(signum, signal.SIG_DFL)
             if signum == signal.SIGINT:
                 raise KeyboardInterrupt

@@ -5,7 +5,13 @@ Two edge conventions, chosen by the compat profile (`cull_*` flags):
 * paper (the project's): nearest pixel `floor(fx x/z + cx + 0.5)`, `near < z < far`, invalid depth (0) never culls;
 * reference (the public code, §3 and §1.2 step 4): pixel `trunc(fx x/z + cx)` toward zero (a projection in (-1, 0)
   lands on pixel 0 and is kept), `near < z <= far` inclusive, and zero depth replaced by its column's maximum
-  (`preprocess_depth`) before the test, all in float32 as torch evaluates it. `z <= 0` is outside in both (§12.7).
+  (`preprocess_depth`) before the test, all in float32 as torch evaluates it. The public code's K has `cx = W/2`,
+  `cy = H/2` (§2.4), the frame's is OpenCV's (`cx = (W-1)/2` for a centred camera): truncation uses the frame's K
+  shifted by +0.5 px, so every point lands on the reference's pixel. A column with no valid pixel keeps depth 0 after
+  the hole fill, and the reference then culls `z < 0 + noise` there; so does this profile.
+
+`z <= 0` is outside in both (§12.7). The paper profile never culls over a pixel without depth, a column with no
+valid pixel included: no depth is no evidence of free space.
 """
 
 from __future__ import annotations
@@ -13,6 +19,10 @@ from __future__ import annotations
 import numpy as np
 
 PIXEL_EPS = 1e-3  # pixels; far above float32 projection error, far below any real sub-pixel offset
+REFERENCE_CX_SHIFT_PX = 0.5  # the public code's cx = W/2 against OpenCV's pixel-centre cx = (W-1)/2
+# how far past the image edge (pixels, in the frame's OpenCV K) a point can project and still be tested: nearest pixel
+# reaches -0.5; truncation of the shifted projection reaches -1 - 0.5 (a value in (-1, 0) lands on pixel 0)
+GATHER_MARGIN_PX = {False: 0.5, True: 1.0 + REFERENCE_CX_SHIFT_PX}
 
 
 def fill_depth_holes(depth_m: np.ndarray) -> np.ndarray:
@@ -37,9 +47,10 @@ def frustum_cull_mask(
     far_inclusive: bool = False,
     fill_holes: bool = False,
 ) -> np.ndarray:
-    """True for points to remove: in the frustum and `z_c < d(u,v) + noise`, with d > 0 at their pixel.
+    """True for points to remove: in the frustum and `z_c < d(u,v) + noise` (paper: with d > 0 at their pixel).
 
-    Defaults are the paper profile's conventions; the three flags switch to the reference's (module docstring).
+    `K` is the frame's OpenCV intrinsics. Defaults are the paper profile's conventions; the three flags switch to the
+    reference's (module docstring).
     """
     n = points_mem.shape[0]
     out = np.zeros(n, dtype=bool)
@@ -60,11 +71,11 @@ def frustum_cull_mask(
     p = points_mem[cand]
     zc = z[cand]
     h, w = depth_m.shape
-    if trunc_pixels:  # torch: (fx * Xc / Zc + cx).to(int64), float32 throughout
+    if trunc_pixels:  # torch: (fx * Xc / Zc + cx).to(int64) with cx = W/2, float32 throughout
         xc = p @ Rt[0] + shift[0]
         yc = p @ Rt[1] + shift[1]
-        u = np.trunc(np.float32(K[0, 0]) * xc / zc + np.float32(K[0, 2]))
-        v = np.trunc(np.float32(K[1, 1]) * yc / zc + np.float32(K[1, 2]))
+        u = np.trunc(np.float32(K[0, 0]) * xc / zc + np.float32(K[0, 2] + REFERENCE_CX_SHIFT_PX))
+        v = np.trunc(np.float32(K[1, 1]) * yc / zc + np.float32(K[1, 2] + REFERENCE_CX_SHIFT_PX))
         inside = (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
     else:
         inv = 1.0 / zc
@@ -77,6 +88,8 @@ def frustum_cull_mask(
         inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
     idx = np.flatnonzero(inside)
     d = depth_m[v[idx].astype(np.intp), u[idx].astype(np.intp)]
-    hit = (d > 0) & (zc[idx] < d + np.float32(noise_m))
+    hit = zc[idx] < d + np.float32(noise_m)
+    if not fill_holes:  # the reference culls even where a column had no depth at all (d = 0 after the fill)
+        hit &= d > 0
     out[cand[idx[hit]]] = True
     return out
