@@ -143,6 +143,18 @@ def load_now() -> dict[str, float]:
     return {"loadavg_1m": round(load1, 2), "cores": os.cpu_count() or 1}
 
 
+def repo_relative(arg: str) -> str:
+    """An absolute path inside the repository as a path relative to it (`python -m bench.x` puts the script's
+    absolute path in argv[0]), so the provenance reads the same on every checkout; anything else unchanged."""
+    p = Path(arg)
+    if not p.is_absolute():
+        return arg
+    try:
+        return p.resolve().relative_to(REPO).as_posix()
+    except ValueError:
+        return arg
+
+
 @dataclass
 class BenchRun:
     """One benchmark run: started before the timed work, written once at the end with its provenance."""
@@ -168,7 +180,7 @@ class BenchRun:
         return {
             **git_state(),
             "code_paths": paths,
-            "command": " ".join([Path(sys.executable).name, *self.argv]),
+            "command": " ".join([Path(sys.executable).name, *map(repo_relative, self.argv)]),
             "started_utc": self.started_utc,
             "wall_s": round(time.perf_counter() - self._t0, 1),
             "machine": {**cpu_info(), "platform": platform.platform(), "load_before": self.load_before,

@@ -87,10 +87,12 @@ def test_a_result_older_than_its_code_is_stale() -> None:
 
 
 def test_bench_run_writes_provenance(tmp_path: Path) -> None:
-    run = BenchRun.start(["bench", "--x"])
+    run = BenchRun.start([str(REPO / "bench" / "memory.py"), "--x", "/tmp/elsewhere"])
     out = run.write(tmp_path / "r.json", {"value_ms_p50": 1.0}, ["bench/common.py"])
     prov = json.loads(out.read_text())["provenance"]
-    assert prov["command"].endswith("bench --x") and prov["code_paths"] == ["bench/common.py"]
+    # the script as `python -m bench.memory` gives it (absolute), recorded relative to the repository
+    assert prov["command"].split(" ", 1)[1] == "bench/memory.py --x /tmp/elsewhere"
+    assert str(REPO) not in prov["command"] and prov["code_paths"] == ["bench/common.py"]
     assert prov["git_rev"] and isinstance(prov["dirty"], bool)
     assert prov["machine"]["cores"] >= 1 and "load_before" in prov["machine"] and "load_after" in prov["machine"]
     assert "numpy" in prov["versions"] and "onnxruntime" in prov["versions"]
