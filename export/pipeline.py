@@ -63,6 +63,13 @@ def export_build(preset: str, out: Path, quant: str = "fp32", force: bool = Fals
     for k, v in sources.items():
         if v is not None and not v.exists():
             raise ExportError(f"--{k.replace('_', '-')} {v} does not exist")
+    if sources.get("llm"):
+        from models.llm import check_llm_source
+
+        try:
+            check_llm_source(sources["llm"])  # before the tokenizer loader reads it (it fails on junk unclearly)
+        except ModelError as exc:
+            raise ExportError(str(exc)) from None
     if sources.get("fastsam_onnx"):
         from export.fastsam import check_fastsam
 

@@ -37,11 +37,29 @@ def gguf_architecture(path: Path) -> str:
     try:
         reader = gguf.GGUFReader(str(path))
     except Exception as exc:  # the reader raises ValueError/struct errors on non-GGUF bytes
-        raise ModelError(f"{path}: not a readable GGUF file ({exc})") from exc
+        raise ModelError(f"{path}: not a readable GGUF file ({exc}); {_LLM_FIX}") from exc
     field = reader.fields.get("general.architecture")
     if field is None:
-        raise ModelError(f"{path}: GGUF has no general.architecture key")
-    return bytes(field.parts[field.data[0]]).decode()
+        raise ModelError(f"{path}: GGUF has no general.architecture key; {_LLM_FIX}")
+    try:
+        return bytes(field.parts[field.data[0]]).decode()
+    except (IndexError, UnicodeDecodeError, TypeError) as exc:
+        raise ModelError(f"{path}: GGUF general.architecture is unreadable ({exc}); {_LLM_FIX}") from exc
+
+
+_LLM_FIX = "pass a Llama-architecture .gguf (download it again if it was cut short) or a Hugging Face model folder"
+
+
+def check_llm_source(path: Path) -> None:
+    """Refuse a `--llm` that is not a Llama GGUF (or a folder) before anything else reads it: the tokenizer loader
+    would otherwise fail first on junk bytes with a ValueError that names nothing."""
+    path = Path(path)
+    if path.is_file():
+        arch = gguf_architecture(path)
+        if arch != "llama":
+            raise ModelError(
+                f"{path}: GGUF architecture is {arch!r}; only 'llama' models can be the decoder; {_LLM_FIX}"
+            )
 
 
 def load_llm_gguf(path: Path) -> LlamaForCausalLM:
@@ -49,9 +67,7 @@ def load_llm_gguf(path: Path) -> LlamaForCausalLM:
     from transformers import AutoModelForCausalLM
 
     path = Path(path)
-    arch = gguf_architecture(path)
-    if arch != "llama":
-        raise ModelError(f"{path}: GGUF architecture is {arch!r}; only 'llama' models can be the decoder")
+    check_llm_source(path)
     model = AutoModelForCausalLM.from_pretrained(path.parent, gguf_file=path.name, dtype=torch.float32)
     if not isinstance(model, LlamaForCausalLM):
         raise ModelError(f"{path}: loaded as {type(model).__name__}, expected LlamaForCausalLM")

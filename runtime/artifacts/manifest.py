@@ -16,6 +16,7 @@ from formats.manifest import MANIFEST_FORMAT_VERSION as FORMAT_VERSION
 from formats.manifest import OLD_MANIFEST_FORMATS as _OLD_FORMATS
 from formats.weights import default_compat_for, weights_source_of
 from runtime.artifacts.build_facts import BuildFactError, check_build_facts, check_manifest_types
+from runtime.artifacts.npy import NpyArtifactError, check_npy
 from runtime.artifacts.onnx_header import OnnxHeaderError, read_signature
 from runtime.errors import Dynam3DError
 
@@ -118,6 +119,11 @@ def _check_artifact(root: Path, name: str, entry: dict) -> None:
                 f"{p}: sha256 {got[:16]}... does not match the manifest ({digest[:16]}...); the file was changed "
                 f"after export: re-export the build or restore the file"
             )
+    if entry["path"].endswith(".npy"):
+        try:
+            check_npy(root / entry["path"])
+        except NpyArtifactError as exc:
+            raise BuildError(str(exc)) from None
     if entry["path"].endswith(".onnx"):
         try:
             sig = read_signature(root / entry["path"])

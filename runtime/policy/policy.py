@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from runtime.artifacts.npy import NpyArtifactError, load_npy
 from runtime.errors import ConfigError
 from runtime.policy.actions import DEFAULT_STEP_LIMIT, Action, apply_step_limit, is_grammatical, try_parse_action
 from runtime.policy.decoder import OrtDecoder
@@ -144,9 +145,14 @@ class Policy:
             raise ConfigError(f"the longest action takes {self.trie.max_length()} tokens but max_new_tokens is "
                               f"{self.config.max_new_tokens}; raise it or narrow the grammar")
         # a plain ndarray view of the mapped file: row lookups skip np.memmap's per-index Python overhead
-        self.embed_table = np.asarray(np.load(build.path("embed_tokens"), mmap_mode="r"))
-        if self.embed_table.shape[1] != build.hidden_size:
-            raise ConfigError(f"embed_tokens is {self.embed_table.shape[1]} wide, the build's LLM {build.hidden_size}")
+        path = build.path("embed_tokens")
+        try:
+            self.embed_table = np.asarray(load_npy(path))
+        except NpyArtifactError as exc:
+            raise ConfigError(str(exc)) from None
+        if self.embed_table.ndim != 2 or self.embed_table.shape[1] != build.hidden_size:
+            raise ConfigError(f"{path}: shape {list(self.embed_table.shape)}, the build's LLM needs "
+                              f"[vocabulary, {build.hidden_size}]; re-export the build")
         self.tokens = TokenEncoder(sessions, build.hidden_size, build.feature_dim)
         self.decoder = OrtDecoder(sessions.session("decoder"), self.decoder_info)
         self.token_embeds = TokenEmbeds(self.embed_table, self.decoder.embed_dtype)  # rows of the trie's token runs

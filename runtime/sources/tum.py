@@ -30,8 +30,14 @@ TUM_DEPTH_SCALE_M = 1.0 / TUM_UNITS_PER_M
 
 
 def _read_index(path: Path) -> list[tuple[int, str]]:
-    """(stamp ns, relative path) of a TUM `rgb.txt`-style index."""
-    out = []
+    """(stamp ns, relative path) of a TUM `rgb.txt`-style index.
+
+    Stamps must not go backwards: frames are replayed in file order with poses interpolated at each stamp, so an
+    out-of-order line would silently replay time backwards (an error rather than a warning: the frames after it would
+    be placed, and culled against, out of order).
+    """
+    out: list[tuple[int, str]] = []
+    prev_lineno = 0
     for lineno, line in enumerate(path.read_text().splitlines(), start=1):
         line = line.strip()
         if not line or line.startswith("#"):
@@ -42,9 +48,17 @@ def _read_index(path: Path) -> list[tuple[int, str]]:
                 raise ValueError(f"{len(parts)} fields")
             if "\x00" in parts[1] or parts[1].startswith("/") or ".." in Path(parts[1]).parts:
                 raise ValueError("the file name must be a relative path inside the folder")
-            out.append((text_to_ns(parts[0]), parts[1]))
+            ns = text_to_ns(parts[0])
         except ValueError as exc:
             raise RecordingError(f"{path}:{lineno}: expected 'timestamp filename', got {line!r} ({exc})") from exc
+        if out and ns < out[-1][0]:
+            raise RecordingError(
+                f"{path}:{lineno}: timestamp {parts[0]} goes back before line {prev_lineno} "
+                f"({ns_to_text(out[-1][0])}); "
+                f"sort the file by timestamp (e.g. `sort -n`, comment lines first) or remove the line"
+            )
+        out.append((ns, parts[1]))
+        prev_lineno = lineno
     return out
 
 
