@@ -128,7 +128,10 @@ def main(args: argparse.Namespace, limits: BaseLimits | None = None) -> int:
             time.sleep(3 * base.limits.control_period_s + 0.1)  # let feedback arrive
             status = base.status().as_dict()
             print(json.dumps(status, default=str) if args.json else "\n".join(f"{k}: {v}" for k, v in status.items()))
-            return 0 if status["link"]["up"] else 1
+            if not status["link"]["up"]:
+                _no_answer(args.backend, channel, interface, status["link"].get("frames_rx", 0))
+                return 1
+            return 0
         if args.action == "stop":
             base.stop()
             print(json.dumps({"stopped": True}) if args.json else "stopped (latched until reset)")
@@ -142,8 +145,27 @@ def main(args: argparse.Namespace, limits: BaseLimits | None = None) -> int:
         result = base.forward(amount) if args.action == "forward" else base.turn(amount)
         d = result.as_dict()
         print(json.dumps(d) if args.json else "\n".join(f"{k}: {v}" for k, v in d.items()))
+        if not result.ok and d.get("reason") == "feedback_stale":
+            _no_answer(args.backend, channel, interface, base.status().link.frames_rx)
         return 0 if result.ok else 1
     return 1
+
+
+def _no_answer(backend: str, channel: str, interface: str | None, frames_rx: int) -> None:
+    """The `dynam3d base: error:` line for a base that does not answer: which channel, and what to check."""
+    if interface == "virtual":
+        check = (f"nothing answers on the virtual bus {channel!r}: start the firmware (or a simulated one) on that "
+                 f"channel in another process, or use --sim")
+    elif backend == "kobuki":
+        check = (f"check that the Kobuki is switched on, its USB cable is in, and {channel} is its port "
+                 f"(`ls -l /dev/ttyUSB* /dev/kobuki`; you need to be in the dialout group)")
+    else:
+        check = (f"check that the base is switched on, in CAN command mode, its cable on {channel}, and the link up "
+                 f"at the base's bitrate (`ip -details link show {channel}`: state UP, bitrate 500000)")
+    what = "no feedback" if frames_rx == 0 else "feedback stopped"
+    kind = interface or ("serial" if backend == "kobuki" else "socketcan")
+    print(f"dynam3d base: error: {what} from the {backend} base on {kind} channel {channel}; "
+          f"{check}", file=sys.stderr)
 
 
 if __name__ == "__main__":  # `python -m firmware_bridge.cli forward 0.5 ...` without the runtime installed
