@@ -62,7 +62,8 @@ def export_build(preset: str, out: Path, quant: str = "fp32", force: bool = Fals
     sources = {k: (Path(v) if v else None) for k, v in sources.items()}
     for k, v in sources.items():
         if v is not None and not v.exists():
-            raise ExportError(f"--{k.replace('_', '-')} {v} does not exist")
+            raise ExportError(f"--{k.replace('_', '-')} {v} does not exist; check the path, or leave the flag out "
+                              f"(--random-init for random weights)")
     if sources.get("llm"):
         from models.llm import check_llm_source
 

@@ -232,10 +232,12 @@ class MotionBase(ControlLoop, ABC):
         else:
             raise ResetRefused(
                 f"{self.backend_name}: the base did not return to command mode within {self.limits.ready_timeout_s}"
-                " s (RC transmitter still in control, or an error code persists)"
+                " s (RC transmitter still in control, or an error code persists); switch the RC transmitter to "
+                "command mode or off, read the error code with `dynam3d base status`, then reset again"
             )
         if self._link_fault() is not None:
-            raise ResetRefused(f"{self.backend_name}: the link fault persists: {self._link_fault()}")
+            raise ResetRefused(f"{self.backend_name}: the link fault persists: {self._link_fault()}; check the "
+                               f"cable and the bus (`dynam3d base status`), then reset again")
         with self._cv:
             self._stops_handled = self._stops
             self.safety.release()
@@ -254,7 +256,8 @@ class MotionBase(ControlLoop, ABC):
         """Odometry pose (x_m, y_m, yaw_rad, stamp_s); stamp is the host's monotonic receive time."""
         fb = self._feedback()
         if fb is None:
-            raise BridgeError(f"{self.backend_name}: no odometry received yet")
+            raise BridgeError(f"{self.backend_name}: no odometry received yet; check that the base is on and its "
+                              f"link up (`dynam3d base status`)")
         return fb.x_m, fb.y_m, math.atan2(math.sin(fb.yaw_rad), math.cos(fb.yaw_rad)), fb.stamp_s
 
     def status(self) -> BaseStatus:

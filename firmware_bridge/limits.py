@@ -63,10 +63,12 @@ class BaseLimits:
             value = getattr(self, f.name)
             if f.name in _TEXT:
                 if not isinstance(value, str):
-                    raise BridgeConfigError(f"base limits {self.name!r}: {f.name} must be text, got {value!r}")
+                    raise BridgeConfigError(f"base limits {self.name!r}: {f.name} must be text, got {value!r}; "
+                                            f"write it in quotes")
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise BridgeConfigError(f"base limits {self.name!r}: {f.name} must be a finite number, got {value!r}")
+                raise BridgeConfigError(f"base limits {self.name!r}: {f.name} must be a finite number, got {value!r}; "
+                                        f"change {f.name}")
             low, high = _RANGES.get(f.name, (0.0, math.inf))
             if not (low < value <= high) and not (f.name in _ZERO_OK and value == 0):
                 raise BridgeConfigError(
@@ -75,11 +77,13 @@ class BaseLimits:
                 )
         if self.heading_source not in HEADING_SOURCES:
             raise BridgeConfigError(f"base limits {self.name!r}: heading_source must be one of {HEADING_SOURCES}, "
-                                    f"got {self.heading_source!r}")  # fmt: skip
+                                    f"got {self.heading_source!r}; set heading_source to one of them")  # fmt: skip
         if self.min_linear_mps >= self.max_linear_mps:
-            raise BridgeConfigError(f"base limits {self.name!r}: min_linear_mps must be below max_linear_mps")
+            raise BridgeConfigError(f"base limits {self.name!r}: min_linear_mps must be below max_linear_mps; lower "
+                                    f"min_linear_mps")
         if self.min_angular_radps >= self.max_angular_radps:
-            raise BridgeConfigError(f"base limits {self.name!r}: min_angular_radps must be below max_angular_radps")
+            raise BridgeConfigError(f"base limits {self.name!r}: min_angular_radps must be below max_angular_radps; "
+                                    f"lower min_angular_radps")
         if self.feedback_stale_s <= 2 * self.control_period_s:
             raise BridgeConfigError(
                 f"base limits {self.name!r}: feedback_stale_s ({self.feedback_stale_s}) must exceed two control "

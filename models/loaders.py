@@ -40,19 +40,21 @@ def read_state_dict(path: Path) -> dict[str, torch.Tensor]:
     """A flat state dict from a torch file (`state_dict` / `model` wrappers unwrapped; TorchScript archives too)."""
     path = Path(path)
     if not path.is_file():
-        raise ModelError(f"checkpoint {path} does not exist")
+        raise ModelError(f"checkpoint {path} does not exist; check the path, or export with --random-init")
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as first:
         try:
             obj = torch.jit.load(str(path), map_location="cpu").state_dict()
         except Exception:
-            raise ModelError(f"{path}: not a readable torch checkpoint ({first})") from first
+            raise ModelError(f"{path}: not a readable torch checkpoint ({first}); download it again if it was cut "
+                             f"short, or give the .pth/.pt file itself") from first
     for key in ("state_dict", "model"):
         if isinstance(obj, dict) and key in obj and isinstance(obj[key], dict):
             obj = obj[key]
     if not isinstance(obj, dict) or not all(isinstance(v, torch.Tensor) for v in obj.values()):
-        raise ModelError(f"{path}: does not hold a state dict of tensors")
+        raise ModelError(f"{path}: does not hold a state dict of tensors; give the model's weights file (a "
+                         f"state_dict), not a training snapshot or optimizer file")
     return dict(obj)
 
 
@@ -77,9 +79,11 @@ def load_into(module: nn.Module, sd: dict[str, torch.Tensor], source: str, requi
     report.unexpected = sorted(k for k in sd if k not in own)
     report.loaded = sorted(k for k in sd if k in own)
     if require_all and report.missing:
-        raise ModelError(f"{source}: {len(report.missing)} required tensors are missing (first: {report.missing[0]})")
+        raise ModelError(f"{source}: {len(report.missing)} required tensors are missing (first: {report.missing[0]}); "
+                         f"give the full checkpoint (`dynam3d export --help` names the file each flag takes)")
     if not report.loaded:
-        raise ModelError(f"{source}: no tensor name matches the model; wrong kind of checkpoint?")
+        raise ModelError(f"{source}: no tensor name matches the model: a checkpoint of another model? give the one "
+                         f"this flag names in `dynam3d export --help`")
     merged = {**own, **{k: sd[k].to(own[k].dtype) for k in report.loaded}}
     module.load_state_dict(merged, strict=True)
     log.info(report.summary())
@@ -102,16 +106,18 @@ def load_clip_visual(visual: nn.Module, source: Path) -> LoadReport:
 
         files = sorted(source.glob("*.safetensors")) or sorted(source.glob("pytorch_model*.bin"))
         if not files:
-            raise ModelError(f"{source}: no model.safetensors or pytorch_model.bin in this folder")
+            raise ModelError(f"{source}: no model.safetensors or pytorch_model.bin in this folder; give the Hugging "
+                             f"Face model folder that holds the weights")
         sd: dict[str, torch.Tensor] = {}
         for f in files:
             sd.update(load_file(str(f)) if f.suffix == ".safetensors" else torch.load(f, map_location="cpu"))
         if not any(k.startswith("vision_model.") for k in sd):
-            raise ModelError(f"{source}: no vision_model.* tensors; not a CLIPVisionModel / CLIPModel folder")
+            raise ModelError(f"{source}: no vision_model.* tensors; not a CLIPVisionModel / CLIPModel folder: give "
+                             f"--clip a CLIP ViT-L/14@336 folder")
         try:
             sd = hf_clip_vision_to_openai(sd)
         except KeyError as exc:
-            raise ModelError(f"{source}: CLIP vision tensor {exc} is missing") from exc
+            raise ModelError(f"{source}: CLIP vision tensor {exc} is missing; give the complete CLIP folder") from exc
     else:
         sd = strip_prefix(read_state_dict(source), ("visual.",))
     return load_into(visual, sd, str(source))

@@ -47,7 +47,8 @@ def main(args: argparse.Namespace) -> int:
         cal = Calibration(width=args.width, height=args.height, K=K, depth_scale_m=args.depth_scale_m, fps=args.fps,
                           source="dynam3d calibration write")
     except ConfigError as exc:
-        raise ConfigError(f"{path}: {str(exc).removeprefix('calibration: ')}") from None
+        raise ConfigError(f"{path}: {str(exc).removeprefix('calibration: ')}; give the camera's intrinsics as its "
+                          f"driver reports them (`rs-enumerate-devices -c` for a RealSense)") from None
     cal.save(path)
     print(f"wrote {path}: {args.width}x{args.height}, fx={args.fx:g} fy={args.fy:g} cx={args.cx:g} cy={args.cy:g}, "
           f"depth_scale_m={args.depth_scale_m:g}")

@@ -81,7 +81,8 @@ def main(args: argparse.Namespace) -> int:
             if args.max_frames and used >= args.max_frames:
                 break
     if used == 0:
-        raise Dynam3DError(f"{args.recording}: no posed frames; nothing to explore")
+        raise Dynam3DError(f"{args.recording}: no posed frames; nothing to explore: give the recording its poses "
+                           f"(--poses FILE, or a TUM folder's groundtruth.txt)")
     mem.save(args.save)
     s = mem.summary()
     print(f"saved {args.save}: {s['frames']} frames, {s['points']} points, {s['instances']} instances, "

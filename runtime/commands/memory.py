@@ -51,7 +51,8 @@ def inspect(args: argparse.Namespace) -> dict:
     try:
         return _inspect(args, header, arrays)
     except (KeyError, IndexError, ValueError, TypeError) as exc:
-        raise MemoryFileError(f"{args.path}: memory arrays are inconsistent ({exc}); the file is damaged") from None
+        raise MemoryFileError(f"{args.path}: memory arrays are inconsistent ({exc}); the file is damaged: restore "
+                              f"a copy or build the map again with `dynam3d explore`") from None
 
 
 def _inspect(args: argparse.Namespace, header: dict, arrays: dict) -> dict:
@@ -99,7 +100,8 @@ def _truth(path: Path | None):
     try:
         data = json.loads(Path(path).read_text())
     except (OSError, json.JSONDecodeError) as exc:
-        raise Dynam3DError(f"--objects {path}: not a readable JSON file ({exc})") from None
+        raise Dynam3DError(f"--objects {path}: not a readable JSON file ({exc}); fix the JSON or give the objects "
+                           f"file written with the recording") from None
     return SceneTruth.from_json(data, str(path))
 
 

@@ -65,7 +65,8 @@ def main(args: argparse.Namespace) -> int:
             raise
     if writer.count == 0:
         args.out.unlink(missing_ok=True)
-        raise RecordingError(f"{args.source}: gave no frames; nothing was recorded (and {args.out} not written)")
+        raise RecordingError(f"{args.source}: gave no frames; nothing was recorded (and {args.out} not written): "
+                             f"check the source with `dynam3d replay` (or the camera with `rs-enumerate-devices`)")
     print(f"recorded {writer.count} frames from {args.source} into {args.out} ({args.out.stat().st_size / 1e6:.1f} MB)")
     return 0
 

@@ -255,36 +255,47 @@ def check_section_types(section: str, cls: type, values: dict) -> None:
             _check_value(f"[{section}] {key}", hints[key], value)
 
 
+ROBOT_FILE_FIX = "correct it in the robot file (the shipped ones in runtime/config/robots/ show every key and its unit)"
+
+
+def _with_fix(where: str, exc: Exception) -> ConfigError:
+    """`where: message; what to do` for a bad value of a robot file."""
+    return ConfigError(f"{where}: {exc}; {ROBOT_FILE_FIX}")
+
+
 def robot_config_from_dict(data: dict, where: str = "robot config") -> RobotConfig:
     """Build a `RobotConfig` from parsed TOML; unknown sections or keys are errors (typos must not pass silently)."""
     unknown = set(data) - set(_SECTIONS) - {"name"}
     if unknown:
-        raise ConfigError(f"{where}: unknown section(s) {sorted(unknown)}; known: {sorted(_SECTIONS)}")
+        raise ConfigError(f"{where}: unknown section(s) {sorted(unknown)}; remove them or fix the spelling (known: "
+                          f"{sorted(_SECTIONS)})")
     if not isinstance(data.get("name", "robot"), str):
-        raise ConfigError(f"{where}: name must be a string, got {data['name']!r:.40}")
+        raise ConfigError(f"{where}: name must be a string, got {data['name']!r:.40}; write it in quotes")
     kwargs: dict = {"name": str(data.get("name", "robot")), "path": where}
     for section, cls in _SECTIONS.items():
         raw = data.get(section, {})
         if not isinstance(raw, dict):
-            raise ConfigError(f"{where}: {section} must be a [{section}] table, got {type(raw).__name__} {raw!r:.40}")
+            raise ConfigError(f"{where}: {section} must be a [{section}] table, got {type(raw).__name__} {raw!r:.40}; "
+                              f"put its keys under a [{section}] line")
         values = dict(raw)
         known = {f.name for f in fields(cls)}
         bad = set(values) - known
         if bad:
-            raise ConfigError(f"{where}: [{section}] has unknown key(s) {sorted(bad)}; known: {sorted(known)}")
+            raise ConfigError(f"{where}: [{section}] has unknown key(s) {sorted(bad)}; remove them or fix the "
+                              f"spelling (known: {sorted(known)})")
         try:
             check_section_types(section, cls, values)
         except ConfigError as exc:
-            raise ConfigError(f"{where}: {exc}") from None
+            raise _with_fix(where, exc) from None
         for key in ("xyz_m", "rpy_rad"):
             if key in values:
                 values[key] = tuple(float(v) for v in values[key])
         try:
             kwargs[section] = cls(**values)
         except TypeError as exc:
-            raise ConfigError(f"{where}: [{section}] {exc}") from None
+            raise _with_fix(where, ConfigError(f"[{section}] {exc}")) from None
         except ConfigError as exc:
-            raise ConfigError(f"{where}: {exc}") from None
+            raise _with_fix(where, exc) from None
     return RobotConfig(**kwargs)
 
 
@@ -299,5 +310,5 @@ def load_robot_config(path: str | Path) -> RobotConfig:
     try:
         data = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"robot config {p}: not valid TOML ({exc})") from None
+        raise ConfigError(f"robot config {p}: not valid TOML ({exc}); fix the line it names") from None
     return robot_config_from_dict(data, where=str(p))

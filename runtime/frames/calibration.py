@@ -16,6 +16,7 @@ from runtime.errors import ConfigError, RecordingError
 from runtime.frames.checks import check_depth_scale, check_finite_number, check_intrinsics
 
 FORMAT = "dynam3d-calibration/1"
+FIX = "; write it again with `dynam3d calibration write` (the camera's intrinsics) or `dynam3d export-tum`"
 
 
 @dataclass
@@ -74,7 +75,7 @@ class Calibration:
     @classmethod
     def from_dict(cls, d: dict, where: str = "calibration") -> Calibration:
         if not isinstance(d, dict):
-            raise RecordingError(f"{where}: expected a JSON object with width, height, K and depth_scale_m")
+            raise RecordingError(f"{where}: expected a JSON object with width, height, K and depth_scale_m{FIX}")
         try:
             return cls(
                 width=d["width"],
@@ -89,11 +90,13 @@ class Calibration:
                 source=str(d.get("source", "")),
             )
         except KeyError as exc:
-            raise RecordingError(f"{where}: missing key {exc}; expected width, height, K and depth_scale_m") from exc
+            raise RecordingError(
+                f"{where}: missing key {exc}; expected width, height, K and depth_scale_m{FIX}"
+            ) from exc
         except (TypeError, ValueError) as exc:
             raise RecordingError(f"{where}: {exc}; fix the value or run `dynam3d calibration write`") from exc
         except ConfigError as exc:
-            raise RecordingError(f"{where}: {str(exc).removeprefix('calibration: ')}") from exc
+            raise RecordingError(f"{where}: {str(exc).removeprefix('calibration: ')}{FIX}") from exc
 
     def save(self, path: Path) -> None:
         """Write calibration.json atomically (temporary file, then rename)."""

@@ -17,10 +17,11 @@ def _decode(path: Path, flags: int) -> np.ndarray:
     try:
         data = np.fromfile(path, dtype=np.uint8)
     except FileNotFoundError:
-        raise FrameError(f"{path}: image file not found; the index (rgb.txt/depth.txt) names a file that is missing"
+        raise FrameError(f"{path}: image file not found; the index (rgb.txt/depth.txt) names a file that is missing: "
+                         f"restore the file or remove its line from the index"
                          ) from None
     except OSError as exc:
-        raise FrameError(f"{path}: cannot read the image file ({exc})") from exc
+        raise FrameError(f"{path}: cannot read the image file ({exc}); check its permissions and the disk") from exc
     img = cv2.imdecode(data, flags) if data.size else None
     if img is None:
         raise FrameError(

@@ -43,10 +43,10 @@ def load_pose_history(options: PoseFileOptions) -> tuple[PoseSource, str]:
     try:
         samples = [(from_ns(text_to_ns(t)), T) for t, T in read_pose_file(path)]
     except ValueError as exc:
-        raise PoseError(f"{path}: bad timestamp ({exc})") from exc
+        raise PoseError(f"{path}: bad timestamp ({exc}); write stamps as seconds, e.g. 1700000000.123456789") from exc
     history = PoseSource(samples, name=str(path))
     if len(history) < 1:
-        raise PoseError(f"{path}: holds no poses ('t tx ty tz qx qy qz qw' per line)")
+        raise PoseError(f"{path}: holds no poses; write one 't tx ty tz qx qy qz qw' line per pose")
     return history, options.frame
 
 

@@ -122,7 +122,8 @@ def read_pose_file(path: Path) -> list[tuple[str, np.ndarray]]:
     """Read a TUM trajectory file into (stamp text, 4x4) pairs; raises `PoseError` naming the file and line."""
     path = Path(path)
     if not path.exists():
-        raise PoseError(f"{path}: pose file not found")
+        raise PoseError(f"{path}: pose file not found; check the path (a TUM trajectory, 't tx ty tz qx qy qz qw' "
+                        f"per line)")
     out: list[tuple[str, np.ndarray]] = []
     for lineno, line in enumerate(path.read_text().splitlines(), start=1):
         line = line.strip()
@@ -136,7 +137,8 @@ def read_pose_file(path: Path) -> list[tuple[str, np.ndarray]]:
             text_to_ns(parts[0])
         except ValueError as exc:
             raise PoseError(
-                f"{path}:{lineno}: expected 't tx ty tz qx qy qz qw' (8 numbers), got {line!r} ({exc})"
+                f"{path}:{lineno}: expected 't tx ty tz qx qy qz qw' (8 numbers), got {line!r} ({exc}); correct or "
+                f"remove the line"
             ) from exc
         check_pose_tq(np.array(values[:3]), np.array(values[3:]), f"{path}:{lineno}", PoseError)
         out.append((parts[0], tq_to_pose(values[:3], values[3:])))

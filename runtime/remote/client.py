@@ -84,7 +84,9 @@ class RemoteStepProvider:
                             server_id, _zid(reply), self.settings.server_id)
                 continue
             if msg.kind == REFUSED:
-                raise RemoteError(f"server {server_id} refused robot {self.robot_id}: {msg.header.get('reason')}")
+                raise RemoteError(f"server {server_id} refused robot {self.robot_id}: {msg.header.get('reason')}; "
+                                  f"fix what it names (an unknown robot: add it to the server's `dynam3d serve "
+                                  f"--robots`, or correct [remote] robot_id)")
             if msg.kind != want or any(msg.header.get(k) != v for k, v in match.items()):
                 got = {k: msg.header.get(k) for k in match}
                 log.warning("discarded a %s made for another frame (%s, expected %s)", msg.kind_name, got, match)

@@ -135,7 +135,7 @@ class McapWriter:
         if frame.instance_mask is not None:
             mask = np.asarray(frame.instance_mask)
             if mask.min(initial=0) < 0 or mask.max(initial=0) > 65535:
-                raise FrameError(f"{where}: instance ids must fit 0..65535")
+                raise FrameError(f"{where}: instance ids must fit 0..65535; renumber the instances of the mask")
             self._put(MASK_TOPIC, "sensor_msgs/msg/Image", ns,
                       ros2_msgs.encode_image(ns, "camera_color_optical_frame", mask.astype(np.uint16), "mono16"))
         info = {"index": frame.index, "depth_scale_m": frame.depth_scale_m, "source": frame.source}
@@ -186,7 +186,8 @@ class McapRecording(FrameSource):
         self.name = f"mcap:{self.path}"
         self.min_valid_depth = min_valid_depth
         if not self.path.exists():
-            raise RecordingError(f"{self.path}: recording not found")
+            raise RecordingError(f"{self.path}: recording not found; check the path (`dynam3d record --out X.mcap` "
+                                 f"writes one)")
         if self.path.is_dir():
             raise RecordingError(f"{self.path}: is a folder; an MCAP recording is one file (give the .mcap inside)")
         with open(self.path, "rb") as f:
@@ -301,7 +302,7 @@ class McapRecording(FrameSource):
             return self._frame(group, i)
         except (ValueError, TypeError, AttributeError, IndexError, KeyError) as exc:  # a malformed message
             raise FrameError(f"{self.path} t={group['ns']} ns: malformed frame message ({type(exc).__name__}: "
-                             f"{exc}); the recording is damaged") from exc
+                             f"{exc}); the recording is damaged: re-record it or restore a copy") from exc
 
     def _no_frames_text(self) -> str:
         """Why a recording gave no frame at all: which topics it had instead."""
@@ -319,7 +320,8 @@ class McapRecording(FrameSource):
         info = g[INFO_TOPIC]
         rgb = image_array(g[RGB_TOPIC], f"{where} {RGB_TOPIC}")
         if rgb.ndim != 3:
-            raise FrameError(f"{where} {RGB_TOPIC}: colour must be rgb8 or bgr8, got {g[RGB_TOPIC].encoding}")
+            raise FrameError(f"{where} {RGB_TOPIC}: colour must be rgb8 or bgr8, got {g[RGB_TOPIC].encoding}; "
+                             f"record the colour stream as rgb8 (`dynam3d record` does)")
         meta = g.get(FRAME_TOPIC, {})
         meta = meta if isinstance(meta, dict) else {}
         cal = self.calibration if isinstance(self.calibration, dict) else {}

@@ -53,7 +53,8 @@ class RealSenseCamera(FrameSource):
                 "`rs-enumerate-devices`, or replay a recording with `--source FILE`"
             )
         if serial is not None and serial not in serials:
-            raise NoCameraError(f"realsense: no camera with serial {serial}; connected: {', '.join(serials)}")
+            raise NoCameraError(f"realsense: no camera with serial {serial}; connected: {', '.join(serials)}: set "
+                                f"the serial of one of them in the robot file's [camera] section")
         self.serial = serial or serials[0]
         self.name = f"realsense:{self.serial}"
         self._pipe = None

@@ -44,7 +44,8 @@ class RealSenseFile(FrameSource):
         self.max_pair_dt_s = max_pair_dt_s
         self.end_grace_s = end_grace_s
         if not self.path.exists():
-            raise RecordingError(f"{self.path}: recording not found")
+            raise RecordingError(f"{self.path}: recording not found; check the path (a .bag or .db3 written by "
+                                 f"realsense-viewer or rs.recorder)")
         rs = self._rs = import_rs()
         self._ctx = rs.context()
         try:

@@ -50,7 +50,8 @@ def _read_index(path: Path) -> list[tuple[int, str]]:
                 raise ValueError("the file name must be a relative path inside the folder")
             ns = text_to_ns(parts[0])
         except ValueError as exc:
-            raise RecordingError(f"{path}:{lineno}: expected 'timestamp filename', got {line!r} ({exc})") from exc
+            raise RecordingError(f"{path}:{lineno}: expected 'timestamp filename', got {line!r} ({exc}); correct or "
+                                 f"remove the line") from exc
         if out and ns < out[-1][0]:
             raise RecordingError(
                 f"{path}:{lineno}: timestamp {parts[0]} goes back before line {prev_lineno} "
@@ -66,7 +67,7 @@ def _pose_history(path: Path, name: str) -> PoseSource:
     try:
         return PoseSource(((from_ns(text_to_ns(t)), T) for t, T in read_pose_file(path)), name=str(path))
     except ValueError as exc:
-        raise PoseError(f"{path}: bad timestamp ({exc})") from exc
+        raise PoseError(f"{path}: bad timestamp ({exc}); write stamps as seconds, e.g. 1700000000.123456789") from exc
 
 
 class TumFolder(FrameSource):
@@ -99,7 +100,8 @@ class TumFolder(FrameSource):
                 raise RecordingError(f"{self.root / name}: missing; a TUM folder needs rgb.txt and depth.txt")
         self._rgb = _read_index(self.root / "rgb.txt")
         if not self._rgb:
-            raise RecordingError(f"{self.root / 'rgb.txt'}: lists no images; the folder holds no frames")
+            raise RecordingError(f"{self.root / 'rgb.txt'}: lists no images; the folder holds no frames: list one "
+                                 f"'timestamp rgb/NAME.png' line per image (or export one with `dynam3d export-tum`)")
         depth = _read_index(self.root / "depth.txt")
         self._depth = self._associate(depth, max_dt_s, "depth.txt")
         self._mask: list[str | None] = [None] * len(self._rgb)
@@ -122,7 +124,7 @@ class TumFolder(FrameSource):
         out = []
         for ns, rgb_path in self._rgb:
             if len(stamps) == 0:
-                raise RecordingError(f"{self.root / what}: lists no images")
+                raise RecordingError(f"{self.root / what}: lists no images; list one 'timestamp path' line per image")
             j = int(np.argmin(np.abs(stamps - ns)))
             if abs(int(stamps[j]) - ns) > max_dt_s * 1e9:
                 raise RecordingError(
