@@ -28,8 +28,25 @@ _OS_FIXES = {
 }
 
 
+# an optional dependency that is missing is an install step left out, not a bug: name the extra that brings it
+_EXTRAS = {
+    "onnxruntime": "'.[cpu]' (or '.[gpu]' on a CUDA machine)",
+    "pyrealsense2": "'.[realsense]'",
+    "zenoh": "'.[remote]'",
+    "rerun": "'.[viz]'",
+    "pybullet": "'.[sim]'",
+    "torch": "'.[export]'",
+    "transformers": "'.[export]'",
+    "onnx": "'.[export]'",
+    "gguf": "'.[export]'",
+}
+
+
 def user_message(exc: BaseException) -> str | None:
     """The one-line message for a user error, or None when `exc` is a bug."""
+    if isinstance(exc, ModuleNotFoundError) and (exc.name or "").split(".")[0] in _EXTRAS:
+        top = (exc.name or "").split(".")[0]
+        return f"{top} is not installed and this command needs it: pip install {_EXTRAS[top]}"
     if getattr(exc, "user_facing", False):
         return " ".join(str(exc).split()) or type(exc).__name__
     if isinstance(exc, OSError) and exc.errno in _OS_FIXES:

@@ -126,3 +126,13 @@ def test_two_sigints_50_ms_apart_do_not_cut_the_saves_short(tiny_build, tmp_path
     names = sorted(p.name for p in run.iterdir())
     assert names == ["memory.d3m", "profile.json", "recording.mcap", "stages.png", "summary.json", "trace.json"]
     assert json.loads((run / "summary.json").read_text())["ended_by"] == "signal:SIGINT"
+
+
+def test_a_missing_optional_dependency_anywhere_names_its_extra() -> None:
+    """The CLI's error funnel: a ModuleNotFoundError of an optional dependency is an install step, not a bug."""
+    from runtime.user_errors import user_message
+
+    msg = user_message(ModuleNotFoundError("No module named 'onnxruntime.capi'", name="onnxruntime.capi"))
+    assert msg is not None and "pip install '.[cpu]'" in msg and "'.[gpu]'" in msg
+    assert "'.[remote]'" in user_message(ModuleNotFoundError("x", name="zenoh"))
+    assert user_message(ModuleNotFoundError("No module named 'runtime.nope'", name="runtime.nope")) is None  # a bug
