@@ -51,7 +51,7 @@ def main(args: argparse.Namespace) -> int:
     from runtime.sources import open_recording
 
     if args.stride < 1:
-        raise Dynam3DError(f"--stride must be >= 1, got {args.stride}")
+        raise Dynam3DError(f"--stride must be >= 1, got {args.stride}; give 1 for every frame, 2 for every other")
     check_file_target(args.save, "memory file (.d3m)")  # before the frames are read, not after
     build = load_build(args.build)
     profile = get_compat(args.compat or build.compat)

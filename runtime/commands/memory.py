@@ -111,9 +111,9 @@ def evaluate(args: argparse.Namespace) -> dict:
     from runtime.sources import open_recording
 
     if (args.memory is None) == (args.build is None):
-        raise Dynam3DError("memory eval needs exactly one of --memory MAP.d3m or --build BUILD")
+        raise Dynam3DError("memory eval needs exactly one of --memory MAP.d3m or --build BUILD; give one of them")
     if args.stride < 1:
-        raise Dynam3DError(f"--stride must be >= 1, got {args.stride}")
+        raise Dynam3DError(f"--stride must be >= 1, got {args.stride}; give 1 for every frame, 2 for every other")
     truth = _truth(args.objects)
     with open_recording(args.path) as source:
         frames = posed_frames(source, args.stride, args.max_frames)

@@ -36,7 +36,7 @@ def main(args: argparse.Namespace) -> int:
     from runtime.sources.registry import SourceOptions
 
     if args.frames is not None and args.frames < 1:
-        raise ConfigError(f"--frames must be >= 1, got {args.frames}")
+        raise ConfigError(f"--frames must be >= 1, got {args.frames}; give how many frames to record")
     if args.out.suffix.lower() != ".mcap":
         raise ConfigError(f"--out {args.out}: the recording format is MCAP; name the file *.mcap")
     plugin = args.source != "realsense" and not is_recording_spec(args.source)
