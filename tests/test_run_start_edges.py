@@ -121,7 +121,9 @@ def test_two_sigints_50_ms_apart_do_not_cut_the_saves_short(tiny_build, tmp_path
     finally:
         proc.kill()
     assert proc.returncode == 0, stderr[-2000:]
-    assert "still stopping the base and saving the run" in stderr
+    # two signals that close may reach Python as one (it coalesces a pending signal): either way nothing is cut short;
+    # the ignored-second-signal path itself is tested in-process in tests/test_loop_shutdown.py
+    assert "aborting the shutdown" not in stderr and "KeyboardInterrupt" not in stderr
     (run,) = list(runs.iterdir())
     names = sorted(p.name for p in run.iterdir())
     assert names == ["memory.d3m", "profile.json", "recording.mcap", "stages.png", "summary.json", "trace.json"]
