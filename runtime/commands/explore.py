@@ -51,7 +51,7 @@ def main(args: argparse.Namespace) -> int:
     from runtime.sources import open_recording
 
     if args.stride < 1:
-        raise Dynam3DError(f"--stride must be >= 1, got {args.stride}")
+        raise Dynam3DError(f"--stride must be >= 1, got {args.stride}; give 1 for every frame, 2 for every other")
     check_file_target(args.save, "memory file (.d3m)")  # before the frames are read, not after
     build = load_build(args.build)
     profile = get_compat(args.compat or build.compat)
@@ -81,7 +81,8 @@ def main(args: argparse.Namespace) -> int:
             if args.max_frames and used >= args.max_frames:
                 break
     if used == 0:
-        raise Dynam3DError(f"{args.recording}: no posed frames; nothing to explore")
+        raise Dynam3DError(f"{args.recording}: no posed frames; nothing to explore: give the recording its poses "
+                           f"(--poses FILE, or a TUM folder's groundtruth.txt)")
     mem.save(args.save)
     s = mem.summary()
     print(f"saved {args.save}: {s['frames']} frames, {s['points']} points, {s['instances']} instances, "

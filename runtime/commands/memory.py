@@ -51,7 +51,8 @@ def inspect(args: argparse.Namespace) -> dict:
     try:
         return _inspect(args, header, arrays)
     except (KeyError, IndexError, ValueError, TypeError) as exc:
-        raise MemoryFileError(f"{args.path}: memory arrays are inconsistent ({exc}); the file is damaged") from None
+        raise MemoryFileError(f"{args.path}: memory arrays are inconsistent ({exc}); the file is damaged: restore "
+                              f"a copy or build the map again with `dynam3d explore`") from None
 
 
 def _inspect(args: argparse.Namespace, header: dict, arrays: dict) -> dict:
@@ -99,7 +100,8 @@ def _truth(path: Path | None):
     try:
         data = json.loads(Path(path).read_text())
     except (OSError, json.JSONDecodeError) as exc:
-        raise Dynam3DError(f"--objects {path}: not a readable JSON file ({exc})") from None
+        raise Dynam3DError(f"--objects {path}: not a readable JSON file ({exc}); fix the JSON or give the objects "
+                           f"file written with the recording") from None
     return SceneTruth.from_json(data, str(path))
 
 
@@ -109,9 +111,9 @@ def evaluate(args: argparse.Namespace) -> dict:
     from runtime.sources import open_recording
 
     if (args.memory is None) == (args.build is None):
-        raise Dynam3DError("memory eval needs exactly one of --memory MAP.d3m or --build BUILD")
+        raise Dynam3DError("memory eval needs exactly one of --memory MAP.d3m or --build BUILD; give one of them")
     if args.stride < 1:
-        raise Dynam3DError(f"--stride must be >= 1, got {args.stride}")
+        raise Dynam3DError(f"--stride must be >= 1, got {args.stride}; give 1 for every frame, 2 for every other")
     truth = _truth(args.objects)
     with open_recording(args.path) as source:
         frames = posed_frames(source, args.stride, args.max_frames)

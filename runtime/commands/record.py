@@ -39,7 +39,7 @@ def main(args: argparse.Namespace) -> int:
     from runtime.sources.registry import SourceOptions
 
     if args.frames is not None and args.frames < 1:
-        raise ConfigError(f"--frames must be >= 1, got {args.frames}")
+        raise ConfigError(f"--frames must be >= 1, got {args.frames}; give how many frames to record")
     if args.out.suffix.lower() != ".mcap":
         raise ConfigError(f"--out {args.out}: the recording format is MCAP; name the file *.mcap")
     plugin = args.source != "realsense" and not is_recording_spec(args.source)
@@ -73,7 +73,8 @@ def main(args: argparse.Namespace) -> int:
             raise
     if writer.count == 0:
         args.out.unlink(missing_ok=True)
-        raise RecordingError(f"{args.source}: gave no frames; nothing was recorded (and {args.out} not written)")
+        raise RecordingError(f"{args.source}: gave no frames; nothing was recorded (and {args.out} not written): "
+                             f"check the source with `dynam3d replay` (or the camera with `rs-enumerate-devices`)")
     print(f"recorded {writer.count} frames from {args.source} into {args.out} ({args.out.stat().st_size / 1e6:.1f} MB)")
     return 0
 

@@ -30,8 +30,14 @@ TUM_DEPTH_SCALE_M = 1.0 / TUM_UNITS_PER_M
 
 
 def _read_index(path: Path) -> list[tuple[int, str]]:
-    """(stamp ns, relative path) of a TUM `rgb.txt`-style index."""
-    out = []
+    """(stamp ns, relative path) of a TUM `rgb.txt`-style index.
+
+    Stamps must not go backwards: frames are replayed in file order with poses interpolated at each stamp, so an
+    out-of-order line would silently replay time backwards (an error rather than a warning: the frames after it would
+    be placed, and culled against, out of order).
+    """
+    out: list[tuple[int, str]] = []
+    prev_lineno = 0
     for lineno, line in enumerate(path.read_text().splitlines(), start=1):
         line = line.strip()
         if not line or line.startswith("#"):
@@ -42,9 +48,18 @@ def _read_index(path: Path) -> list[tuple[int, str]]:
                 raise ValueError(f"{len(parts)} fields")
             if "\x00" in parts[1] or parts[1].startswith("/") or ".." in Path(parts[1]).parts:
                 raise ValueError("the file name must be a relative path inside the folder")
-            out.append((text_to_ns(parts[0]), parts[1]))
+            ns = text_to_ns(parts[0])
         except ValueError as exc:
-            raise RecordingError(f"{path}:{lineno}: expected 'timestamp filename', got {line!r} ({exc})") from exc
+            raise RecordingError(f"{path}:{lineno}: expected 'timestamp filename', got {line!r} ({exc}); correct or "
+                                 f"remove the line") from exc
+        if out and ns < out[-1][0]:
+            raise RecordingError(
+                f"{path}:{lineno}: timestamp {parts[0]} goes back before line {prev_lineno} "
+                f"({ns_to_text(out[-1][0])}); "
+                f"sort the file by timestamp (e.g. `sort -n`, comment lines first) or remove the line"
+            )
+        out.append((ns, parts[1]))
+        prev_lineno = lineno
     return out
 
 
@@ -52,7 +67,7 @@ def _pose_history(path: Path, name: str) -> PoseSource:
     try:
         return PoseSource(((from_ns(text_to_ns(t)), T) for t, T in read_pose_file(path)), name=str(path))
     except ValueError as exc:
-        raise PoseError(f"{path}: bad timestamp ({exc})") from exc
+        raise PoseError(f"{path}: bad timestamp ({exc}); write stamps as seconds, e.g. 1700000000.123456789") from exc
 
 
 class TumFolder(FrameSource):
@@ -85,7 +100,8 @@ class TumFolder(FrameSource):
                 raise RecordingError(f"{self.root / name}: missing; a TUM folder needs rgb.txt and depth.txt")
         self._rgb = _read_index(self.root / "rgb.txt")
         if not self._rgb:
-            raise RecordingError(f"{self.root / 'rgb.txt'}: lists no images; the folder holds no frames")
+            raise RecordingError(f"{self.root / 'rgb.txt'}: lists no images; the folder holds no frames: list one "
+                                 f"'timestamp rgb/NAME.png' line per image (or export one with `dynam3d export-tum`)")
         depth = _read_index(self.root / "depth.txt")
         self._depth = self._associate(depth, max_dt_s, "depth.txt")
         self._mask: list[str | None] = [None] * len(self._rgb)
@@ -108,7 +124,7 @@ class TumFolder(FrameSource):
         out = []
         for ns, rgb_path in self._rgb:
             if len(stamps) == 0:
-                raise RecordingError(f"{self.root / what}: lists no images")
+                raise RecordingError(f"{self.root / what}: lists no images; list one 'timestamp path' line per image")
             j = int(np.argmin(np.abs(stamps - ns)))
             if abs(int(stamps[j]) - ns) > max_dt_s * 1e9:
                 raise RecordingError(
