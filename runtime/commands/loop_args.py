@@ -6,6 +6,7 @@ import argparse
 
 from runtime.commands.arg_types import folder_path, non_negative_int, positive_int
 from runtime.commands.pose_args import add_pose_arguments
+from runtime.loop.viz_web import LOOPBACK, viz_mode
 
 DEFAULT_INSTRUCTION = (
     "Walk through the doorway into the next room, go past the table and stop next to the red box."
@@ -39,7 +40,21 @@ def add_loop_arguments(parser: argparse.ArgumentParser, build_required: bool = T
     parser.add_argument("--dry-run", action="store_true", help="decide every step but never move the base")
     parser.add_argument("--runs-dir", default="runs", type=folder_path, help="where the run folder is created")
     parser.add_argument("--no-record", action="store_true", help="do not write recording.mcap into the run folder")
-    parser.add_argument("--viz", nargs="?", const="save", default=None, choices=("save", "connect"),
-                        help="log RGB, depth, memory points by instance, zone cells, path and actions with rerun into "
-                             "viz.rrd in the run folder; `--viz connect` also streams to a running rerun viewer "
-                             "(needs the [viz] extra)")
+    add_viz_arguments(parser)
+
+
+def add_viz_arguments(parser: argparse.ArgumentParser) -> None:
+    """`--viz [save|connect|web[:PORT]]`, `--viz-bind`, `--viz-hold` (run, profile, demo and serve)."""
+    parser.add_argument("--viz", nargs="?", const="save", default=None, type=viz_mode,
+                        metavar="save|connect|web[:PORT]",
+                        help="log colour, depth, segments, the memory (points by instance, boxes, zones), map, path, "
+                             "decisions, gate and monitor and per-stage latency with rerun into viz.rrd in the run "
+                             "folder; `connect` also streams to a running rerun viewer; `web[:PORT]` serves rerun's "
+                             "web viewer on PORT (default 9090) and its stream on PORT+1 for a browser (needs the "
+                             "[viz] extra)")
+    parser.add_argument("--viz-bind", default=LOOPBACK, metavar="ADDR",
+                        help="address the web view listens on (default 127.0.0.1: this machine only; the view has "
+                             "no authentication)")
+    parser.add_argument("--viz-hold", action="store_true",
+                        help="with --viz web: keep serving the view after the episode until Ctrl-C")
+

@@ -27,6 +27,7 @@ from runtime.frames.prepare import chain_prepares
 from runtime.loop.navigator import EpisodeResult, Navigator, StepRecord, _host_monotonic
 from runtime.loop.run_folder import RunFolder, atomic_write_json
 from runtime.loop.shutdown import StopRequest
+from runtime.loop.viz_web import web_spec
 from runtime.policy.actions import MOVE_STEP_M, TURN_STEP_RAD
 from runtime.poses.odometry_join import odometry_pose_join
 from runtime.profiling import StageTimer
@@ -168,6 +169,7 @@ def _check_mount(args: argparse.Namespace, robot: RobotConfig) -> Any:
 
 def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = True) -> int:
     """`dynam3d run|profile|demo`: build everything, run one episode, write the run folder, print the profile."""
+    web_spec(args)  # a bad --viz-bind or a lone --viz-hold is refused before anything opens
     if args.robot is None and args.source == "realsense":
         raise ConfigError("live runs need --robot ROBOT.toml (camera, T_base_cam, base link); see runtime/config/")
     provider = None
@@ -194,75 +196,91 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
     run = RunFolder(args.runs_dir, name=mode)
     timer = StageTimer()
     stop = StopRequest()
+    viz = None
     # the handlers hold from before the base opens until the run is saved: a signal at any point is a clean stop
-    with stop:
-        with Session() as stack:
-            if provider is not None:
-                stack.callback(provider.close)
-            pose_of = None
-            contacts = None
-            capture_time = None
-            monitor_source = None
-            T_base_cam = robot.extrinsic.T_base_cam()
-            if args.source == "realsense":
-                source, base = _open_live(robot, args, stack, prepare)
-                if base is None:  # the base is never opened, so it cannot have moved: the pose is the origin's
-                    log.info("dry run: the base is not opened; frames are placed at a fixed pose")
-                    pose_of = fixed_pose_join(T_base_cam)
-                else:
-                    pose_of = odometry_pose_join(base, T_base_cam)
-            elif is_recording_spec(args.source):
-                from runtime.commands.pose_args import pose_options
+    try:
+        with stop:
+            with Session() as stack:
+                if provider is not None:
+                    stack.callback(provider.close)
+                pose_of = None
+                contacts = None
+                capture_time = None
+                monitor_source = None
+                T_base_cam = robot.extrinsic.T_base_cam()
+                if args.source == "realsense":
+                    source, base = _open_live(robot, args, stack, prepare)
+                    if base is None:  # the base is never opened, so it cannot have moved: the pose is the origin's
+                        log.info("dry run: the base is not opened; frames are placed at a fixed pose")
+                        pose_of = fixed_pose_join(T_base_cam)
+                    else:
+                        pose_of = odometry_pose_join(base, T_base_cam)
+                elif is_recording_spec(args.source):
+                    from runtime.commands.pose_args import pose_options
 
-                source = stack.enter_context(_open_recording(args.source, prepare, pose_options(args, T_base_cam)))
-                base = None
-            else:  # a plugin that simulates the robot too (the sim)
-                options = SourceOptions(scenario=getattr(args, "scenario", "static"), seed=args.seed,
-                                        width=robot.camera.color_width, height=robot.camera.color_height,
-                                        body=robot.body)
-                rig = source_plugin(args.source).open_closed_loop(options, robot.base.base_limits(), args.dry_run,
-                                                                  stack)
-                source, base, pose_of, T_base_cam = rig.source, rig.base, rig.pose_of, rig.T_base_cam
-                contacts, monitor_source = rig.contacts, rig.monitor_source
-                capture_time = _stamp_is_monotonic  # the sim stamps frames with time.monotonic at render
-            recorder = None
-            if not args.no_record:
-                from runtime.sources.mcap_recording import McapWriter
+                    source = stack.enter_context(_open_recording(args.source, prepare, pose_options(args, T_base_cam)))
+                    base = None
+                else:  # a plugin that simulates the robot too (the sim)
+                    options = SourceOptions(scenario=getattr(args, "scenario", "static"), seed=args.seed,
+                                            width=robot.camera.color_width, height=robot.camera.color_height,
+                                            body=robot.body)
+                    rig = source_plugin(args.source).open_closed_loop(options, robot.base.base_limits(), args.dry_run,
+                                                                      stack)
+                    source, base, pose_of, T_base_cam = rig.source, rig.base, rig.pose_of, rig.T_base_cam
+                    contacts, monitor_source = rig.contacts, rig.monitor_source
+                    capture_time = _stamp_is_monotonic  # the sim stamps frames with time.monotonic at render
+                recorder = None
+                if not args.no_record:
+                    from runtime.sources.mcap_recording import McapWriter
 
-                recorder = McapWriter(run.recording, T_base_cam=T_base_cam)
-                stack.callback(recorder.close)
-            gate = ObstacleGate(T_base_cam, robot.body, robot.safety, MOVE_STEP_M, TURN_STEP_RAD)
-            monitor = None
-            if base is not None and not args.dry_run:
-                monitor = CollisionMonitor(monitor_source or source, base, T_base_cam, robot.body, robot.safety,
-                                           robot.base.base_limits().max_linear_mps, fps=robot.camera.fps,
-                                           capture_time=capture_time or _host_monotonic)
-            viz = None
-            if args.viz:
-                from runtime.loop.viz import RerunViz
+                    recorder = McapWriter(run.recording, T_base_cam=T_base_cam)
+                    stack.callback(recorder.close)
+                gate = ObstacleGate(T_base_cam, robot.body, robot.safety, MOVE_STEP_M, TURN_STEP_RAD)
+                monitor = None
+                if base is not None and not args.dry_run:
+                    monitor = CollisionMonitor(monitor_source or source, base, T_base_cam, robot.body, robot.safety,
+                                               robot.base.base_limits().max_linear_mps, fps=robot.camera.fps,
+                                               capture_time=capture_time or _host_monotonic)
+                if args.viz:
+                    viz = _open_viz(args, run, robot)
+                    stack.callback(viz.stop_logging)  # the queue drained and the file flushed; a web view stays up
+                navigator = Navigator(
+                    source, perception, memory, policy, gate, args.instruction, base=base, timer=timer, stop=stop,
+                    pose_of=pose_of, recorder=recorder,
+                    dry_run=args.dry_run or base is None, frame_timeout_s=robot.camera.frame_timeout_s,
+                    on_step=_print_step, viz=viz, on_halt=interactive_reset(base), monitor=monitor,
+                    max_invalid_depth_frames=robot.camera.max_invalid_depth_frames, contacts=contacts,
+                    capture_time=capture_time, provider=provider,
+                )
+                print(f"episode: {args.instruction!r} on {label}, "
+                      f"source {args.source}, up to {max_steps} steps -> {run.path}", flush=True)
+                extra = {"mount": mount.as_dict() if mount else None}
+                try:
+                    result = navigator.run(max_steps, stop_on_action=stop_on_action)
+                except BaseException as exc:  # the run folder is written for a failed episode too, then it propagates
+                    partial = navigator.partial_result(f"error: {type(exc).__name__}: {exc}")
+                    _finish(partial, run, timer, memory, args, mode, {**extra, **_contacts(contacts)},
+                            status="incomplete", provider=provider, viz=viz)
+                    raise
+                extra.update(_contacts(contacts))
+            code = _finish(result, run, timer, memory, args, mode, extra, provider=provider, viz=viz)
+            if viz is not None and args.viz_hold:
+                viz.hold(stop)
+            return code
+    finally:
+        if viz is not None:  # the web viewer goes with the process, never before the run is saved
+            viz.close()
 
-                viz = RerunViz(run.path / "viz.rrd", connect=args.viz == "connect")
-                stack.callback(viz.close)
-            navigator = Navigator(
-                source, perception, memory, policy, gate, args.instruction, base=base, timer=timer, stop=stop,
-                pose_of=pose_of, recorder=recorder,
-                dry_run=args.dry_run or base is None, frame_timeout_s=robot.camera.frame_timeout_s,
-                on_step=_print_step, viz=viz, on_halt=interactive_reset(base), monitor=monitor,
-                max_invalid_depth_frames=robot.camera.max_invalid_depth_frames, contacts=contacts,
-                capture_time=capture_time, provider=provider,
-            )
-            print(f"episode: {args.instruction!r} on {label}, "
-                  f"source {args.source}, up to {max_steps} steps -> {run.path}", flush=True)
-            extra = {"mount": mount.as_dict() if mount else None}
-            try:
-                result = navigator.run(max_steps, stop_on_action=stop_on_action)
-            except BaseException as exc:  # the run folder is written for a failed episode too, then it propagates
-                partial = navigator.partial_result(f"error: {type(exc).__name__}: {exc}")
-                _finish(partial, run, timer, memory, args, mode, {**extra, **_contacts(contacts)},
-                        status="incomplete", provider=provider)
-                raise
-            extra.update(_contacts(contacts))
-        return _finish(result, run, timer, memory, args, mode, extra, provider=provider)
+
+def _open_viz(args: argparse.Namespace, run: RunFolder, robot: RobotConfig) -> Any:
+    """The rerun view of `--viz`: viz.rrd in the run folder, and a stream or a web viewer; the body and the
+    monitor's zones drawn from the robot file."""
+    from runtime.loop.viz import RerunViz
+    from runtime.loop.viz_draw import SafetyZones
+
+    stop_m, slow_m = robot.safety.zones_m(robot.base.base_limits().max_linear_mps)
+    return RerunViz(run.path / "viz.rrd", connect=args.viz == "connect", web=web_spec(args),
+                    zones=SafetyZones.of(robot.body, stop_m, slow_m))
 
 
 def fixed_pose_join(T_base_cam: Any) -> Callable[[Frame], Frame]:
@@ -289,7 +307,8 @@ def _contacts(contacts: Callable[[], dict] | None) -> dict:
 
 
 def _finish(result: EpisodeResult, run: RunFolder, timer: StageTimer, memory: Any, args: argparse.Namespace,
-            mode: str, extra: dict | None = None, status: str = "complete", provider: Any = None) -> int:
+            mode: str, extra: dict | None = None, status: str = "complete", provider: Any = None,
+            viz: Any = None) -> int:
     """Save memory, profile, trace, chart and summary; print the profile table; return the exit code.
 
     `status` is "complete" for an episode that ended (by any `ended_by`), "incomplete" when a step raised. A remote
@@ -315,6 +334,7 @@ def _finish(result: EpisodeResult, run: RunFolder, timer: StageTimer, memory: An
         "monitor_interventions": result.monitor_interventions,
         "actions": [s.action for s in result.steps],
         "memory": memory.summary() if memory is not None else getattr(provider, "memory_summary", {}),
+        **({"viz": viz.stats()} if viz is not None else {}),  # steps drawn and dropped (the queue was full)
         **(extra or {}),
     })
     print(f"\nepisode ended by {result.ended_by} after {len(result.steps)} steps; run folder {run.path}")

@@ -304,8 +304,10 @@ class Navigator:
                         self.recorder.write_json("/dynam3d/safety", frame.stamp_s, intervention)
                     if self.base is not None:
                         self.recorder.write_json("/dynam3d/base_status", frame.stamp_s, _status_dict(self.base))
-                if self.viz is not None:
-                    self.viz.log_step(index, frame, self.memory, record.action)
+                if self.viz is not None:  # a snapshot into the view's bounded queue: never waits for the viewer
+                    self.viz.log_step(index, frame, self.memory, record,
+                                      segments=getattr(self.provider, "last_segments", None),
+                                      stage_ms=self.timer.step_ms(self.timer.step - 1))
                 if self.on_step is not None:
                     self.on_step(record)
                 if self.stop.requested:  # a signal during the step wins over what the step decided

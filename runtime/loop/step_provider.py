@@ -56,11 +56,13 @@ class LocalStepProvider:
         self.perception = perception
         self.memory = memory
         self.policy = policy
+        self.last_segments: np.ndarray | None = None  # the latest frame's patch labels, for the view
 
     def decide(self, frame: Frame, instruction: str, index: int, timer: StageTimer) -> Decision:
         """Run the stages on `frame` and return the policy's decision; `index` is the episode's step."""
         start = timer.now_s()
         perceived = self.perception(frame)
+        self.last_segments = perceived.segments
         add_parts(timer, start, perceived.timings_ms, "")
         start = timer.now_s()
         stats = self.memory.update(frame, perceived.patch_features, perceived.segments)

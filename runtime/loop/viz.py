@@ -1,15 +1,17 @@
-"""Live view with rerun (`--viz`, `--viz connect`): RGB, depth, memory points coloured by instance, the zone cells,
-the robot path and each action.
+"""Live view with rerun (`--viz`, `--viz connect`, `--viz web[:PORT]`): colour, depth and segments, the memory in 3D
+(points by instance, instance boxes, zones), the top-down map and path, each decision, the gate's and the monitor's
+decisions with their zones, and per-stage latency, in one layout (runtime/loop/viz_layout.py).
 
-The recording goes to `viz.rrd` in the run folder (open it with `rerun viz.rrd`); with `--viz connect` it is also
-streamed to a rerun viewer already listening on the default port (start one with `rerun`). rerun is an optional extra
-(`pip install 'dynam3d-edge[viz]'`); without it `--viz` fails at start with that instruction, never in the middle of
-an episode.
+The recording always goes to `viz.rrd` in the run folder (open it with `rerun viz.rrd`); `--viz connect` also streams
+to a rerun viewer already listening on the default port; `--viz web` serves rerun's web viewer and the stream for a
+browser (runtime/loop/viz_web.py). The control thread only copies a step's snapshot into a bounded queue; a logging
+thread draws it (runtime/loop/viz_worker.py), so the view never slows or stops the robot. rerun is an optional extra
+(`pip install 'dynam3d-edge[viz]'`); without it `--viz` fails at start with that instruction, never mid-episode.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -17,70 +19,131 @@ import numpy as np
 
 from runtime.errors import ConfigError
 from runtime.frames import Frame
-from runtime.memory.topdown import _colour as instance_colours  # the same colours as `dynam3d memory inspect --png`
+from runtime.loop import viz_draw as draw
+from runtime.loop.viz_draw import MemoryView, SafetyZones, StepSnapshot, make_view
+from runtime.loop.viz_worker import VizWorker
 
-ZONE_BOX_HALF_HEIGHT_M = 0.01  # zones are 2-D cells: drawn as flat squares on the floor
+log = logging.getLogger(__name__)
+__all__ = ["MemoryView", "RerunViz", "memory_view", "open_rerun"]
 
 
-@dataclass
-class MemoryView:
-    """What the viewer draws of a memory: live points with their instance colours, and the live zones' cells."""
+def open_rerun() -> Any:
+    try:
+        import rerun as rr
+    except ModuleNotFoundError:
+        raise ConfigError("--viz needs rerun: pip install 'dynam3d-edge[viz]' (rerun-sdk)") from None
+    return rr
 
-    points: np.ndarray  # [N,3] float32, world frame (as `Memory.points_world`)
-    colours_rgb: np.ndarray  # [N,3] uint8, one colour per instance, grey for points in no instance
-    instance_ids: np.ndarray  # [N] int, -1 for no instance
-    zone_centres: np.ndarray  # [Z,3] float32, cell centres on the floor (z = 0)
-    zone_half_sizes: np.ndarray  # [Z,3] float32
+
+def _memory_arrays(memory: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """What the view needs of a live memory, as arrays the next update cannot change (the control thread's part)."""
+    points = memory.points_world()  # cached and replaced, never written, by the next update
+    store = memory.store
+    live = np.flatnonzero(store.alive[: store.high_water])  # the rows `points_world` returns, in its order
+    ids = store.instance[live]  # a gather: a copy
+    zones = np.asarray(memory.zones.positions[memory.zones.live_rows()], dtype=np.float32)
+    return points, ids, zones, float(memory.config.zone_size_m)
 
 
 def memory_view(memory: Any) -> MemoryView:
     """The points (world frame), their instance ids and colours, and a square per live zone of `memory`."""
-    points = np.asarray(memory.points_world(), dtype=np.float32)
-    store = memory.store
-    live = np.flatnonzero(store.alive[: store.high_water])  # the rows `points_world` returns, in its order
-    ids = np.asarray(store.instance[live], dtype=np.int64)
-    zone_rows = memory.zones.live_rows()
-    centres = np.asarray(memory.zones.positions[zone_rows], dtype=np.float32).reshape(-1, 3).copy()
-    centres[:, 2] = 0.0
-    half = np.tile(np.float32([memory.config.zone_size_m / 2, memory.config.zone_size_m / 2,
-                               ZONE_BOX_HALF_HEIGHT_M]), (len(centres), 1))
-    return MemoryView(points, instance_colours(ids)[:, ::-1].copy(), ids, centres, half)
+    return make_view(*_memory_arrays(memory))
 
 
 class RerunViz:
-    """Logs one entity tree per step on the `step` timeline."""
+    """Takes a snapshot per step on the control thread; a logging thread draws it on the `step` timeline."""
 
-    def __init__(self, rrd_path: Path, connect: bool = False) -> None:
-        try:
-            import rerun as rr
-        except ModuleNotFoundError:
-            raise ConfigError("--viz needs rerun: pip install 'dynam3d-edge[viz]' (rerun-sdk)") from None
-        self.rr = rr
-        rr.init("dynam3d", spawn=False)
-        rr.save(str(rrd_path))
-        if connect:
-            rr.connect_grpc()
-        self.path_xyz: list[np.ndarray] = []
+    def __init__(self, rrd_path: Path, connect: bool = False, web: Any = None, zones: SafetyZones | None = None,
+                 queue_capacity: int = 4) -> None:
+        rr = self.rr = open_rerun()
+        import rerun.blueprint as rrb
+
+        from runtime.loop.viz_layout import blueprint
+
         self.rrd_path = Path(rrd_path)
+        self.zones = zones
+        self.viewer = None
+        rr.init("dynam3d", spawn=False)
+        sinks = [rr.FileSink(str(self.rrd_path))]
+        if connect:
+            sinks.append(rr.GrpcSink())
+        if web is not None:
+            from runtime.loop.viz_web import WebViewer
 
-    def log_step(self, index: int, frame: Frame, memory: Any, action_text: str) -> None:
-        """RGB, depth, camera pose, memory points by instance and zone cells, path so far, and the decided action."""
+            self.viewer = WebViewer(web)
+            sinks.append(rr.GrpcSink(self.viewer.grpc_url))
+        rr.set_sinks(*sinks, default_blueprint=blueprint(rrb))
+        self.path_xyz: list[np.ndarray] = []
+        self.worker = VizWorker(self._draw, capacity=queue_capacity)
+        self._closed = False
+        if self.viewer is not None:
+            print(f"viz: open {self.viewer.url} in a browser (rerun web viewer)", flush=True)
+
+    @property
+    def url(self) -> str | None:
+        return self.viewer.url if self.viewer is not None else None
+
+    def log_step(self, index: int, frame: Frame, memory: Any, record: Any, segments: np.ndarray | None = None,
+                 stage_ms: dict[str, float] | None = None) -> bool:
+        """Hand one step to the logging thread (False: dropped, the queue was full). `record` is the loop's
+        `StepRecord` or just the action's text. The memory is copied only when the thread is idle (the newest wins)."""
+        snap = StepSnapshot(index=index, action=record if isinstance(record, str) else record.action)
+        if not isinstance(record, str):
+            snap.action_text, snap.gate, snap.gate_decisions = record.action_text, record.gate, record.gate_decisions
+            snap.motions, snap.safety = list(record.motions), list(record.safety)
+        snap.rgb, snap.depth_m, snap.segments = frame.rgb, frame.depth_m, segments  # a frame is never written again
+        snap.T_world_cam = None if frame.T_world_cam is None else np.array(frame.T_world_cam)
+        snap.T_world_base = None if frame.T_world_base is None else np.array(frame.T_world_base)
+        snap.stage_ms = dict(stage_ms or {})
+        if self.worker.idle() and hasattr(memory, "points_world") and hasattr(memory, "store"):
+            snap.memory = _memory_arrays(memory)
+        return self.worker.submit(snap)
+
+    def _draw(self, snap: StepSnapshot) -> None:
         rr = self.rr
-        rr.set_time("step", sequence=index)
-        rr.log("camera/rgb", rr.Image(frame.rgb))
-        rr.log("camera/depth", rr.DepthImage(frame.depth_m, meter=1.0))
-        if frame.T_world_cam is not None:
-            T = frame.T_world_cam
+        rr.set_time("step", sequence=snap.index)
+        draw.draw_camera(rr, snap)
+        if snap.T_world_cam is not None:
+            T = snap.T_world_cam
             rr.log("world/camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
             self.path_xyz.append(T[:3, 3].copy())
-            rr.log("world/path", rr.LineStrips3D([np.asarray(self.path_xyz)]))
-        if hasattr(memory, "points_world") and hasattr(memory, "store"):
-            view = memory_view(memory)
-            if len(view.points):
-                rr.log("world/memory/points", rr.Points3D(view.points, colors=view.colours_rgb, radii=0.02))
-            rr.log("world/memory/zones", rr.Boxes3D(centers=view.zone_centres, half_sizes=view.zone_half_sizes,
-                                                    colors=[(0, 120, 200)]))
-        rr.log("action", rr.TextLog(action_text))
+            draw.draw_path(rr, self.path_xyz)
+        if snap.memory is not None:
+            draw.draw_memory(rr, make_view(*snap.memory))
+        draw.draw_safety(rr, snap, self.zones)
+        draw.draw_decision(rr, snap)
+
+    def stats(self) -> dict:
+        """For the run summary: steps handed over, logged, dropped at a full queue, failed; the viewer's address."""
+        out: dict = self.worker.stats()
+        if self.viewer is not None:
+            out["url"] = self.viewer.url
+        return out
+
+    def stop_logging(self) -> None:
+        """Draw what is queued, flush the file and the stream; the web viewer (if any) keeps serving."""
+        if self._closed:
+            return
+        self._closed = True
+        self.worker.close()
+        if self.worker.dropped:
+            log.warning("viz: %d of %d steps were not drawn (the logging thread was behind); the robot was not "
+                        "slowed", self.worker.dropped, self.worker.submitted)
+        try:
+            recording = self.rr.get_global_data_recording()
+            if recording is not None:
+                recording.flush(timeout_sec=10.0)
+        finally:
+            self.rr.disconnect()
+
+    def hold(self, stop: Any) -> None:
+        """Keep the web view up after the episode until a signal (Ctrl-C) sets `stop`."""
+        if self.viewer is None:
+            return
+        print(f"viz: the view stays up at {self.viewer.url}; Ctrl-C to end", flush=True)
+        stop.event.wait()
 
     def close(self) -> None:
-        self.rr.disconnect()
+        self.stop_logging()
+        if self.viewer is not None:
+            self.viewer.close()

@@ -75,6 +75,18 @@ class StageTimer:
         """Close the current step; later spans belong to the next one."""
         self.step += 1
 
+    def step_ms(self, step: int) -> dict[str, float]:
+        """Milliseconds per stage of one step (a stage run twice is summed); scans back from the newest span, so a
+        step just closed costs its own spans, not the run's."""
+        out: dict[str, float] = {}
+        with self._lock:
+            for span in reversed(self._spans):
+                if span.step < step:
+                    break
+                if span.step == step:
+                    out[span.stage] = out.get(span.stage, 0.0) + span.duration_s * 1e3
+        return dict(reversed(out.items()))
+
     @property
     def spans(self) -> list[Span]:
         with self._lock:
