@@ -89,7 +89,7 @@ def test_replay_run_writes_a_replayable_recording_and_a_rerun_file(tiny_build, t
     (run,) = list(runs.iterdir())
     rrd = (run / "viz.rrd").read_bytes()
     assert rrd[:4] == b"RRF2"
-    for entity in (b"camera/rgb", b"camera/depth", b"world/memory/points", b"world/path", b"action"):
+    for entity in (b"camera/image/rgb", b"camera/depth/image", b"world/memory/points", b"world/path", b"decision/now"):
         assert entity in rrd, entity
     replay = _cli("replay", str(run / "recording.mcap"))
     assert replay.returncode == 0, replay.stderr

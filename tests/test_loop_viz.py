@@ -49,5 +49,6 @@ def test_rerun_recording_holds_instance_points_and_zone_boxes(tmp_path: Path) ->
     viz.log_step(0, frame, mem, "stop.")
     viz.close()
     rrd = (tmp_path / "viz.rrd").read_bytes()
-    for entity in (b"world/memory/points", b"world/memory/zones", b"Boxes3D", b"camera/rgb", b"action"):
+    for entity in (b"world/memory/points", b"world/memory/zones", b"world/memory/instances", b"Boxes3D",
+                   b"camera/image/rgb", b"decision/now"):
         assert entity in rrd, entity

@@ -1,5 +1,6 @@
-"""`dynam3d memory inspect map.d3m` (counts, bounds, background share, top-down PNG) and `dynam3d memory eval REC`
-(quality against ground-truth masks and object boxes: docs/memory-quality.md)."""
+"""`dynam3d memory inspect map.d3m` (counts, bounds, background share, top-down PNG), `dynam3d memory view map.d3m`
+(the map in rerun's web viewer, or `--rrd`) and `dynam3d memory eval REC` (quality against ground-truth masks and
+object boxes: docs/memory-quality.md)."""
 
 from __future__ import annotations
 
@@ -9,15 +10,23 @@ from pathlib import Path
 
 from runtime.errors import Dynam3DError
 
-HELP = "inspect a saved memory, or evaluate one (or a build) against a recording's ground truth"
+HELP = "inspect or view a saved memory, or evaluate one (or a build) against a recording's ground truth"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("action", choices=["inspect", "eval"],
-                        help="inspect: counts per layer and bounds; eval: purity, coverage, ... against ground truth")
-    parser.add_argument("path", type=Path, help="inspect: the saved memory (.d3m); eval: the recording with masks")
+    parser.add_argument("action", choices=["inspect", "view", "eval"],
+                        help="inspect: counts per layer and bounds; view: the map in rerun's web viewer; eval: "
+                             "purity, coverage, ... against ground truth")
+    parser.add_argument("path", type=Path,
+                        help="inspect, view: the saved memory (.d3m); eval: the recording with masks")
     parser.add_argument("--png", type=Path, default=None, help="also draw a top-down picture into this PNG")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    vw = parser.add_argument_group("view")
+    vw.add_argument("--rrd", type=Path, default=None, help="write the view to this rerun file instead of serving it")
+    vw.add_argument("--port", type=int, default=9090,
+                    help="web viewer port (default 9090; the stream takes PORT+1); served until Ctrl-C")
+    vw.add_argument("--viz-bind", default="127.0.0.1",
+                    help="address the view listens on (default 127.0.0.1; the view has no authentication)")
     ev = parser.add_argument_group("eval")
     ev.add_argument("--memory", type=Path, default=None, help="eval a saved memory (.d3m) built from the recording")
     ev.add_argument("--build", type=Path, default=None, help="or build one from the recording with this build")
@@ -32,7 +41,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    summary = inspect(args) if args.action == "inspect" else evaluate(args)
+    if args.action == "view":
+        from runtime.commands.memory_view import view
+
+        summary = view(args)
+    else:
+        summary = inspect(args) if args.action == "inspect" else evaluate(args)
     if args.json:
         print(json.dumps(summary, indent=2))
     else:

@@ -101,7 +101,7 @@ def draw_camera(rr: Any, snap: StepSnapshot) -> None:
             rr.log("camera/image/segments", rr.SegmentationImage(snap.segments[rows][:, cols].astype(np.uint16),
                                                                  opacity=0.45))
     if snap.depth_m is not None:
-        rr.log("camera/depth", rr.DepthImage(snap.depth_m, meter=1.0, colormap="turbo"))
+        rr.log("camera/depth/image", rr.DepthImage(snap.depth_m, meter=1.0, colormap="turbo"))
 
 
 def draw_memory(rr: Any, view: MemoryView) -> None:
