@@ -16,7 +16,7 @@ DEMO_QUANT ?= fp32
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | column -t -s "$$(printf '\t')"
 
-setup: $(STAMP)  ## create .venv with everything a developer needs (torch==2.13.0 CPU, libusb for pyrealsense2)
+setup: $(STAMP)  ## create .venv with everything a developer needs (torch==2.13.0 CPU, libusb for pyrealsense2, chromium for the viz browser test)
 
 $(STAMP): pyproject.toml
 	@if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then \
@@ -24,6 +24,12 @@ $(STAMP): pyproject.toml
 	    echo "setup: installing Debian libusb-1.0-0 (needed by pyrealsense2)"; \
 	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0 >/dev/null; \
 	  else echo "setup: libusb-1.0-0 missing and no apt-get: RealSense support will not import" >&2; fi; \
+	fi
+	@if ! command -v chromium >/dev/null 2>&1; then \
+	  if command -v apt-get >/dev/null 2>&1; then \
+	    echo "setup: installing Debian chromium (the --viz web browser test)"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; \
+	  else echo "setup: chromium missing and no apt-get: tests/test_viz_browser.py will be skipped" >&2; fi; \
 	fi
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -q -U pip

@@ -36,11 +36,12 @@ from bench.common import BenchRun
 REPO = Path(__file__).resolve().parents[1]
 FIXTURE = REPO / "tests" / "data" / "static"
 OUT = REPO / "bench" / "results" / "loop.json"
-# everything a step runs (the commands, cli and viz excepted), and the exported graphs
+# everything a step runs (the commands and cli excepted; the view for the viz_web row), and the exported graphs
 CODE_PATHS = ("bench/loop.py", "runtime/frames", "runtime/sources", "runtime/poses", "runtime/perception",
               "runtime/memory", "runtime/policy", "runtime/safety", "runtime/geometry", "runtime/artifacts",
-              "runtime/loop/navigator.py", "runtime/profiling", "runtime/compat.py", "export", "models",
-              "tests/data/static")
+              "runtime/loop/navigator.py", "runtime/loop/viz.py", "runtime/loop/viz_draw.py",
+              "runtime/loop/viz_worker.py", "runtime/loop/viz_web.py", "runtime/profiling", "runtime/compat.py",
+              "export", "models", "tests/data/static")
 
 
 class TimedSession:
@@ -110,7 +111,8 @@ class ForwardPolicy:
         return getattr(self._policy, name)
 
 
-def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path | None = None) -> dict:
+def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path | None = None,
+                viz: Any = None) -> dict:
     """Run `steps` dry-run steps (plus one warm-up) of the real loop over the static fixture in one variant."""
     import contextlib
     import tempfile
@@ -173,7 +175,7 @@ def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path |
             stack.callback(recorder.close)
         gate = ObstacleGate(robot.extrinsic.T_base_cam(), step_m=0.25)
         nav = Navigator(source, perception, memory, policy, gate, "go to the table", timer=timer, dry_run=True,
-                        on_step=on_step, recorder=recorder)
+                        on_step=on_step, recorder=recorder, viz=viz)
         marks["t"] = time.perf_counter()
         result = nav.run(steps + 1, stop_on_action=False)
     per_stage = timer.per_step_ms()
@@ -207,6 +209,68 @@ def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path |
     }
 
 
+class _TimedViz:
+    """A `RerunViz` whose `log_step` (all the loop itself does for the view) is timed on the control thread."""
+
+    def __init__(self, viz: Any) -> None:
+        self.viz, self.log_step_ms = viz, []
+
+    def log_step(self, *args: Any, **kwargs: Any) -> bool:
+        t0 = time.perf_counter()
+        ok = self.viz.log_step(*args, **kwargs)
+        self.log_step_ms.append((time.perf_counter() - t0) * 1e3)
+        return ok
+
+
+def bench_viz_web(preset: str, steps: int) -> dict:
+    """The `--viz web` row: the plain loop without and with the web view (served on a free loopback port, its stream
+    read by a connected client as a browser's viewer would), in one run. Goal: step overhead p95 within 3 ms of the
+    plain step's (`viz_overhead_p95_delta_ms`); `log_step_ms_*` is the loop's own cost of the view per step."""
+    import os
+    import socket
+    import subprocess
+    import tempfile
+
+    from runtime.loop.viz import RerunViz
+    from runtime.loop.viz_web import WebSpec, rerun_executable
+
+    def free_port() -> int:
+        while True:
+            with socket.socket() as a, socket.socket() as b:
+                a.bind(("127.0.0.1", 0))
+                port = a.getsockname()[1]
+                try:
+                    b.bind(("127.0.0.1", port + 1))
+                except OSError:
+                    continue
+                return port
+
+    without = bench_build(preset, steps, "plain")
+    with tempfile.TemporaryDirectory() as tmp:
+        viz = RerunViz(Path(tmp) / "viz.rrd", web=WebSpec(web_port=free_port()))
+        client = subprocess.Popen([str(rerun_executable()), viz.viewer.grpc_url, "--save", str(Path(tmp) / "seen.rrd"),
+                                   "--bind", "127.0.0.1", "--port", str(free_port())], stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL, env=dict(os.environ, RERUN_APP_ONLY="true"))
+        timed = _TimedViz(viz)
+        try:
+            with_viz = bench_build(preset, steps, "plain", viz=timed)
+        finally:
+            viz.close()
+            client.terminate()
+            client.wait(10)
+    log_ms = np.asarray(timed.log_step_ms[1:])
+    return {
+        "steps": with_viz["steps"],
+        "step_ms_p50": with_viz["step_ms_p50"], "step_ms_p95": with_viz["step_ms_p95"],
+        "plain_step_ms_p50": without["step_ms_p50"], "plain_step_ms_p95": without["step_ms_p95"],
+        "overhead_ms_p50": with_viz["overhead_ms_p50"], "overhead_ms_p95": with_viz["overhead_ms_p95"],
+        "plain_overhead_ms_p50": without["overhead_ms_p50"], "plain_overhead_ms_p95": without["overhead_ms_p95"],
+        "viz_overhead_p95_delta_ms": with_viz["overhead_ms_p95"] - without["overhead_ms_p95"],
+        "log_step_ms_p50": float(np.percentile(log_ms, 50)), "log_step_ms_p95": float(np.percentile(log_ms, 95)),
+        "viz": viz.stats(), "goal_p95_delta_ms": 3.0,
+    }
+
+
 def overhead_by_stage(spans: list[Any], calls: list[tuple[float, float]], origin_s: float, skip_steps: int,
                       steps: int) -> dict[str, np.ndarray]:
     """Per stage and step, the span's time outside network calls (ms): where the overhead is spent.
@@ -232,6 +296,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--builds", default="tiny,demo", help="comma-separated presets to benchmark")
     parser.add_argument("--steps", type=int, default=20, help="timed steps per build and variant (after a warm-up)")
     parser.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated, of " + ", ".join(VARIANTS))
+    parser.add_argument("--no-viz-web", dest="viz_web", action="store_false",
+                        help="skip the --viz web row (it needs the [viz] extra)")
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args(argv)
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
@@ -251,6 +317,12 @@ def main(argv: list[str] | None = None) -> int:
                   f"[{time.perf_counter() - t0:.0f} s]", flush=True)
             parts = sorted(r["overhead_by_stage_ms_p50"].items(), key=lambda kv: -kv[1])
             print("  overhead by stage, p50 ms: " + ", ".join(f"{k} {v:.2f}" for k, v in parts if v >= 0.05),
+                  flush=True)
+        if args.viz_web:
+            r = per_variant["viz_web"] = bench_viz_web(preset, args.steps)
+            print(f"{preset}/viz_web: overhead p95 {r['overhead_ms_p95']:.1f} ms vs {r['plain_overhead_ms_p95']:.1f} "
+                  f"without (delta {r['viz_overhead_p95_delta_ms']:+.1f}, goal <= 3), log_step p50 "
+                  f"{r['log_step_ms_p50']:.2f} (p95 {r['log_step_ms_p95']:.2f}) ms, dropped {r['viz']['dropped']}",
                   flush=True)
         if all(v in per_variant for v in LOADED):
             with_p, without = per_variant["loaded"], per_variant["loaded_no_prepare"]

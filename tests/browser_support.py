@@ -52,8 +52,9 @@ def decode_png(data: bytes) -> np.ndarray:
 
 
 def screenshot_until(url: str, accept: Callable[[np.ndarray], bool], timeout_s: float = 60.0,
-                     size: tuple[int, int] = (1600, 900)) -> tuple[bytes, np.ndarray, bool]:
-    """Open `url`, screenshot every second until `accept(rgb)` or `timeout_s`; (png, rgb, accepted)."""
+                     size: tuple[int, int] = (1600, 900), settle_s: float = 0.0) -> tuple[bytes, np.ndarray, bool]:
+    """Open `url`, screenshot every second until `accept(rgb)` or `timeout_s`; then, after `settle_s` more (the rest
+    of the stream drawn), the last picture, checked again; (png, rgb, accepted)."""
     import websocket
 
     port = free_port()
@@ -93,8 +94,11 @@ def screenshot_until(url: str, accept: Callable[[np.ndarray], bool], timeout_s: 
                 png = base64.b64decode(call("Page.captureScreenshot", format="png")["data"])
                 rgb = decode_png(png)
                 if accept(rgb):
+                    time.sleep(settle_s)
+                    png = base64.b64decode(call("Page.captureScreenshot", format="png")["data"])
+                    rgb = decode_png(png)
                     ws.close()
-                    return png, rgb, True
+                    return png, rgb, accept(rgb)
             ws.close()
             return png, rgb, False
         finally:

@@ -56,7 +56,7 @@ SLOW_FILES = frozenset({
     "test_bench_gpu.py", "test_bridge_cli.py", "test_bridge_faults.py", "test_bridge_freeze.py",
     "test_bridge_heading.py", "test_bridge_link.py", "test_bridge_motion.py", "test_export_fp16.py",
     "test_loop_cli.py", "test_loop_sim.py", "test_models_memory.py", "test_remote_faults.py", "test_remote_loop.py",
-    "test_safety_sim.py", "test_workflows.py",
+    "test_safety_sim.py", "test_viz_browser.py", "test_workflows.py",
 })
 
 

@@ -6,6 +6,8 @@ import argparse
 import logging
 from pathlib import Path
 
+from runtime.commands.loop_args import add_viz_arguments
+
 HELP = "serve decisions to robots over Zenoh: perception, memory and policy on the workstation's GPU"
 log = logging.getLogger(__name__)
 
@@ -33,6 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--zenoh-config", default=None,
                         help="Zenoh config file (TLS, access control; see runtime/remote/configs/lan.json5); default "
                              "runtime/remote/configs/loopback.json5 (no scouting)")
+    add_viz_arguments(parser)
+    parser.add_argument("--viz-robot", default=None,
+                        help="with --viz: the robot id whose steps are drawn (default: the first of --robots)")
     for name, kind in (("exit-at-frame", int), ("fail-at-frame", int), ("delay-s", float), ("stamp-offset-s", float),
                        ("schema-version", int)):  # fault injection for the two-process tests
         parser.add_argument(f"--fault-{name}", type=kind, default=None, help=argparse.SUPPRESS)
@@ -54,6 +59,12 @@ def main(args: argparse.Namespace) -> int:
     if not robots:
         raise ConfigError("--robots names no robot id; give at least one, e.g. --robots scout1")
     check_id(args.server_id, "--server-id")
+    from runtime.loop.viz_web import web_spec
+
+    web = web_spec(args)
+    viz_robot = args.viz_robot or robots[0]
+    if args.viz and viz_robot not in robots:
+        raise ConfigError(f"--viz-robot {viz_robot} is not in --robots ({', '.join(robots)}); name one of them")
     if not (Path(args.build) / "manifest.json").exists():
         raise ConfigError(f"no build at {args.build} (manifest.json missing); create it with `dynam3d export`")
     config = make_config(listen=[args.listen], config_file=args.zenoh_config)
@@ -73,10 +84,19 @@ def main(args: argparse.Namespace) -> int:
     with stop:
         for robot_id in robots:  # known robots' memories and policies ready before the first frame (or a restart)
             table.get(robot_id)
-        server = Server(table, args.server_id, robots, config, faults)
+        viz = None
+        if args.viz:
+            from runtime.loop.viz import RerunViz
+
+            Path(args.memory_dir).mkdir(parents=True, exist_ok=True)
+            viz = RerunViz(Path(args.memory_dir) / f"viz-{args.server_id}.rrd", connect=args.viz == "connect", web=web)
+        server = Server(table, args.server_id, robots, config, faults, viz=viz, viz_robot=viz_robot)
         try:
             server.serve_forever(stop)
         finally:
             server.close()
+            if viz is not None:
+                viz.close()
+                log.info("viz: %s", viz.stats())
     print(f"server {args.server_id} stopped ({stop.signal_name}); memories in {args.memory_dir}", flush=True)
     return 0

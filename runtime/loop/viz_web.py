@@ -102,6 +102,16 @@ def rerun_executable() -> Path:
     return exe
 
 
+def _idle_priority(pid: int) -> None:
+    """Put the viewer's process on otherwise idle CPU only (Linux SCHED_IDLE): serving a browser never takes CPU
+    from the loop. A separate process, so no lock is shared with the loop (a thread at idle priority could sit on
+    the interpreter lock)."""
+    try:
+        os.sched_setscheduler(pid, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError) as exc:
+        log.debug("viz: the viewer runs at normal priority (%s)", exc)
+
+
 def _listening(host: str, port: int) -> bool:
     try:
         with socket.create_connection((host, port), timeout=0.2):
@@ -141,6 +151,7 @@ class WebViewer:
         env = dict(os.environ, RERUN_APP_ONLY="true")  # as rerun's own spawn does: no analytics opt-in prompt
         self.proc = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                      stderr=subprocess.DEVNULL, start_new_session=True)  # a Ctrl-C is ours to handle
+        _idle_priority(self.proc.pid)
         probe = LOOPBACK if spec.bind in ("0.0.0.0", LOOPBACK) else ("::1" if spec.bind == "::" else spec.bind)  # noqa: S104
         deadline = time.monotonic() + start_timeout_s
         while not (_listening(probe, spec.web_port) and _listening(probe, spec.grpc_port)):

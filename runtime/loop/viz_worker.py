@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -29,6 +30,7 @@ class VizWorker:
         self.logged = 0
         self.dropped = 0
         self.failed = 0
+        self.draw_cpu_s = 0.0  # the logging thread's own CPU time: what the view costs, off the control thread
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
@@ -51,6 +53,7 @@ class VizWorker:
             item = self._queue.get()
             if item is _END:
                 return
+            t0 = time.thread_time()
             try:
                 self._draw(item)
                 self.logged += 1
@@ -58,6 +61,8 @@ class VizWorker:
                 self.failed += 1
                 if self.failed == 1:
                     log.warning("viz: logging a step failed (%s: %s); the run goes on", type(exc).__name__, exc)
+            finally:
+                self.draw_cpu_s += time.thread_time() - t0
 
     def close(self, timeout_s: float = 10.0) -> None:
         """Log what is queued (up to `timeout_s`), then stop the thread."""
@@ -68,6 +73,8 @@ class VizWorker:
             return
         self._thread.join(timeout_s)
 
-    def stats(self) -> dict[str, int]:
-        """Counts for the run summary: items handed over, logged, dropped at a full queue, failed to log."""
-        return {"submitted": self.submitted, "logged": self.logged, "dropped": self.dropped, "failed": self.failed}
+    def stats(self) -> dict[str, int | float]:
+        """For the run summary: items handed over, logged, dropped at a full queue, failed to log; the thread's CPU
+        time per logged item (ms)."""
+        return {"submitted": self.submitted, "logged": self.logged, "dropped": self.dropped, "failed": self.failed,
+                "draw_cpu_ms_mean": round(self.draw_cpu_s * 1e3 / max(1, self.logged + self.failed), 3)}

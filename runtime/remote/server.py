@@ -41,8 +41,9 @@ class Server:
     """Serves decisions for the robots in `robots` as `server_id` over the session opened from `config`."""
 
     def __init__(self, table: RobotTable, server_id: str, robots: list[str], config: Any,
-                 faults: Faults | None = None) -> None:
+                 faults: Faults | None = None, viz: Any = None, viz_robot: str | None = None) -> None:
         self.table, self.server_id, self.robots = table, server_id, set(robots)
+        self.viz, self.viz_robot = viz, viz_robot  # `--viz`: one robot's steps drawn (after its reply is sent)
         self.faults = faults or Faults()
         self.frames_seen = 0
         self._queue: queue.Queue = queue.Queue()
@@ -132,6 +133,11 @@ class Server:
             memory_summary=state.memory.summary(), history=state.policy.history.entries,
         )
         self._send(query, encode_decision(reply, version=self.faults.schema_version))
+        if self.viz is not None and robot_id == self.viz_robot:
+            action = decided.action.describe() if decided.action is not None else "hold"
+            self.viz.log_step(int(msg.header["step"]), frame, state.memory,
+                              f"{robot_id}: {action}" + (f" ({decided.text.strip()})" if decided.text else ""),
+                              segments=getattr(state.provider, "last_segments", None), stage_ms=timer.step_ms(0))
         self.table.save(state)
         log.info("robot %s step %s: %s (%.0f ms)", robot_id, msg.header["step"], decided.action.describe(),
                  reply.server_ms)
