@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -108,9 +107,12 @@ def test_the_web_view_draws_the_memory_in_a_browser_and_streams_the_entities(tin
         png, rgb, drawn = screenshot_until(url, lambda im: sum(n >= 30 for n in _shows(colours, im)) >= 2,
                                            timeout_s=150, settle_s=8.0)
         (tmp_path / "viz-web.png").write_bytes(png)
-        if os.environ.get("DYNAM3D_SAVE_SCREENSHOT"):  # refresh the README's picture from this test
+        if os.environ.get("DYNAM3D_SAVE_SCREENSHOT"):  # refresh the README's picture (128 colours: ~80 KB)
+            from PIL import Image
+
             SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(tmp_path / "viz-web.png", SCREENSHOT)
+            Image.open(tmp_path / "viz-web.png").convert("RGB").quantize(
+                colors=128, method=Image.Quantize.MEDIANCUT).save(SCREENSHOT, optimize=True)
         assert rgb.std() > 10, "the page is not blank"
         assert drawn, f"instance colours in the 3D view: {_shows(colours, rgb)} px (screenshot {tmp_path})"
     finally:
