@@ -22,7 +22,7 @@ from tests.conftest import REPO
 SCREENSHOT = REPO / "docs" / "images" / "viz-web.png"  # DYNAM3D_SAVE_SCREENSHOT=1 refreshes the README's picture
 ENTITIES = ("/camera/image/rgb", "/camera/image/segments", "/camera/depth/image", "/world/camera", "/world/path",
             "/world/memory/points", "/world/memory/instances", "/world/memory/zones", "/map/points", "/map/path",
-            "/map/zones", "/decision/now", "/log/decision", "/latency/clip", "/latency/prefill")
+            "/map/zones", "/decision/now", "/log/decision", "/latency")
 
 
 def _read_stream(grpc_port: int, out: Path) -> set[str]:
@@ -138,7 +138,7 @@ def test_serve_draws_its_robots_steps_into_the_web_view(tiny_build, tmp_path: Pa
         entities = _read_stream(web + 1, tmp_path / "stream.rrd")
     assert f"http://127.0.0.1:{web}/?url=" in server.log
     assert {"/camera/image/rgb", "/world/memory/points", "/world/memory/instances", "/decision/now",
-            "/latency/clip"} <= entities, sorted(entities)
+            "/latency"} <= entities, sorted(entities)
     _, summary = the_run(tmp_path / "runs")
     assert summary["steps"] == 3 and "viz" not in summary, "the robot side has no view of its own"
     assert (tmp_path / "mem" / "viz-workstation.rrd").stat().st_size > 1000

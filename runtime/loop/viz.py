@@ -74,6 +74,7 @@ class RerunViz:
             sinks.append(rr.GrpcSink(self.viewer.grpc_url))
         rr.set_sinks(*sinks, default_blueprint=blueprint(rrb))
         self.path_xyz: list[np.ndarray] = []
+        self.stage_names: list[str] = []
         self.worker = VizWorker(self._draw, capacity=queue_capacity)
         self._closed = False
         if self.viewer is not None:
@@ -112,6 +113,7 @@ class RerunViz:
             draw.draw_memory(rr, make_view(*snap.memory))
         draw.draw_safety(rr, snap, self.zones)
         draw.draw_decision(rr, snap)
+        draw.draw_latency(rr, snap.stage_ms, self.stage_names)
 
     def stats(self) -> dict:
         """For the run summary: steps handed over, logged, dropped at a full queue, failed; the viewer's address."""

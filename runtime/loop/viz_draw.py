@@ -169,5 +169,17 @@ def draw_decision(rr: Any, snap: StepSnapshot) -> None:
     rr.log("decision/now", rr.TextDocument(f"## step {snap.index}: {snap.action}\n\n{text}",
                                            media_type="text/markdown"))
     rr.log("log/decision", rr.TextLog(f"step {snap.index}: {snap.action}" + (f" ({text})" if text else "")))
-    for stage, ms in snap.stage_ms.items():
-        rr.log(f"latency/{stage}", rr.Scalars([ms]))
+
+
+def draw_latency(rr: Any, stage_ms: dict[str, float], names: list[str]) -> None:
+    """All stages as one multi-series entity (one log call a step, not one per stage); `names` grows in first-seen
+    order, a stage absent from a step is 0 there."""
+    grew = False
+    for stage in stage_ms:
+        if stage not in names:
+            names.append(stage)
+            grew = True
+    if grew:
+        rr.log("latency", rr.SeriesLines(names=names), static=True)
+    if names:
+        rr.log("latency", rr.Scalars([stage_ms.get(n, 0.0) for n in names]))
