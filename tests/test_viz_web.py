@@ -101,3 +101,17 @@ def test_memory_view_of_a_damaged_file_says_so_and_writes_nothing(tmp_path: Path
                           str(tmp_path / "map.rrd")], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert out.returncode == 1 and "map.d3m" in out.stderr, out.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["map.d3m"]
+
+
+def test_a_taken_port_is_refused_naming_it_and_the_flag() -> None:
+    import socket
+
+    from runtime.loop.viz_web import WebViewer
+
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        port = held.getsockname()[1]
+        says = rf"port {port} on 127\.0\.0\.1 \(the web viewer\) is in use.*--viz web:PORT"
+        with pytest.raises(ConfigError, match=says):
+            WebViewer(WebSpec(web_port=port))
