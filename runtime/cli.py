@@ -17,7 +17,7 @@ import threading
 import traceback
 from collections.abc import Sequence
 
-from runtime.errors import EXIT_BUG, EXIT_ERROR, EXIT_OK, EXIT_USAGE
+from runtime.errors import EXIT_BUG, EXIT_ERROR, EXIT_OK, EXIT_USAGE, UsageError
 from runtime.logs import configure_logging
 from runtime.user_errors import REPORT_BUGS_AT, user_message
 
@@ -74,6 +74,7 @@ def build_parser(chosen: str | None) -> argparse.ArgumentParser:
         p._negative_number_matcher = _NEGATIVE_NUMBER  # `base forward -1e9` is a number, not an option
         if name == chosen:
             _load(name).add_arguments(p)
+            parser.set_defaults(_command_parser=p)
     return parser
 
 
@@ -113,6 +114,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _main(argv: list[str]) -> int:
     chosen = next((a for a in argv if a in SUBCOMMANDS), None)
     name = chosen or "dynam3d"
+    args = None
     try:
         parser = build_parser(chosen)
         args = parser.parse_args(argv)  # usage errors exit EXIT_USAGE (2) with argparse's usage line
@@ -130,6 +132,12 @@ def _main(argv: list[str]) -> int:
         return EXIT_OK
     except SystemExit:
         raise
+    except UsageError as exc:  # a combination argparse cannot express, found by the command: exit 2 as argparse does
+        command_parser = getattr(args, "_command_parser", None)
+        if command_parser is not None:
+            command_parser.print_usage(sys.stderr)
+        print(f"dynam3d {name}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     except Exception as exc:
         message = user_message(exc)
         verbose = "-v" in argv or "--verbose" in argv

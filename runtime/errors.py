@@ -33,6 +33,10 @@ class RecordingError(Dynam3DError):
     """A recording file is missing, not of the expected format, or damaged."""
 
 
+class UsageError(Dynam3DError):
+    """The command line asks for something the command does not do (found after parsing); exit 2 like argparse's."""
+
+
 class StorageError(Dynam3DError):
     """A file could not be written (disk full, file too large, read-only, a folder where a file belongs)."""
 

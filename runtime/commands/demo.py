@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from runtime.commands.loop_args import add_loop_arguments
+from runtime.commands.loop_args import add_loop_arguments, check_loop_usage
 
 HELP = "the embedded default: closed-loop episode in the sim on the demo build"
 
@@ -19,7 +19,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.set_defaults(source="sim")
 
 
+def check_sim_only(args: argparse.Namespace) -> None:
+    """The demo never drives a real base: another source or a robot file with a real link is `dynam3d run`'s job."""
+    from runtime.config.robot import load_robot_config
+    from runtime.errors import UsageError
+
+    if args.source != "sim":
+        raise UsageError(f"dynam3d demo runs in the sim only, not on --source {args.source}; for a camera or a "
+                         f"recording use `dynam3d run --source {args.source} --robot ROBOT.toml --instruction '...'`")
+    if args.robot is not None:
+        robot = load_robot_config(args.robot)
+        if robot.base.interface != "virtual":
+            raise UsageError(f"dynam3d demo runs in the sim only, but --robot {args.robot} drives a real base "
+                             f"({robot.base.backend} on {robot.base.channel}); drop --robot, or use `dynam3d run "
+                             f"--robot {args.robot} --instruction '...'` to navigate on it")
+
+
 def main(args: argparse.Namespace) -> int:
     from runtime.loop.app import run_from_args
 
+    check_sim_only(args)
+    check_loop_usage(args, "demo")
     return run_from_args(args, mode="demo")

@@ -26,7 +26,9 @@ def add_loop_arguments(parser: argparse.ArgumentParser, build_required: bool = T
     parser.add_argument("--scenario", default="static", choices=("static", "dynamic"),
                         help="sim world scenario (with --source sim)")
     parser.add_argument("--seed", type=non_negative_int, default=0, help="sim world layout seed (with --source sim)")
-    parser.add_argument("--instruction", default=DEFAULT_INSTRUCTION, help="the navigation instruction")
+    parser.add_argument("--instruction", default=None,
+                        help="the navigation instruction; required with --source realsense (a live camera and a real "
+                             f"base); default for the sim and recordings: {DEFAULT_INSTRUCTION!r}")
     parser.add_argument("--max-steps", type=positive_int, default=None,
                         help="episode step limit (default: robot config, 50)")
     parser.add_argument("--memory", default=None, help="start from a saved memory (.d3m, see `dynam3d explore`)")
@@ -37,9 +39,25 @@ def add_loop_arguments(parser: argparse.ArgumentParser, build_required: bool = T
     parser.add_argument("--providers", default="cpu",
                         help="onnxruntime providers in order of preference, comma separated: cpu, cuda, tensorrt")
     parser.add_argument("--dry-run", action="store_true", help="decide every step but never move the base")
+    parser.add_argument("--arm", action="store_true",
+                        help="arm a real base at start: its first motion goes out without asking (default: ask for "
+                             "Enter on the terminal before the first motion; [base] arm_at_start in the robot file)")
     parser.add_argument("--runs-dir", default="runs", type=folder_path, help="where the run folder is created")
     parser.add_argument("--no-record", action="store_true", help="do not write recording.mcap into the run folder")
     parser.add_argument("--viz", nargs="?", const="save", default=None, choices=("save", "connect"),
                         help="log RGB, depth, memory points by instance, zone cells, path and actions with rerun into "
                              "viz.rrd in the run folder; `--viz connect` also streams to a running rerun viewer "
                              "(needs the [viz] extra)")
+
+
+def check_loop_usage(args: argparse.Namespace, command: str) -> None:
+    """After parsing: a live camera (and the real base it drives) needs an explicit instruction; elsewhere the sim's
+    sentence is the default. Raises `UsageError` (exit 2)."""
+    from runtime.errors import UsageError
+
+    if args.instruction is None:
+        if args.source == "realsense":
+            raise UsageError(f"dynam3d {command} --source realsense drives a real base: say where to go with "
+                             "--instruction '...' (the sim's default sentence is only used with --source sim or a "
+                             "recording)")
+        args.instruction = DEFAULT_INSTRUCTION

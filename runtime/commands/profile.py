@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 
 from runtime.commands.arg_types import positive_int
-from runtime.commands.loop_args import add_loop_arguments
+from runtime.commands.loop_args import add_loop_arguments, check_loop_usage
 from runtime.commands.remote_args import add_remote_arguments, check_build_or_remote
 
 HELP = "run the loop N steps and print per-stage latency, trace and chart"
@@ -26,6 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from runtime.loop.app import run_from_args
 
+    check_loop_usage(args, "profile")
     check_build_or_remote(args, "profile")
     args.max_steps = args.steps + 1
     if not args.move:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from runtime.commands.loop_args import add_loop_arguments
+from runtime.commands.loop_args import add_loop_arguments, check_loop_usage
 from runtime.commands.remote_args import add_remote_arguments, check_build_or_remote
 
 HELP = "navigate: live D435i, a recording or the sim, base over CAN or serial"
@@ -26,5 +26,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from runtime.loop.app import run_from_args
 
+    check_loop_usage(args, "run")
     check_build_or_remote(args, "run")
     return run_from_args(args, mode="run")

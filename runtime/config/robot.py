@@ -104,8 +104,12 @@ class BaseConfig:
     channel: str = "can0"  # CAN channel or serial device
     limits_preset: str = "scout_mini"  # firmware_bridge.limits: scout_mini, scout2, tracer, kobuki, test
     limits: dict = field(default_factory=dict)  # e.g. {max_linear_mps = 0.4}
+    # true: `dynam3d run` moves without asking for an arming first (--arm or Enter); for a fenced test area only
+    arm_at_start: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.arm_at_start, bool):
+            raise ConfigError(f"[base] arm_at_start must be true or false, got {self.arm_at_start!r}")
         if self.backend not in ("agilex", "kobuki"):
             raise ConfigError(f"[base] backend must be 'agilex' or 'kobuki', got {self.backend!r}")
         if self.interface not in ("socketcan", "slcan", "virtual", "serial"):

@@ -24,6 +24,7 @@ from runtime.config.robot import RobotConfig, load_robot_config
 from runtime.errors import ConfigError
 from runtime.frames import Frame
 from runtime.frames.prepare import chain_prepares
+from runtime.loop.arming import ArmedBase, armed_up_front, ask_on_terminal, check_can_arm
 from runtime.loop.navigator import EpisodeResult, Navigator, StepRecord, _host_monotonic
 from runtime.loop.run_folder import RunFolder, atomic_write_json
 from runtime.loop.shutdown import StopRequest
@@ -92,7 +93,7 @@ def _open_recording(path: str, prepare: Callable[[Frame], object] | None = None,
     return ReadAhead(source, prepare=prepare) if source.decodes_in_read else source
 
 
-def _open_live(robot: RobotConfig, args: argparse.Namespace, stack: Session,
+def _open_live(robot: RobotConfig, args: argparse.Namespace, stack: Session, stop: StopRequest,
                prepare: Callable[[Frame], object] | None = None) -> tuple[FrameSource, object]:
     from runtime.sources.realsense_camera import RealSenseCamera
 
@@ -107,6 +108,8 @@ def _open_live(robot: RobotConfig, args: argparse.Namespace, stack: Session,
 
         base = stack.enter_context(open_base(robot.base.backend, channel=robot.base.channel,
                                              interface=robot.base.interface, limits=robot.base.base_limits()))
+        base = ArmedBase(base, armed_up_front(getattr(args, "arm", False), robot.base.arm_at_start),
+                         ask=lambda: ask_on_terminal(stop_requested=lambda: stop.requested))
     return source, base
 
 
@@ -170,6 +173,8 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
     """`dynam3d run|profile|demo`: build everything, run one episode, write the run folder, print the profile."""
     if args.robot is None and args.source == "realsense":
         raise ConfigError("live runs need --robot ROBOT.toml (camera, T_base_cam, base link); see runtime/config/")
+    if args.source == "realsense" and not args.dry_run and args.robot is not None:  # before anything opens
+        check_can_arm(armed_up_front(getattr(args, "arm", False), load_robot_config(args.robot).base.arm_at_start))
     provider = None
     if getattr(args, "remote", None):  # perception, memory and policy on a `dynam3d serve` workstation
         from runtime.remote.robot_side import open_remote
@@ -205,7 +210,7 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
             monitor_source = None
             T_base_cam = robot.extrinsic.T_base_cam()
             if args.source == "realsense":
-                source, base = _open_live(robot, args, stack, prepare)
+                source, base = _open_live(robot, args, stack, stop, prepare)
                 if base is None:  # the base is never opened, so it cannot have moved: the pose is the origin's
                     log.info("dry run: the base is not opened; frames are placed at a fixed pose")
                     pose_of = fixed_pose_join(T_base_cam)
