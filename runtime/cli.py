@@ -37,6 +37,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "memory": ("runtime.commands.memory", "inspect a saved memory: counts, bounds, top-down PNG"),
     "export": ("export.cli", "export checkpoints into a verified ONNX build (needs the [export] extra)"),
     "verify": ("runtime.commands.verify", "check a build's hashes and signatures and print its parity table"),
+    "robot": ("runtime.commands.robot", "check a robot file: every key resolved, the camera's blind zone, base "
+                                        "limits, body and safety zones"),
     "base": ("runtime.commands.base", "bring-up of a base: status, forward, turn, stop, reset (gentle limits)"),
 }
 
