@@ -39,6 +39,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "verify": ("runtime.commands.verify", "check a build's hashes and signatures and print its parity table"),
     "robot": ("runtime.commands.robot", "check a robot file: every key resolved, the camera's blind zone, base "
                                         "limits, body and safety zones"),
+    "doctor": ("runtime.commands.doctor", "check this machine for a robot: camera on USB3, udev, CAN or serial, "
+                                          "onnxruntime providers, build, versions"),
     "base": ("runtime.commands.base", "bring-up of a base: status, forward, turn, stop, reset (gentle limits)"),
 }
 
