@@ -65,19 +65,56 @@ def _load(name: str):
         ) from exc
 
 
+EXIT_CODES_EPILOG = ("exit codes:\n"
+                     "  0  done (also a clean stop by Ctrl-C or SIGTERM)\n"
+                     "  1  a user error or a failed check: one line naming the file, key or flag and the fix\n"
+                     "  2  usage error: the command line itself is wrong\n"
+                     "  3  internal error: a bug in dynam3d (traceback, and where to report it)")
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Every option's default in its help (except flags and "none" defaults, whose help says what happens), and
+    examples and exit codes in the epilog kept as written."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if action.default in (None, False, argparse.SUPPRESS) or "default" in text.lower():
+            return text
+        return super()._get_help_string(action)
+
+
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("dynam3d-edge")
+    except metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def nested_parsers(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
+    """The parsers of a command's own subcommands (`memory inspect`, `robot check`)."""
+    return [q for a in parser._actions if isinstance(a, argparse._SubParsersAction) for q in a.choices.values()]
+
+
 def build_parser(chosen: str | None) -> argparse.ArgumentParser:
     """The top-level parser; only the chosen subcommand's module is imported to add its arguments."""
     parser = argparse.ArgumentParser(
         prog="dynam3d",
         description="Dynam3D on a robot: export models to ONNX, run navigation, record, replay and profile.",
+        epilog=EXIT_CODES_EPILOG, formatter_class=HelpFormatter,
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("--version", action="version", version=f"dynam3d-edge {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (_, help_text) in SUBCOMMANDS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        p = sub.add_parser(name, help=help_text, description=help_text, formatter_class=HelpFormatter)
         p._negative_number_matcher = _NEGATIVE_NUMBER  # `base forward -1e9` is a number, not an option
         if name == chosen:
             _load(name).add_arguments(p)
+            for q in (p, *nested_parsers(p)):
+                q.formatter_class = HelpFormatter  # a command's own choice of formatter would drop the defaults
+                q.epilog = f"{q.epilog}\n\n{EXIT_CODES_EPILOG}" if q.epilog else EXIT_CODES_EPILOG
             parser.set_defaults(_command_parser=p)
     return parser
 

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from runtime.cli import SUBCOMMANDS
+from runtime.cli import SUBCOMMANDS, build_parser, nested_parsers
 from tests.conftest import REPO
 
 
@@ -30,8 +30,12 @@ def test_subcommand_help(name: str) -> None:
     out = _run(name, "--help")
     assert out.returncode == 0, out.stderr
     assert f"dynam3d {name}" in out.stdout
-    # a useful --help names at least one option beyond -h
-    assert re.search(r"--(?!help)[a-z]", out.stdout), f"`dynam3d {name} --help` documents no option"
+    # a useful --help names at least one option beyond -h (a command with actions: each action's --help does)
+    command = build_parser(name)._defaults["_command_parser"]
+    nested = nested_parsers(command)
+    helps = [q.format_help() for q in nested] if nested else [out.stdout]
+    for text in helps:
+        assert re.search(r"--(?!help)[a-z]", text), f"`dynam3d {name} --help` documents no option"
 
 
 def test_readme_tables_cover_subcommands_and_make_targets() -> None:

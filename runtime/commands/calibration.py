@@ -18,19 +18,25 @@ HELP = "write a TUM folder's calibration.json from fx fy cx cy, resolution and d
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("action", choices=["write"], help="write: create calibration.json")
-    parser.add_argument("target", type=Path, help="a TUM folder (writes FOLDER/calibration.json) or a .json path")
+    sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
+    w = sub.add_parser("write", help="create calibration.json from the camera's intrinsics",
+                       description="Write a TUM folder's calibration.json from fx fy cx cy, resolution and depth "
+                                   "scale.",
+                       formatter_class=parser.formatter_class)
+    w.add_argument("target", type=Path, help="a TUM folder (writes FOLDER/calibration.json) or a .json path")
     for name in ("fx", "fy"):
-        parser.add_argument(f"--{name}", type=positive_float, required=True, help=f"focal length {name} in pixels")
-    parser.add_argument("--cx", type=float_in(0.0), required=True, help="principal point x in pixels")
-    parser.add_argument("--cy", type=float_in(0.0), required=True, help="principal point y in pixels")
-    parser.add_argument("--width", type=positive_int, required=True, help="colour width in pixels")
-    parser.add_argument("--height", type=positive_int, required=True, help="colour height in pixels")
-    parser.add_argument("--depth-scale-m", type=positive_float, required=True,
-                        help="metres per raw depth unit of the original camera: 0.001 for a D435 (TUM's own PNGs "
-                             "are read at 5000 units per metre whatever this says)")
-    parser.add_argument("--fps", type=positive_float, default=30.0, help="frame rate (default 30)")
-    parser.add_argument("--force", action="store_true", help="replace an existing calibration.json")
+        w.add_argument(f"--{name}", type=positive_float, required=True, help=f"focal length {name} in pixels")
+    w.add_argument("--cx", type=float_in(0.0), required=True, help="principal point x in pixels")
+    w.add_argument("--cy", type=float_in(0.0), required=True, help="principal point y in pixels")
+    w.add_argument("--width", type=positive_int, required=True, help="colour width in pixels")
+    w.add_argument("--height", type=positive_int, required=True, help="colour height in pixels")
+    w.add_argument("--depth-scale-m", type=positive_float, required=True,
+                   help="metres per raw depth unit of the original camera: 0.001 for a D435 (TUM's own PNGs "
+                        "are read at 5000 units per metre whatever this says)")
+    w.add_argument("--fps", type=positive_float, default=30.0, help="frame rate in Hz")
+    w.add_argument("--force", action="store_true", help="replace an existing calibration.json")
+    parser.epilog = "example: dynam3d calibration write tum/ --fx 615 --fy 615 --cx 319.5 --cy 239.5 --width 640 " \
+                    "--height 480 --depth-scale-m 0.001"
 
 
 def main(args: argparse.Namespace) -> int:

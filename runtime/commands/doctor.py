@@ -13,8 +13,6 @@ CHECKS = ("python", "packages", "providers", "camera", "udev", "base", "build")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.formatter_class = argparse.ArgumentDefaultsHelpFormatter
-    parser.epilog = "exit codes: 0 every check ok, 1 a check failed (its line says what to do), 2 usage error"
     parser.add_argument("--robot", default=None,
                         help="robot TOML (or a shipped name): its [base] link is checked (CAN interface up at 500 "
                              "kbit/s, or the serial port and its permissions); without it the base is not checked")

@@ -21,13 +21,18 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from runtime.commands.pose_args import add_pose_arguments
+    from runtime.commands.pose_args import add_pose_arguments, add_robot_argument
 
     add_pose_arguments(parser)
+    add_robot_argument(parser, "its T_base_cam places the camera for --poses-frame base")
     parser.add_argument("recording", type=Path, help="a TUM RGB-D folder or an MCAP recording with poses")
     parser.add_argument("--save", type=Path, required=True, help="where to write the memory (.d3m)")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing --save file")
     parser.add_argument("--build", type=Path, default=Path("build/demo"), help="build folder (default %(default)s)")
-    parser.add_argument("--compat", default=None, help="compat profile (default: the build's)")
+    parser.add_argument("--compat", default=None,
+                        help="must be the build's compat profile (a check; default: the build's)")
+    parser.add_argument("--providers", default="cpu",
+                        help="onnxruntime providers in order of preference, comma separated: cpu, cuda, tensorrt")
     parser.add_argument("--max-frames", type=positive_int, default=None, help="stop after this many frames")
     parser.add_argument("--stride", type=positive_int, default=1, help="use every N-th frame (default 1)")
     parser.add_argument("--save-every", type=non_negative_int, default=0,
@@ -42,7 +47,7 @@ def main(args: argparse.Namespace) -> int:
     from runtime.artifacts.manifest import load_build
     from runtime.artifacts.sessions import SessionFactory
     from runtime.atomic_io import check_file_target
-    from runtime.commands.pose_args import pose_options
+    from runtime.commands.pose_args import pose_options, robot_T_base_cam
     from runtime.compat import announce_compat, compat_origin, get_compat
     from runtime.memory import Memory, MemoryConfig
     from runtime.memory.onnx_networks import OnnxMemoryNetworks
@@ -53,14 +58,16 @@ def main(args: argparse.Namespace) -> int:
     if args.stride < 1:
         raise Dynam3DError(f"--stride must be >= 1, got {args.stride}")
     check_file_target(args.save, "memory file (.d3m)")  # before the frames are read, not after
+    if args.save.exists() and not args.force:
+        raise Dynam3DError(f"--save {args.save} exists; pass --force to overwrite it, or give another path")
     build = load_build(args.build)
     profile = get_compat(args.compat or build.compat)
     announce_compat(profile, compat_origin(args.compat, build.weights_source))
-    sessions = SessionFactory(build)
+    sessions = SessionFactory(build, providers=[p.strip() for p in args.providers.split(",") if p.strip()])
     nets = OnnxMemoryNetworks.from_build(build, sessions)
     mem = Memory(nets, profile, MemoryConfig(feature_dim=build.feature_dim, max_points=args.max_points))
     used = 0
-    source = open_recording(args.recording, poses=pose_options(args))
+    source = open_recording(args.recording, poses=pose_options(args, robot_T_base_cam(args)))
     with source, Perception(sessions, profile) as perception:
         total = len(source) if hasattr(source, "__len__") else None
         # a live bar on a terminal only (tqdm turns itself off without a TTY, so logs and tests stay plain)

@@ -18,7 +18,8 @@ def add_loop_arguments(parser: argparse.ArgumentParser, build_required: bool = T
                         help="model build folder written by `dynam3d export` (verified against its manifest at start)")
     parser.add_argument("--robot", default=None,
                         help="robot TOML (camera, T_base_cam, base link, limits); a bare name picks a shipped file "
-                             "(sim, scout_mini_d435i). Default: sim for --source sim, else required")
+                             "(sim, scout_mini_d435i, kobuki). Required with --source realsense; default: sim.toml "
+                             "for --source sim and for recordings (whose own T_base_cam places base poses)")
     parser.add_argument("--source", default="realsense",
                         help="realsense (live D435i), sim (closed loop in the simulated world), or a recording: "
                              ".mcap file, TUM folder, .bag/.db3 file")

@@ -13,22 +13,37 @@ HELP = "inspect a saved memory, or evaluate one (or a build) against a recording
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("action", choices=["inspect", "eval"],
-                        help="inspect: counts per layer and bounds; eval: purity, coverage, ... against ground truth")
-    parser.add_argument("path", type=Path, help="inspect: the saved memory (.d3m); eval: the recording with masks")
-    parser.add_argument("--png", type=Path, default=None, help="also draw a top-down picture into this PNG")
-    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
-    ev = parser.add_argument_group("eval")
+    from runtime.commands.arg_types import positive_int
+
+    sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
+    formatter = parser.formatter_class
+    ins = sub.add_parser("inspect", help="counts per layer, bounds, background share and fingerprint of a .d3m",
+                         description="Counts per layer, bounds, background share and network fingerprint of a saved "
+                                     "memory; a top-down picture with --png.", formatter_class=formatter)
+    ins.add_argument("path", type=Path, help="the saved memory (.d3m)")
+    ev = sub.add_parser("eval", help="memory quality against a recording's ground truth (docs/memory-quality.md)",
+                        description="Purity, coverage and the rest against the recording's ground-truth masks and "
+                                    "object boxes, for a saved memory (--memory) or one built now (--build).",
+                        formatter_class=formatter)
+    ev.add_argument("path", type=Path, help="the recording with ground-truth masks (.mcap or TUM folder)")
     ev.add_argument("--memory", type=Path, default=None, help="eval a saved memory (.d3m) built from the recording")
     ev.add_argument("--build", type=Path, default=None, help="or build one from the recording with this build")
     ev.add_argument("--masks", choices=["auto", "gt"], default="auto",
                     help="with --build: segments from the build's segmenter (auto) or the ground-truth masks (gt)")
-    ev.add_argument("--compat", default=None, help="with --build: compat profile (default: the build's)")
+    ev.add_argument("--compat", default=None, help="with --build: must be the build's compat profile (a check)")
+    ev.add_argument("--providers", default="cpu",
+                    help="with --build: onnxruntime providers in order of preference, comma separated: cpu, cuda, "
+                         "tensorrt")
     ev.add_argument("--objects", type=Path, default=None,
                     help="JSON with object boxes and scene changes (docs/memory-quality.md)")
-    ev.add_argument("--stride", type=int, default=1, help="use every N-th frame (as explore did; default 1)")
-    ev.add_argument("--max-frames", type=int, default=None, help="stop after this many frames (as explore did)")
+    ev.add_argument("--stride", type=positive_int, default=1, help="use every N-th frame (frames; as explore did)")
+    ev.add_argument("--max-frames", type=positive_int, default=None,
+                    help="stop after this many frames (as explore did; default: all)")
     ev.add_argument("--out", type=Path, default=None, help="write the eval report JSON here")
+    for p in (ins, ev):
+        p.add_argument("--png", type=Path, default=None, help="also draw a top-down picture into this PNG")
+        p.add_argument("--json", action="store_true", help="print the summary as JSON")
+        p.add_argument("--force", action="store_true", help="overwrite an existing --png (and --out) file")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -47,6 +62,7 @@ def inspect(args: argparse.Namespace) -> dict:
 
     if args.png is not None:
         check_file_target(args.png, "PNG file")
+        _refuse_overwrite(args.png, "--png", args.force)
     header, arrays = read_d3m(args.path)
     try:
         return _inspect(args, header, arrays)
@@ -91,6 +107,12 @@ def _inspect(args: argparse.Namespace, header: dict, arrays: dict) -> dict:
     return summary
 
 
+def _refuse_overwrite(path: Path | None, flag: str, force: bool) -> None:
+    """An existing output file is replaced only with --force."""
+    if path is not None and path.exists() and not force:
+        raise Dynam3DError(f"{flag} {path} exists; pass --force to overwrite it, or give another path")
+
+
 def _truth(path: Path | None):
     from runtime.memory.evaluation import SceneTruth
 
@@ -110,8 +132,8 @@ def evaluate(args: argparse.Namespace) -> dict:
 
     if (args.memory is None) == (args.build is None):
         raise Dynam3DError("memory eval needs exactly one of --memory MAP.d3m or --build BUILD")
-    if args.stride < 1:
-        raise Dynam3DError(f"--stride must be >= 1, got {args.stride}")
+    for path, flag in ((args.png, "--png"), (args.out, "--out")):
+        _refuse_overwrite(path, flag, args.force)
     truth = _truth(args.objects)
     with open_recording(args.path) as source:
         frames = posed_frames(source, args.stride, args.max_frames)
@@ -147,7 +169,7 @@ def _run_build(args: argparse.Namespace, frames: list, truth, run_and_score) -> 
     build = load_build(args.build)
     profile = get_compat(args.compat or build.compat)
     announce_compat(profile, compat_origin(args.compat, build.weights_source))
-    sessions = SessionFactory(build)
+    sessions = SessionFactory(build, providers=[p.strip() for p in args.providers.split(",") if p.strip()])
     nets = OnnxMemoryNetworks.from_build(build, sessions)
     feats, segs = [], []
     with Perception(sessions, profile) as perception:

@@ -19,6 +19,22 @@ def add_pose_arguments(parser: argparse.ArgumentParser) -> None:
                              "(T_world_base, odometry; the camera is placed with the robot file's T_base_cam)")
 
 
+def add_robot_argument(parser: argparse.ArgumentParser, purpose: str) -> None:
+    """`--robot` of the commands that read recordings (replay, explore, record): the same name as on `run`."""
+    parser.add_argument("--robot", default=None,
+                        help=f"robot TOML, or a shipped name (sim, scout_mini_d435i, kobuki): {purpose}. Default: "
+                             "none (the recording's own T_base_cam)")
+
+
+def robot_T_base_cam(args: argparse.Namespace) -> np.ndarray | None:
+    """`T_base_cam` of `--robot`, or None without it."""
+    if getattr(args, "robot", None) is None:
+        return None
+    from runtime.config.robot import load_robot_config
+
+    return load_robot_config(args.robot).extrinsic.T_base_cam()
+
+
 def pose_options(args: argparse.Namespace, T_base_cam: np.ndarray | None = None) -> PoseFileOptions | None:
     """The pose-file options of `args`, or None without `--poses`."""
     path = getattr(args, "poses", None)

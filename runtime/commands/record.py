@@ -27,6 +27,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--height", type=positive_int, default=480, help="colour height in pixels (sim, realsense)")
     parser.add_argument("--out", type=Path, required=True, help="output .mcap file")
     parser.add_argument("--force", action="store_true", help="overwrite --out")
+    from runtime.commands.pose_args import add_robot_argument
+
+    add_robot_argument(parser, "its T_base_cam is written into the recording when the source has none of its own "
+                               "(a live camera)")
     parser.add_argument("--timeout-s", type=positive_float, default=2.0, help="per-frame read timeout (live cameras)")
 
 
@@ -46,6 +50,10 @@ def main(args: argparse.Namespace) -> int:
     T_base_cam = getattr(source, "T_base_cam", None)
     if T_base_cam is None and getattr(source, "calibration", None) is not None:
         T_base_cam = getattr(source.calibration, "T_base_cam", None)
+    if T_base_cam is None:
+        from runtime.commands.pose_args import robot_T_base_cam
+
+        T_base_cam = robot_T_base_cam(args)
     fps = float(getattr(source, "fps", 30.0) or 30.0)
     if args.out.is_dir():
         raise ConfigError(f"--out {args.out}: is a folder; give the recording's file name, e.g. {args.out}/rec.mcap")

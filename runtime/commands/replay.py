@@ -13,9 +13,10 @@ HELP = "play a recording back through the frame pipeline and print each frame"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from runtime.commands.pose_args import add_pose_arguments
+    from runtime.commands.pose_args import add_pose_arguments, add_robot_argument
 
     add_pose_arguments(parser)
+    add_robot_argument(parser, "its T_base_cam places the camera for --poses-frame base")
     parser.add_argument("source", type=Path, help="an .mcap, a RealSense .bag/.db3, or a TUM folder")
     parser.add_argument("--max-frames", type=positive_int, default=None, help="stop after N frames")
     parser.add_argument("--min-valid-depth", type=fraction, default=0.01,
@@ -23,12 +24,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from runtime.commands.pose_args import pose_options
+    from runtime.commands.pose_args import pose_options, robot_T_base_cam
     from runtime.sources.open import open_recording
 
     bad = 0
     n = 0
-    with open_recording(args.source, min_valid_depth=args.min_valid_depth, poses=pose_options(args)) as source:
+    poses = pose_options(args, robot_T_base_cam(args))
+    with open_recording(args.source, min_valid_depth=args.min_valid_depth, poses=poses) as source:
         while args.max_frames is None or n < args.max_frames:
             try:
                 f = source.read(2.0)

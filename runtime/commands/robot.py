@@ -18,7 +18,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                            description="Print every key of the robot file with its value, unit and origin (the file "
                                        "or a default), the camera's blind zone, the effective and gentle base limits, "
                                        "the body and the safety zones. Exit 0 when all is well, 1 naming the key of "
-                                       "anything wrong.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                       "anything wrong.", formatter_class=parser.formatter_class)
     check.add_argument("robot", help="robot TOML file, or a shipped name (sim, scout_mini_d435i, kobuki)")
     check.add_argument("--from-camera", action="store_true",
                        help="read fx/fy from the connected RealSense instead of [camera] fx_px/fy_px")

@@ -18,7 +18,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "  dynam3d run --build build/demo --source tests/data/static --dry-run\n"
         "  dynam3d run --remote tcp/192.168.1.10:7447 --robot scout.toml --instruction 'go to the kitchen'"
     )
-    parser.formatter_class = argparse.RawDescriptionHelpFormatter
     add_loop_arguments(parser)
     add_remote_arguments(parser)
 

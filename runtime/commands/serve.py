@@ -16,7 +16,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "  dynam3d serve --build build/paper-int4 --providers cuda,cpu --listen tcp/0.0.0.0:7447 \\\n"
         "      --robots scout1 --server-id workstation --memory-dir memories --zenoh-config lan.json5"
     )
-    parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.add_argument("--build", required=True, help="model build folder written by `dynam3d export`")
     parser.add_argument("--listen", default="tcp/127.0.0.1:7447",
                         help="Zenoh endpoint to listen on (default tcp/127.0.0.1:7447: this machine only)")

@@ -219,7 +219,9 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
             elif is_recording_spec(args.source):
                 from runtime.commands.pose_args import pose_options
 
-                source = stack.enter_context(_open_recording(args.source, prepare, pose_options(args, T_base_cam)))
+                # a recording's own T_base_cam wins unless --robot is given (the default robot file is the sim's)
+                poses = pose_options(args, T_base_cam if args.robot is not None else None)
+                source = stack.enter_context(_open_recording(args.source, prepare, poses))
                 base = None
             else:  # a plugin that simulates the robot too (the sim)
                 options = SourceOptions(scenario=getattr(args, "scenario", "static"), seed=args.seed,
