@@ -36,7 +36,8 @@ def add_loop_arguments(parser: argparse.ArgumentParser, build_required: bool = T
     parser.add_argument("--keep-memory", action="store_true",
                         help="keep the memory across episodes of one scene: save it back to --memory at the end")
     parser.add_argument("--compat", dest="compat", default=None, choices=("reference", "paper"),
-                        help="compat profile (default: the build's)")
+                        help="check that the build was exported for this compat profile (a build serves one "
+                             "profile; re-export with `dynam3d export --compat` to change it). Default: the build's")
     parser.add_argument("--providers", default="cpu",
                         help="onnxruntime providers in order of preference, comma separated: cpu, cuda, tensorrt")
     parser.add_argument("--dry-run", action="store_true", help="decide every step but never move the base")

@@ -16,6 +16,11 @@ HELP = "run the loop N steps and print per-stage latency, trace and chart"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_loop_arguments(parser)
+    for action in parser._actions:  # profile counts --steps; a dry run is its default (--move opens the base)
+        if action.dest == "max_steps":
+            action.help = "not used by profile: give --steps N (the run is N + 1 steps with the warm-up)"
+        elif action.dest == "dry_run":
+            action.help = "the default for profile (the base is never opened); give --move to drive it instead"
     parser.add_argument("--steps", type=positive_int, default=10,
                         help="number of steps to time (after one warm-up step)")
     parser.add_argument("--move", action="store_true",
@@ -24,8 +29,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from runtime.errors import UsageError
     from runtime.loop.app import run_from_args
 
+    if args.max_steps is not None:
+        raise UsageError(f"profile times --steps N (here {args.steps}); drop --max-steps {args.max_steps}")
+    if args.dry_run and args.move:
+        raise UsageError("--dry-run and --move contradict each other: profile is a dry run unless --move")
     check_loop_usage(args, "profile")
     check_build_or_remote(args, "profile")
     args.max_steps = args.steps + 1

@@ -10,6 +10,7 @@ import argparse
 from pathlib import Path
 
 from runtime.artifacts.manifest import BuildError, load_build, verify_build
+from runtime.commands.arg_types import float_in
 
 HELP = "check a build's hashes and signatures and print its parity table"
 
@@ -17,10 +18,12 @@ HELP = "check a build's hashes and signatures and print its parity table"
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of `dynam3d verify`."""
     parser.add_argument("build", type=Path, help="build folder, e.g. build/demo")
-    parser.add_argument("--max-abs-err", type=float, default=1e-3,
-                        help="fail when an fp32 graph's stored max abs error vs torch exceeds this (default 1e-3)")
-    parser.add_argument("--min-cosine", type=float, default=0.999,
-                        help="fail when a graph's stored min cosine vs its reference is below this (default 0.999)")
+    parser.add_argument("--max-abs-err", type=float_in(0.0), default=1e-3,
+                        help="fail when an fp32 graph's stored max abs error vs torch exceeds this (dimensionless: "
+                             "in the graph output's own units; default 1e-3)")
+    parser.add_argument("--min-cosine", type=float_in(-1.0, 1.0), default=0.999,
+                        help="fail when a graph's stored min cosine vs its reference is below this (dimensionless, "
+                             "in [-1, 1]; default 0.999)")
 
 
 def _parity_cells(p: dict) -> tuple[str, str, str]:

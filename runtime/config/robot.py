@@ -140,7 +140,7 @@ class LoopConfig:
 
     max_steps: int = 50
     llm_stall_s: float = 60.0
-    compat: str = "reference"
+    compat: str = ""  # empty: whatever the build was exported for; else the build must be this profile (a check)
     # make the CLIP input and the memory's cell geometry on the reader thread, ahead of each step. Off by default:
     # `make bench-loop` (`prepare_p95_gain_ms`) showed no p95 benefit under load for about 3 ms of work per step
     prepare_ahead: bool = False
@@ -149,8 +149,8 @@ class LoopConfig:
         if not isinstance(self.prepare_ahead, bool):
             raise ConfigError(f"[loop] prepare_ahead must be true or false, got {self.prepare_ahead!r}")
         _check_positive("loop", self, "max_steps", "llm_stall_s")
-        if self.compat not in ("reference", "paper"):
-            raise ConfigError(f"[loop] compat must be 'reference' or 'paper', got {self.compat!r}")
+        if self.compat not in ("", "reference", "paper"):
+            raise ConfigError(f"[loop] compat must be 'reference', 'paper' or empty (the build's), got {self.compat!r}")
 
 
 @dataclass(frozen=True)

@@ -188,6 +188,9 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
     else:
         build, profile = _check_build(args, mode)
         robot = load_robot_config(args.robot or "sim")
+        if robot.loop.compat and robot.loop.compat != build.compat:
+            raise ConfigError(f"{robot.path}: [loop] compat = {robot.loop.compat!r}, but build {args.build} was "
+                              f"exported for {build.compat!r}; use a {robot.loop.compat} build or remove the key")
         max_steps = args.max_steps or robot.loop.max_steps
         mount = _check_mount(args, robot)
         models = load_models(build, profile, args.providers, max_steps, robot.loop.llm_stall_s, args.memory,
