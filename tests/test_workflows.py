@@ -128,7 +128,7 @@ def test_explore_on_a_full_disk_keeps_the_previous_map(tiny_build, tmp_path, mon
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     monkeypatch.setattr(atomic_io.os, "fsync", full)
-    assert cli.main(args[:-1] + ["3"]) == EXIT_ERROR
+    assert cli.main(args[:-1] + ["3", "--force"]) == EXIT_ERROR
     err = capsys.readouterr().err
     assert str(saved) in err and "MB" in err and "Traceback" not in err
     assert saved.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["map.d3m"]

@@ -57,6 +57,8 @@ def check_loop_usage(args: argparse.Namespace, command: str) -> None:
     sentence is the default. Raises `UsageError` (exit 2)."""
     from runtime.errors import UsageError
 
+    if args.source == "realsense" and args.robot is None:
+        return  # refused at start naming --robot (exit 1), before the instruction matters
     if args.instruction is None:
         if args.source == "realsense":
             raise UsageError(f"dynam3d {command} --source realsense drives a real base: say where to go with "
