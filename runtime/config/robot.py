@@ -7,7 +7,6 @@ Validation happens in `__post_init__`, before the camera opens or the base is en
 from __future__ import annotations
 
 import math
-import tomllib
 import types
 import typing
 from dataclasses import dataclass, field, fields
@@ -24,6 +23,7 @@ from runtime.errors import ConfigError
 from runtime.remote.settings import RemoteConfig
 from runtime.safety.config import SafetyConfig
 from runtime.safety.footprint import Footprint
+from runtime.toml_compat import tomllib
 
 if TYPE_CHECKING:
     from runtime.memory.config import MemoryConfig

@@ -7,7 +7,6 @@ with and the gentle caps of `dynam3d base`, the body's edges and the safety zone
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
@@ -15,6 +14,7 @@ from firmware_bridge.limits import BaseLimits, gentle
 from runtime.config.robot import _SECTIONS, ROBOTS_DIR, RobotConfig, load_robot_config
 from runtime.errors import ConfigError
 from runtime.safety.mount_check import blind_zone_m
+from runtime.toml_compat import tomllib
 
 # name suffix -> unit, longest first so `_radps2` wins over `_rad`
 _UNITS = (("_radps2", "rad/s^2"), ("_mps2", "m/s^2"), ("_radps", "rad/s"), ("_mps", "m/s"), ("_rad", "rad"),
