@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import re
-from pathlib import Path
 
 import pytest
 
@@ -57,7 +56,8 @@ def _numbers(obj: object, out: list[float]) -> list[float]:
 
 def committed_numbers() -> list[float]:
     out: list[float] = []
-    for p in [*sorted((REPO / "bench" / "results").glob("*.json")), *sorted((REPO / "docs" / "history").glob("*.json"))]:
+    folders = (REPO / "bench" / "results", REPO / "docs" / "history")
+    for p in [path for folder in folders for path in sorted(folder.glob("*.json"))]:
         _numbers(json.loads(p.read_text()), out)
     return out
 
