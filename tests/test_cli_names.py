@@ -49,3 +49,15 @@ def test_loop_compat_of_the_robot_file_is_checked_against_the_build(tmp_path) ->
                "--runs-dir", str(runs), "--no-record", timeout=120)
     assert out.returncode == 1, out.stderr[-1500:]
     assert "[loop] compat" in out.stderr and "paper" in out.stderr and not runs.exists()
+
+
+def test_robot_of_replay_gives_the_mounting_for_base_poses() -> None:
+    import numpy as np
+
+    from runtime.commands.pose_args import robot_T_base_cam
+
+    parser = build_parser("replay")
+    with_robot = parser.parse_args(["replay", "tests/data/static", "--robot", "kobuki", "--poses-frame", "base"])
+    np.testing.assert_allclose(robot_T_base_cam(with_robot)[:3, 3], [0.05, 0.0, 0.45])
+    # without --robot the recording's own T_base_cam is used (calibration.json), not a default robot file's
+    assert robot_T_base_cam(parser.parse_args(["replay", "tests/data/static"])) is None

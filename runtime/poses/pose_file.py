@@ -79,7 +79,7 @@ class PoseFileJoin(FrameSource):
                 T = cal.get("T_base_cam")
             if T is None:
                 raise ConfigError(f"{options.path}: base poses need the camera's mounting (T_base_cam), which this "
-                                  "recording lacks: use camera poses (--poses-frame camera), or `run --robot FILE`")
+                                  "recording lacks: use camera poses (--poses-frame camera), or give --robot FILE")
             self.T_base_cam = np.asarray(T, dtype=np.float64)
         self.name = f"{source.name}+poses:{options.path}"
         self.decodes_in_read = source.decodes_in_read
