@@ -43,7 +43,8 @@ def test_help_shows_defaults_units_and_exit_codes(name, parser) -> None:
             continue
         flag = "/".join(action.option_strings) or action.dest
         shown = parser.formatter_class(prog="x")._get_help_string(action) or ""
-        if action.option_strings and action.default not in (None, False, argparse.SUPPRESS) and action.nargs != 0:
+        silent = action.default is None or action.default is False or action.default == argparse.SUPPRESS
+        if action.option_strings and not silent and action.nargs != 0:
             assert "default" in shown.lower(), f"dynam3d {name} {flag}: default {action.default!r} not shown"
         if _is_number(action):
             assert UNIT.search(f"{shown} {action.dest}"), f"dynam3d {name} {flag}: a number without a unit: {shown!r}"
