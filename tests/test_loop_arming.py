@@ -108,3 +108,19 @@ def test_robot_file_setting_arms_and_is_validated(tmp_path) -> None:
     bad.write_text(text.replace('channel = "can0"', 'channel = "can0"\narm_at_start = "yes"'))
     with pytest.raises(ConfigError, match=r"\[base\] arm_at_start"):
         load_robot_config(bad)
+
+
+def test_live_mount_check_uses_the_opened_cameras_intrinsics(tmp_path, real_d435_bag) -> None:
+    # the real D435 recording stands in for the opened camera: its K comes from the device, not from the robot file
+    from runtime.config.robot import load_robot_config
+    from runtime.loop.app import _check_live_mount
+    from runtime.sources.realsense_file import RealSenseFile
+
+    with RealSenseFile(real_d435_bag) as camera:
+        report = _check_live_mount(load_robot_config("scout_mini_d435i"), camera)
+        assert report is not None and report.accepted and 0.5 < report.blind_zone_m < 2.0
+        level = tmp_path / "level.toml"
+        level.write_text((ROBOTS_DIR / "scout_mini_d435i.toml").read_text().replace("[0.0, 0.25, 0.0]",
+                                                                                    "[0.0, 0.0, 0.0]"))
+        with pytest.raises(ConfigError, match="camera's own intrinsics"):
+            _check_live_mount(load_robot_config(level), camera)

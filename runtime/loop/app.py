@@ -169,6 +169,18 @@ def _check_mount(args: argparse.Namespace, robot: RobotConfig) -> Any:
     return mount
 
 
+def _check_live_mount(robot: RobotConfig, source: Any) -> Any:
+    """Again with the opened camera's own intrinsics (the first check used [camera] fx_px/fy_px); before any motion."""
+    K = getattr(source, "K", None)
+    if K is None:
+        return None
+    mount = check_mount(robot.extrinsic.T_base_cam(), K, robot.camera.color_width, robot.camera.color_height,
+                        robot.body, robot.safety, where=f"{robot.path} (with the camera's own intrinsics)")
+    log.info("camera mount with the camera's intrinsics (fx %.1f px): floor visible from %.2f m ahead of the bumper",
+             float(K[0][0]), mount.blind_zone_m)
+    return mount
+
+
 def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = True) -> int:
     """`dynam3d run|profile|demo`: build everything, run one episode, write the run folder, print the profile."""
     if args.robot is None and args.source == "realsense":
@@ -214,6 +226,7 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
             T_base_cam = robot.extrinsic.T_base_cam()
             if args.source == "realsense":
                 source, base = _open_live(robot, args, stack, stop, prepare)
+                mount = _check_live_mount(robot, source) or mount
                 if base is None:  # the base is never opened, so it cannot have moved: the pose is the origin's
                     log.info("dry run: the base is not opened; frames are placed at a fixed pose")
                     pose_of = fixed_pose_join(T_base_cam)
