@@ -17,7 +17,7 @@ import threading
 import traceback
 from collections.abc import Sequence
 
-from runtime.errors import EXIT_BUG, EXIT_ERROR, EXIT_OK, EXIT_USAGE
+from runtime.errors import EXIT_BUG, EXIT_ERROR, EXIT_OK, EXIT_USAGE, UsageError
 from runtime.logs import configure_logging
 from runtime.user_errors import REPORT_BUGS_AT, user_message
 
@@ -37,6 +37,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "memory": ("runtime.commands.memory", "inspect a saved memory: counts, bounds, top-down PNG"),
     "export": ("export.cli", "export checkpoints into a verified ONNX build (needs the [export] extra)"),
     "verify": ("runtime.commands.verify", "check a build's hashes and signatures and print its parity table"),
+    "robot": ("runtime.commands.robot", "check a robot file: every key resolved, the camera's blind zone, base "
+                                        "limits, body and safety zones"),
+    "doctor": ("runtime.commands.doctor", "check this machine for a robot: camera on USB3, udev, CAN or serial, "
+                                          "onnxruntime providers, build, versions"),
     "base": ("runtime.commands.base", "bring-up of a base: status, forward, turn, stop, reset (gentle limits)"),
 }
 
@@ -61,19 +65,58 @@ def _load(name: str):
         ) from exc
 
 
+EXIT_CODES_EPILOG = ("exit codes:\n"
+                     "  0  done (also a clean stop by Ctrl-C or SIGTERM)\n"
+                     "  1  a user error or a failed check: one line naming the file, key or flag and the fix\n"
+                     "  2  usage error: the command line itself is wrong\n"
+                     "  3  internal error: a bug in dynam3d (traceback, and where to report it)")
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Every option's default in its help (except flags and "none" defaults, whose help says what happens), and
+    examples and exit codes in the epilog kept as written."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if action.default is None or action.default is False or action.default == argparse.SUPPRESS \
+                or "default" in text.lower():
+            return text
+        return super()._get_help_string(action)
+
+
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("dynam3d-edge")
+    except metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def nested_parsers(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
+    """The parsers of a command's own subcommands (`memory inspect`, `robot check`)."""
+    return [q for a in parser._actions if isinstance(a, argparse._SubParsersAction) for q in a.choices.values()]
+
+
 def build_parser(chosen: str | None) -> argparse.ArgumentParser:
     """The top-level parser; only the chosen subcommand's module is imported to add its arguments."""
     parser = argparse.ArgumentParser(
         prog="dynam3d",
         description="Dynam3D on a robot: export models to ONNX, run navigation, record, replay and profile.",
+        epilog=EXIT_CODES_EPILOG, formatter_class=HelpFormatter,
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("--version", action="version", version=f"dynam3d-edge {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (_, help_text) in SUBCOMMANDS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        p = sub.add_parser(name, help=help_text, description=help_text, formatter_class=HelpFormatter)
         p._negative_number_matcher = _NEGATIVE_NUMBER  # `base forward -1e9` is a number, not an option
         if name == chosen:
             _load(name).add_arguments(p)
+            for q in (p, *nested_parsers(p)):
+                q.formatter_class = HelpFormatter  # a command's own choice of formatter would drop the defaults
+                q.epilog = f"{q.epilog}\n\n{EXIT_CODES_EPILOG}" if q.epilog else EXIT_CODES_EPILOG
+            parser.set_defaults(_command_parser=p)
     return parser
 
 
@@ -113,6 +156,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _main(argv: list[str]) -> int:
     chosen = next((a for a in argv if a in SUBCOMMANDS), None)
     name = chosen or "dynam3d"
+    args = None
     try:
         parser = build_parser(chosen)
         args = parser.parse_args(argv)  # usage errors exit EXIT_USAGE (2) with argparse's usage line
@@ -130,6 +174,12 @@ def _main(argv: list[str]) -> int:
         return EXIT_OK
     except SystemExit:
         raise
+    except UsageError as exc:  # a combination argparse cannot express, found by the command: exit 2 as argparse does
+        command_parser = getattr(args, "_command_parser", None)
+        if command_parser is not None:
+            command_parser.print_usage(sys.stderr)
+        print(f"dynam3d {name}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     except Exception as exc:
         message = user_message(exc)
         verbose = "-v" in argv or "--verbose" in argv

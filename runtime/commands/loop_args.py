@@ -19,7 +19,8 @@ def add_loop_arguments(parser: argparse.ArgumentParser, build_required: bool = T
                         help="model build folder written by `dynam3d export` (verified against its manifest at start)")
     parser.add_argument("--robot", default=None,
                         help="robot TOML (camera, T_base_cam, base link, limits); a bare name picks a shipped file "
-                             "(sim, scout_mini_d435i). Default: sim for --source sim, else required")
+                             "(sim, scout_mini_d435i, kobuki). Required with --source realsense; default: sim.toml "
+                             "for --source sim and for recordings (whose own T_base_cam places base poses)")
     parser.add_argument("--source", default="realsense",
                         help="realsense (live D435i), sim (closed loop in the simulated world), or a recording: "
                              ".mcap file, TUM folder, .bag/.db3 file")
@@ -27,18 +28,23 @@ def add_loop_arguments(parser: argparse.ArgumentParser, build_required: bool = T
     parser.add_argument("--scenario", default="static", choices=("static", "dynamic"),
                         help="sim world scenario (with --source sim)")
     parser.add_argument("--seed", type=non_negative_int, default=0, help="sim world layout seed (with --source sim)")
-    parser.add_argument("--instruction", default=DEFAULT_INSTRUCTION, type=nonblank_text,
-                        help="the navigation instruction")
+    parser.add_argument("--instruction", default=None, type=nonblank_text,
+                        help="the navigation instruction; required with --source realsense (a live camera and a real "
+                             f"base); default for the sim and recordings: {DEFAULT_INSTRUCTION!r}")
     parser.add_argument("--max-steps", type=positive_int, default=None,
                         help="episode step limit (default: robot config, 50)")
     parser.add_argument("--memory", default=None, help="start from a saved memory (.d3m, see `dynam3d explore`)")
     parser.add_argument("--keep-memory", action="store_true",
                         help="keep the memory across episodes of one scene: save it back to --memory at the end")
     parser.add_argument("--compat", dest="compat", default=None, choices=("reference", "paper"),
-                        help="compat profile (default: the build's)")
+                        help="check that the build was exported for this compat profile (a build serves one "
+                             "profile; re-export with `dynam3d export --compat` to change it). Default: the build's")
     parser.add_argument("--providers", default="cpu",
                         help="onnxruntime providers in order of preference, comma separated: cpu, cuda, tensorrt")
     parser.add_argument("--dry-run", action="store_true", help="decide every step but never move the base")
+    parser.add_argument("--arm", action="store_true",
+                        help="arm a real base at start: its first motion goes out without asking (default: ask for "
+                             "Enter on the terminal before the first motion; [base] arm_at_start in the robot file)")
     parser.add_argument("--runs-dir", default="runs", type=folder_path, help="where the run folder is created")
     parser.add_argument("--no-record", action="store_true", help="do not write recording.mcap into the run folder")
     add_viz_arguments(parser)
@@ -59,3 +65,17 @@ def add_viz_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--viz-hold", action="store_true",
                         help="with --viz web: keep serving the view after the episode until Ctrl-C")
 
+
+def check_loop_usage(args: argparse.Namespace, command: str) -> None:
+    """After parsing: a live camera (and the real base it drives) needs an explicit instruction; elsewhere the sim's
+    sentence is the default. Raises `UsageError` (exit 2)."""
+    from runtime.errors import UsageError
+
+    if args.source == "realsense" and args.robot is None:
+        return  # refused at start naming --robot (exit 1), before the instruction matters
+    if args.instruction is None:
+        if args.source == "realsense":
+            raise UsageError(f"dynam3d {command} --source realsense drives a real base: say where to go with "
+                             "--instruction '...' (the sim's default sentence is only used with --source sim or a "
+                             "recording)")
+        args.instruction = DEFAULT_INSTRUCTION

@@ -7,7 +7,6 @@ Validation happens in `__post_init__`, before the camera opens or the base is en
 from __future__ import annotations
 
 import math
-import tomllib
 import types
 import typing
 from dataclasses import dataclass, field, fields
@@ -24,6 +23,7 @@ from runtime.errors import ConfigError
 from runtime.remote.settings import RemoteConfig
 from runtime.safety.config import SafetyConfig
 from runtime.safety.footprint import Footprint
+from runtime.toml_compat import tomllib
 
 if TYPE_CHECKING:
     from runtime.memory.config import MemoryConfig
@@ -104,8 +104,12 @@ class BaseConfig:
     channel: str = "can0"  # CAN channel or serial device
     limits_preset: str = "scout_mini"  # firmware_bridge.limits: scout_mini, scout2, tracer, kobuki, test
     limits: dict = field(default_factory=dict)  # e.g. {max_linear_mps = 0.4}
+    # true: `dynam3d run` moves without asking for an arming first (--arm or Enter); for a fenced test area only
+    arm_at_start: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.arm_at_start, bool):
+            raise ConfigError(f"[base] arm_at_start must be true or false, got {self.arm_at_start!r}")
         if self.backend not in ("agilex", "kobuki"):
             raise ConfigError(f"[base] backend must be 'agilex' or 'kobuki', got {self.backend!r}")
         if self.interface not in ("socketcan", "slcan", "virtual", "serial"):
@@ -136,7 +140,7 @@ class LoopConfig:
 
     max_steps: int = 50
     llm_stall_s: float = 60.0
-    compat: str = "reference"
+    compat: str = ""  # empty: whatever the build was exported for; else the build must be this profile (a check)
     # make the CLIP input and the memory's cell geometry on the reader thread, ahead of each step. Off by default:
     # `make bench-loop` (`prepare_p95_gain_ms`) showed no p95 benefit under load for about 3 ms of work per step
     prepare_ahead: bool = False
@@ -145,8 +149,8 @@ class LoopConfig:
         if not isinstance(self.prepare_ahead, bool):
             raise ConfigError(f"[loop] prepare_ahead must be true or false, got {self.prepare_ahead!r}")
         _check_positive("loop", self, "max_steps", "llm_stall_s")
-        if self.compat not in ("reference", "paper"):
-            raise ConfigError(f"[loop] compat must be 'reference' or 'paper', got {self.compat!r}")
+        if self.compat not in ("", "reference", "paper"):
+            raise ConfigError(f"[loop] compat must be 'reference', 'paper' or empty (the build's), got {self.compat!r}")
 
 
 @dataclass(frozen=True)

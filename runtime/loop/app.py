@@ -24,6 +24,7 @@ from runtime.config.robot import RobotConfig, load_robot_config
 from runtime.errors import ConfigError, StorageError
 from runtime.frames import Frame
 from runtime.frames.prepare import chain_prepares
+from runtime.loop.arming import ArmedBase, armed_up_front, ask_on_terminal, check_can_arm
 from runtime.loop.navigator import EpisodeResult, Navigator, StepRecord, _host_monotonic
 from runtime.loop.run_folder import RunFolder, atomic_write_json
 from runtime.loop.shutdown import StopRequest
@@ -101,7 +102,7 @@ def _open_recording(path: str, prepare: Callable[[Frame], object] | None = None,
     return source
 
 
-def _open_live(robot: RobotConfig, args: argparse.Namespace, stack: Session,
+def _open_live(robot: RobotConfig, args: argparse.Namespace, stack: Session, stop: StopRequest,
                prepare: Callable[[Frame], object] | None = None) -> tuple[FrameSource, object]:
     from runtime.sources.realsense_camera import RealSenseCamera
 
@@ -116,6 +117,8 @@ def _open_live(robot: RobotConfig, args: argparse.Namespace, stack: Session,
 
         base = stack.enter_context(open_base(robot.base.backend, channel=robot.base.channel,
                                              interface=robot.base.interface, limits=robot.base.base_limits()))
+        base = ArmedBase(base, armed_up_front(getattr(args, "arm", False), robot.base.arm_at_start),
+                         ask=lambda: ask_on_terminal(stop_requested=lambda: stop.requested))
     return source, base
 
 
@@ -175,11 +178,25 @@ def _check_mount(args: argparse.Namespace, robot: RobotConfig) -> Any:
     return mount
 
 
+def _check_live_mount(robot: RobotConfig, source: Any) -> Any:
+    """Again with the opened camera's own intrinsics (the first check used [camera] fx_px/fy_px); before any motion."""
+    K = getattr(source, "K", None)
+    if K is None:
+        return None
+    mount = check_mount(robot.extrinsic.T_base_cam(), K, robot.camera.color_width, robot.camera.color_height,
+                        robot.body, robot.safety, where=f"{robot.path} (with the camera's own intrinsics)")
+    log.info("camera mount with the camera's intrinsics (fx %.1f px): floor visible from %.2f m ahead of the bumper",
+             float(K[0][0]), mount.blind_zone_m)
+    return mount
+
+
 def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = True) -> int:
     """`dynam3d run|profile|demo`: build everything, run one episode, write the run folder, print the profile."""
     web_spec(args)  # a bad --viz-bind or a lone --viz-hold is refused before anything opens
     if args.robot is None and args.source == "realsense":
         raise ConfigError("live runs need --robot ROBOT.toml (camera, T_base_cam, base link); see runtime/config/")
+    if args.source == "realsense" and not args.dry_run and args.robot is not None:  # before anything opens
+        check_can_arm(armed_up_front(getattr(args, "arm", False), load_robot_config(args.robot).base.arm_at_start))
     provider = None
     if getattr(args, "remote", None):  # perception, memory and policy on a `dynam3d serve` workstation
         from runtime.remote.robot_side import open_remote
@@ -193,6 +210,9 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
     else:
         build, profile = _check_build(args, mode)
         robot = load_robot_config(args.robot or "sim")
+        if robot.loop.compat and robot.loop.compat != build.compat:
+            raise ConfigError(f"{robot.path}: [loop] compat = {robot.loop.compat!r}, but build {args.build} was "
+                              f"exported for {build.compat!r}; use a {robot.loop.compat} build or remove the key")
         max_steps = args.max_steps or robot.loop.max_steps
         mount = _check_mount(args, robot)
         models = load_models(build, profile, args.providers, max_steps, robot.loop.llm_stall_s, args.memory,
@@ -217,7 +237,8 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
                 monitor_source = None
                 T_base_cam = robot.extrinsic.T_base_cam()
                 if args.source == "realsense":
-                    source, base = _open_live(robot, args, stack, prepare)
+                    source, base = _open_live(robot, args, stack, stop, prepare)
+                    mount = _check_live_mount(robot, source) or mount
                     if base is None:  # the base is never opened, so it cannot have moved: the pose is the origin's
                         log.info("dry run: the base is not opened; frames are placed at a fixed pose")
                         pose_of = fixed_pose_join(T_base_cam)
@@ -226,8 +247,9 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
                 elif is_recording_spec(args.source):
                     from runtime.commands.pose_args import pose_options, world_up_mode
 
-                    source = stack.enter_context(_open_recording(args.source, prepare, pose_options(args, T_base_cam),
-                                                                 world_up_mode(args)))
+                    # a recording's own T_base_cam wins unless --robot is given (the default robot file is the sim's)
+                    poses = pose_options(args, T_base_cam if args.robot is not None else None)
+                    source = stack.enter_context(_open_recording(args.source, prepare, poses, world_up_mode(args)))
                     world_up = source.world_up_summary
                     base = None
                 else:  # a plugin that simulates the robot too (the sim)
