@@ -103,8 +103,10 @@ def test_two_sigints_50_ms_apart_do_not_cut_the_saves_short(tiny_build, tmp_path
     pytest.importorskip("pybullet", reason="the run uses --source sim")
     runs = tmp_path / "runs"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "runtime.cli", "run", "--build", str(tiny_build), "--source", "sim", "--max-steps",
-         "50", "--runs-dir", str(runs)],
+        # profile --move: the same loop and saves as run, but a "stop." of the random-weight policy does not end the
+        # episode before the signals arrive
+        [sys.executable, "-m", "runtime.cli", "profile", "--build", str(tiny_build), "--source", "sim", "--move",
+         "--steps", "50", "--runs-dir", str(runs)],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     try:
