@@ -11,14 +11,17 @@ from runtime.sources.source import FrameSource
 
 if TYPE_CHECKING:
     from runtime.poses.pose_file import PoseFileOptions
+    from runtime.sources.bag_topics import BagOptions
 
 RECORDING_SUFFIXES = (".mcap", ".bag", ".db3")
 
 
-def open_recording(path: Path, min_valid_depth: float = 0.0, poses: PoseFileOptions | None = None) -> FrameSource:
-    """The reader for a recording by its kind: MCAP file, RealSense .bag/.db3, or TUM folder; with `poses`, its
-    frames are placed by that pose file (`--poses`)."""
-    source = _open_recording(Path(path), min_valid_depth)
+def open_recording(path: Path, min_valid_depth: float = 0.0, poses: PoseFileOptions | None = None,
+                   bag: BagOptions | None = None) -> FrameSource:
+    """The reader for a recording by its kind: the project's MCAP, a ROS 2 bag (folder, .mcap or .db3; `bag` names
+    its topics and frames), a RealSense .bag/.db3, or a TUM folder; with `poses`, its frames are placed by that pose
+    file (`--poses`)."""
+    source = _open_recording(Path(path), min_valid_depth, bag)
     if poses is None:
         return source
     from runtime.poses.pose_file import PoseFileJoin
@@ -30,14 +33,23 @@ def open_recording(path: Path, min_valid_depth: float = 0.0, poses: PoseFileOpti
         raise
 
 
-def _open_recording(path: Path, min_valid_depth: float) -> FrameSource:
+def _open_recording(path: Path, min_valid_depth: float, bag: BagOptions | None = None) -> FrameSource:
+    from runtime.sources import bag_files
+
     if not path.exists():
-        raise RecordingError(f"{path}: no such file or folder; give an .mcap, .bag, .db3 or a TUM folder")
+        raise RecordingError(f"{path}: no such file or folder; give an .mcap, .bag, .db3, a ROS 2 bag folder or a TUM "
+                             "folder")
+    suffix = path.suffix.lower()
+    if ((path.is_dir() and (path / "metadata.yaml").exists())
+            or (suffix == ".mcap" and path.is_file() and not bag_files.is_own_mcap(path))
+            or (suffix == ".db3" and bag_files.is_ros_db3(path))):
+        from runtime.sources.ros_bag import RosBag
+
+        return RosBag(path, bag, min_valid_depth=min_valid_depth)
     if path.is_dir():
         from runtime.sources.tum import TumFolder
 
         return TumFolder(path, min_valid_depth=min_valid_depth)
-    suffix = path.suffix.lower()
     if suffix == ".mcap":
         from runtime.sources.mcap_recording import McapRecording
 
@@ -61,7 +73,7 @@ def is_recording_spec(spec: str) -> bool:
     return spec not in plugin_names()
 
 
-def open_source(spec: str, options: SourceOptions | None = None) -> FrameSource:
+def open_source(spec: str, options: SourceOptions | None = None, bag: BagOptions | None = None) -> FrameSource:
     """A `FrameSource` for `spec`; RealSense and plugins are imported only when chosen."""
     options = options or SourceOptions()
     if spec == "realsense":
@@ -70,5 +82,5 @@ def open_source(spec: str, options: SourceOptions | None = None) -> FrameSource:
         return RealSenseCamera(width=options.width, height=options.height)
     bare_name = Path(spec).suffix == "" and "/" not in spec
     if is_recording_spec(spec) and not (bare_name and not Path(spec).exists()):
-        return open_recording(Path(spec))
+        return open_recording(Path(spec), bag=bag)
     return source_plugin(spec).open_frames(options)  # a bare name that is neither a path nor a plugin: lists both
