@@ -126,28 +126,27 @@ def shifted(frames: list) -> list:
     return frames
 
 
-def write_bag(path: Path, frames: list, T_base_cam: np.ndarray, kind: str = "aligned", storage: str = "mcap",
-              depth_shift_ns: int = 0) -> Path:
-    """kind: aligned | unaligned (CompressedImage colour, depth in its own frame) | odometry (no tf) | broken_tf
-    (tf_static lacks base_link -> camera_link) | nan_tf (a non-finite odom -> base_link)."""
-    w = BagWriter(path, storage)
+def write_static_and_odom(w: BagWriter, frames: list, T_base_cam: np.ndarray, kind: str = "aligned",
+                          pose_from: int = 0) -> None:
+    """The camera mount on /tf_static and the base on /tf (or /odom for kind odometry), from frame `pose_from` on,
+    at each frame stamp and half-way between frames (so the join interpolates)."""
     T_base_link = T_base_cam @ np.linalg.inv(T_LINK_COLOUR @ T_FRAME_OPTICAL)
-    T_colour_depth = np.linalg.inv(T_LINK_COLOUR @ T_FRAME_OPTICAL) @ T_FRAME_OPTICAL  # depth optical in colour's
     first_ns = int(round(frames[0].stamp_s * 1e9))
     if kind != "odometry":
         static = [("camera_link", "camera_color_frame", T_LINK_COLOUR),
                   ("camera_color_frame", COLOUR_FRAME, T_FRAME_OPTICAL),
-                  ("camera_link", "camera_depth_frame", np.eye(4)), ("camera_depth_frame", DEPTH_FRAME, T_FRAME_OPTICAL)]
+                  ("camera_link", "camera_depth_frame", np.eye(4)),
+                  ("camera_depth_frame", DEPTH_FRAME, T_FRAME_OPTICAL)]
         if kind != "broken_tf":
             static.insert(0, ("base_link", "camera_link", T_base_link))
         w.put("/tf_static", w.tf(first_ns, static), first_ns, _qos(1, transient=True))
-    for i, f in enumerate(frames):
+    for i in range(pose_from, len(frames)):
+        f = frames[i]
         ns = int(round(f.stamp_s * 1e9))
-        base = f.T_world_base
-        odom = [(ns, base)]
-        if i + 1 < len(frames):  # and one between frames, so the join interpolates
+        odom = [(ns, f.T_world_base)]
+        if i + 1 < len(frames):
             mid = (ns + int(round(frames[i + 1].stamp_s * 1e9))) // 2
-            odom.append((mid, interpolate_pose(base, frames[i + 1].T_world_base, 0.5)))
+            odom.append((mid, interpolate_pose(f.T_world_base, frames[i + 1].T_world_base, 0.5)))
         for ons, T in odom:
             if kind == "nan_tf" and i == 1 and ons == ns:
                 T = np.full((4, 4), np.nan)
@@ -155,19 +154,28 @@ def write_bag(path: Path, frames: list, T_base_cam: np.ndarray, kind: str = "ali
                 w.put("/odom", w.odometry(ons, T), ons)
             else:
                 w.put("/tf", w.tf(ons, [("odom", "base_link", T)]), ons, _qos(100))
+
+
+def write_bag(path: Path, frames: list, T_base_cam: np.ndarray, kind: str = "aligned", storage: str = "mcap",
+              depth_shift_ns: int = 0, pose_from: int = 0) -> Path:
+    """kind: aligned | unaligned (CompressedImage colour, depth in its own frame) | odometry (no tf) | broken_tf
+    (tf_static lacks base_link -> camera_link) | nan_tf (a non-finite odom -> base_link)."""
+    w = BagWriter(path, storage)
+    T_colour_depth = np.linalg.inv(T_LINK_COLOUR @ T_FRAME_OPTICAL) @ T_FRAME_OPTICAL  # depth optical in colour's
+    write_static_and_odom(w, frames, T_base_cam, kind, pose_from)
+    for f in frames:
+        ns = int(round(f.stamp_s * 1e9))
         raw = depth_m_to_raw(f.depth_m, 0.001)
         h, wd = raw.shape
         w.put(f"{NS}/color/camera_info", w.info(ns, COLOUR_FRAME, f.K, wd, h), ns)
+        dns = ns + depth_shift_ns
         if kind == "unaligned":
             w.put(f"{NS}/color/image_raw/compressed", w.compressed(ns, COLOUR_FRAME, f.rgb), ns)
-            T_depth_colour = np.linalg.inv(T_colour_depth)
-            d_raw = align_depth_to_color(raw, f.K, f.K, (wd, h), T_depth_colour, 0.001)
-            dns = ns + depth_shift_ns
+            d_raw = align_depth_to_color(raw, f.K, f.K, (wd, h), np.linalg.inv(T_colour_depth), 0.001)
             w.put(f"{NS}/depth/camera_info", w.info(dns, DEPTH_FRAME, f.K, wd, h), dns)
             w.put(f"{NS}/depth/image_rect_raw", w.image(dns, DEPTH_FRAME, d_raw, "16UC1"), dns)
         else:
             w.put(f"{NS}/color/image_raw", w.image(ns, COLOUR_FRAME, f.rgb, "rgb8"), ns)
-            dns = ns + depth_shift_ns
             w.put(f"{NS}/aligned_depth_to_color/image_raw", w.image(dns, COLOUR_FRAME, raw, "16UC1"), dns)
     w.close()
     return path

@@ -21,10 +21,13 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from runtime.commands.bag_args import add_bag_args
     from runtime.commands.pose_args import add_pose_arguments
 
     add_pose_arguments(parser)
-    parser.add_argument("recording", type=Path, help="a TUM RGB-D folder or an MCAP recording with poses")
+    add_bag_args(parser)
+    parser.add_argument("recording", type=Path,
+                        help="a TUM RGB-D folder, an MCAP recording with poses or a ROS 2 bag with tf or odometry")
     parser.add_argument("--save", type=Path, required=True, help="where to write the memory (.d3m)")
     parser.add_argument("--build", type=Path, default=Path("build/demo"), help="build folder (default %(default)s)")
     parser.add_argument("--compat", default=None, help="compat profile (default: the build's)")
@@ -42,6 +45,7 @@ def main(args: argparse.Namespace) -> int:
     from runtime.artifacts.manifest import load_build
     from runtime.artifacts.sessions import SessionFactory
     from runtime.atomic_io import check_file_target
+    from runtime.commands.bag_args import bag_options
     from runtime.commands.pose_args import pose_options
     from runtime.compat import announce_compat, compat_origin, get_compat
     from runtime.memory import Memory, MemoryConfig
@@ -60,7 +64,7 @@ def main(args: argparse.Namespace) -> int:
     nets = OnnxMemoryNetworks.from_build(build, sessions)
     mem = Memory(nets, profile, MemoryConfig(feature_dim=build.feature_dim, max_points=args.max_points))
     used = 0
-    source = open_recording(args.recording, poses=pose_options(args))
+    source = open_recording(args.recording, poses=pose_options(args), bag=bag_options(args))
     with source, Perception(sessions, profile) as perception:
         total = len(source) if hasattr(source, "__len__") else None
         # a live bar on a terminal only (tqdm turns itself off without a TTY, so logs and tests stay plain)

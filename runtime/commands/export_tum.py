@@ -11,13 +11,17 @@ import numpy as np
 
 from runtime.sources.mcap_recording import McapRecording
 
-HELP = "convert an MCAP recording into a TUM RGB-D fixture folder"
+HELP = "convert an MCAP recording or a ROS 2 bag into a TUM RGB-D fixture folder"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("recording", type=Path, help="an .mcap written by `dynam3d record`")
+    from runtime.commands.bag_args import add_bag_args
+
+    parser.add_argument("recording", type=Path,
+                        help="an .mcap written by `dynam3d record`, or a ROS 2 bag (folder, .mcap, .db3)")
     parser.add_argument("--out", type=Path, required=True, help="output TUM folder")
     parser.add_argument("--force", action="store_true", help="replace --out if it exists")
+    add_bag_args(parser)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -28,7 +32,7 @@ def main(args: argparse.Namespace) -> int:
         raise RecordingError(f"--out {out}: is a file; a TUM recording is a folder: give a folder path")
     if out.exists() and any(out.iterdir()) and not args.force:
         raise RecordingError(f"--out {out}: folder exists and is not empty; choose another --out or pass --force")
-    recording = McapRecording(args.recording)
+    recording = _open(args)
     # written next to --out under a hidden name and renamed at the end: a failure leaves --out as it was
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     try:
@@ -47,6 +51,21 @@ def main(args: argparse.Namespace) -> int:
             shutil.rmtree(tmp, ignore_errors=True)
     print(f"exported {count} frames from {args.recording} to {out}")
     return 0
+
+
+def _open(args: argparse.Namespace):
+    """The project's MCAP, or a ROS 2 bag (its topics and frames from the bag flags)."""
+    from runtime.sources import bag_files
+
+    path = Path(args.recording)
+    if (path.is_dir() and (path / "metadata.yaml").exists()) or (
+            path.suffix.lower() == ".mcap" and path.is_file() and not bag_files.is_own_mcap(path)) or (
+            path.suffix.lower() == ".db3" and bag_files.is_ros_db3(path)):
+        from runtime.commands.bag_args import bag_options
+        from runtime.sources.ros_bag import RosBag
+
+        return RosBag(path, bag_options(args))
+    return McapRecording(path)
 
 
 def _export(recording, root: Path) -> int:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from runtime.commands.arg_types import folder_path, non_negative_int, positive_int
+from runtime.commands.bag_args import add_bag_args
 from runtime.commands.pose_args import add_pose_arguments
 
 DEFAULT_INSTRUCTION = (
@@ -21,8 +22,9 @@ def add_loop_arguments(parser: argparse.ArgumentParser, build_required: bool = T
                              "(sim, scout_mini_d435i). Default: sim for --source sim, else required")
     parser.add_argument("--source", default="realsense",
                         help="realsense (live D435i), sim (closed loop in the simulated world), or a recording: "
-                             ".mcap file, TUM folder, .bag/.db3 file")
+                             ".mcap file, ROS 2 bag (folder, .mcap, .db3), TUM folder, RealSense .bag/.db3 file")
     add_pose_arguments(parser)
+    add_bag_args(parser)
     parser.add_argument("--scenario", default="static", choices=("static", "dynamic"),
                         help="sim world scenario (with --source sim)")
     parser.add_argument("--seed", type=non_negative_int, default=0, help="sim world layout seed (with --source sim)")

@@ -10,6 +10,7 @@ import numpy as np
 from tqdm import tqdm
 
 from runtime.commands.arg_types import non_negative_int, positive_float, positive_int
+from runtime.commands.bag_args import add_bag_args
 from runtime.errors import ConfigError, EndOfStream, FrameTimeout, RecordingError, StorageError
 
 HELP = "record frames and poses from a source into an MCAP file"
@@ -28,9 +29,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="output .mcap file")
     parser.add_argument("--force", action="store_true", help="overwrite --out")
     parser.add_argument("--timeout-s", type=positive_float, default=2.0, help="per-frame read timeout (live cameras)")
+    add_bag_args(parser)
 
 
 def main(args: argparse.Namespace) -> int:
+    from runtime.commands.bag_args import bag_options
     from runtime.sources.mcap_recording import McapWriter
     from runtime.sources.open import is_recording_spec, open_source
     from runtime.sources.registry import SourceOptions
@@ -42,7 +45,8 @@ def main(args: argparse.Namespace) -> int:
     plugin = args.source != "realsense" and not is_recording_spec(args.source)
     limit = args.frames if args.frames is not None else (300 if args.source == "realsense" else None)
     source = open_source(args.source, SourceOptions(scenario=args.scenario, seed=args.seed, width=args.width,
-                                                    height=args.height, num_frames=args.frames if plugin else None))
+                                                    height=args.height, num_frames=args.frames if plugin else None),
+                         bag=bag_options(args))
     T_base_cam = getattr(source, "T_base_cam", None)
     if T_base_cam is None and getattr(source, "calibration", None) is not None:
         T_base_cam = getattr(source.calibration, "T_base_cam", None)
@@ -55,7 +59,7 @@ def main(args: argparse.Namespace) -> int:
             _record(source, writer, limit, args.timeout_s, T_base_cam)
             writer.close()
         except BaseException as exc:
-            _abandon(writer, args.out, exc)
+            _abandon(writer, args.out, exc, keep=not _is_bag(source))
             if isinstance(exc, OSError) and exc.errno is not None:
                 raise StorageError(
                     f"{args.out}: {exc.strerror or exc} after {writer.count} frames (errno {exc.errno}); "
@@ -95,14 +99,22 @@ def _record_frames(source, writer, limit: int | None, timeout_s: float, T_base_c
             writer.write_json("/sim/edits", frame.stamp_s, dict(edit))
 
 
-def _abandon(writer, out: Path, exc: BaseException) -> None:
-    """After a failure: finish the file if it holds frames (a valid, shorter recording), else remove it."""
+def _is_bag(source) -> bool:
+    from runtime.sources.ros_bag import RosBag
+
+    return isinstance(source, RosBag)
+
+
+def _abandon(writer, out: Path, exc: BaseException, keep: bool = True) -> None:
+    """After a failure: finish the file if it holds frames (a valid, shorter recording), else remove it. A ROS 2
+    bag's conversion (`keep` False) is removed whole: the bag is still there to convert again once fixed, and a
+    shorter copy of it would pass for the whole."""
     try:
         writer.close()
     except Exception as close_exc:  # a full disk fails the summary too: the stream reader still reads the frames
         log.warning("%s: could not finish the file (%s); it is read back without its summary", out, close_exc)
         writer.abort()
-    if writer.count == 0:
+    if writer.count == 0 or not keep:
         out.unlink(missing_ok=True)
     elif not isinstance(exc, KeyboardInterrupt):
         log.warning("%s: kept the %d frames recorded before the error", out, writer.count)

@@ -13,22 +13,27 @@ HELP = "play a recording back through the frame pipeline and print each frame"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from runtime.commands.bag_args import add_bag_args
     from runtime.commands.pose_args import add_pose_arguments
 
     add_pose_arguments(parser)
-    parser.add_argument("source", type=Path, help="an .mcap, a RealSense .bag/.db3, or a TUM folder")
+    add_bag_args(parser)
+    parser.add_argument("source", type=Path,
+                        help="an .mcap, a ROS 2 bag (folder, .mcap, .db3), a RealSense .bag/.db3, or a TUM folder")
     parser.add_argument("--max-frames", type=positive_int, default=None, help="stop after N frames")
     parser.add_argument("--min-valid-depth", type=fraction, default=0.01,
                         help="a frame with less valid depth than this share is reported as bad (0 disables)")
 
 
 def main(args: argparse.Namespace) -> int:
+    from runtime.commands.bag_args import bag_options
     from runtime.commands.pose_args import pose_options
     from runtime.sources.open import open_recording
 
     bad = 0
     n = 0
-    with open_recording(args.source, min_valid_depth=args.min_valid_depth, poses=pose_options(args)) as source:
+    with open_recording(args.source, min_valid_depth=args.min_valid_depth, poses=pose_options(args),
+                        bag=bag_options(args)) as source:
         while args.max_frames is None or n < args.max_frames:
             try:
                 f = source.read(2.0)

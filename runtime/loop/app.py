@@ -81,14 +81,16 @@ class Session(contextlib.ExitStack):
     """Owns everything opened for one run (source, base, a plugin's world and firmware); closes it in reverse."""
 
 
-def _open_recording(path: str, prepare: Callable[[Frame], object] | None = None, poses=None) -> FrameSource:
+def _open_recording(path: str, prepare: Callable[[Frame], object] | None = None, poses=None,
+                    bag=None) -> FrameSource:
     """A recording as a frame source: MCAP file, TUM folder, RealSense .bag/.db3. File readers that decode in `read`
     decode the next frames on a worker thread, as a live camera's reader thread does on the robot, and `prepare`
     (the perception's) makes each frame's model input there too."""
     from runtime.sources.open import open_recording
     from runtime.sources.read_ahead import ReadAhead
 
-    source = open_recording(path, poses=poses)  # poses: `--poses FILE` (runtime.commands.pose_args)
+    # poses: `--poses FILE` (runtime.commands.pose_args); bag: a ROS 2 bag's topics (runtime.commands.bag_args)
+    source = open_recording(path, poses=poses, bag=bag)
     return ReadAhead(source, prepare=prepare) if source.decodes_in_read else source
 
 
@@ -212,9 +214,11 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
                 else:
                     pose_of = odometry_pose_join(base, T_base_cam)
             elif is_recording_spec(args.source):
+                from runtime.commands.bag_args import bag_options
                 from runtime.commands.pose_args import pose_options
 
-                source = stack.enter_context(_open_recording(args.source, prepare, pose_options(args, T_base_cam)))
+                source = stack.enter_context(_open_recording(args.source, prepare, pose_options(args, T_base_cam),
+                                                             bag_options(args, T_base_cam)))
                 base = None
             else:  # a plugin that simulates the robot too (the sim)
                 options = SourceOptions(scenario=getattr(args, "scenario", "static"), seed=args.seed,

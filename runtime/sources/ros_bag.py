@@ -185,7 +185,8 @@ class RosBag(FrameSource):
             self.T_base_cam = np.asarray(o.T_base_cam, dtype=np.float64)
         else:
             raise PoseError(f"{self.path}: odometry places {base!r} but no /tf_static gives the camera's mount "
-                            f"({base} -> {cam}); pass --robot ROBOT.toml so its T_base_cam places the camera")
+                            f"({base} -> {cam}); pass --robot ROBOT.toml (run, profile) so its T_base_cam places the "
+                            "camera, or record the mount on /tf_static")
 
     def _pose(self, stamp_s: float) -> tuple[np.ndarray, np.ndarray | None]:
         if self.pose_mode == "tf":
