@@ -127,3 +127,47 @@ def test_fuzz_memory_file(tmp_path):
         if fresh.store.n_alive:
             failures.append(f"{seed}: a damaged file was loaded")
     assert not failures, "\n".join(failures[:10])
+
+
+@pytest.fixture(scope="module")
+def ros_bags(tum, tmp_path_factory) -> dict[str, Path]:
+    """The fixture's first frames as ROS 2 bags (realsense-ros topics, tf; tests/bag_fixtures.py), MCAP and sqlite3."""
+    import numpy as np
+
+    from tests import bag_fixtures
+
+    src = TumFolder(tum)
+    T_base_cam = src.calibration.T_base_cam
+    frames = [src.frame(i) for i in range(FRAMES)]
+    for f in frames:
+        f.T_world_base = f.T_world_cam @ np.linalg.inv(T_base_cam)
+        f.stamp_s += bag_fixtures.STAMP_OFFSET_S
+    root = tmp_path_factory.mktemp("fuzz")
+    return {storage: bag_fixtures.write_bag(root / storage, frames, T_base_cam, storage=storage)
+            for storage in ("mcap", "sqlite3")}
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_fuzz_ros_bag(ros_bags, storage, tmp_path):
+    from runtime.sources.ros_bag import RosBag
+
+    bag = tmp_path / "bag"
+    shutil.copytree(ros_bags[storage], bag)
+    (target,) = [p for p in bag.iterdir() if p.name != "metadata.yaml"]
+    originals = {p: p.read_bytes() for p in bag.iterdir()}
+    assert _read_all(RosBag(bag)) == FRAMES
+    failures: list[str] = []
+    for seed, rng in fuzzing.rngs(f"rosbag-{storage}"):
+        victim = bag / "metadata.yaml" if rng.random() < 0.2 else target
+        data = originals[victim]
+        if victim.suffix == ".yaml":
+            damaged = fuzzing.mutate_text(data.decode(), rng).encode()
+        else:
+            damaged = fuzzing.truncate(data, rng) if rng.random() < 0.5 else fuzzing.flip(data, rng)
+        victim.write_bytes(damaged)
+        try:
+            _check(failures, f"{seed} ({victim.name})", lambda: _read_all(RosBag(bag, min_valid_depth=0.01)), [bag])
+            _check(failures, f"{seed} ({victim.name}, bare file)", lambda: _read_all(RosBag(target)), [bag])
+        finally:
+            victim.write_bytes(data)
+    assert not failures, "\n".join(failures[:10])

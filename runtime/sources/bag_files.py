@@ -59,8 +59,17 @@ def check_counts(root: Path) -> None:
 
     try:
         meta = YAML(typ="safe").load((root / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-        files = [root / p for p in meta["relative_file_paths"]]
-        said = {t["topic_metadata"]["name"]: int(t["message_count"]) for t in meta["topics_with_message_count"]}
+        names = meta["relative_file_paths"]
+        topics = meta["topics_with_message_count"]
+        if not (isinstance(names, list) and all(isinstance(p, str) for p in names) and isinstance(topics, list)):
+            raise ValueError("relative_file_paths and topics_with_message_count must be lists (of file names)")
+        files = [root / p for p in names]
+        said = {}
+        for t in topics:
+            name, count = t["topic_metadata"]["name"], t["message_count"]
+            if not (isinstance(name, str) and isinstance(count, int) and not isinstance(count, bool) and count >= 0):
+                raise ValueError(f"topic {name!r} with message_count {count!r}: need a name and a count >= 0")
+            said[name] = count
     except Exception as exc:
         raise RecordingError(f"{root / 'metadata.yaml'}: not a rosbag2 metadata file ({type(exc).__name__}: {exc}); "
                              "regenerate it with `ros2 bag reindex`") from exc
