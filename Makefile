@@ -11,7 +11,7 @@ DEMO_QUANT ?= fp32
 
 .PHONY: help setup test test-fast test-robot-install lint fuzz demo build-tiny build-demo fixtures \
         bench bench-soak bench-memory bench-memory-quality bench-export bench-perception bench-policy bench-bridge bench-loop \
-        bench-sim bench-safety bench-gpu demo-remote bench-offload clean
+        bench-sim bench-safety bench-gpu demo-remote bench-offload bench-sources clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed 's/:.*## /\t/' | column -t -s "$$(printf '\t')"
@@ -91,7 +91,7 @@ fixtures: setup  ## regenerate tests/data from the sim (see tests/data/README.md
 	$(PY) -m tools.make_fixtures --out tests/data
 
 bench: bench-memory bench-memory-quality bench-export bench-perception bench-policy bench-bridge bench-loop bench-offload \
-       bench-sim bench-safety  ## every benchmark
+       bench-sim bench-safety bench-sources  ## every benchmark
 
 bench-soak: setup  ## 10,000 frames of lifelong memory: RSS, update p99, fds, points -> bench/results/soak.json
 	$(PY) -m bench.soak
@@ -119,6 +119,9 @@ bench-bridge: setup  ## deadman, stale/e-stop aborts, motion error -> bench/resu
 
 bench-loop: setup  ## per-stage step latency over the static fixture -> bench/results/loop.json
 	$(PY) -m bench.loop
+
+bench-sources: setup  ## ROS 2 bag vs own MCAP, per-frame read at 640x480, same frames -> bench/results/sources.json
+	$(PY) -m bench.sources
 
 bench-offload: setup  ## robot/workstation split over Zenoh vs local, bytes, faults -> bench/results/offload.json
 	$(PY) -m bench.offload
