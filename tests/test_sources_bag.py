@@ -3,6 +3,7 @@ for the topics, frame ids, encodings and QoS) read back as the sim's own MCAP of
 
 from __future__ import annotations
 
+import json
 import logging
 import shutil
 from pathlib import Path
@@ -218,7 +219,42 @@ def test_non_finite_pose(sim, tmp_path, capsys):
     assert "/tf message 2 transform 0 (odom -> base_link): translation [nan, nan, nan] is not finite" in err
 
 
-def test_dry_run_on_a_bag(sim, tiny_build, tmp_path):
+def test_dry_run_on_a_bag_writes_a_recording_ros_tools_read(sim, tiny_build, tmp_path):
+    """The run's recording.mcap read with the mcap library and decoded by rosbags' typestore (not our decoder):
+    the tf tree, the memory cloud and markers, the actions."""
+    from mcap.reader import make_reader
+    from rosbags.typesys import Stores, get_typestore
+
     runs = tmp_path / "runs"
     assert cli.main(["run", "--build", str(tiny_build), "--source", str(sim["aligned"]), "--robot", "sim",
-                     "--dry-run", "--max-steps", "2", "--runs-dir", str(runs), "--no-record"]) == EXIT_OK
+                     "--dry-run", "--max-steps", "3", "--runs-dir", str(runs)]) == EXIT_OK
+    (run,) = list(runs.iterdir())
+    steps = json.loads((run / "summary.json").read_text())["steps"]
+    assert steps >= 1
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    got: dict[str, list] = {}
+    with open(run / "recording.mcap", "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            if schema is not None and schema.encoding == "ros2msg":
+                got.setdefault(channel.topic, []).append(ts.deserialize_cdr(message.data, schema.name))
+    (static,) = got["/tf_static"]
+    mount = static.transforms[0]
+    assert (mount.header.frame_id, mount.child_frame_id) == ("base_link", "camera_color_optical_frame")
+    assert np.isclose(mount.transform.translation.z, sim["T_base_cam"][2, 3])
+    assert len(got["/tf"]) == steps and all(m.transforms[0].child_frame_id == "base_link" for m in got["/tf"])
+    x = got["/tf"][-1].transforms[0].transform.translation.x
+    assert np.isclose(x, sim["frames"][steps - 1].T_world_base[0, 3])
+    assert all(m.data for m in got["/dynam3d/action"]) and len(got["/dynam3d/action"]) == steps
+    (cloud,) = got["/dynam3d/memory/points"]  # step 0 only: the memory is written every 10 steps
+    assert cloud.header.frame_id == "odom" and [f.name for f in cloud.fields] == ["x", "y", "z", "rgb", "instance"]
+    assert cloud.width > 100 and cloud.data.size == cloud.width * cloud.point_step
+    xyz = cloud.data.view(np.float32).reshape(cloud.width, -1)[:, :3]
+    assert np.isfinite(xyz).all()
+    (markers,) = got["/dynam3d/memory/markers"]
+    assert markers.markers[0].action == 3 and {m.ns for m in markers.markers[1:]} <= {"instances", "zones"}
+    assert again_frames(run / "recording.mcap") == steps  # and our own reader still reads its frames
+
+
+def again_frames(path: Path) -> int:
+    with open_recording(path) as source:
+        return sum(1 for _ in source)

@@ -146,6 +146,7 @@ class Navigator:
         self.stop = stop or StopRequest()
         self.pose_of = pose_of
         self.recorder = recorder
+        self._ros_views = None  # made on the first recorded step
         self.dry_run = dry_run or base is None
         if not self.dry_run:
             # a signal mid-motion stops the base now, not after the motion; the handler only sets the bridge's flag
@@ -299,6 +300,12 @@ class Navigator:
                     result.stalls += 1
                 if self.recorder is not None:
                     self.recorder.write_frame(frame)
+                    if hasattr(self.recorder, "write_cdr"):  # tf, memory, action for ROS tools (ros_views)
+                        if self._ros_views is None:
+                            from runtime.sources.ros_views import RosViews
+
+                            self._ros_views = RosViews(self.recorder)
+                        self._ros_views.step(index, frame, self.memory, record.action)
                     self.recorder.write_json("/dynam3d/step", frame.stamp_s, vars(record))
                     for intervention in record.safety:
                         self.recorder.write_json("/dynam3d/safety", frame.stamp_s, intervention)

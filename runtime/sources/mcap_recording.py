@@ -97,6 +97,14 @@ class McapWriter:
             raise RecordingError(f"{self.path}: writer is closed")
         self._put(topic, None, to_ns(stamp_s), json.dumps(record, default=_json_default).encode())
 
+    def write_cdr(self, topic: str, schema_name: str, schema_text: str, stamp_ns: int, data: bytes) -> None:
+        """Log a CDR-encoded ROS 2 message of a schema beyond ros2_msgs' (tf, clouds, markers: `ros_views`)."""
+        if self._closed:
+            raise RecordingError(f"{self.path}: writer is closed")
+        if schema_name not in self._schema_ids:
+            self._schema_ids[schema_name] = self._w.register_schema(schema_name, "ros2msg", schema_text.encode())
+        self._put(topic, schema_name, stamp_ns, data)
+
     def write_frame(self, frame: Frame) -> None:
         """Write one frame: colour, raw depth, camera info, poses and mask when present."""
         if self._closed:
@@ -225,8 +233,8 @@ class McapRecording(FrameSource):
                 for schema, channel, message in messages:
                     if channel.message_encoding == "json":
                         item = (channel.topic, "json", message.log_time, json.loads(message.data))
-                    elif schema is None or channel.message_encoding != "cdr":
-                        continue
+                    elif schema is None or channel.message_encoding != "cdr" or channel.topic not in FRAME_TOPICS:
+                        continue  # ROS views (tf, memory clouds, markers) are for ROS tools: not decoded here
                     else:
                         dec = decoders.get(schema.id)
                         if dec is None:
