@@ -21,7 +21,8 @@ from pathlib import Path
 from bench.common import BenchRun, summary_ms
 
 CODE_PATHS = ("bench/sources.py", "runtime/sources/ros_bag.py", "runtime/sources/bag_decode.py",
-              "runtime/sources/bag_tf.py", "runtime/sources/bag_topics.py", "runtime/sources/mcap_recording.py")
+              "runtime/sources/bag_tf.py", "runtime/sources/bag_topics.py", "runtime/sources/mcap_recording.py",
+              "runtime/sources/ros_views.py")
 GOAL_EXTRA_MS_P50 = 5.0
 
 
@@ -47,6 +48,38 @@ def _pass(path: Path) -> tuple[list[float], list[float]]:
                 return wall, cpu
             wall.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
+
+
+def recorder_views(root: Path, frames: list, T_base_cam, points: int = 100_000, steps: int = 30) -> dict:
+    """What the run recorder's ROS views add to a step: tf + action each step, the memory cloud + markers of a
+    `points`-point map (50 instances, 200 zones) on the steps that write it (every 10th)."""
+    import numpy as np
+
+    from runtime.loop.viz import MemoryView
+    from runtime.sources.mcap_recording import McapWriter
+    from runtime.sources.ros_views import CLOUD_TOPIC, MARKERS_TOPIC, RosViews
+
+    rng = np.random.default_rng(0)
+    ids = rng.integers(-1, 50, points)
+    view = MemoryView(rng.uniform(-5, 5, (points, 3)).astype(np.float32), rng.integers(0, 255, (points, 3), np.uint8),
+                      ids, rng.uniform(-5, 5, (200, 3)).astype(np.float32), np.full((200, 3), 0.25, np.float32))
+    step_s, memory_s = [], []
+    with McapWriter(root / "views.mcap", T_base_cam=T_base_cam) as w:
+        views = RosViews(w)
+        for i in range(steps):
+            f = frames[i % len(frames)]
+            t0 = time.perf_counter()
+            views.step(i, f, None, "move forward 2 steps.")  # no memory object: tf, tf_static, action only
+            step_s.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            ns = int(f.stamp_s * 1e9) + i
+            views._put(CLOUD_TOPIC, views.cloud(ns, view.points, view.colours_rgb, view.instance_ids), ns)
+            views._put(MARKERS_TOPIC, views.markers(ns, view), ns)
+            memory_s.append(time.perf_counter() - t0)
+    every = RosViews(None).memory_every_steps
+    mem = summary_ms(memory_s)
+    return {"tf_action_ms": summary_ms(step_s), f"memory_{points}_points_ms": mem, "memory_every_steps": every,
+            "mean_per_step_ms": summary_ms(step_s)["p50"] + mem["p50"] / every}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -83,6 +116,7 @@ def main(argv: list[str] | None = None) -> int:
                 assert len(w_) == len(frames), (name, len(w_))
                 walls[name] += w_
                 cpus[name] += c_
+        views = recorder_views(root, frames, T_base_cam)
     res: dict = {"frames": len(frames), "passes": args.passes, "resolution": [args.width, args.height],
                  "read_ms": {k: summary_ms(v) for k, v in walls.items()},
                  "read_cpu_ms": {k: summary_ms(v) for k, v in cpus.items()}}
@@ -91,10 +125,12 @@ def main(argv: list[str] | None = None) -> int:
                            for k in ("bag_mcap", "bag_sqlite3")}
     res["bag_extra_cpu_ms_p50"] = {k: res["read_cpu_ms"][k]["p50"] - res["read_cpu_ms"]["own_mcap"]["p50"]
                                    for k in ("bag_mcap", "bag_sqlite3")}
+    res["recorder_ros_views"] = views
     res["goals"] = {"bag_extra_ms_p50": GOAL_EXTRA_MS_P50,
                     "met": all(v["p50"] <= GOAL_EXTRA_MS_P50 for v in res["bag_extra_ms"].values())}
     run.write(args.out, res, CODE_PATHS, extra_versions=("rosbags", "mcap"))
-    print(json.dumps({k: res[k] for k in ("read_ms", "bag_extra_ms", "bag_extra_cpu_ms_p50", "goals")}, indent=2))
+    print(json.dumps({k: res[k] for k in ("read_ms", "bag_extra_ms", "bag_extra_cpu_ms_p50", "recorder_ros_views",
+                                           "goals")}, indent=2))
     return 0
 
 

@@ -110,13 +110,18 @@ class RosViews:
         """A box around each instance's points (its colour) and one cube list of the zone cells, after a DELETEALL."""
         Marker = self._t("visualization_msgs/msg/Marker")
         out = [self._marker(Marker, ns, "all", 0, DELETEALL, np.zeros(3), np.ones(3), (0, 0, 0))]
-        ids = view.instance_ids
-        for iid in np.unique(ids[ids >= 0]):
-            pts = view.points[ids == iid]
-            lo, hi = pts.min(axis=0), pts.max(axis=0)
-            colour = tuple(int(x) for x in view.colours_rgb[np.flatnonzero(ids == iid)[0]])
-            out.append(self._marker(Marker, ns, "instances", int(iid), CUBE, (lo + hi) / 2,
-                                    np.maximum(hi - lo, 0.02), colour, alpha=0.4))
+        ids = np.asarray(view.instance_ids)
+        rows = np.flatnonzero(ids >= 0)
+        rows = rows[np.argsort(ids[rows], kind="stable")]  # one sort, then each instance is a run of rows
+        if rows.size:
+            sorted_ids = ids[rows]
+            starts = np.flatnonzero(np.r_[True, sorted_ids[1:] != sorted_ids[:-1]])
+            pts = np.asarray(view.points, np.float32)[rows]
+            los, his = np.minimum.reduceat(pts, starts), np.maximum.reduceat(pts, starts)
+            for iid, first, lo, hi in zip(sorted_ids[starts], rows[starts], los, his, strict=True):
+                colour = tuple(int(x) for x in view.colours_rgb[first])
+                out.append(self._marker(Marker, ns, "instances", int(iid), CUBE, (lo + hi) / 2,
+                                        np.maximum(hi - lo, 0.02), colour, alpha=0.4))
         if len(view.zone_centres):
             zones = self._marker(Marker, ns, "zones", 0, CUBE_LIST, np.zeros(3), view.zone_half_sizes[0] * 2,
                                  (0, 120, 200), alpha=0.3)
