@@ -201,6 +201,25 @@ def _bag_with_colour(tmp_path: Path, sim, **image) -> Path:
     return path
 
 
+def test_bgr8_colour_and_32fc1_depth_in_metres(sim, tmp_path):
+    """Encodings other drivers use (ZED: bgra/32FC1 m; OpenCV pipelines: bgr8): read to the same frame."""
+    path = tmp_path / "bgr"
+    w = bf.BagWriter(path)
+    frames = sim["frames"]
+    bf.write_static_and_odom(w, frames, sim["T_base_cam"])
+    for f in frames:
+        ns = int(round(f.stamp_s * 1e9))
+        depth_m = np.where(f.depth_m > 0, f.depth_m, np.nan).astype(np.float32)  # NaN = no depth, as ZED writes it
+        w.put(f"{bf.NS}/color/camera_info", w.info(ns, bf.COLOUR_FRAME, f.K, f.width, f.height), ns)
+        w.put(f"{bf.NS}/color/image_raw", w.image(ns, bf.COLOUR_FRAME, f.rgb[:, :, ::-1], "bgr8"), ns)
+        w.put(f"{bf.NS}/aligned_depth_to_color/image_raw", w.image(ns, bf.COLOUR_FRAME, depth_m, "32FC1"), ns)
+    w.close()
+    for a, truth in zip(_read(path), frames, strict=True):
+        assert np.array_equal(a.rgb, truth.rgb)
+        assert np.array_equal(a.depth_m > 0, truth.depth_m > 0)
+        assert np.abs(a.depth_m - truth.depth_m).max() <= 0.0005 + 1e-6  # stored as mm
+
+
 def test_unknown_encoding(sim, tmp_path, capsys):
     err = _refused(tmp_path, _bag_with_colour(tmp_path, sim, encoding="yuv422"), capsys)
     assert "/camera/camera/color/image_raw message 1: colour encoding 'yuv422' is not supported" in err
