@@ -239,9 +239,9 @@ def test_non_finite_pose(sim, tmp_path, capsys):
 
 
 def test_dry_run_on_a_bag_writes_a_recording_ros_tools_read(sim, tiny_build, tmp_path):
-    """The run's recording.mcap read with the mcap library and decoded by rosbags' typestore (not our decoder):
-    the tf tree, the memory cloud and markers, the actions."""
-    from mcap.reader import make_reader
+    """The run's recording.mcap read with rosbags (not our decoder): the tf tree, the memory cloud and markers, the
+    actions; its JSON channels are schemaless, so rosbags opens the file."""
+    from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
     runs = tmp_path / "runs"
@@ -252,10 +252,11 @@ def test_dry_run_on_a_bag_writes_a_recording_ros_tools_read(sim, tiny_build, tmp
     assert steps >= 1
     ts = get_typestore(Stores.ROS2_HUMBLE)
     got: dict[str, list] = {}
-    with open(run / "recording.mcap", "rb") as f:
-        for schema, channel, message in make_reader(f).iter_messages():
-            if schema is not None and schema.encoding == "ros2msg":
-                got.setdefault(channel.topic, []).append(ts.deserialize_cdr(message.data, schema.name))
+    with AnyReader([run / "recording.mcap"], default_typestore=ts) as reader:
+        ros = [c for c in reader.connections if c.msgtype != "__schemaless__"]
+        assert {c.topic for c in reader.connections} - {c.topic for c in ros} >= {"/dynam3d/step"}
+        for conn, _, raw in reader.messages(connections=ros):
+            got.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype))
     (static,) = got["/tf_static"]
     mount = static.transforms[0]
     assert (mount.header.frame_id, mount.child_frame_id) == ("base_link", "camera_color_optical_frame")

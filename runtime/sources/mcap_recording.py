@@ -68,9 +68,6 @@ class McapWriter:
             name: self._w.register_schema(name, SchemaEncoding.ROS2, text.encode())
             for name, text in ros2_msgs.SCHEMAS.items()
         }
-        self._json_schema = self._w.register_schema(
-            "dynam3d/json", SchemaEncoding.JSONSchema, json.dumps({"type": "object"}).encode()
-        )
         self._channels: dict[str, int] = {}
         self._cdr, self._json = MessageEncoding.CDR, MessageEncoding.JSON
         self.T_base_cam = None if T_base_cam is None else np.asarray(T_base_cam, dtype=np.float64)
@@ -82,7 +79,9 @@ class McapWriter:
         ch = self._channels.get(topic)
         if ch is None:
             if schema is None:
-                ch = self._w.register_channel(topic, self._json, self._json_schema)
+                # schemaless JSON (schema id 0, MCAP's self-describing encoding): Foxglove shows it, and ROS 2
+                # readers (rosbags, ros2 bag) that know no JSON schema encoding still open the file
+                ch = self._w.register_channel(topic, self._json, 0)
             else:
                 ch = self._w.register_channel(topic, self._cdr, self._schema_ids[schema])
             self._channels[topic] = ch
