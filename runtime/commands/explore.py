@@ -21,11 +21,14 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from runtime.commands.bag_args import add_bag_args
     from runtime.commands.pose_args import add_pose_arguments, add_robot_argument
 
     add_pose_arguments(parser)
-    add_robot_argument(parser, "its T_base_cam places the camera for --poses-frame base")
-    parser.add_argument("recording", type=Path, help="a TUM RGB-D folder or an MCAP recording with poses")
+    add_robot_argument(parser, "its T_base_cam places the camera for --poses-frame base and on odometry-only bags")
+    add_bag_args(parser)
+    parser.add_argument("recording", type=Path,
+                        help="a TUM RGB-D folder, an MCAP recording with poses or a ROS 2 bag with tf or odometry")
     parser.add_argument("--save", type=Path, required=True, help="where to write the memory (.d3m)")
     parser.add_argument("--force", action="store_true", help="overwrite an existing --save file")
     parser.add_argument("--build", type=Path, default=Path("build/demo"), help="build folder (default %(default)s)")
@@ -47,6 +50,7 @@ def main(args: argparse.Namespace) -> int:
     from runtime.artifacts.manifest import load_build
     from runtime.artifacts.sessions import SessionFactory
     from runtime.atomic_io import check_file_target
+    from runtime.commands.bag_args import bag_options
     from runtime.commands.pose_args import pose_options, robot_T_base_cam, world_up_mode
     from runtime.compat import announce_compat, compat_origin, get_compat
     from runtime.memory import Memory, MemoryConfig
@@ -67,8 +71,9 @@ def main(args: argparse.Namespace) -> int:
     nets = OnnxMemoryNetworks.from_build(build, sessions)
     mem = Memory(nets, profile, MemoryConfig(feature_dim=build.feature_dim, max_points=args.max_points))
     used = 0
-    source = open_recording(args.recording, poses=pose_options(args, robot_T_base_cam(args)),
-                            world_up=world_up_mode(args))
+    T_base_cam = robot_T_base_cam(args)
+    source = open_recording(args.recording, poses=pose_options(args, T_base_cam), world_up=world_up_mode(args),
+                            bag=bag_options(args, T_base_cam))
     with source, Perception(sessions, profile) as perception:
         total = len(source) if hasattr(source, "__len__") else None
         # a live bar on a terminal only (tqdm turns itself off without a TTY, so logs and tests stay plain)

@@ -85,7 +85,7 @@ class Session(contextlib.ExitStack):
 
 
 def _open_recording(path: str, prepare: Callable[[Frame], object] | None = None, poses=None,
-                    world_up: str = "z") -> FrameSource:
+                    world_up: str = "z", bag=None) -> FrameSource:
     """A recording as a frame source: MCAP file, TUM folder, RealSense .bag/.db3. File readers that decode in `read`
     decode the next frames on a worker thread, as a live camera's reader thread does on the robot, and `prepare`
     (the perception's) makes each frame's model input there too. `world_up_summary` says what `--world-up` found
@@ -93,8 +93,9 @@ def _open_recording(path: str, prepare: Callable[[Frame], object] | None = None,
     from runtime.sources.open import open_recording
     from runtime.sources.read_ahead import ReadAhead
 
-    # poses: `--poses FILE`, world_up: `--world-up` (runtime.commands.pose_args)
-    source = open_recording(path, poses=poses, world_up=world_up)
+    # poses: `--poses FILE`, world_up: `--world-up` (runtime.commands.pose_args); bag: a ROS 2 bag's topics
+    # (runtime.commands.bag_args)
+    source = open_recording(path, poses=poses, world_up=world_up, bag=bag)
     summary = source.summary() if world_up != "z" and hasattr(source, "summary") else None
     if source.decodes_in_read:
         source = ReadAhead(source, prepare=prepare)
@@ -245,11 +246,13 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
                     else:
                         pose_of = odometry_pose_join(base, T_base_cam)
                 elif is_recording_spec(args.source):
+                    from runtime.commands.bag_args import bag_options
                     from runtime.commands.pose_args import pose_options, world_up_mode
 
                     # a recording's own T_base_cam wins unless --robot is given (the default robot file is the sim's)
-                    poses = pose_options(args, T_base_cam if args.robot is not None else None)
-                    source = stack.enter_context(_open_recording(args.source, prepare, poses, world_up_mode(args)))
+                    robot_T = T_base_cam if args.robot is not None else None
+                    source = stack.enter_context(_open_recording(args.source, prepare, pose_options(args, robot_T),
+                                                                 world_up_mode(args), bag_options(args, robot_T)))
                     world_up = source.world_up_summary
                     base = None
                 else:  # a plugin that simulates the robot too (the sim)

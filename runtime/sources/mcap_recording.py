@@ -68,9 +68,6 @@ class McapWriter:
             name: self._w.register_schema(name, SchemaEncoding.ROS2, text.encode())
             for name, text in ros2_msgs.SCHEMAS.items()
         }
-        self._json_schema = self._w.register_schema(
-            "dynam3d/json", SchemaEncoding.JSONSchema, json.dumps({"type": "object"}).encode()
-        )
         self._channels: dict[str, int] = {}
         self._cdr, self._json = MessageEncoding.CDR, MessageEncoding.JSON
         self.T_base_cam = None if T_base_cam is None else np.asarray(T_base_cam, dtype=np.float64)
@@ -82,7 +79,9 @@ class McapWriter:
         ch = self._channels.get(topic)
         if ch is None:
             if schema is None:
-                ch = self._w.register_channel(topic, self._json, self._json_schema)
+                # schemaless JSON (schema id 0, MCAP's self-describing encoding): Foxglove shows it, and ROS 2
+                # readers (rosbags, ros2 bag) that know no JSON schema encoding still open the file
+                ch = self._w.register_channel(topic, self._json, 0)
             else:
                 ch = self._w.register_channel(topic, self._cdr, self._schema_ids[schema])
             self._channels[topic] = ch
@@ -96,6 +95,14 @@ class McapWriter:
         if self._closed:
             raise RecordingError(f"{self.path}: writer is closed")
         self._put(topic, None, to_ns(stamp_s), json.dumps(record, default=_json_default).encode())
+
+    def write_cdr(self, topic: str, schema_name: str, schema_text: str, stamp_ns: int, data: bytes) -> None:
+        """Log a CDR-encoded ROS 2 message of a schema beyond ros2_msgs' (tf, clouds, markers: `ros_views`)."""
+        if self._closed:
+            raise RecordingError(f"{self.path}: writer is closed")
+        if schema_name not in self._schema_ids:
+            self._schema_ids[schema_name] = self._w.register_schema(schema_name, "ros2msg", schema_text.encode())
+        self._put(topic, schema_name, stamp_ns, data)
 
     def write_frame(self, frame: Frame) -> None:
         """Write one frame: colour, raw depth, camera info, poses and mask when present."""
@@ -226,8 +233,8 @@ class McapRecording(FrameSource):
                 for schema, channel, message in messages:
                     if channel.message_encoding == "json":
                         item = (channel.topic, "json", message.log_time, json.loads(message.data))
-                    elif schema is None or channel.message_encoding != "cdr":
-                        continue
+                    elif schema is None or channel.message_encoding != "cdr" or channel.topic not in FRAME_TOPICS:
+                        continue  # ROS views (tf, memory clouds, markers) are for ROS tools: not decoded here
                     else:
                         dec = decoders.get(schema.id)
                         if dec is None:
