@@ -20,6 +20,7 @@ from scipy.spatial.transform import Rotation
 from firmware_bridge.errors import BridgeError
 from firmware_bridge.factory import check_limits
 from firmware_bridge.limits import BaseLimits, get_base_limits
+from runtime.config.lidar import LidarConfig
 from runtime.errors import ConfigError
 from runtime.remote.settings import RemoteConfig
 from runtime.safety.config import SafetyConfig
@@ -202,10 +203,12 @@ class RobotConfig:
     loop: LoopConfig = field(default_factory=LoopConfig)
     memory: MemoryLimits = field(default_factory=MemoryLimits)
     remote: RemoteConfig = field(default_factory=RemoteConfig)  # dynam3d run --remote (runtime/remote/settings.py)
+    lidar: LidarConfig = field(default_factory=LidarConfig)  # a 2D lidar beside the camera (runtime/config/lidar.py)
 
 
 _SECTIONS = {"camera": CameraConfig, "extrinsic": ExtrinsicConfig, "base": BaseConfig, "body": Footprint,
-             "safety": SafetyConfig, "loop": LoopConfig, "memory": MemoryLimits, "remote": RemoteConfig}
+             "safety": SafetyConfig, "loop": LoopConfig, "memory": MemoryLimits, "remote": RemoteConfig,
+             "lidar": LidarConfig}
 
 
 def _type_error(key: str, want: str, value: object) -> ConfigError:

@@ -9,6 +9,10 @@ Order of one action "turn by a, then forward by d":
    (the post-turn corridor is mostly outside the pre-turn view) and on the memory, placed with the new pose;
 4. the forward runs under the collision monitor (stop zone, slow zone, camera silence).
 
+With a 2D lidar (the monitor's `lidar`), each check also takes the lidar's echoes, kept in the gate's lidar map in
+the odometry frame (`ScanObstacleMap`, fed by every scan the monitor sees while moving): the turn is checked against
+the whole circle. A stale or failed lidar refuses the motion.
+
 A monitor stop latches the bridge; it is no fault of the base, so the driver `reset()`s it and the loop decides again
 on a fresh frame. Gate reasons and interventions go into the step record.
 """
@@ -23,9 +27,11 @@ from typing import Any
 import numpy as np
 
 from runtime.frames import Frame
-from runtime.safety.collision_monitor import CollisionMonitor
-from runtime.safety.gate import ObstacleGate
+from runtime.safety.collision_monitor import STOP_KINDS, CollisionMonitor
+from runtime.safety.gate import GateDecision, ObstacleGate
 from runtime.safety.local_map import LocalObstacleMap
+from runtime.safety.scan_map import ScanObstacleMap, T_from_pose
+from runtime.sensors.lidar.scan import LidarError
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +48,33 @@ class Driver:
         self.local_map = LocalObstacleMap(gate.T_base_cam, gate.footprint, gate.config)
         if monitor is not None and pose_of is not None:  # frames seen while moving, placed with odometry on arrival
             monitor.on_frame = lambda frame: self.local_map.add(pose_of(frame))
+        self.lidar = monitor.lidar if monitor is not None and base is not None else None
+        self.scan_map = ScanObstacleMap(self.lidar.mount) if self.lidar is not None else None
+        if self.lidar is not None:
+            monitor.on_scan = self._add_scan
+
+    def _odometry_T(self) -> np.ndarray | None:
+        try:
+            x, y, yaw, _ = self.base.pose()
+        except Exception:  # noqa: BLE001 - no odometry yet: the scan alone, in the base frame
+            return None
+        return T_from_pose(x, y, yaw)
+
+    def _add_scan(self, got: Any) -> None:
+        T = self._odometry_T()
+        if T is not None:
+            self.scan_map.add(got.scan, T)
+
+    def lidar_points(self) -> np.ndarray | None:
+        """Base-frame lidar evidence now (the map around the newest scan); `LidarError` when the lidar is stale."""
+        if self.lidar is None:
+            return None
+        got = self.lidar.latest()
+        T = self._odometry_T()
+        if T is None:
+            return got.points_base
+        self.scan_map.add(got.scan, T)
+        return self.scan_map.points_base(T)
 
     def memory_points(self) -> np.ndarray:
         """The gate's own recent obstacle points and the model memory's points, world frame."""
@@ -55,7 +88,11 @@ class Driver:
         """Gate the whole action on the decision's frame: (allowed turn, allowed forward, reasons)."""
         reasons = []
         self.local_map.add(frame)
-        ev = self.gate.evidence(frame, self.memory_points(), frame.T_world_base)
+        try:
+            lidar = self.lidar_points()
+        except LidarError as exc:
+            return 0.0, 0.0, [f"motion refused: {exc}"]
+        ev = self.gate.evidence(frame, self.memory_points(), frame.T_world_base, lidar)
         turn = self.gate.check_turn(turn_rad, frame, evidence=ev)
         if turn.reason:
             reasons.append(turn.reason)
@@ -85,7 +122,11 @@ class Driver:
                     forward = 0.0
                 else:
                     self.local_map.add(fresh)
-                    again = self.gate.check_forward(forward, fresh, self.memory_points(), fresh.T_world_base)
+                    try:
+                        ev = self.gate.evidence(fresh, self.memory_points(), fresh.T_world_base, self.lidar_points())
+                        again = self.gate.check_forward(forward, fresh, evidence=ev)
+                    except LidarError as exc:
+                        again = GateDecision("forward", forward, 0.0, None, f"forward refused: {exc}")
                     if again.reason:
                         reasons.append(again.reason + " (frame after the turn)")
                         record.gate_decisions += 1
@@ -105,7 +146,7 @@ class Driver:
         out = result.as_dict()
         record.motions.append(out)
         record.safety.extend(interventions)
-        if any(i["kind"] in ("stop_zone", "camera_silent") for i in interventions):
+        if any(i["kind"] in STOP_KINDS for i in interventions):
             out["bridge_reason"], out["reason"] = out["reason"], "monitor_stop"
             out["ok"] = False
             self._reset_after_monitor_stop(record)

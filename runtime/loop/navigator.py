@@ -25,7 +25,7 @@ from runtime.loop.drive import Driver
 from runtime.loop.shutdown import StopRequest
 from runtime.loop.step_provider import LocalStepProvider, StepHalted, StepProvider
 from runtime.profiling import StageTimer
-from runtime.safety.collision_monitor import CollisionMonitor
+from runtime.safety.collision_monitor import STOP_KINDS, CollisionMonitor
 from runtime.safety.gate import ObstacleGate
 from runtime.sources import FrameSource
 
@@ -64,7 +64,7 @@ class StepRecord:
         ) or ("dry-run" if self.note == "dry-run" else "no motion")
         extra = f" | {self.gate}" if self.gate else ""
         extra += f" | {self.note}" if self.note and self.note != "dry-run" else ""
-        stops = [i["kind"] for i in self.safety if i["kind"] in ("stop_zone", "camera_silent")]
+        stops = [i["kind"] for i in self.safety if i["kind"] in STOP_KINDS]
         extra += f" | monitor: {', '.join(stops)}" if stops else ""
         extra += f" | CONTACT x{self.contacts}" if self.contacts else ""
         return (
@@ -93,7 +93,7 @@ class EpisodeResult:
 
     @property
     def monitor_interventions(self) -> int:
-        return sum(1 for s in self.steps for i in s.safety if i["kind"] in ("stop_zone", "camera_silent"))
+        return sum(1 for s in self.steps for i in s.safety if i["kind"] in STOP_KINDS)
 
     @property
     def exit_code(self) -> int:

@@ -11,6 +11,11 @@ ahead of the bumper, as wide as the body plus the side margins, between the floo
 - slow zone (twice the stop zone): the bridge's discrete motions have no speed override, so the monitor cannot scale
   the speed; it reports the slow-zone entry once per motion (`applied: false`) and relies on the stop zone.
 
+With a 2D lidar (`lidar`, a `LidarFeed`), every new scan is checked too, on the caller's thread: for a forward, its
+echoes in the same zones (`min_lidar_points` of them); for a turn, the rest of the turn's sweep against the whole
+circle (the gate's turn check on the scan); each scan also goes to `on_scan` (the gate's lidar map). A scan older than
+the mount's `max_age_s`, or a lidar fault (port gone), stops the base like a silent camera (`lidar_silent`).
+
 A frame gap longer than `camera_silence_s` during any motion (turns too) stops the base. `base.stop()` latches the
 bridge; the caller decides whether to `reset()` and go on. Every intervention is returned as a dict for the step
 record and the recording.
@@ -30,12 +35,15 @@ import numpy as np
 from runtime.errors import EndOfStream, FrameError, FrameTimeout
 from runtime.safety.config import SafetyConfig
 from runtime.safety.footprint import Footprint
-from runtime.safety.gate import depth_points_base
+from runtime.safety.gate import ObstacleGate, depth_points_base
+from runtime.sensors.lidar.points import LidarFeed
+from runtime.sensors.lidar.scan import LidarError
 from runtime.sources import FrameSource
 
 log = logging.getLogger(__name__)
 
 WATCH_PERIOD_S = 0.01
+STOP_KINDS = ("stop_zone", "camera_silent", "lidar_silent")  # the interventions that stopped the base
 
 
 class CollisionMonitor:
@@ -43,7 +51,8 @@ class CollisionMonitor:
 
     def __init__(self, source: FrameSource, base: Any, T_base_cam: np.ndarray, footprint: Footprint,
                  config: SafetyConfig, max_linear_mps: float, clock: Callable[[], float] = time.monotonic,
-                 fps: float = 30.0, capture_time: Callable[[Any], float | None] | None = None) -> None:
+                 fps: float = 30.0, capture_time: Callable[[Any], float | None] | None = None,
+                 lidar: LidarFeed | None = None) -> None:
         self.source, self.base, self.footprint, self.config = source, base, footprint, config
         self.T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
         self.stop_zone_m, self.slow_zone_m = config.zones_m(max_linear_mps)
@@ -52,6 +61,10 @@ class CollisionMonitor:
         self.min_period_s = 1.0 / fps  # a camera delivers at its rate; a renderer (the sim) is paced to it
         self.capture_time = capture_time  # a frame's capture time on `clock` (None: the time read() returned)
         self.on_frame: Callable[[Any], None] | None = None  # every frame read while moving (the gate's map takes it)
+        self.lidar = lidar
+        self.on_scan: Callable[[Any], None] | None = None  # every new scan while moving (the gate's lidar map)
+        self.scans_seen = 0
+        self._turn_gate = ObstacleGate(np.eye(4), footprint, config)  # the turn check, on lidar echoes only
 
     def run(self, kind: str, amount: float, motion: Callable[[], Any]) -> tuple[Any, list[dict]]:
         """Run `motion()` (a blocking bridge call) while watching; returns its result and the interventions."""
@@ -67,6 +80,7 @@ class CollisionMonitor:
                 state.done.set()
 
         start_xy = self._odometry_xy()
+        start_yaw = self._odometry_yaw()
         mover = threading.Thread(target=drive, name="monitored-motion", daemon=True)
         reader = threading.Thread(target=self._read_loop, args=(state, kind, amount, start_xy), name="monitor-frames",
                                   daemon=True)
@@ -78,6 +92,8 @@ class CollisionMonitor:
                 self._stop(state, {"kind": "camera_silent", "silent_ms": round(silent_s * 1e3, 1),
                                    "detail": f"no frame for {silent_s * 1e3:.0f} ms during the {kind} "
                                              f"(bound {self.config.camera_silence_s * 1e3:.0f} ms): base stopped"})
+            if self.lidar is not None and not state.stopped:
+                self._watch_lidar(state, kind, amount, start_xy, start_yaw)
         mover.join()
         reader.join(timeout=self.config.camera_silence_s + 1.0)
         if "error" in holder:
@@ -114,8 +130,13 @@ class CollisionMonitor:
                 self.on_frame(frame)
 
     def _check_zones(self, state: _Watch, frame: Any, amount: float, start_xy: tuple[float, float] | None) -> None:
+        pts = depth_points_base(frame, self.T_base_cam, self.config.pixel_stride)
+        self._check_points(state, pts, self.config.min_depth_points, amount, start_xy, frame.stamp_s, "depth")
+
+    def _check_points(self, state: _Watch, pts: np.ndarray, need: int, amount: float,
+                      start_xy: tuple[float, float] | None, stamp_s: float, source: str) -> None:
+        """The stop and slow zones ahead of the bumper, on base-frame points of one source."""
         c, f = self.config, self.footprint
-        pts = depth_points_base(frame, self.T_base_cam, c.pixel_stride)
         keep = (pts[:, 2] > c.floor_clearance_m) & (pts[:, 2] < f.height_m)
         keep &= (pts[:, 1] <= f.left_m + c.side_margin_m) & (pts[:, 1] >= -f.right_m - c.side_margin_m)
         ahead = pts[keep, 0] - f.front_m
@@ -123,20 +144,54 @@ class CollisionMonitor:
         remaining = amount - self._travelled(start_xy)
         stop_reach = min(self.stop_zone_m, max(0.0, remaining) + c.stop_distance_m - 0.05)
         in_stop = np.sort(ahead[ahead <= stop_reach])
-        if in_stop.size >= c.min_depth_points:
-            nearest = float(max(in_stop[c.min_depth_points - 1], 0.0))
-            self._stop(state, {"kind": "stop_zone", "nearest_m": round(nearest, 3), "frame_stamp_s": frame.stamp_s,
+        if in_stop.size >= need:
+            nearest = float(max(in_stop[need - 1], 0.0))
+            self._stop(state, {"kind": "stop_zone", "source": source, "nearest_m": round(nearest, 3),
+                               "frame_stamp_s": stamp_s,
                                "detail": f"obstacle {nearest:.2f} m from the bumper in the {self.stop_zone_m:.2f} m "
-                                         "stop zone during the forward: base stopped"})
+                                         f"stop zone during the forward ({source}): base stopped"})
             return
         in_slow = ahead[(ahead <= self.slow_zone_m) & (ahead <= max(0.0, remaining) + c.stop_distance_m - 0.05)]
-        if in_slow.size >= c.min_depth_points and not state.slowed:
+        if in_slow.size >= need and not state.slowed:
             state.slowed = True
-            nearest = float(max(np.sort(in_slow)[c.min_depth_points - 1], 0.0))
+            nearest = float(max(np.sort(in_slow)[need - 1], 0.0))
             state.interventions.append({
-                "kind": "slow_zone", "t_s": self.clock(), "nearest_m": round(nearest, 3), "applied": False,
+                "kind": "slow_zone", "source": source, "t_s": self.clock(), "nearest_m": round(nearest, 3),
+                "applied": False,
                 "detail": f"obstacle {nearest:.2f} m from the bumper in the {self.slow_zone_m:.2f} m slow zone; the "
                           "bridge cannot scale a running motion's speed, so only the stop zone acts"})
+
+    # --- the lidar ------------------------------------------------------------------------------------------------
+    def _watch_lidar(self, state: _Watch, kind: str, amount: float, start_xy: tuple[float, float] | None,
+                     start_yaw: float | None) -> None:
+        try:
+            got = self.lidar.latest()
+        except LidarError as exc:
+            self._stop(state, {"kind": "lidar_silent", "detail": f"{exc} during the {kind}: base stopped"})
+            return
+        if got.stamp_s <= state.last_scan_s:
+            return
+        state.last_scan_s = got.stamp_s
+        self.scans_seen += 1
+        if self.on_scan is not None:
+            self.on_scan(got)
+        if kind == "forward":
+            self._check_points(state, got.points_base, self.config.min_lidar_points, amount, start_xy, got.stamp_s,
+                               "lidar")
+            return
+        turned = 0.0
+        yaw = self._odometry_yaw() if start_yaw is not None else None
+        if yaw is not None and start_yaw is not None:
+            turned = math.atan2(math.sin(yaw - start_yaw), math.cos(yaw - start_yaw))
+        remaining = amount - turned
+        if remaining * amount <= 0:
+            return
+        ev = self._turn_gate.evidence(None, lidar_points_base=got.points_base)
+        decision = self._turn_gate.check_turn(remaining, None, evidence=ev)
+        if decision.shortened:
+            self._stop(state, {"kind": "stop_zone", "source": "lidar", "frame_stamp_s": got.stamp_s,
+                               "detail": f"lidar echoes in the rest of the turn ({math.degrees(remaining):+.0f} deg "
+                                         f"left; {decision.reason}): base stopped"})
 
     def _stop(self, state: _Watch, what: dict) -> None:
         with state.lock:
@@ -157,6 +212,12 @@ class CollisionMonitor:
         except Exception:  # noqa: BLE001 - no odometry yet: the zones use the whole planned distance
             return None
 
+    def _odometry_yaw(self) -> float | None:
+        try:
+            return float(self.base.pose()[2])
+        except Exception:  # noqa: BLE001 - no odometry: the whole turn is checked
+            return None
+
     def _travelled(self, start_xy: tuple[float, float] | None) -> float:
         now = self._odometry_xy() if start_xy is not None else None
         return 0.0 if now is None or start_xy is None else math.hypot(now[0] - start_xy[0], now[1] - start_xy[1])
@@ -172,4 +233,5 @@ class _Watch:
         self.last_depth_s = now_s
         self.stopped = False
         self.slowed = False
+        self.last_scan_s = -math.inf
         self.interventions: list[dict] = []

@@ -23,6 +23,7 @@ class SafetyConfig:
     floor_clearance_m: float = 0.05  # points lower than this are floor
     min_depth_points: int = 20  # fewer depth hits than this in a region is noise
     min_memory_points: int = 3  # memory points are patch centres, far sparser than depth pixels
+    min_lidar_points: int = 3  # a 2D lidar at 1 degree shows a 5 cm table leg 1 m away as about 3 echoes
     pixel_stride: int = 2  # deproject every n-th pixel in each direction
     # collision monitor (while the base moves)
     stop_zone_m: float = 0.0  # 0: from the limits, reaction_s * v_max + monitor_margin_m (see collision_monitor.py)
@@ -38,7 +39,7 @@ class SafetyConfig:
         _number("stop_distance_m", self.stop_distance_m, 0.01, 2.0)
         _number("side_margin_m", self.side_margin_m, 0.0, 1.0)
         _number("floor_clearance_m", self.floor_clearance_m, 0.0, 0.5)
-        for name in ("min_depth_points", "min_memory_points", "pixel_stride"):
+        for name in ("min_depth_points", "min_memory_points", "min_lidar_points", "pixel_stride"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 10000:
                 raise ConfigError(f"[safety] {name} must be a whole number in [1, 10000], got {value!r}")

@@ -12,16 +12,17 @@ robot's `Footprint`:
   body's height. The distance allowed leaves `stop_distance_m` between bumper and the nearest obstacle.
 
 Evidence is the current depth image (deprojected with the frame's own K and `T_base_cam`) and the memory's points,
-which cover what the camera cannot see now (the blind zone in front of the bumper, the sides a turn sweeps). A region
-counts as occupied with `min_depth_points` depth hits or `min_memory_points` memory points. Points already inside the
-body at the current pose are ignored: they are stale (the memory of an object that moved) or noise, and a contact
-there is not something a motion could avoid.
+which cover what the camera cannot see now (the blind zone in front of the bumper, the sides a turn sweeps), and,
+on a robot with a 2D lidar, the lidar's recent echoes all around the body (`runtime/safety/scan_map.py`). A region
+counts as occupied with `min_depth_points` depth hits, `min_memory_points` memory points or `min_lidar_points` echoes.
+Points already inside the body at the current pose are ignored: they are stale (the memory of an object that moved)
+or noise, and a contact there is not something a motion could avoid.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -60,10 +61,12 @@ class GateDecision:
 
 @dataclass
 class Evidence:
-    """Obstacle points in the base frame (height-filtered, outside the body now): depth hits and memory points."""
+    """Obstacle points in the base frame (height-filtered, outside the body now): depth hits, memory points and
+    lidar echoes."""
 
     depth: np.ndarray  # Nx2 (x, y)
     memory: np.ndarray  # Mx2
+    lidar: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # Lx2
 
 
 class ObstacleGate:
@@ -85,15 +88,16 @@ class ObstacleGate:
         return depth_points_base(frame, self.T_base_cam, self.config.pixel_stride)
 
     def evidence(self, frame: Frame | None, memory_points_world: np.ndarray | None = None,
-                 T_world_base: np.ndarray | None = None) -> Evidence:
-        """Obstacle points around the robot now, from `frame`'s depth and the memory (world points)."""
+                 T_world_base: np.ndarray | None = None, lidar_points_base: np.ndarray | None = None) -> Evidence:
+        """Obstacle points around the robot now, from `frame`'s depth, the memory (world points) and the lidar."""
         depth = self.depth_points_base(frame) if frame is not None else np.zeros((0, 3))
         memory = np.zeros((0, 3))
         if memory_points_world is not None and len(memory_points_world) and T_world_base is not None:
             T_base_world = np.linalg.inv(T_world_base)
             pts = np.asarray(memory_points_world, dtype=np.float64)
             memory = pts @ T_base_world[:3, :3].T + T_base_world[:3, 3]
-        return Evidence(self._obstacles(depth), self._obstacles(memory))
+        lidar = np.zeros((0, 3)) if lidar_points_base is None else np.asarray(lidar_points_base, dtype=np.float64)
+        return Evidence(self._obstacles(depth), self._obstacles(memory), self._obstacles(lidar.reshape(-1, 3)))
 
     def _obstacles(self, pts: np.ndarray) -> np.ndarray:
         z = pts[:, 2]
@@ -104,6 +108,9 @@ class ObstacleGate:
     def _occupied(self, ev: Evidence, depth_mask: np.ndarray, memory_mask: np.ndarray) -> bool:
         c = self.config
         return int(depth_mask.sum()) >= c.min_depth_points or int(memory_mask.sum()) >= c.min_memory_points
+
+    def _occupied_lidar(self, lidar_mask: np.ndarray) -> bool:
+        return int(lidar_mask.sum()) >= self.config.min_lidar_points
 
     # --- the turn ------------------------------------------------------------------------------------------------
     def check_turn(self, angle_rad: float, frame: Frame | None, memory_points_world: np.ndarray | None = None,
@@ -116,12 +123,16 @@ class ObstacleGate:
         r = math.hypot(max(f.front_m, f.rear_m) + m, max(f.left_m, f.right_m) + m)  # the grown body's corner
         near_d = ev.depth[np.hypot(ev.depth[:, 0], ev.depth[:, 1]) <= r]
         near_m = ev.memory[np.hypot(ev.memory[:, 0], ev.memory[:, 1]) <= r]
-        if len(near_d) < self.config.min_depth_points and len(near_m) < self.config.min_memory_points:
+        near_l = ev.lidar[np.hypot(ev.lidar[:, 0], ev.lidar[:, 1]) <= r]
+        c = self.config
+        if (len(near_d) < c.min_depth_points and len(near_m) < c.min_memory_points
+                and len(near_l) < c.min_lidar_points):
             return GateDecision("turn", angle_rad, angle_rad, None, "")
         n = max(1, math.ceil(abs(angle_rad) / TURN_SAMPLE_RAD))
         blocked_at = None
         for phi in np.linspace(0.0, angle_rad, n + 1)[1:]:
-            if self._occupied(ev, self._inside_at(near_d, phi), self._inside_at(near_m, phi)):
+            if (self._occupied(ev, self._inside_at(near_d, phi), self._inside_at(near_m, phi))
+                    or self._occupied_lidar(self._inside_at(near_l, phi))):
                 blocked_at = float(phi)
                 break
         if blocked_at is None:
@@ -166,7 +177,9 @@ class ObstacleGate:
         """Bumper-to-obstacle distance of the nearest occupied point in the corridor up to `reach_m` past the bumper
         (robust: the n-th nearest hit of each kind), or None when the corridor is clear."""
         best = None
-        for pts, need in ((ev.depth, self.config.min_depth_points), (ev.memory, self.config.min_memory_points)):
+        c = self.config
+        for pts, need in ((ev.depth, c.min_depth_points), (ev.memory, c.min_memory_points),
+                          (ev.lidar, c.min_lidar_points)):
             ahead = self._ahead_m(pts, reach_m, heading_rad)
             if ahead.size >= need:
                 d = float(np.partition(ahead, need - 1)[need - 1])
