@@ -108,7 +108,14 @@ class SimSourcePlugin:
         if base is not None:
             pose_of = odometry_pose_join(base, world.T_base_cam, T_from_xy_yaw(*origin))
         monitor_source = MonitorView(world, firmware.true_pose, origin)
-        return ClosedLoop(source, base, pose_of, world.T_base_cam, contacts, monitor_source)
+        lidar_port = None
+        if options.lidar is not None and options.lidar.enabled:  # [lidar] in the robot file: ray casts on a pty
+            from sim.lidar import start_sim_lidar
+
+            sim_lidar = start_sim_lidar(world, firmware.true_pose, origin, options.lidar, b, seed=options.seed)
+            stack.callback(sim_lidar.stop)
+            lidar_port = sim_lidar.port
+        return ClosedLoop(source, base, pose_of, world.T_base_cam, contacts, monitor_source, lidar_port)
 
 
 plugin = SimSourcePlugin()

@@ -10,7 +10,7 @@ rpy_rad = [0.0, 0.0, 0.0]         # yaw turns the lidar's 0 degrees; the scan pl
 range_min_m = 0.15                # echoes nearer than this are the lidar's own housing or noise
 range_max_m = 8.0
 hidden_sectors_deg = [[150, 210]] # bearings (lidar frame, counter-clockwise from its x) the mast hides
-max_age_s = 0.3                   # a scan older than this stops the base, like a silent camera
+max_age_s = 0.5                   # a scan older than this stops the base, like a silent camera
 ```
 """
 
@@ -44,7 +44,7 @@ class LidarConfig:
     range_min_m: float = 0.15
     range_max_m: float = 8.0
     hidden_sectors_deg: tuple[tuple[float, float], ...] = ()
-    max_age_s: float = 0.3
+    max_age_s: float = 0.5  # A1 at its default 5.5 Hz: a scan ends every 0.18 s; this allows two late ones
     timeout_s: float = 2.0  # start-up: answers to requests, and the first scan
 
     def __post_init__(self) -> None:

@@ -110,6 +110,19 @@ def _open_live(robot: RobotConfig, args: argparse.Namespace, stack: Session,
     return source, base
 
 
+def _open_lidar(robot: RobotConfig, port: str, stack: Session) -> Any:
+    """The robot file's lidar (or the sim's twin on `port`), started and waiting for its first scan."""
+    from runtime.sensors.lidar import RPLidar
+    from runtime.sensors.lidar.points import LidarFeed
+
+    mount = robot.lidar
+    reader = RPLidar(port, mount.model, mount.baudrate, timeout_s=mount.timeout_s).start()
+    stack.callback(reader.close)
+    reader.read(mount.timeout_s)  # LidarTimeout (exit 1, with the fix) when it does not spin up
+    log.info("lidar %s on %s: %s, health %s", mount.model, port, reader.info, reader.health)
+    return LidarFeed(reader, mount)
+
+
 def interactive_reset(base: Any) -> Any:
     """`on_halt` for a terminal: after a latched stop, wait for the operator to clear the cause and press Enter, then
     `reset()` the base (refused while the e-stop is still engaged). Without a terminal the episode ends instead."""
@@ -203,6 +216,7 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
             contacts = None
             capture_time = None
             monitor_source = None
+            lidar_port = robot.lidar.port or None
             T_base_cam = robot.extrinsic.T_base_cam()
             if args.source == "realsense":
                 source, base = _open_live(robot, args, stack, prepare)
@@ -219,11 +233,11 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
             else:  # a plugin that simulates the robot too (the sim)
                 options = SourceOptions(scenario=getattr(args, "scenario", "static"), seed=args.seed,
                                         width=robot.camera.color_width, height=robot.camera.color_height,
-                                        body=robot.body)
+                                        body=robot.body, lidar=robot.lidar if robot.lidar.enabled else None)
                 rig = source_plugin(args.source).open_closed_loop(options, robot.base.base_limits(), args.dry_run,
                                                                   stack)
                 source, base, pose_of, T_base_cam = rig.source, rig.base, rig.pose_of, rig.T_base_cam
-                contacts, monitor_source = rig.contacts, rig.monitor_source
+                contacts, monitor_source, lidar_port = rig.contacts, rig.monitor_source, rig.lidar_port
                 capture_time = _stamp_is_monotonic  # the sim stamps frames with time.monotonic at render
             recorder = None
             if not args.no_record:
@@ -234,9 +248,10 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
             gate = ObstacleGate(T_base_cam, robot.body, robot.safety, MOVE_STEP_M, TURN_STEP_RAD)
             monitor = None
             if base is not None and not args.dry_run:
+                lidar = _open_lidar(robot, lidar_port, stack) if robot.lidar.enabled and lidar_port else None
                 monitor = CollisionMonitor(monitor_source or source, base, T_base_cam, robot.body, robot.safety,
                                            robot.base.base_limits().max_linear_mps, fps=robot.camera.fps,
-                                           capture_time=capture_time or _host_monotonic)
+                                           capture_time=capture_time or _host_monotonic, lidar=lidar)
             viz = None
             if args.viz:
                 from runtime.loop.viz import RerunViz

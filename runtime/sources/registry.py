@@ -32,6 +32,7 @@ class SourceOptions:
     height: int = 480
     num_frames: int | None = None
     body: Any = None  # the robot's footprint (length_m, width_m, height_m, origin_x_m, origin_y_m) for a simulated body
+    lidar: Any = None  # the robot's `[lidar]` (runtime.config.lidar.LidarConfig): a simulator may emulate it
 
 
 @dataclass
@@ -40,7 +41,8 @@ class ClosedLoop:
 
     `base` is None in a dry run; `pose_of` places a frame with the base's odometry; `T_base_cam` is the rig's mount;
     `contacts()` (a simulator with a body) returns {"contacts": count, "min_clearance_m": ...} so far;
-    `monitor_source` is what the collision monitor reads while the base moves (None: `source` itself).
+    `monitor_source` is what the collision monitor reads while the base moves (None: `source` itself);
+    `lidar_port` is the serial port of a simulated lidar that speaks the real one's protocol (None: no lidar).
     """
 
     source: FrameSource
@@ -49,6 +51,7 @@ class ClosedLoop:
     T_base_cam: np.ndarray
     contacts: Callable[[], dict] | None = None
     monitor_source: FrameSource | None = None
+    lidar_port: str | None = None
 
 
 class SourcePlugin(Protocol):
