@@ -21,6 +21,7 @@ from abc import ABC, abstractmethod
 from firmware_bridge.control import ZERO_TICKS_AFTER_STOP, ControlLoop, Job
 from firmware_bridge.errors import BridgeError, ResetRefused
 from firmware_bridge.limits import BaseLimits, get_base_limits
+from firmware_bridge.motion import nominal_duration_s
 from firmware_bridge.safety import SafetyLayer
 from firmware_bridge.types import BaseStatus, Feedback, LinkHealth, MotionResult, Reason
 
@@ -54,6 +55,8 @@ class MotionBase(ControlLoop, ABC):
         self.freezes = 0
         self.internal_faults = 0
         self.last_command: tuple[float, float] | None = None
+        self._speed_cap_mps: float | None = None  # the forward speed bound of set_speed_cap (None: the limits')
+        self.capped_ticks = 0
 
     # --- backend hooks ------------------------------------------------------------------------------------------
     @abstractmethod
@@ -150,16 +153,40 @@ class MotionBase(ControlLoop, ABC):
         # The waiting caller renews intent while it waits, so for discrete motions the host deadman only proves this
         # process's caller thread is alive; freezes, a dead loop and a dead host are caught by the other layers
         # (docs/bridge-safety.md). The wait is bounded and checks that the control thread is alive.
-        deadline = now + self._wait_bound_s(job)
         while not job.done.wait(0.05):
             self.renew()
             alive = self._thread is not None and self._thread.is_alive()
-            if not alive or time.monotonic() > deadline:
+            if not alive or time.monotonic() > job.created_s + self._wait_bound_s(job):
                 why = "the control thread died" if not alive else f"no result within {self._wait_bound_s(job):.1f} s"
                 self._internal_fault(RuntimeError(why), where="caller's wait")
                 break
         assert job.result is not None
         return job.result
+
+    def set_speed_cap(self, linear_mps: float | None) -> float | None:
+        """Bound the linear speed of the running motion (and of later ones) from the next control tick on; None lifts
+        the bound. The value is clipped into [min_linear_mps, max_linear_mps]; a running forward's timeout grows to
+        what the whole distance takes at the cap. Turns are not capped. Stops and the latch are unaffected. Returns
+        the cap in force."""
+        if linear_mps is not None and (isinstance(linear_mps, bool) or not isinstance(linear_mps, int | float)
+                                       or not math.isfinite(linear_mps) or linear_mps < 0):
+            raise BridgeError(f"{self.backend_name}: a speed cap must be a number of m/s >= 0 or None, got "
+                              f"{linear_mps!r}")
+        p = self.limits
+        cap = None if linear_mps is None else min(max(float(linear_mps), p.min_linear_mps), p.max_linear_mps)
+        with self._cv:
+            self._speed_cap_mps = cap
+            job = self._job
+            if cap is not None and job is not None and job.motion is not None and job.kind == "forward":
+                m = job.motion
+                at_cap_s = nominal_duration_s(abs(m.target), cap, p.max_linear_accel_mps2)
+                need_s = time.monotonic() - m.started_s + p.timeout_factor * at_cap_s + p.timeout_margin_s
+                m.timeout_s = max(m.timeout_s, need_s)
+        return cap
+
+    @property
+    def speed_cap_mps(self) -> float | None:
+        return self._speed_cap_mps
 
     # --- velocity mode ------------------------------------------------------------------------------------------
     def drive(self, linear_mps: float, angular_radps: float) -> tuple[float, float]:

@@ -6,11 +6,14 @@ gap longer than the staleness bound latches `host_stalled`), then decides the co
 zero, latches `internal` naming the exception and wakes the waiting caller. `_send` is the only path to the wire: under
 the wire lock it refuses to put a non-zero command out after a stop (sequence number), while a stop is latched, or
 when the tick that computed it is older than the staleness bound (the host froze between deciding and sending).
+A speed cap (`MotionBase.set_speed_cap`, the collision monitor's slow zone) bounds the linear command of the tick after
+it is set; the motion's ramp then continues from the capped speed, within the acceleration limit, when it is raised.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 import traceback
@@ -57,8 +60,12 @@ class ControlLoop:
         return self.limits.timeout_factor * nominal + self.limits.timeout_margin_s
 
     def _wait_bound_s(self, job: Job) -> float:
-        """How long the caller waits for a result before it abandons the job as `internal`."""
-        return self.limits.ready_timeout_s + self._motion_timeout_s(job.kind, job.commanded) + WAIT_MARGIN_S
+        """How long the caller waits for a result before it abandons the job as `internal` (a speed cap can make the
+        running motion's timeout grow; the wait grows with it)."""
+        motion_s = self._motion_timeout_s(job.kind, job.commanded)
+        if job.motion is not None:
+            motion_s = max(motion_s, job.motion.timeout_s + max(0.0, job.motion.started_s - job.created_s))
+        return self.limits.ready_timeout_s + motion_s + WAIT_MARGIN_S
 
     # --- feedback arrival (called by the backends' receive threads) ----------------------------------------------
     def _note_arrival(self, now: float) -> None:
@@ -179,7 +186,9 @@ class ControlLoop:
                 self._velocity = None
                 self._zero_ticks = ZERO_TICKS_AFTER_STOP
                 return 0.0, 0.0
-            return self._velocity
+            v, w = self._velocity
+            cap = self._speed_cap_mps
+            return (v if cap is None else max(-cap, min(cap, v)), w)
         return self._zeros_or_silence()
 
     def _tick_job(self, job: Job, fb: Feedback | None, now: float, dt: float) -> tuple[float, float] | None:
@@ -210,6 +219,11 @@ class ControlLoop:
         if outcome is not None:
             self._finish_locked(job, outcome, now, fb)
             return 0.0, 0.0
+        cap = self._speed_cap_mps
+        if job.kind == "forward" and cap is not None and abs(cmd) > cap:
+            cmd = math.copysign(cap, cmd)
+            job.motion.v_cmd = cmd  # the ramp goes on from the capped speed when the cap is raised
+            self.capped_ticks += 1
         return (cmd, 0.0) if job.kind == "forward" else (0.0, cmd)
 
     # --- the wire -----------------------------------------------------------------------------------------------
