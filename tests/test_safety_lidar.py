@@ -149,3 +149,33 @@ def test_a_lidar_that_stops_spinning_during_a_motion_stops_the_base(rig) -> None
     rig.base.reset()
     turn, forward, reasons = rig.driver().plan(0.5, 1.0, rig.frame())  # still stale: nothing moves
     assert (turn, forward) == (0.0, 0.0) and "motion refused" in reasons[0]
+
+
+def test_the_slow_zone_caps_the_speed_and_lifts_the_cap_once_clear(rig) -> None:
+    stop_m, slow_m = ROBOT.safety.zones_m(rig.limits.max_linear_mps)
+    cap_mps = ROBOT.safety.slow_ratio * rig.limits.max_linear_mps
+    events = {}
+
+    def step_in_and_out() -> None:  # a person steps into the slow zone (beyond the stop zone), then out again
+        deadline = time.monotonic() + 10.0
+        while rig.firmware.true_pose()[0] < 0.3 and time.monotonic() < deadline:
+            time.sleep(0.005)
+        box = rig.world.add_box(rig.ahead(FRONT_M + (stop_m + slow_m) / 2 + 0.15), size_m=(0.3, 0.3, 1.3))
+        time.sleep(0.15)
+        rig.world.remove_object(box)
+        events["out_s"] = time.monotonic()
+
+    threading.Thread(target=step_in_and_out, daemon=True).start()
+    result, interventions = rig.monitor().run("forward", 2.0, lambda: rig.base.forward(2.0))
+    kinds = [i["kind"] for i in interventions]
+    assert result.ok and "stop_zone" not in kinds, (interventions, result)
+    slow = next(i for i in interventions if i["kind"] == "slow_zone")
+    clear = next(i for i in interventions if i["kind"] == "slow_zone_clear")
+    assert slow["applied"] and slow["cap_mps"] == pytest.approx(cap_mps) and not clear["at_end"]
+    assert clear["t_s"] >= events["out_s"] + ROBOT.safety.slow_clear_s - 0.05
+    tick_s = rig.limits.control_period_s
+    sent = [(t, v) for t, v, _ in list(rig.firmware.commands)]
+    capped = [v for t, v in sent if slow["t_s"] + tick_s + 0.03 < t < clear["t_s"]]
+    assert capped and max(capped) <= cap_mps + 1e-3, capped
+    assert max(v for t, v in sent if t > clear["t_s"]) > cap_mps + 0.05  # back up to speed once clear
+    assert rig.base.speed_cap_mps is None

@@ -8,8 +8,10 @@ ahead of the bumper, as wide as the body plus the side margins, between the floo
 - stop zone (`SafetyConfig.zones_m`: `reaction_s` at top speed plus `monitor_margin_m`): `base.stop()` now. Only
   obstacles nearer than where the gated motion was planned to end plus the stop distance count, so the wall the gate
   already stopped the motion short of does not trip it;
-- slow zone (twice the stop zone): the bridge's discrete motions have no speed override, so the monitor cannot scale
-  the speed; it reports the slow-zone entry once per motion (`applied: false`) and relies on the stop zone.
+- slow zone (twice the stop zone): the forward's speed is capped at `slow_ratio` of the top speed through the bridge's
+  `set_speed_cap` (`slow_zone`, `applied: true`; a base without it is reported `applied: false`), and the cap is
+  lifted once no source has seen the slow zone occupied for `slow_clear_s` (`slow_zone_clear`, with `slowed_s`), and
+  at the motion's end.
 
 With a 2D lidar (`lidar`, a `LidarFeed`), every new scan is checked too, on the caller's thread: for a forward, its
 echoes in the same zones (`min_lidar_points` of them); for a turn, the rest of the turn's sweep against the whole
@@ -56,6 +58,7 @@ class CollisionMonitor:
         self.source, self.base, self.footprint, self.config = source, base, footprint, config
         self.T_base_cam = np.asarray(T_base_cam, dtype=np.float64)
         self.stop_zone_m, self.slow_zone_m = config.zones_m(max_linear_mps)
+        self.max_linear_mps = max_linear_mps
         self.clock = clock
         self.frames_seen = 0
         self.min_period_s = 1.0 / fps  # a camera delivers at its rate; a renderer (the sim) is paced to it
@@ -94,7 +97,9 @@ class CollisionMonitor:
                                              f"(bound {self.config.camera_silence_s * 1e3:.0f} ms): base stopped"})
             if self.lidar is not None and not state.stopped:
                 self._watch_lidar(state, kind, amount, start_xy, start_yaw)
+            self._maybe_lift_cap(state)
         mover.join()
+        self._maybe_lift_cap(state, end=True)
         reader.join(timeout=self.config.camera_silence_s + 1.0)
         if "error" in holder:
             raise holder["error"]
@@ -152,14 +157,46 @@ class CollisionMonitor:
                                          f"stop zone during the forward ({source}): base stopped"})
             return
         in_slow = ahead[(ahead <= self.slow_zone_m) & (ahead <= max(0.0, remaining) + c.stop_distance_m - 0.05)]
-        if in_slow.size >= need and not state.slowed:
-            state.slowed = True
+        if in_slow.size >= need:
             nearest = float(max(np.sort(in_slow)[need - 1], 0.0))
-            state.interventions.append({
-                "kind": "slow_zone", "source": source, "t_s": self.clock(), "nearest_m": round(nearest, 3),
-                "applied": False,
-                "detail": f"obstacle {nearest:.2f} m from the bumper in the {self.slow_zone_m:.2f} m slow zone; the "
-                          "bridge cannot scale a running motion's speed, so only the stop zone acts"})
+            self._slow(state, source, nearest)
+
+    # --- the slow zone ----------------------------------------------------------------------------------------------
+    def _slow(self, state: _Watch, source: str, nearest_m: float) -> None:
+        now = self.clock()
+        with state.lock:
+            state.slow_seen_s[source] = now
+            if state.slowed or state.stopped:
+                return
+            state.slowed, state.slowed_since_s = True, now
+        set_cap = getattr(self.base, "set_speed_cap", None)
+        cap = set_cap(self.config.slow_ratio * self.max_linear_mps) if set_cap is not None else None
+        state.capped = cap is not None
+        what = (f"speed capped at {cap:.2f} m/s" if cap is not None
+                else "this base cannot cap a running motion's speed, so only the stop zone acts")
+        state.interventions.append({
+            "kind": "slow_zone", "source": source, "t_s": now, "nearest_m": round(nearest_m, 3),
+            "applied": cap is not None, "cap_mps": cap,
+            "detail": f"obstacle {nearest_m:.2f} m from the bumper in the {self.slow_zone_m:.2f} m slow zone "
+                      f"({source}): {what}"})
+
+    def _maybe_lift_cap(self, state: _Watch, end: bool = False) -> None:
+        now = self.clock()
+        with state.lock:
+            if not state.slowed:
+                return
+            if not end and any(now - t <= self.config.slow_clear_s for t in state.slow_seen_s.values()):
+                return
+            state.slowed = False
+            slowed_s = now - state.slowed_since_s
+        if state.capped:
+            self.base.set_speed_cap(None)
+            state.capped = False
+        state.interventions.append({
+            "kind": "slow_zone_clear", "t_s": now, "slowed_s": round(slowed_s, 3), "at_end": end,
+            "detail": (f"motion ended after {slowed_s:.2f} s in the slow zone" if end else
+                       f"slow zone clear for {self.config.slow_clear_s:.2f} s after {slowed_s:.2f} s: speed cap "
+                       "lifted")})
 
     # --- the lidar ------------------------------------------------------------------------------------------------
     def _watch_lidar(self, state: _Watch, kind: str, amount: float, start_xy: tuple[float, float] | None,
@@ -233,5 +270,8 @@ class _Watch:
         self.last_depth_s = now_s
         self.stopped = False
         self.slowed = False
+        self.capped = False
+        self.slowed_since_s = 0.0
+        self.slow_seen_s: dict[str, float] = {}
         self.last_scan_s = -math.inf
         self.interventions: list[dict] = []

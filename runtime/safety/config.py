@@ -30,6 +30,8 @@ class SafetyConfig:
     slow_zone_m: float = 0.0  # 0: twice the stop zone
     reaction_s: float = 0.3  # frame period + processing + one control period, the time a stop takes to reach the wire
     monitor_margin_m: float = 0.1
+    slow_ratio: float = 0.5  # in the slow zone the forward speed is capped at this fraction of the top speed
+    slow_clear_s: float = 0.3  # the cap is lifted once no source has seen the slow zone occupied for this long
     camera_silence_s: float = 0.3  # no frame for longer than this while moving: stop
     # camera mount check (at start)
     max_blind_zone_m: float = 2.0  # bumper to the nearest visible floor point, ahead
@@ -47,6 +49,8 @@ class SafetyConfig:
         _number("slow_zone_m", self.slow_zone_m, 0.0, 10.0)
         _number("reaction_s", self.reaction_s, 0.0, 2.0)
         _number("monitor_margin_m", self.monitor_margin_m, 0.0, 2.0)
+        _number("slow_ratio", self.slow_ratio, 0.05, 1.0)
+        _number("slow_clear_s", self.slow_clear_s, 0.0, 5.0)
         _number("camera_silence_s", self.camera_silence_s, 0.05, 5.0)
         _number("max_blind_zone_m", self.max_blind_zone_m, 0.0, 20.0)
         if not isinstance(self.accept_blind_zone, bool):
