@@ -111,7 +111,9 @@ def closed_loop():
 def _navigator(models, closed_loop, policy, **kw) -> Navigator:
     world, firmware, base, source, pose_of = closed_loop
     source = kw.pop("source", source)
-    gate = ObstacleGate(world.T_base_cam, Footprint(), SafetyConfig(), MOVE_STEP_M, TURN_STEP_RAD)
+    # the world's start pose is clear around the body (the operator's premise), as the sim robot file says
+    gate = ObstacleGate(world.T_base_cam, Footprint(), SafetyConfig(accept_unobserved_turns=True), MOVE_STEP_M,
+                        TURN_STEP_RAD)
     return Navigator(source, models.perception, models.memory, policy, gate, "go to the table", base=base,
                      pose_of=pose_of, **kw)
 

@@ -179,3 +179,36 @@ def test_the_slow_zone_caps_the_speed_and_lifts_the_cap_once_clear(rig) -> None:
     assert capped and max(capped) <= cap_mps + 1e-3, capped
     assert max(v for t, v in sent if t > clear["t_s"]) > cap_mps + 0.05  # back up to speed once clear
     assert rig.base.speed_cap_mps is None
+
+
+def test_without_a_lidar_a_turn_into_floor_no_frame_has_shown_is_refused_unless_accepted(rig) -> None:
+    from dataclasses import replace
+
+    from runtime.frames import Frame
+    from runtime.safety.observed import check_turn_observed
+
+    frame = rig.frame()
+    strict = ObstacleGate(rig.world.T_base_cam, ROBOT.body, replace(ROBOT.safety, accept_unobserved_turns=False))
+    driver = Driver(strict, rig.base, rig.monitor(lidar=False), lambda: None, lambda t: None, rig.pose_of)
+    turn, _, reasons = driver.plan(math.pi / 2, 0.0, frame)
+    assert abs(turn) < math.pi / 2 and "unobserved space in the turn's sweep" in reasons[-1], reasons
+    assert "accept_unobserved_turns = true" in reasons[-1]
+    # once frames have shown the floor all around (the robot looked about from here), the same turn is allowed
+    T0 = frame.T_world_base
+    for yaw in np.radians([45, 90, 135, 180, 225, 270, 315]):
+        T_world_base = T0 @ T_from_xy_yaw(0.0, 0.0, yaw)
+        T_world_cam = T_world_base @ rig.world.T_base_cam
+        rgb, depth, _ = rig.world.render(T_world_cam)
+        driver.observed.add(Frame(rgb=rgb, depth_m=depth, K=rig.world.K, stamp_s=time.monotonic(),
+                                  depth_scale_m=0.001, T_world_cam=T_world_cam, T_world_base=T_world_base))
+    # the camera's blind zone in front of the bumper is never in view: the body stood on it (backing in) or not
+    assert check_turn_observed(strict, math.pi / 2, driver.observed, T0).shortened
+    driver.observed._merge(np.array([[T0[0, 3] + dx, T0[1, 3] + dy] for dx in np.arange(-1, 1, 0.05)
+                                     for dy in np.arange(-1, 1, 0.05)]), T0[:2, 3])
+    assert not check_turn_observed(strict, math.pi / 2, driver.observed, T0).reason
+    # the robot file's acceptance, and a lidar, take the check away
+    turn, _, reasons = rig.driver(lidar=False).plan(math.pi / 2, 0.0, frame)  # sim_lidar.toml accepts
+    assert turn == pytest.approx(math.pi / 2) and not reasons
+    lidar_driver = Driver(strict, rig.base, rig.monitor(lidar=True), lambda: None, lambda t: None, rig.pose_of)
+    turn, _, reasons = lidar_driver.plan(math.pi / 2, 0.0, frame)
+    assert turn == pytest.approx(math.pi / 2) and not reasons, reasons

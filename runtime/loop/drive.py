@@ -11,7 +11,8 @@ Order of one action "turn by a, then forward by d":
 
 With a 2D lidar (the monitor's `lidar`), each check also takes the lidar's echoes, kept in the gate's lidar map in
 the odometry frame (`ScanObstacleMap`, fed by every scan the monitor sees while moving): the turn is checked against
-the whole circle. A stale or failed lidar refuses the motion.
+the whole circle. A stale or failed lidar refuses the motion. Without a lidar, a turn is also stopped short of floor no
+frame has shown (`runtime/safety/observed.py`) unless `[safety] accept_unobserved_turns` is set.
 
 A monitor stop latches the bridge; it is no fault of the base, so the driver `reset()`s it and the loop decides again
 on a fresh frame. Gate reasons and interventions go into the step record.
@@ -30,6 +31,7 @@ from runtime.frames import Frame
 from runtime.safety.collision_monitor import STOP_KINDS, CollisionMonitor
 from runtime.safety.gate import GateDecision, ObstacleGate
 from runtime.safety.local_map import LocalObstacleMap
+from runtime.safety.observed import ObservedFloor, check_turn_observed
 from runtime.safety.scan_map import ScanObstacleMap, T_from_pose
 from runtime.sensors.lidar.scan import LidarError
 
@@ -46,12 +48,24 @@ class Driver:
         self.model_memory_points = memory_points
         self.read_after = read_after
         self.local_map = LocalObstacleMap(gate.T_base_cam, gate.footprint, gate.config)
+        self.observed = ObservedFloor(gate)
         if monitor is not None and pose_of is not None:  # frames seen while moving, placed with odometry on arrival
-            monitor.on_frame = lambda frame: self.local_map.add(pose_of(frame))
+            monitor.on_frame = self._add_moving_frame(pose_of)
         self.lidar = monitor.lidar if monitor is not None and base is not None else None
         self.scan_map = ScanObstacleMap(self.lidar.mount) if self.lidar is not None else None
         if self.lidar is not None:
             monitor.on_scan = self._add_scan
+        # no lidar, turns not accepted into the unseen, and a base that moves (a dry run needs no map of what was seen)
+        self.observing = base is not None and self.lidar is None and not gate.config.accept_unobserved_turns
+
+    def _add_moving_frame(self, pose_of: Callable[[Frame], Frame]) -> Callable[[Frame], None]:
+        def add(frame: Frame) -> None:
+            posed = pose_of(frame)
+            self.local_map.add(posed)
+            if self.observing:
+                self.observed.add(posed)
+
+        return add
 
     def _odometry_T(self) -> np.ndarray | None:
         try:
@@ -96,6 +110,13 @@ class Driver:
         turn = self.gate.check_turn(turn_rad, frame, evidence=ev)
         if turn.reason:
             reasons.append(turn.reason)
+        if self.observing and frame.T_world_base is not None:
+            self.observed.add(frame)
+        if self.observing and abs(turn.allowed) > 1e-9 and frame.T_world_base is not None:
+            unseen = check_turn_observed(self.gate, turn.allowed, self.observed, frame.T_world_base)
+            if unseen.reason:
+                reasons.append(unseen.reason)
+                turn = GateDecision("turn", turn_rad, unseen.allowed, None, unseen.reason)
         if turn.shortened and forward_m > 0:
             reasons.append("forward refused: it was meant for the full turn")
             return turn.allowed, 0.0, reasons

@@ -36,6 +36,9 @@ class SafetyConfig:
     # camera mount check (at start)
     max_blind_zone_m: float = 2.0  # bumper to the nearest visible floor point, ahead
     accept_blind_zone: bool = False  # the operator accepts a larger blind zone (written in the robot file)
+    # without a lidar, a turn whose sweep reaches floor no frame has shown is shortened or refused
+    # (runtime/safety/observed.py) unless the operator keeps the space around the body clear and says so here
+    accept_unobserved_turns: bool = False
 
     def __post_init__(self) -> None:
         _number("stop_distance_m", self.stop_distance_m, 0.01, 2.0)
@@ -53,6 +56,9 @@ class SafetyConfig:
         _number("slow_clear_s", self.slow_clear_s, 0.0, 5.0)
         _number("camera_silence_s", self.camera_silence_s, 0.05, 5.0)
         _number("max_blind_zone_m", self.max_blind_zone_m, 0.0, 20.0)
+        if not isinstance(self.accept_unobserved_turns, bool):
+            raise ConfigError(f"[safety] accept_unobserved_turns must be true or false, got "
+                              f"{self.accept_unobserved_turns!r}")
         if not isinstance(self.accept_blind_zone, bool):
             raise ConfigError(f"[safety] accept_blind_zone must be true or false, got {self.accept_blind_zone!r}")
         if self.slow_zone_m and self.stop_zone_m and self.slow_zone_m < self.stop_zone_m:
