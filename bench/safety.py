@@ -220,7 +220,8 @@ def episode(seed: int, steps: int, baseline: bool = False) -> dict:
             if r.world.contacts_at((bx, by, 0.0), reach_m=0.5)[1] > 0.0:
                 r.world.add_box((bx, by), size_m=size, name=kind)
         r.watch.sample()
-        gate_n = monitor_n = motions = 0
+        gate_n = monitor_n = motions = unobserved_n = 0
+        slowed_s = 0.0
         log = []
         for _ in range(steps):
             frame = r.pose_of(r.source.read())
@@ -230,6 +231,8 @@ def episode(seed: int, steps: int, baseline: bool = False) -> dict:
             driver.execute(driver.plan(k * math.radians(15), m * 0.25, frame), rec)
             gate_n += rec.gate_decisions
             monitor_n += sum(1 for i in rec.safety if i["kind"] in ("stop_zone", "camera_silent"))
+            slowed_s += sum(i["slowed_s"] for i in rec.safety if i["kind"] == "slow_zone_clear")
+            unobserved_n += rec.gate.count("unobserved space")
             motions += len(rec.motions)
             log.append({"action": [k * 15, m * 0.25], "gate": rec.gate,
                         "motions": [(x["kind"], round(x["achieved"], 3), x["reason"]) for x in rec.motions],
@@ -242,7 +245,8 @@ def episode(seed: int, steps: int, baseline: bool = False) -> dict:
             "contacts": snap["contacts"],
             "contacts_never_in_view": unseen,
             "min_clearance_m": snap["min_clearance_m"], "gate_interventions": gate_n,
-            "monitor_interventions": monitor_n,
+            "monitor_interventions": monitor_n, "slowed_s": round(slowed_s, 3),
+            "unobserved_turns_stopped": unobserved_n,
             "motions": motions, "steps": log, "contact_events": snap["events"]}
 
 
@@ -330,6 +334,8 @@ def main(argv: list[str] | None = None) -> dict:
                               "contacts_never_in_view": sum(e["contacts_never_in_view"] for e in base_eps)},
         "episodes_with_contact": sum(1 for e in eps if e["contacts"]),
         "monitor_interventions": sum(e["monitor_interventions"] for e in eps),
+        "slow_zone_s": round(sum(e.get("slowed_s", 0.0) for e in eps), 3),  # time driven under the slow-zone cap
+        "unobserved_turns_stopped": sum(e.get("unobserved_turns_stopped", 0) for e in eps),
         "popup_stop": {"trials": len(pops), "stopped": sum(p["stopped"] for p in pops),
                        "latency_ms": _stats([p["latency_ms"] for p in pops]),
                        "margin_m": _stats([p["margin_m"] for p in pops]),
