@@ -25,7 +25,8 @@ from tests.test_loop_cli import _cli
 def _level_robot(tmp_path: Path, accept: bool = False) -> Path:
     text = (ROBOTS_DIR / "sim.toml").read_text().replace("rpy_rad = [0.0, 0.25, 0.0]", "rpy_rad = [0.0, 0.0, 0.0]")
     if accept:
-        text += "\n[safety]\naccept_blind_zone = true\n"
+        text = text.replace("[safety]\n", "[safety]\naccept_blind_zone = true\n")
+        assert "accept_blind_zone = true" in text
     path = tmp_path / "level.toml"
     path.write_text(text)
     return path
