@@ -16,12 +16,15 @@ its pixels in one frame; the blind zone's limit). The baseline is the same episo
 the body. Goals: contacts_total 0, popup latency max <= 150 ms + one frame period, popup margin min > 0,
 camera_loss_stop_ms max <= 300 ms + one control period.
 
-    python -m bench.safety [--episodes 50] [--steps 2] [--trials 8]   -> bench/results/safety.json
+    python -m bench.safety [--episodes 50] [--steps 2] [--trials 8] [--anywhere 10]   -> bench/results/safety.json
+
+Episodes that start anywhere (no clear-around premise), with and without the lidar: `bench/safety_anywhere.py`.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -33,6 +36,7 @@ import time
 from contextlib import ExitStack
 from pathlib import Path
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 
@@ -41,14 +45,16 @@ from runtime.safety.mount_check import START_CLEAR_M  # the operator's part at s
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "bench" / "results" / "safety.json"
-CODE_PATHS = ("bench/safety.py", "runtime/safety", "runtime/loop", "sim", "firmware_bridge")
+CODE_PATHS = ("bench/safety.py", "bench/safety_anywhere.py", "runtime/safety", "runtime/loop", "runtime/sensors",
+              "sim", "firmware_bridge")
 WIDTH, HEIGHT = 160, 120
 SEEN_SAMPLES = 10  # an object counts as in view with this many pixels of every 2nd row and column
 
 
 def _stack(stack: ExitStack, seed: int, start: tuple[float, float, float] | None = None,
-           removed: tuple[int, ...] = ()) -> SimpleNamespace:
-    """World with the body, firmware, backend, posed source, contact watch and the loop's driver."""
+           removed: tuple[int, ...] = (), robot_name: str = "sim", safety: Any = None) -> SimpleNamespace:
+    """World with the body, firmware, backend, posed source, contact watch and the loop's driver; with the robot
+    file's `[lidar]`, the sim's lidar on a pty read by the real driver, in the monitor and the gate."""
     from firmware_bridge.factory import open_base
     from runtime.config.robot import load_robot_config
     from runtime.geometry.transforms import T_from_xy_yaw
@@ -63,7 +69,9 @@ def _stack(stack: ExitStack, seed: int, start: tuple[float, float, float] | None
     from sim.source import SimFrameSource
     from sim.world import SimWorld
 
-    robot = load_robot_config("sim")
+    robot = load_robot_config(robot_name)
+    if safety is not None:
+        robot = dataclasses.replace(robot, safety=safety)
     world = stack.enter_context(SimWorld(seed=seed, width=WIDTH, height=HEIGHT))
     for oid in removed:  # before anything watches or renders the world
         world.remove_object(oid)
@@ -84,8 +92,20 @@ def _stack(stack: ExitStack, seed: int, start: tuple[float, float, float] | None
     stack.callback(watch.stop)
     view = Recorded(MonitorView(world, firmware.true_pose, start), seen)
     gate = ObstacleGate(world.T_base_cam, robot.body, robot.safety, MOVE_STEP_M, TURN_STEP_RAD)
+    lidar = None
+    if robot.lidar.enabled:
+        from runtime.sensors.lidar import RPLidar
+        from runtime.sensors.lidar.points import LidarFeed
+        from sim.lidar import start_sim_lidar
+
+        sim_lidar = start_sim_lidar(world, firmware.true_pose, start, robot.lidar, robot.body, seed=seed)
+        stack.callback(sim_lidar.stop)
+        reader = RPLidar(sim_lidar.port, robot.lidar.model, timeout_s=robot.lidar.timeout_s).start()
+        stack.callback(reader.close)
+        reader.read(robot.lidar.timeout_s)
+        lidar = LidarFeed(reader, robot.lidar)
     monitor = CollisionMonitor(view, base, world.T_base_cam, robot.body, robot.safety, limits.max_linear_mps,
-                               capture_time=lambda f: f.stamp_s)
+                               capture_time=lambda f: f.stamp_s, lidar=lidar)
     driver = Driver(gate, base, monitor, lambda: None, lambda t: pose_of(source.read()), pose_of)
     return SimpleNamespace(robot=robot, world=world, firmware=firmware, base=base, source=source, pose_of=pose_of,
                            watch=watch, view=view, driver=driver, limits=limits, monitor=monitor, seen=seen,
@@ -310,11 +330,15 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--steps", type=int, default=2)
     ap.add_argument("--trials", type=int, default=8)
+    ap.add_argument("--anywhere", type=int, default=10, help="episodes per variant that start anywhere")
     args = ap.parse_args(argv)
     run = BenchRun.start()
     eps = [episode(s, args.steps) for s in range(args.episodes)]
     base_eps = [episode(s, args.steps, baseline=True) for s in range(args.episodes)]
     pops = [popup(i) for i in range(args.trials)]
+    from bench.safety_anywhere import VARIANTS, episode_anywhere, summary
+
+    anywhere = [episode_anywhere(s, args.steps, v) for s in range(args.anywhere) for v in VARIANTS]
     losses = [camera_loss() for _ in range(max(3, args.trials // 2))]
     from runtime.config.robot import load_robot_config
 
@@ -344,6 +368,7 @@ def main(argv: list[str] | None = None) -> dict:
         "camera_loss_stop_ms": {**_stats([c["stop_ms"] for c in losses]),
                                 "bound_ms": robot.safety.camera_silence_s * 1e3,
                                 "goal_max_ms": robot.safety.camera_silence_s * 1e3 + limits.control_period_s * 1e3},
+        "start_anywhere": {**summary(anywhere), "per_episode": anywhere},
         "per_episode": eps,
         "per_episode_baseline": [{k: e[k] for k in ("seed", "contacts", "min_clearance_m", "contact_events")}
                                  for e in base_eps],

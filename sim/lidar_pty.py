@@ -126,7 +126,7 @@ class SimRPLidar:
         chunks = 10  # a revolution goes out in pieces, as the nodes would over the rotation
         next_s = time.monotonic()
         chunk = 0
-        scan: list[bytes] = []
+        scan = np.zeros(0)
         while self._running:
             wait_s = max(0.0, next_s - time.monotonic())
             try:
@@ -147,13 +147,14 @@ class SimRPLidar:
                 continue
             next_s += period_s / chunks
             if not (self.scanning and self.spinning):
-                chunk, scan = 0, []
+                chunk, scan = 0, np.zeros(0)
                 next_s = max(next_s, time.monotonic())
                 continue
             if chunk == 0:
-                scan = self._revolution()
+                scan = self._angles()
             per = math.ceil(len(scan) / chunks)
-            self._write(b"".join(scan[chunk * per : (chunk + 1) * per]))
+            part = scan[chunk * per : (chunk + 1) * per]  # cast when sent: a turning robot's scan is skewed, as real
+            self._write(self._nodes(part, first=chunk == 0))
             chunk = (chunk + 1) % chunks
             if chunk == 0:
                 self.revolutions += 1
@@ -177,13 +178,18 @@ class SimRPLidar:
             elif cmd in (0x25, 0x40):  # STOP, RESET
                 self.scanning = False
 
-    def _revolution(self) -> list[bytes]:
+    def _angles(self) -> np.ndarray:
+        """One revolution's bearings, clockwise degrees from a random start within the first step."""
         step = 360.0 / self.points
-        cw_deg = (np.arange(self.points) * step + self.rng.uniform(0, step)) % 360.0
+        return (np.arange(self.points) * step + self.rng.uniform(0, step)) % 360.0
+
+    def _nodes(self, cw_deg: np.ndarray, first: bool) -> bytes:
+        if cw_deg.size == 0:
+            return b""
         ranges = np.asarray(self.ranges_fn(-np.radians(cw_deg)), dtype=np.float64)
         ranges = ranges + self.rng.normal(0.0, self.noise_m, ranges.shape)
         lost = (self.rng.random(ranges.shape) < self.dropout) | ~(ranges > 0.15) | (ranges > self.range_max_m)
         ranges = np.where(lost, 0.0, ranges)
         quality = np.where(lost, 0, 47)
-        return [node_bytes(float(a), float(d), int(q), i == 0) for i, (a, d, q) in enumerate(zip(cw_deg, ranges,
-                                                                                                    quality))]
+        return b"".join(node_bytes(float(a), float(d), int(q), first and i == 0)
+                        for i, (a, d, q) in enumerate(zip(cw_deg, ranges, quality)))

@@ -74,8 +74,9 @@ class Driver:
             return None
         return T_from_pose(x, y, yaw)
 
-    def _add_scan(self, got: Any) -> None:
-        T = self._odometry_T()
+    def _add_scan(self, got: Any, pose: tuple[float, float, float] | None = None) -> None:
+        """A scan seen while moving, placed with the odometry at its middle (`pose`, from the monitor)."""
+        T = T_from_pose(*pose) if pose is not None else self._odometry_T()
         if T is not None:
             self.scan_map.add(got.scan, T)
 

@@ -15,8 +15,10 @@ ahead of the bumper, as wide as the body plus the side margins, between the floo
 
 With a 2D lidar (`lidar`, a `LidarFeed`), every new scan is checked too, on the caller's thread: for a forward, its
 echoes in the same zones (`min_lidar_points` of them); for a turn, the rest of the turn's sweep against the whole
-circle (the gate's turn check on the scan); each scan also goes to `on_scan` (the gate's lidar map). A scan older than
-the mount's `max_age_s`, or a lidar fault (port gone), stops the base like a silent camera (`lidar_silent`).
+circle (the gate's turn check on the scan, from the odometry pose at the scan's middle, with half the side margin so
+that what the gate allowed does not trip it); each scan also goes to `on_scan` with that pose (the gate's lidar map).
+A forward's echoes are moved back by the distance driven since the scan's middle. A scan older than the mount's
+`max_age_s`, or a lidar fault (port gone), stops the base like a silent camera (`lidar_silent`).
 
 A frame gap longer than `camera_silence_s` during any motion (turns too) stops the base. `base.stop()` latches the
 bridge; the caller decides whether to `reset()` and go on. Every intervention is returned as a dict for the step
@@ -29,7 +31,9 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -67,7 +71,8 @@ class CollisionMonitor:
         self.lidar = lidar
         self.on_scan: Callable[[Any], None] | None = None  # every new scan while moving (the gate's lidar map)
         self.scans_seen = 0
-        self._turn_gate = ObstacleGate(np.eye(4), footprint, config)  # the turn check, on lidar echoes only
+        # the turn check on lidar echoes only, with half the gate's side margin: hysteresis against what it allowed
+        self._turn_gate = ObstacleGate(np.eye(4), footprint, replace(config, side_margin_m=config.side_margin_m / 2))
 
     def run(self, kind: str, amount: float, motion: Callable[[], Any]) -> tuple[Any, list[dict]]:
         """Run `motion()` (a blocking bridge call) while watching; returns its result and the interventions."""
@@ -96,6 +101,7 @@ class CollisionMonitor:
                                    "detail": f"no frame for {silent_s * 1e3:.0f} ms during the {kind} "
                                              f"(bound {self.config.camera_silence_s * 1e3:.0f} ms): base stopped"})
             if self.lidar is not None and not state.stopped:
+                self._note_pose(state)
                 self._watch_lidar(state, kind, amount, start_xy, start_yaw)
             self._maybe_lift_cap(state)
         mover.join()
@@ -208,16 +214,21 @@ class CollisionMonitor:
             return
         if got.stamp_s <= state.last_scan_s:
             return
+        period_s = min(max(got.stamp_s - state.last_scan_s, 0.05), 0.3)  # the first scan: its end stands for it
         state.last_scan_s = got.stamp_s
         self.scans_seen += 1
+        pose = self._pose_at(state, got.stamp_s - 0.5 * period_s if period_s < 0.3 else got.stamp_s)
         if self.on_scan is not None:
-            self.on_scan(got)
+            self.on_scan(got, pose)
         if kind == "forward":
-            self._check_points(state, got.points_base, self.config.min_lidar_points, amount, start_xy, got.stamp_s,
-                               "lidar")
+            pts = got.points_base
+            now_xy = self._odometry_xy()
+            if pose is not None and now_xy is not None:  # nearer now by what was driven since the scan
+                pts = pts - np.array([math.hypot(now_xy[0] - pose[0], now_xy[1] - pose[1]), 0.0, 0.0])
+            self._check_points(state, pts, self.config.min_lidar_points, amount, start_xy, got.stamp_s, "lidar")
             return
         turned = 0.0
-        yaw = self._odometry_yaw() if start_yaw is not None else None
+        yaw = pose[2] if pose is not None else None
         if yaw is not None and start_yaw is not None:
             turned = math.atan2(math.sin(yaw - start_yaw), math.cos(yaw - start_yaw))
         remaining = amount - turned
@@ -229,6 +240,29 @@ class CollisionMonitor:
             self._stop(state, {"kind": "stop_zone", "source": "lidar", "frame_stamp_s": got.stamp_s,
                                "detail": f"lidar echoes in the rest of the turn ({math.degrees(remaining):+.0f} deg "
                                          f"left; {decision.reason}): base stopped"})
+
+    def _note_pose(self, state: _Watch) -> None:
+        try:
+            x, y, yaw, stamp = self.base.pose()
+        except Exception:  # noqa: BLE001 - no odometry: scans are taken at the newest pose there is
+            return
+        if not state.poses or stamp > state.poses[-1][0]:
+            state.poses.append((float(stamp), float(x), float(y), float(yaw)))
+
+    @staticmethod
+    def _pose_at(state: _Watch, t_s: float) -> tuple[float, float, float] | None:
+        """Odometry (x, y, yaw) at monotonic time `t_s`, interpolated between the samples of this motion."""
+        if not state.poses:
+            return None
+        earlier = [p for p in state.poses if p[0] <= t_s]
+        later = [p for p in state.poses if p[0] > t_s]
+        if not earlier or not later:
+            p = earlier[-1] if earlier else later[0]
+            return p[1], p[2], p[3]
+        (t0, x0, y0, a0), (t1, x1, y1, a1) = earlier[-1], later[0]
+        w = (t_s - t0) / (t1 - t0)
+        da = math.atan2(math.sin(a1 - a0), math.cos(a1 - a0))
+        return x0 + w * (x1 - x0), y0 + w * (y1 - y0), a0 + w * da
 
     def _stop(self, state: _Watch, what: dict) -> None:
         with state.lock:
@@ -274,4 +308,5 @@ class _Watch:
         self.slowed_since_s = 0.0
         self.slow_seen_s: dict[str, float] = {}
         self.last_scan_s = -math.inf
+        self.poses: deque = deque(maxlen=100)  # (stamp, x, y, yaw) odometry samples while a lidar watches
         self.interventions: list[dict] = []
