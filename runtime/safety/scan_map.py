@@ -3,8 +3,8 @@
 A scan shows the whole circle except the sectors the mast hides; while the robot turns, those sectors sweep over
 what the lidar saw a moment ago. So every scan's echoes are kept as cells of `cell_m` in the odometry frame (the
 frame `base.pose()` reports, so no camera or world pose is needed), each with the time it was last seen. A kept cell
-that a new scan sees through (its bearing, outside the hidden sectors, has an echo farther than the cell by more than
-`clear_margin_m`) is cleared at once: something moved away. A beam with no echo clears nothing (dark or shiny
+that a new scan sees through (every beam through it, outside the hidden sectors, has an echo farther than the cell by
+more than `clear_margin_m`) is cleared at once: something moved away. A beam with no echo clears nothing (dark or shiny
 surfaces drop out of a scan now and then). A cell not seen for `keep_s` is dropped, and one farther than `radius_m`
 from the robot.
 
@@ -81,18 +81,21 @@ class ScanObstacleMap:
         angles, ranges = scan.angles_rad[order], scan.ranges_m[order]
         if angles.size < 2:
             return np.zeros(len(c), bool)
-        # the scan's beam nearest each cell's bearing (on the circle)
-        idx = np.searchsorted(angles, bearing) % angles.size
-        prev = (idx - 1) % angles.size
-        d_idx = np.abs(np.angle(np.exp(1j * (angles[idx] - bearing))))
-        d_prev = np.abs(np.angle(np.exp(1j * (angles[prev] - bearing))))
-        beam = np.where(d_idx <= d_prev, idx, prev)
-        gap = np.minimum(d_idx, d_prev)
-        echo = ranges[beam]
+        # every beam through the cell (within half its diagonal of its centre's bearing) must return an echo beyond
+        # it: a thin leg off the centre's bearing keeps its cell, and a beam with no echo counts as no evidence
+        half = np.arctan2(math.sqrt(0.5) * self.cell_m, np.maximum(rng, 1e-3))
+        lo = np.searchsorted(angles, bearing - half)
+        hi = np.searchsorted(angles, bearing + half, side="right")
+        echo = np.where(ranges > 0, ranges, 0.0)
+        nearest = np.full(len(c), np.inf)
+        for k in range(int((hi - lo).max(initial=0))):
+            idx = lo + k
+            inside = idx < hi
+            nearest = np.where(inside, np.minimum(nearest, echo[np.minimum(idx, angles.size - 1)]), nearest)
+        crossed = (hi > lo) & (bearing - half >= angles[0]) & (bearing + half <= angles[-1])
         in_range = (rng > self.mount.range_min_m) & (rng < self.mount.range_max_m - self.clear_margin_m)
-        free = (echo > 0) & (echo > rng + self.clear_margin_m)  # no echo is no evidence: dark things drop out
-        # only where a beam passes the cell (within half a cell at its range) and the mast does not hide it
-        return free & in_range & (gap * rng <= self.cell_m) & ~self.mount.hidden(bearing)
+        free = crossed & (nearest > rng + self.clear_margin_m)
+        return free & in_range & ~self.mount.hidden(bearing)
 
     def points_base(self, T_odom_base: np.ndarray) -> np.ndarray:
         """Kept cell centres, Nx3 in the base frame at odometry pose `T_odom_base` (at the scan plane's height)."""
