@@ -196,13 +196,25 @@ class ObstacleGate:
         return np.maximum(ahead[inside], 0.0)
 
 
+UNALIGNED_DEPTH = "depth_unaligned"  # Frame.extras key: (depth_m HxW, K_depth 3x3, T_color_depth 4x4)
+
+
 def depth_points_base(frame: Frame, T_base_cam: np.ndarray, stride: int = 1) -> np.ndarray:
-    """Valid depth pixels of `frame` (every `stride`-th) as Nx3 points in the base frame."""
-    depth = frame.depth_m[::stride, ::stride]
+    """Valid depth pixels of `frame` (every `stride`-th) as Nx3 points in the base frame.
+
+    Where the source kept the depth image before its alignment to colour (`extras["depth_unaligned"]`: RealSense
+    files and the live camera), that one is used: the D435's depth stream is about 79 degrees wide at 640x480 (87 at
+    848x480) against the colour stream's 55, and alignment crops it to the colour view."""
+    depth, K, T = frame.depth_m, frame.K, np.asarray(T_base_cam, dtype=np.float64)
+    unaligned = frame.extras.get(UNALIGNED_DEPTH) if frame.extras else None
+    if unaligned is not None:
+        depth, K, T_color_depth = unaligned
+        T = T @ np.asarray(T_color_depth, dtype=np.float64)
+    depth = depth[::stride, ::stride]
     v, u = np.nonzero(depth > 0)
     z = depth[v, u].astype(np.float64)
     u = u * stride
     v = v * stride
-    fx, fy, cx, cy = frame.K[0, 0], frame.K[1, 1], frame.K[0, 2], frame.K[1, 2]
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     p_cam = np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=1)
-    return p_cam @ T_base_cam[:3, :3].T + T_base_cam[:3, 3]
+    return p_cam @ T[:3, :3].T + T[:3, 3]

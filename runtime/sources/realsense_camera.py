@@ -17,7 +17,7 @@ import numpy as np
 from runtime.errors import FrameError
 from runtime.frames.depth_units import raw_to_depth_m
 from runtime.frames.frame import Frame
-from runtime.sources._realsense import import_rs, intrinsics_K
+from runtime.sources._realsense import extrinsics_T, import_rs, intrinsics_K
 from runtime.sources.background import BackgroundReader
 from runtime.sources.source import FrameSource
 
@@ -81,6 +81,10 @@ class RealSenseCamera(FrameSource):
         self.K = intrinsics_K(intr)
         self.distortion_model = str(intr.model).split(".")[-1]
         self.distortion_coeffs = [float(c) for c in intr.coeffs]
+        depth_p = profile.get_stream(rs.stream.depth).as_video_stream_profile()
+        color_p = profile.get_stream(rs.stream.color).as_video_stream_profile()
+        self.depth_K = intrinsics_K(depth_p.get_intrinsics())  # the safety layers use the wider unaligned depth
+        self.T_color_depth = extrinsics_T(depth_p.get_extrinsics_to(color_p))
         self._align = rs.align(rs.stream.color)
         self._pipe = pipe
 
@@ -101,6 +105,8 @@ class RealSenseCamera(FrameSource):
             return None
         host_s = time.time()
         host_monotonic_s = time.monotonic()  # the clock the base's odometry is stamped in
+        unaligned = frames.get_depth_frame()
+        wide = np.array(np.asanyarray(unaligned.get_data()), copy=True) if unaligned else None
         frames = self._align.process(frames)
         color, depth = frames.get_color_frame(), frames.get_depth_frame()
         if not color or not depth:
@@ -114,7 +120,9 @@ class RealSenseCamera(FrameSource):
             depth_scale_m=self.depth_scale_m, index=i, source=self.name,
             extras={"device_stamp_s": color.get_timestamp() / 1000.0, "host_monotonic_s": host_monotonic_s,
                     "timestamp_domain": str(color.get_frame_timestamp_domain()),
-                    "distortion_model": self.distortion_model, "distortion_coeffs": self.distortion_coeffs},
+                    "distortion_model": self.distortion_model, "distortion_coeffs": self.distortion_coeffs,
+                    **({} if wide is None else {"depth_unaligned": (raw_to_depth_m(wide, self.depth_scale_m),
+                                                                    self.depth_K.copy(), self.T_color_depth.copy())})},
         )
 
     def read(self, timeout_s: float = 1.0) -> Frame:

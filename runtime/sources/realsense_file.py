@@ -184,9 +184,12 @@ class RealSenseFile(FrameSource):
                                      "record both streams")
             raise EndOfStream(f"{self.name}: end of recording after {self._index} frames")
         (cnum, tc, rgb), (dnum, _td, draw) = pair
+        extra = {}
         if self._already_aligned:
             aligned = draw
-        else:
+        else:  # the safety layers deproject the wider unaligned depth (runtime.safety.gate.depth_points_base)
+            extra["depth_unaligned"] = (raw_to_depth_m(draw, self.depth_scale_m), self.depth_K.copy(),
+                                        self.T_color_depth.copy())
             aligned = align_depth_to_color(draw, self.depth_K, self.K, self.color_size, self.T_color_depth,
                                            self.depth_scale_m)
         i = self._index
@@ -195,7 +198,8 @@ class RealSenseFile(FrameSource):
             rgb=rgb, depth_m=raw_to_depth_m(aligned, self.depth_scale_m), K=self.K.copy(), stamp_s=tc,
             depth_scale_m=self.depth_scale_m, index=i, source=self.name,
             extras={"color_frame_number": cnum, "depth_frame_number": dnum, "depth_raw": aligned,
-                    "distortion_model": self.distortion_model, "distortion_coeffs": self.distortion_coeffs},
+                    "distortion_model": self.distortion_model, "distortion_coeffs": self.distortion_coeffs,
+                    **extra},
         )
         if self.min_valid_depth > 0 and frame.valid_depth_fraction < self.min_valid_depth:
             raise FrameError(
