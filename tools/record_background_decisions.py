@@ -46,9 +46,9 @@ def _run(frames, features, segments, profile: str, d: int, networks) -> None:
 
 
 def record_tum(networks_cls) -> None:
+    from runtime.geometry.crop import CropGeometry
     from runtime.perception.gt_masks import gt_segments
     from runtime.perception.segmenter import DepthColorSegmenter
-    from runtime.geometry.crop import CropGeometry
     from runtime.sources.tum import TumFolder
 
     d = 32
@@ -97,7 +97,7 @@ def record_bench() -> None:
 def record_made() -> None:
     """Point sets built to reach each branch: two walls (second RANSAC round), small sets, clutter."""
     rng = np.random.default_rng(7)
-    for trial in range(60):
+    for _ in range(60):
         sets = []
         for _ in range(int(rng.integers(1, 8))):
             kind = int(rng.integers(0, 6))

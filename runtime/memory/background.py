@@ -10,8 +10,11 @@ world only by a z shift (`dz`, the camera height the profile drops), so heights 
   (taller or wider than furniture: a 1.8 m shelf against a wall is not a wall), or that holds at least
   `wall_points` cells (half a 24x24 frame: a wall seen from close up, narrower than `wall_width_m` in view).
 
-A segment is background when such points make up at least `min_share` of it. Fixed seed: the result is
-deterministic. The compat profile decides what happens to background segments (`CompatProfile.background`).
+A segment is background when such points make up at least `min_share` of it. Up to `max_walls` planes are taken
+per segment, each from the points the earlier ones left. Fixed seed: every segment draws its hypotheses from the
+same stream (`ransac_pairs.py`), so the result is deterministic. All segments of a frame and all hypotheses are tested
+in one array pass per wall round (the work is hypotheses x the frame's points, about 28k residuals). The compat
+profile decides what happens to background segments (`CompatProfile.background`).
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from runtime.memory.ransac_pairs import hypothesis_pairs
 
 
 @dataclass(frozen=True)
@@ -36,59 +41,101 @@ class BackgroundTest:
     max_walls: int = 2
 
 
-def _wall_inliers(p: np.ndarray, test: BackgroundTest, rng: np.random.Generator) -> np.ndarray:
-    """Mask of the points on the best vertical plane that is wall-sized (all False if none)."""
-    n = p.shape[0]
-    if n < 6:
-        return np.zeros(n, bool)
-    xy = p[:, :2].astype(np.float64)
-    best = np.zeros(n, bool)
-    for _ in range(test.ransac_iters):
-        i, j = rng.choice(n, 2, replace=False)
-        d = xy[j] - xy[i]
-        length = float(np.hypot(*d))
-        if length < 1e-3:
-            continue
-        normal = np.array([-d[1], d[0]]) / length
-        inl = np.abs((xy - xy[i]) @ normal) < test.plane_tol_m
-        if inl.sum() > best.sum():
-            best = inl
-    if best.sum() < 6:
-        return np.zeros(n, bool)
-    q = p[best]
-    height = float(q[:, 2].max() - q[:, 2].min())
-    width = float(np.linalg.norm(q[:, :2].max(axis=0) - q[:, :2].min(axis=0)))
-    if height >= test.wall_height_m or width >= test.wall_width_m or int(best.sum()) >= test.wall_points:
-        return best
-    return np.zeros(n, bool)
+def _starts(lengths: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+
+
+def _wall_round(p: np.ndarray, seg: np.ndarray, sizes: np.ndarray, offsets: np.ndarray, test: BackgroundTest
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """One RANSAC round over sets laid end to end (`seg` [N] set id, nondecreasing; `sizes` [S] >= 6 each):
+    per point, whether it is on its set's best vertical plane and that plane is wall-sized; and the stream positions
+    after the round."""
+    iters = test.ransac_iters
+    starts = _starts(sizes)
+    pairs, after = hypothesis_pairs(sizes, offsets, iters)  # [S, H, 2] local indices
+    glob = pairs + starts[:, None, None]
+    x, y = p[:, 0], p[:, 1]
+    dx = x[glob[..., 1]] - x[glob[..., 0]]
+    dy = y[glob[..., 1]] - y[glob[..., 0]]
+    length = np.hypot(dx, dy)
+    usable = length >= 1e-3
+    with np.errstate(invalid="ignore", divide="ignore"):
+        nx, ny = -dy / length, dx / length
+    ref = glob[..., 0]
+    # residual of every point to every hypothesis of its own set: [H, N]
+    px, py = x[ref].T[:, seg], y[ref].T[:, seg]
+    inl = np.abs((x[None] - px) * nx.T[:, seg] + (y[None] - py) * ny.T[:, seg]) < test.plane_tol_m
+    counts = np.add.reduceat(inl, starts, axis=1).T.astype(np.int64)  # [S, H]
+    counts[~usable] = -1
+    best = counts.argmax(axis=1)  # the first of the largest, as a strict "more inliers" scan keeps
+    best_n = counts[np.arange(sizes.size), best]
+    on = inl[best[seg], np.arange(seg.size)]
+    q = np.where(on[:, None], p, np.nan)
+    with np.errstate(invalid="ignore"):
+        hi = np.fmax.reduceat(q, starts, axis=0)
+        lo = np.fmin.reduceat(q, starts, axis=0)
+    height = hi[:, 2] - lo[:, 2]
+    width = np.sqrt((hi[:, 0] - lo[:, 0]) ** 2 + (hi[:, 1] - lo[:, 1]) ** 2)
+    big = (height >= test.wall_height_m) | (width >= test.wall_width_m) | (best_n >= test.wall_points)
+    wall = (best_n >= 6) & big
+    return on & wall[seg], after
+
+
+def structure_flags(points_world: np.ndarray, lengths: np.ndarray, cam_z_world: float, floor_z_m: float,
+                    test: BackgroundTest = BackgroundTest()) -> np.ndarray:
+    """Per point of sets laid end to end (`lengths` [S] points each): floor, ceiling or wall of its own set."""
+    p = np.asarray(points_world, np.float64)
+    lengths = np.asarray(lengths, np.int64)
+    seg = np.repeat(np.arange(lengths.size), lengths)
+    out = (p[:, 2] < floor_z_m + test.floor_band_m) | (p[:, 2] > cam_z_world + test.ceiling_above_cam_m)
+    active = np.ones(lengths.size, bool)
+    offsets = np.zeros(lengths.size, np.int64)
+    for _ in range(test.max_walls):
+        rest = np.flatnonzero(~out & active[seg])
+        sizes = np.bincount(seg[rest], minlength=lengths.size)
+        active &= sizes >= 6
+        rest = rest[active[seg[rest]]]
+        if rest.size == 0:
+            break
+        ids = np.flatnonzero(active)
+        local = np.searchsorted(ids, seg[rest])
+        wall, after = _wall_round(p[rest], local, sizes[ids], offsets[ids], test)
+        out[rest[wall]] = True
+        offsets[ids] = after
+        found = np.zeros(lengths.size, bool)
+        found[seg[rest[wall]]] = True
+        active &= found
+    return out
 
 
 def structure_mask(points_world: np.ndarray, cam_z_world: float, floor_z_m: float,
                    test: BackgroundTest = BackgroundTest()) -> np.ndarray:
-    """Per point: True where it is floor, ceiling or wall (see the module docstring)."""
-    p = np.asarray(points_world, np.float64)
-    out = (p[:, 2] < floor_z_m + test.floor_band_m) | (p[:, 2] > cam_z_world + test.ceiling_above_cam_m)
-    rng = np.random.default_rng(0)
-    rest = np.flatnonzero(~out)
-    for _ in range(test.max_walls):
-        if rest.size < 6:
-            break
-        wall = _wall_inliers(p[rest], test, rng)
-        if not wall.any():
-            break
-        out[rest[wall]] = True
-        rest = rest[~wall]
+    """Per point of one set: True where it is floor, ceiling or wall (see the module docstring)."""
+    p = np.asarray(points_world, np.float64).reshape(-1, 3)
+    return structure_flags(p, np.array([p.shape[0]]), cam_z_world, floor_z_m, test)
+
+
+def background_of(points_mem: np.ndarray, lengths: np.ndarray, dz: float, cam_z_world: float, floor_z_m: float,
+                  test: BackgroundTest = BackgroundTest()) -> np.ndarray:
+    """[S] bool: which sets laid end to end (memory-frame points, world z = z + `dz`) are floor/wall/ceiling."""
+    lengths = np.asarray(lengths, np.int64)
+    out = np.zeros(lengths.size, bool)
+    if lengths.sum() == 0:
+        return out
+    pw = np.asarray(points_mem, np.float64).copy()
+    pw[:, 2] += dz
+    flags = structure_flags(pw, lengths, cam_z_world, floor_z_m, test)
+    full = lengths > 0
+    counts = np.add.reduceat(flags, _starts(lengths)[full])
+    out[full] = counts / lengths[full] >= test.min_share
     return out
 
 
 def background_segments(point_sets: list[np.ndarray], dz: float, cam_z_world: float, floor_z_m: float,
                         test: BackgroundTest = BackgroundTest()) -> np.ndarray:
     """[G] bool: which segments (memory-frame point sets, world z = z + `dz`) are floor/wall/ceiling."""
-    out = np.zeros(len(point_sets), bool)
-    for g, pts in enumerate(point_sets):
-        if len(pts) == 0:
-            continue
-        pw = np.asarray(pts, np.float64).copy()
-        pw[:, 2] += dz
-        out[g] = structure_mask(pw, cam_z_world, floor_z_m, test).mean() >= test.min_share
-    return out
+    lengths = np.array([len(s) for s in point_sets], np.int64)
+    if lengths.sum() == 0:
+        return np.zeros(len(point_sets), bool)
+    pts = np.concatenate([np.asarray(s, np.float64).reshape(-1, 3) for s in point_sets])
+    return background_of(pts, lengths, dz, cam_z_world, floor_z_m, test)

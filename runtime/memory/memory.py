@@ -19,7 +19,7 @@ from runtime.errors import ConfigError, FrameError
 from runtime.frames.frame import Frame
 from runtime.geometry.crop import CropGeometry
 from runtime.half import to_float16
-from runtime.memory.background import background_segments
+from runtime.memory.background import background_of
 from runtime.memory.config import MemoryConfig
 from runtime.memory.cull import frustum_cull_mask
 from runtime.memory.density import superseded
@@ -33,14 +33,15 @@ from runtime.memory.proposals import ProposalIndex
 from runtime.memory.readout import Readout, UpdateStats, agent_frame
 from runtime.memory.snapshot import MemorySnapshot
 from runtime.memory.store import PatchStore
-from runtime.memory.zones import cell_centres, cell_codes, encode_zones
+from runtime.memory.upkeep import PointUpkeep
+from runtime.memory.zones import cell_codes
 from runtime.norms import row_norms
 
 __all__ = ["Memory", "Readout", "UpdateStats", "agent_frame"]
 
 log = logging.getLogger(__name__)
 
-class Memory(MemorySnapshot):
+class Memory(PointUpkeep, MemorySnapshot):
     """The layered memory. `networks` implements `MemoryNetworks`; `profile` is a compat profile or its name."""
 
     def __init__(
@@ -74,6 +75,7 @@ class Memory(MemorySnapshot):
         self.last_pose: np.ndarray | None = None
         self.last_geometry: CellGeometry | None = None
         self._points_world: np.ndarray | None = None
+        self._stage_ms: dict[str, float] = {}
 
     def warm_up(self) -> None:
         """Run the instance encoder once at its largest call (`max_points_per_encoding` points), before the robot
@@ -119,24 +121,24 @@ class Memory(MemorySnapshot):
             raise FrameError(f"segment map must be an integer [{n},{n}] array, got {labels.dtype} {labels.shape}")
         T = memory_pose(frame, self.compat, self.config.floor_z_m)
         stats = UpdateStats()
+        self._stage_ms = stats.stage_ms
         t0 = time.perf_counter()
 
         stale: set[int] = set()  # instances that lost some points in steps 1-2, re-encoded with step 3's merges
         dirty_cells = self._cull(frame, T, stats, stale)  # 1. cull (reference §3)
-        t1 = time.perf_counter()
+        self._lap("cull", t0)
         slots, flat_labels, keep, geom = self._insert(frame, T, feats, labels, grid, stats, dirty_cells, stale)  # 2.
         stale = {r for r in stale if self.instances.alive[r]}
-        t2 = time.perf_counter()
 
         # 3. 2D instances of this frame -> merge or create (reference §4.2-§4.4)
         dz = float(frame.T_world_cam[2, 3]) - float(T[2, 3])
         frame_cells = self._group_segments(flat_labels[keep], slots, stats, dz, float(frame.T_world_cam[2, 3]),
                                            stale, dirty_cells)
-        t3 = time.perf_counter()
 
         # 4. zones of the cells this frame touched (+ cells changed by culling in the paper profile)
+        t = time.perf_counter()
         self._update_zones(np.union1d(frame_cells, np.array(sorted(dirty_cells), np.int64)), stats)
-        t4 = time.perf_counter()
+        self._lap("zones", t)
 
         self.frame_count += 1
         self.trajectory = np.vstack([self.trajectory, T[:3, 3].astype(np.float32)[None]])
@@ -144,9 +146,7 @@ class Memory(MemorySnapshot):
         self._points_world = None
         self.last_pose = T
         self.last_geometry = geom
-        stats.stage_ms = {
-            "cull": 1e3 * (t1 - t0), "insert": 1e3 * (t2 - t1), "instances": 1e3 * (t3 - t2), "zones": 1e3 * (t4 - t3)
-        }
+        stats.stage_ms["total"] = 1e3 * (time.perf_counter() - t0)
         return stats
 
     def _cull(self, frame: Frame, T: np.ndarray, stats: UpdateStats, stale: set[int]) -> set[int]:
@@ -192,6 +192,7 @@ class Memory(MemorySnapshot):
         The cells are back-projected ahead by a reader thread where one ran `prepare`.
         """
         cfg = self.config
+        t = time.perf_counter()
         if isinstance(grid, CropGeometry):
             grid = GridTransform.from_crop(grid)
         grid = grid or grid_for(frame.height, frame.width, cfg.grid_size)
@@ -200,17 +201,20 @@ class Memory(MemorySnapshot):
             geom = cell_geometry(frame, T, self.compat, grid)
         flat_labels = labels.reshape(-1)
         keep = np.flatnonzero(geom.valid & (flat_labels >= 0))
+        t = self._lap("insert", t)
         if cfg.max_points_per_voxel is not None:
             replaced = superseded(self.store, self.index, geom.points_mem[keep], cfg.density_voxel_m,
                                   cfg.max_points_per_voxel)
             stats.replaced = int(replaced.size)
             dirty_cells |= self._remove_points(replaced, stats, stale)
+            t = self._lap("density", t)
         if self.config.max_points is not None:
             over = self.store.n_alive + keep.size - self.config.max_points
             if over > 0:
                 evicted = self.store.oldest(over)
                 stats.evicted = int(evicted.size)
                 dirty_cells |= self._remove_points(evicted, stats, stale)
+            t = self._lap("evict", t)
         slots = self.store.insert(
             geom.points_mem[keep], geom.theta[keep], geom.scale_m[keep], to_float16(feats[keep]),
             seq=self.frame_count,
@@ -220,6 +224,7 @@ class Memory(MemorySnapshot):
         self.store.voxel[slots] = codes
         self.index.insert(slots, codes, positions)
         stats.inserted = int(slots.size)
+        self._lap("insert", t)
         return slots, flat_labels, keep, geom
 
     def _group_segments(
@@ -236,27 +241,33 @@ class Memory(MemorySnapshot):
         if slots.size == 0:
             self._reencode_stale(sorted(stale), dirty_cells)
             return np.zeros(0, np.int64)
+        t = time.perf_counter()
         uniq, inv = np.unique(labels, return_inverse=True)
         order = np.argsort(inv, kind="stable")  # raster order within a segment
         bounds = np.searchsorted(inv[order], np.arange(uniq.size + 1))
-        sets = [slots[order[bounds[g] : bounds[g + 1]]] for g in range(uniq.size)]
+        ordered = slots[order]
+        sets = [ordered[bounds[g] : bounds[g + 1]] for g in range(uniq.size)]
         stats.segments = len(sets)
-        bg = background_segments([self.store.positions[s] for s in sets], dz, cam_z_world, self.config.floor_z_m)
+        t = self._lap("grouping", t)
+        bg = background_of(self.store.positions[ordered], np.diff(bounds), dz, cam_z_world, self.config.floor_z_m)
         for g in np.flatnonzero(bg).tolist():
             self.store.background[sets[g]] = True
             stats.background_points += int(sets[g].size)
         if self.compat.background == "drop":
             sets = [s for g, s in enumerate(sets) if not bg[g]]
-            if not sets:
-                self._reencode_stale(sorted(stale), dirty_cells)
-                return np.zeros(0, np.int64)
+        t = self._lap("background", t)
+        if not sets:
+            self._reencode_stale(sorted(stale), dirty_cells)
+            return np.zeros(0, np.int64)
         centres = np.stack([centre_of(self.store, s) for s in sets])
         prof, cfg = self.compat, self.config
         a = encode_point_sets(self.networks, self.store, sets, centres, prof.norm_of_world_position)
+        t = self._lap("grouping", t)
         targets = decide_merges(
             self.networks, self.instances, a, centres, prof.num_merge_proposals, self.proposals,
             prof.merge_max_distance_m,
         )
+        t = self._lap("proposals", t)
         touched: list[int] = []
         codes = cell_codes(centres, cfg.zone_size_m)  # every centre's zone cell in one call
         cells = codes.tolist()
@@ -272,122 +283,9 @@ class Memory(MemorySnapshot):
                 if t not in touched:
                     touched.append(t)
                 stats.merged += 1
+        self._lap("merges", t)
         self._reencode(touched + sorted(stale.difference(touched)), dirty_cells, stale)
         return np.unique(codes)
-
-    def _reencode_stale(self, rows: list[int], dirty_cells: set[int]) -> None:
-        """Re-encode instances that lost points to the density bound, their old and new zone cells made dirty."""
-        self._reencode(rows, dirty_cells, set(rows))
-
-    def _reencode(self, rows: list[int], dirty_cells: set[int] | None = None, stale: set[int] = frozenset()
-                  ) -> list[int]:
-        """Re-centre and re-encode instances from all their member points (one batched call); returns old cells.
-        The old and new zone cells of the rows in `stale` are added to `dirty_cells`."""
-        if not rows:
-            return []
-        inst = self.instances
-        sets = [inst.members[r] for r in rows]
-        centres = np.stack([centre_of(self.store, s) for s in sets])
-        feats = encode_point_sets(
-            self.networks, self.store, sets, centres, self.compat.norm_of_world_position,
-            self.config.max_points_per_encoding,
-        )
-        old_cells = [int(inst.cell[r]) for r in rows]
-        new_cells = cell_codes(centres, self.config.zone_size_m)
-        for i, r in enumerate(rows):
-            inst.features[r] = feats[i]
-            inst.positions[r] = centres[i]
-            inst.set_cell(r, int(new_cells[i]))
-        inst.mark_moved(rows)
-        if dirty_cells is not None:
-            for i, r in enumerate(rows):
-                if r in stale:
-                    dirty_cells.update((old_cells[i], int(new_cells[i])))
-        return old_cells
-
-    def _remove_points(self, slots: np.ndarray, stats: UpdateStats, defer: set[int] | None = None) -> set[int]:
-        """Drop points (culled, evicted or superseded) and update their instances/zones; returns zone cells to
-        refresh. With `defer`, the instances the profile re-encodes after a partial loss are added to it instead.
-
-        Owners only get their live counts lowered (their member arrays are filtered lazily on the next read), so the
-        cost does not grow with the number of instances a cull touches.
-        """
-        dirty: set[int] = set()
-        if slots.size == 0:
-            return dirty
-        store, inst = self.store, self.instances
-        owners = store.instance[slots]
-        codes = store.voxel[slots]
-        store.release(slots)
-        self.index.remove_dead(codes, store.alive)
-        emptied, partial = inst.members.drop(owners[owners >= 0])
-        for r in emptied.tolist():
-            # discard: all points culled (reference §3, "instance discard")
-            cell = int(inst.cell[r])
-            z = self.zone_of_cell.get(cell)
-            if z is not None:
-                zm = self.zones.members[z]
-                self.zones.members[z] = zm[zm != r]
-                if self.zones.members[z].size == 0:
-                    self._delete_zone(cell, stats)
-                elif self.compat.reencode_on_partial_cull:
-                    dirty.add(cell)
-            inst.delete(r)
-            stats.discarded += 1
-        if self.compat.reencode_on_partial_cull and partial.size and defer is not None:
-            defer.update(partial.tolist())
-        elif self.compat.reencode_on_partial_cull and partial.size:
-            rows = partial.tolist()
-            old_cells = self._reencode(rows)
-            dirty.update(old_cells)
-            dirty.update(int(inst.cell[r]) for r in rows)
-        return dirty
-
-    def _owned_members(self, r: int, members: np.ndarray) -> np.ndarray:
-        """The members of instance r that still belong to it (lazy filter of `MemberLists`)."""
-        return members[self.store.instance[members] == r]
-
-    def _delete_zone(self, cell: int, stats: UpdateStats) -> None:
-        z = self.zone_of_cell.pop(cell)
-        self.zones.delete(z)
-        stats.zones_removed += 1
-
-    def _update_zones(self, cells: np.ndarray, stats: UpdateStats) -> None:
-        """Rebuild membership and features of the given zone cells in one batched encoder call (reference §5)."""
-        if cells.size == 0:
-            return
-        inst, zones, cfg = self.instances, self.zones, self.config
-        centres_of_cells = cell_centres(cells, cfg.zone_size_m)
-        todo: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
-        for i, cell in enumerate(cells.tolist()):
-            members = inst.rows_in_cell(cell)
-            exists = cell in self.zone_of_cell
-            if members.size == 0:
-                if exists:
-                    self._delete_zone(cell, stats)
-                continue
-            if exists and self.compat.snap_zone_centres:
-                centre = centres_of_cells[i]
-                positions = np.repeat(centre[None], members.size, axis=0)  # quantised member positions (§5)
-            else:
-                positions = inst.positions[members]
-                centre = positions.astype(np.float64).mean(axis=0).astype(np.float32)
-            todo.append((cell, members, positions, centre))
-        if not todo:
-            return
-        feats = encode_zones(
-            self.networks, inst, [t[1] for t in todo], [t[2] for t in todo], np.stack([t[3] for t in todo]),
-            self.compat.norm_of_world_position,
-        )
-        for i, (cell, members, _, centre) in enumerate(todo):
-            z = self.zone_of_cell.get(cell)
-            if z is None:
-                self.zone_of_cell[cell] = zones.create(feats[i], centre, members, cell)
-            else:
-                zones.features[z] = feats[i]
-                zones.positions[z] = centre
-                zones.members[z] = members
-            stats.zones_updated += 1
 
     # ------------------------------------------------------------------------------------------ read-out
     def points_world(self) -> np.ndarray:
