@@ -1,13 +1,22 @@
-"""Benchmark of the memory update: maps of 1e5 / 1e6 points, outside-the-view scaling, naive baseline.
+"""Benchmark of the memory update as a robot runs it: maps of 1e5 / 1e6 points, both compat profiles, stages.
 
 Run: `.venv/bin/python -m bench.memory` (or `make bench-memory`) -> bench/results/memory.json.
-Networks are stubbed with constant-time functions, so the numbers are the memory's own work: culling through the
-voxel index, insertion into slot buffers, segment grouping, K-NN proposals and zone bookkeeping. The naive baseline
-does what the public code does for culling and appending (concatenate every array per step, test every stored point,
-tombstones) over the same 50-frame sequence in the same run. The baseline covers cull + append only, not the
-instance and zone work: `naive_ratio` divides it by our whole update (which does that work too) and
-`naive_ratio_cull_insert_only` by our cull + insert alone, the like-for-like figure. `--quick` uses smaller maps for a
-smoke run.
+The memory runs with the Scout Mini file's `[memory]` bounds (density bound on; `max_points` raised to the map's size,
+so a map of 1e6 points can exist: eviction is measured by bench-soak_capped), background handling on, in the `paper`
+and the `reference` profile. Networks are stubbed with constant-time functions, so the numbers are the memory's own
+work; each update's stages (cull, insert, density, evict, background, grouping, proposals, merges, reencode, zones)
+are reported as p50 / p95. The maps are filled at the density the bound allows (random points, at most
+`max_points_per_voxel` per voxel; the 1e6 map covers ten times the floor area of the 1e5 one).
+
+Like-for-like baseline (`public_cull_append`): what the public code does per frame for culling and storing
+(reference §2.3, §3: every stored row projected, sentinels included; culled rows overwritten with sentinels; every
+global array concatenated with the frame's 576 rows), transcribed to numpy, run on the same stored points and the
+same frames. `like_for_like_ratio_*` divides its p50 by the p50 of our cull + insert + density bound (+ eviction),
+the same work; `whole_update_ratio_*` divides it by our whole update, which also does the instance and zone work
+(labelled, no goal). `--quick` uses smaller maps for a smoke run.
+
+Each goal in `goals` names the figure of the same key; `goal_kinds` says whether the figure must be at most or at
+least the goal.
 """
 
 from __future__ import annotations
@@ -22,8 +31,10 @@ from pathlib import Path
 import numpy as np
 
 from bench.common import BenchRun
+from runtime.compat import get_compat
+from runtime.config.robot import load_robot_config
 from runtime.frames.frame import Frame
-from runtime.memory import Memory, MemoryConfig
+from runtime.memory import Memory
 from runtime.memory.cull import frustum_cull_mask
 
 D = 768
@@ -32,7 +43,11 @@ K = np.array([[385.0, 0, 319.5], [0, 385.0, 239.5], [0, 0, 1]])
 REGION = (np.array([-6.0, -6.0, 0.0]), np.array([6.0, 6.0, 3.0]))
 FAR_OFFSET = np.array([1000.0, 0.0, 0.0])
 RESULTS = Path(__file__).resolve().parent / "results" / "memory.json"
-CODE_PATHS = ("bench/memory.py", "runtime/memory", "runtime/geometry", "runtime/frames/frame.py")
+CODE_PATHS = ("bench/memory.py", "runtime/memory", "runtime/geometry", "runtime/frames/frame.py", "runtime/compat.py",
+              "runtime/config/robots/scout_mini_d435i.toml")
+PROFILES = ("paper", "reference")
+STAGES = ("cull", "insert", "density", "evict", "background", "grouping", "proposals", "merges", "reencode", "zones")
+LOSS_STAGES = ("cull", "insert", "density", "evict")  # what the public code's cull + append does
 
 
 class StubNetworks:
@@ -81,78 +96,125 @@ def sequence(n: int = 50, seed: int = 0):
     return frames
 
 
-def random_points(n: int, offset: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def random_points(n: int, offset: np.ndarray, rng: np.random.Generator, area: float = 1.0) -> np.ndarray:
     lo, hi = REGION
-    return (rng.uniform(lo, hi, (n, 3)) + offset).astype(np.float32)
+    grow = np.array([math.sqrt(area), math.sqrt(area), 1.0])
+    return (rng.uniform(lo * grow, hi * grow, (n, 3)) + offset).astype(np.float32)
 
 
-def prefill(mem: Memory, near: int, far: int, seed: int = 1, group: int = 192) -> None:
-    """Put `near` points in the region and `far` points 1 km away, grouped into instances of `group` points."""
+def bounded_points(n: int, offset: np.ndarray, rng: np.random.Generator, area: float, voxel_m: float, cap: int
+                   ) -> np.ndarray:
+    """n random points in the region (floor area times `area`), at most `cap` per cube of `voxel_m`."""
+    out = np.zeros((0, 3), np.float32)
+    while out.shape[0] < n:
+        pts = np.vstack([out, random_points(n - out.shape[0] + n // 20 + 16, offset, rng, area)])
+        _, inv = np.unique(np.floor(pts / voxel_m).astype(np.int64), axis=0, return_inverse=True)
+        order = np.argsort(inv.reshape(-1), kind="stable")
+        inv_sorted = inv.reshape(-1)[order]
+        starts = np.flatnonzero(np.r_[True, inv_sorted[1:] != inv_sorted[:-1]])
+        rank = np.arange(inv_sorted.size) - np.repeat(starts, np.diff(np.r_[starts, inv_sorted.size]))
+        out = pts[np.sort(order[rank < cap])][:n]
+    return out
+
+
+def prefill(mem: Memory, near: int, far: int, area: float, seed: int = 1, group: int = 192) -> np.ndarray:
+    """Put `near` points in the region and `far` points 1 km away, grouped into compact instances of `group` points;
+    returns the positions of the near points (the public baseline stores the same ones)."""
     rng = np.random.default_rng(seed)
+    cfg = mem.config
+    cap = cfg.max_points_per_voxel or 2**31 - 1
+    near_pts = np.zeros((0, 3), np.float32)
     for n, offset in ((near, np.zeros(3)), (far, FAR_OFFSET)):
-        done = 0
-        while done < n:
-            m = min(200_000, n - done)
-            pts = random_points(m, offset, rng)
-            feats = np.zeros((m, D), np.float16)
-            slots = mem.store.insert(pts, rng.uniform(0, 6.28, m), np.full(m, 0.05), feats, seq=-1)
+        if n == 0:
+            continue
+        pts_all = bounded_points(n, offset, rng, area if offset is not FAR_OFFSET else 10.0 * area,
+                                 cfg.density_voxel_m, cap)
+        # instances are compact, as objects are: points ordered by 1 m cell, then cut into groups
+        cells = np.floor(pts_all).astype(np.int64)
+        pts_all = pts_all[np.lexsort((cells[:, 2], cells[:, 1], cells[:, 0]))]
+        if offset is not FAR_OFFSET:
+            near_pts = pts_all
+        for lo in range(0, n, 200_000):
+            pts = pts_all[lo : lo + 200_000]
+            m = pts.shape[0]
+            slots = mem.store.insert(pts, rng.uniform(0, 6.28, m), np.full(m, 0.05), np.zeros((m, D), np.float16),
+                                     seq=-1)
             codes = mem.index.codes_of(pts)
             mem.store.voxel[slots] = codes
             mem.index.insert(slots, codes, pts)
             for s in np.array_split(slots, max(1, m // group)):
-                c = mem.store.positions[s].mean(axis=0)
-                r = mem.instances.create(np.zeros(D, np.float32), c, s, -1)
+                r = mem.instances.create(np.zeros(D, np.float32), mem.store.positions[s].mean(axis=0), s, -1)
                 mem.store.instance[s] = r
-            done += m
+    return near_pts
 
 
-def run_ours(near: int, far: int, frames) -> dict:
-    cfg = MemoryConfig(feature_dim=D, initial_capacity=near + far + 60 * 576)
-    mem = Memory(StubNetworks(), "reference", cfg)
-    prefill(mem, near, far)
-    per, cull, insert, in_view, cand_n = [], [], [], [], []
+def pct(v, q: float) -> float:
+    return float(np.percentile(np.asarray(v, np.float64), q))
+
+
+def robot_config(map_points: int):
+    """The Scout Mini file's [memory] bounds; `max_points` raised so a map of `map_points` fits (eviction: soak)."""
+    limits = load_robot_config("scout_mini_d435i").memory
+    cfg = limits.memory_config(D)
+    from dataclasses import replace
+
+    cap = max(cfg.max_points or 0, map_points + 60 * 576)
+    return replace(cfg, max_points=cap, initial_capacity=map_points + 60 * 576)
+
+
+def run_ours(profile: str, near: int, far: int, frames, area: float = 1.0) -> tuple[dict, np.ndarray]:
+    cfg = robot_config(near + far)
+    mem = Memory(StubNetworks(), profile, cfg)
+    near_pts = prefill(mem, near, far, area)
+    per, cpu, stages, in_view = [], [], {k: [] for k in STAGES}, []
+    gc.collect()
     for frame, feats, labels in frames:
-        T = frame.T_world_cam
-        cand = mem.index.gather(mem.index.frustum_voxels(T, K, W, H, cfg.cull_far_m))
-        live = np.flatnonzero(mem.store.alive)
         if len(in_view) < 5:  # count the points inside the culling frustum (untimed, brute force) on a few frames
-            inside = frustum_cull_mask(mem.store.positions[live], T, K, np.full((H, W), 1e9, np.float32))
+            live = np.flatnonzero(mem.store.alive)
+            far = np.full((H, W), 1e9, np.float32)
+            inside = frustum_cull_mask(mem.store.positions[live], frame.T_world_cam, K, far)
             in_view.append(int(inside.sum()))
-        cand_n.append(cand.size)
+        c = time.process_time()
         t = time.perf_counter()
         stats = mem.update(frame, feats, labels)
         per.append(1e3 * (time.perf_counter() - t))
-        cull.append(stats.stage_ms["cull"])
-        insert.append(stats.stage_ms["insert"])
+        cpu.append(1e3 * (time.process_time() - c))
+        for k in STAGES:
+            stages[k].append(stats.stage_ms.get(k, 0.0))
+    w = slice(3, None)
+    loss = np.sum([stages[k] for k in LOSS_STAGES], axis=0)
     out = {
         "stored_points": int(mem.store.n_alive),
-        "update_ms_p50": float(np.median(per[3:])),
-        "update_ms_p90": float(np.percentile(per[3:], 90)),
-        "update_ms_p95": float(np.percentile(per[3:], 95)),
-        "cull_ms_p50": float(np.median(cull[3:])),
-        "cull_insert_ms_p50": float(np.median(np.add(cull, insert)[3:])),
+        "update_ms_p50": pct(per[w], 50), "update_ms_p95": pct(per[w], 95),
+        "update_cpu_ms_p50": pct(cpu[w], 50), "update_cpu_ms_p95": pct(cpu[w], 95),
+        "cull_insert_density_ms_p50": pct(loss[w], 50), "cull_insert_density_ms_p95": pct(loss[w], 95),
+        "stages_ms_p50": {k: pct(v[w], 50) for k, v in stages.items()},
+        "stages_ms_p95": {k: pct(v[w], 95) for k, v in stages.items()},
         "points_in_view_mean": float(np.mean(in_view)),
-        "candidates_mean": float(np.mean(cand_n)),
         "bytes_per_point": float(mem.store.nbytes_per_slot() + mem.index.nbytes() / max(1, mem.store.n_alive)),
     }
-    out["cull_ns_per_point_in_view"] = 1e6 * out["cull_ms_p50"] / max(1.0, out["points_in_view_mean"])
+    out["cull_ns_per_point_in_view"] = 1e6 * out["stages_ms_p50"]["cull"] / max(1.0, out["points_in_view_mean"])
     del mem
     gc.collect()
-    return out
+    return out, near_pts
 
 
-def run_naive(near: int, frames) -> dict:
-    """The public code's pattern: np.concatenate of every array per step, every point projected, tombstones."""
-    rng = np.random.default_rng(1)
-    pos = random_points(near, np.zeros(3), rng)
-    fts = np.zeros((near, D), np.float16)
-    theta = np.zeros(near, np.float32)
-    scale = np.zeros(near, np.float32)
+def run_public(stored: np.ndarray, frames) -> dict:
+    """The public code's cull + append per frame (reference §2.3, §3), in numpy: every stored row projected
+    (sentinels included) with the reference profile's culling rules, culled rows overwritten with sentinels, every
+    array concatenated with the frame's rows."""
+    prof = get_compat("reference")
+    n = stored.shape[0]
+    pos = stored.copy()
+    fts = np.zeros((n, D), np.float16)
+    theta = np.zeros(n, np.float32)
+    scale = np.zeros(n, np.float32)
     per = []
     for frame, feats, _ in frames:
         t = time.perf_counter()
         T = frame.T_world_cam
-        hit = frustum_cull_mask(pos, T, K, frame.depth_m)  # every stored point, tombstones included
+        hit = frustum_cull_mask(pos, T, K, frame.depth_m, trunc_pixels=prof.cull_trunc_pixels,
+                                far_inclusive=prof.cull_far_inclusive, fill_holes=prof.cull_fill_holes)
         pos[hit] = -10000.0
         fts[hit] = 0
         theta[hit] = 0
@@ -163,7 +225,7 @@ def run_naive(near: int, frames) -> dict:
         theta = np.concatenate([theta, np.zeros(576, np.float32)])
         scale = np.concatenate([scale, np.zeros(576, np.float32)])
         per.append(1e3 * (time.perf_counter() - t))
-    return {"update_ms_p50": float(np.median(per[3:])), "update_ms_p95": float(np.percentile(per[3:], 95)),
+    return {"cull_append_ms_p50": pct(per[3:], 50), "cull_append_ms_p95": pct(per[3:], 95),
             "stored_rows": int(pos.shape[0])}
 
 
@@ -173,26 +235,49 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=RESULTS, help="where to write the JSON (default %(default)s)")
     args = ap.parse_args(argv)
     small, large = (10_000, 100_000) if args.quick else (100_000, 1_000_000)
+    tags = {small: "1e4" if args.quick else "1e5", large: "1e5" if args.quick else "1e6"}
     run = BenchRun.start()
     frames = sequence(50)
-    res: dict = {"frames": len(frames), "quick": args.quick,
-                 "naive_covers": "cull + append only (every stored point tested, arrays concatenated per step); "
-                                 "no instance or zone work, which our update_ms includes"}
-    res[f"map_{small}"] = run_ours(small, 0, frames)
-    res[f"map_{small}_plus_{10 * small}_outside"] = run_ours(small, 10 * small, frames)
-    res[f"map_{large}"] = run_ours(large, 0, frames)
-    res["naive"] = run_naive(small, frames)
-    base = res[f"map_{small}"]
-    res["update_ms_p50"] = {str(small): base["update_ms_p50"], str(large): res[f"map_{large}"]["update_ms_p50"]}
-    res["cull_ns_per_point_in_view"] = base["cull_ns_per_point_in_view"]
-    res["outside_scaling"] = res[f"map_{small}_plus_{10 * small}_outside"]["update_ms_p50"] / base["update_ms_p50"]
-    res["naive_ratio"] = res["naive"]["update_ms_p50"] / base["update_ms_p50"]
-    res["naive_ratio_cull_insert_only"] = res["naive"]["update_ms_p50"] / base["cull_insert_ms_p50"]
-    res["bytes_per_point"] = res[f"map_{large}"]["bytes_per_point"]
-    res["goals"] = {"update_ms_p50_1e5": 5.0, "update_ms_p50_1e6": 15.0, "outside_scaling": 1.5, "naive_ratio": 10.0}
+    res: dict = {"frames": len(frames), "quick": args.quick, "profiles": {},
+                 "config": "scout_mini_d435i [memory] bounds, max_points raised to the map size; background on",
+                 "public_cull_append_covers": "cull + append only (every stored row tested, arrays concatenated per "
+                                              "step); like_for_like_ratio divides it by our cull + insert + density "
+                                              "(+ evict); whole_update_ratio by our whole update (instances, zones)"}
+    goals: dict[str, float] = {}
+    kinds: dict[str, str] = {}
+    for profile in PROFILES:
+        runs: dict = {}
+        base, stored = run_ours(profile, small, 0, frames)
+        runs[f"map_{small}"] = base
+        runs[f"map_{small}_plus_{10 * small}_outside"], _ = run_ours(profile, small, 10 * small, frames)
+        runs[f"map_{large}"], _ = run_ours(profile, large, 0, frames, area=large / small)
+        public = run_public(stored, frames)
+        runs["public_cull_append"] = public
+        res["profiles"][profile] = runs
+        for n in (small, large):
+            r = runs[f"map_{n}"]
+            key = f"update_ms_p50_at_{tags[n]}_{profile}"
+            res[key] = r["update_ms_p50"]
+            goals[key], kinds[key] = (5.0 if n == small else 15.0), "at_most"
+            key = f"update_p95_over_p50_at_{tags[n]}_{profile}"
+            res[key] = r["update_ms_p95"] / r["update_ms_p50"]
+            goals[key], kinds[key] = 1.5, "at_most"
+        key = f"like_for_like_ratio_at_{tags[small]}_{profile}"
+        res[key] = public["cull_append_ms_p50"] / base["cull_insert_density_ms_p50"]
+        goals[key], kinds[key] = 10.0, "at_least"
+        res[f"whole_update_ratio_at_{tags[small]}_{profile}"] = public["cull_append_ms_p50"] / base["update_ms_p50"]
+        key = f"outside_scaling_{profile}"
+        res[key] = runs[f"map_{small}_plus_{10 * small}_outside"]["update_ms_p50"] / base["update_ms_p50"]
+        goals[key], kinds[key] = 1.5, "at_most"
+    res["bytes_per_point"] = res["profiles"]["reference"][f"map_{large}"]["bytes_per_point"]
+    res["goals"] = goals
+    res["goal_kinds"] = kinds
     run.write(args.out, res, CODE_PATHS)
-    print(json.dumps({k: res[k] for k in ("update_ms_p50", "cull_ns_per_point_in_view", "outside_scaling",
-                                           "naive_ratio", "bytes_per_point")}, indent=2))
+    print(json.dumps({k: res[k] for k in goals} | {k: v for k, v in res.items() if k.startswith("whole_")}, indent=2))
+    for profile in PROFILES:
+        for name, r in res["profiles"][profile].items():
+            if "stages_ms_p50" in r:
+                print(profile, name, {k: round(v, 2) for k, v in r["stages_ms_p50"].items()})
     return 0
 
 

@@ -70,7 +70,7 @@ def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray
     """features [B,N,D], per-point codes [B,N,7] and mask [B,N] of point sets padded to the longest."""
     sizes = [s.size for s in sets]
     b, n_max = len(sets), max(sizes)
-    # every set's points at once, in set order; then one slice copy per set into its padded row. Each column is
+    # every set's points at once, in set order, then laid into padded rows with one gather. Each column is
     # written in place by its ufunc (fewer numpy calls: each one is slow right after a network run)
     slots = np.concatenate(sets) if b > 1 else sets[0]
     p = store.positions[slots]
@@ -81,18 +81,17 @@ def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray
     np.sin(th, out=codes[:, 4])
     np.cos(th, out=codes[:, 5])
     codes[:, 6] = store.scale[slots]
-    flat = to_float32(store.features[slots])  # gather in float16, cast fast
     if b == 1:  # one set needs no padding: the gathered rows are the batch (often a large re-encoded instance)
-        return flat[None], codes[None], np.ones((1, n_max), bool)
-    feats = np.zeros((b, n_max, store.feature_dim), np.float32)
+        return to_float32(store.features[slots])[None], codes[None], np.ones((1, n_max), bool)
+    # one gather of every padded row in float16 (pads repeat a set's first point), one fast cast, pads zeroed
+    lengths = np.asarray(sizes, np.int64)
+    mask = np.arange(n_max)[None, :] < lengths[:, None]
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    at = np.where(mask, starts[:, None] + np.arange(n_max)[None, :], starts[:, None])
+    feats = to_float32(store.features[slots[at]])
+    feats[~mask] = 0.0
     pos = np.zeros((b, n_max, 7), np.float32)
-    mask = np.zeros((b, n_max), bool)
-    start = 0
-    for i, n in enumerate(sizes):
-        feats[i, :n] = flat[start : start + n]
-        pos[i, :n] = codes[start : start + n]
-        mask[i, :n] = True
-        start += n
+    pos[mask] = codes
     return feats, pos, mask
 
 

@@ -272,16 +272,16 @@ class Memory(PointUpkeep, MemorySnapshot):
         codes = cell_codes(centres, cfg.zone_size_m)  # every centre's zone cell in one call
         cells = codes.tolist()
         for g, s in enumerate(sets):
-            t = int(targets[g])
-            if t < 0:
+            target = int(targets[g])
+            if target < 0:
                 r = self.instances.create(a[g], centres[g], s, cells[g])
                 self.store.instance[s] = r
                 stats.created += 1
             else:
-                self.instances.members[t] = np.concatenate([self.instances.members[t], s])
-                self.store.instance[s] = t
-                if t not in touched:
-                    touched.append(t)
+                self.instances.members[target] = np.concatenate([self.instances.members[target], s])
+                self.store.instance[s] = target
+                if target not in touched:
+                    touched.append(target)
                 stats.merged += 1
         self._lap("merges", t)
         self._reencode(touched + sorted(stale.difference(touched)), dirty_cells, stale)
