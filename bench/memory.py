@@ -36,6 +36,8 @@ from runtime.config.robot import load_robot_config
 from runtime.frames.frame import Frame
 from runtime.memory import Memory
 from runtime.memory.cull import frustum_cull_mask
+from runtime.memory.readout import UpdateStats
+from runtime.memory.zones import cell_codes
 
 D = 768
 W, H = 640, 480
@@ -143,8 +145,11 @@ def prefill(mem: Memory, near: int, far: int, area: float, seed: int = 1, group:
             mem.store.voxel[slots] = codes
             mem.index.insert(slots, codes, pts)
             for s in np.array_split(slots, max(1, m // group)):
-                r = mem.instances.create(np.zeros(D, np.float32), mem.store.positions[s].mean(axis=0), s, -1)
+                c = mem.store.positions[s].mean(axis=0)
+                r = mem.instances.create(np.zeros(D, np.float32), c, s, int(cell_codes(c[None], cfg.zone_size_m)[0]))
                 mem.store.instance[s] = r
+    # the zones of those instances, as the updates that stored them would have left them (untimed)
+    mem._update_zones(np.unique(mem.instances.cell[mem.instances.live_rows()]), UpdateStats())
     return near_pts
 
 

@@ -54,8 +54,9 @@ class Driver:
     def plan(self, turn_rad: float, forward_m: float, frame: Frame) -> tuple[float, float, list[str]]:
         """Gate the whole action on the decision's frame: (allowed turn, allowed forward, reasons)."""
         reasons = []
-        self.local_map.add(frame)
-        ev = self.gate.evidence(frame, self.memory_points(), frame.T_world_base)
+        depth_base = self.gate.depth_points_base(frame)  # deprojected once for the local map and the gate
+        self.local_map.add(frame, depth_base)
+        ev = self.gate.evidence(frame, self.memory_points(), frame.T_world_base, depth_base)
         turn = self.gate.check_turn(turn_rad, frame, evidence=ev)
         if turn.reason:
             reasons.append(turn.reason)

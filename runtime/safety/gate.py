@@ -85,9 +85,13 @@ class ObstacleGate:
         return depth_points_base(frame, self.T_base_cam, self.config.pixel_stride)
 
     def evidence(self, frame: Frame | None, memory_points_world: np.ndarray | None = None,
-                 T_world_base: np.ndarray | None = None) -> Evidence:
-        """Obstacle points around the robot now, from `frame`'s depth and the memory (world points)."""
-        depth = self.depth_points_base(frame) if frame is not None else np.zeros((0, 3))
+                 T_world_base: np.ndarray | None = None, depth_base: np.ndarray | None = None) -> Evidence:
+        """Obstacle points around the robot now, from `frame`'s depth and the memory (world points).
+        `depth_base`: `depth_points_base(frame)` where the caller made it already."""
+        if depth_base is not None:
+            depth = depth_base
+        else:
+            depth = self.depth_points_base(frame) if frame is not None else np.zeros((0, 3))
         memory = np.zeros((0, 3))
         if memory_points_world is not None and len(memory_points_world) and T_world_base is not None:
             T_base_world = np.linalg.inv(T_world_base)

@@ -56,11 +56,14 @@ class LocalObstacleMap:
     def __len__(self) -> int:
         return int(self._keys.size)
 
-    def add(self, frame: Frame) -> int:
-        """Add `frame`'s obstacle points (it needs `T_world_base`); returns how many voxels it showed."""
+    def add(self, frame: Frame, depth_base: np.ndarray | None = None) -> int:
+        """Add `frame`'s obstacle points (it needs `T_world_base`); returns how many voxels it showed.
+        `depth_base`: the frame's depth points in the base frame where the caller has them (`depth_points_base`
+        with this map's `T_base_cam` and stride), so the gate and the map deproject a frame once."""
         if frame.T_world_base is None or not math.isfinite(frame.stamp_s):
             return 0
-        pts = depth_points_base(frame, self.T_base_cam, self.config.pixel_stride)
+        pts = depth_base if depth_base is not None else depth_points_base(frame, self.T_base_cam,
+                                                                          self.config.pixel_stride)
         keep = (pts[:, 2] > self.config.floor_clearance_m) & (pts[:, 2] < self.footprint.height_m)
         keep &= np.hypot(pts[:, 0], pts[:, 1]) <= self.radius_m
         T = np.asarray(frame.T_world_base, dtype=np.float64)
