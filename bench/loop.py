@@ -10,13 +10,16 @@ made; live, the cell geometry waits for the odometry pose and is made in the ste
 networks are the in-run baseline: the overhead is reported as a share of the step as well as in milliseconds.
 Goal: `overhead_ms_p50` <= 10.
 
-Each build runs in three variants, so what a real run adds is measured too: `plain` (no recorder; the untrained
+Each build runs in four variants, so what a real run adds is measured too: `plain` (no recorder; the untrained
 policy mostly says "stop.", so the safety gate is idle), `recorder` (every frame and step record written to an MCAP
-file as `dynam3d run` does) and `gate_active` (each decided action is replaced by a 0.75 m forward motion after the
-policy ran, so the obstacle gate checks the corridor every step). Two more answer whether making the CLIP input and
-the cell geometry ahead of the step (the "prepare ahead" chain) pays: `loaded` and `loaded_no_prepare` run the plain
-loop while one busy process holds a core, with and without it; `prepare_p95_gain_ms` is the difference of their step
-p95. p95 is reported beside every p50.
+file as `dynam3d run` does), `gate_active` (each decided action is replaced by a 0.75 m forward motion after the
+policy ran, so the obstacle gate checks the corridor every step) and `full` (the recorder and the active gate
+together; a dry run has no base, so the collision monitor, which watches motions, does not run and is not in these
+figures). Goals (`goals`, each the figure of the same key, at most): the `full` variant's overhead p95 <= 15 ms and
+its `safety_gate` stage (the gate with its local map) p95 <= 3 ms, per build. Two more answer whether making the CLIP
+input and the cell geometry ahead of the step (the "prepare ahead" chain) pays: `loaded` and `loaded_no_prepare` run
+the plain loop while one busy process holds a core, with and without it; `prepare_p95_gain_ms` is the difference of
+their step p95. p95 is reported beside every p50.
 
     python -m bench.loop [--builds tiny,demo] [--steps N] [--variants plain,recorder,gate_active,loaded,...]
                                                                                -> bench/results/loop.json
@@ -79,7 +82,9 @@ class TimedSession:
         return getattr(self._session, name)
 
 
-VARIANTS = ("plain", "recorder", "gate_active", "loaded", "loaded_no_prepare")
+VARIANTS = ("plain", "recorder", "gate_active", "full", "loaded", "loaded_no_prepare")
+RECORDING = ("recorder", "full")
+GATING = ("gate_active", "full")
 LOADED = ("loaded", "loaded_no_prepare")
 
 
@@ -141,7 +146,7 @@ def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path |
     memory = Memory(OnnxMemoryNetworks.from_build(build, sessions), profile)
     perception = Perception(sessions, profile, overlap=False)
     policy: Any = Policy(build, sessions, PolicyConfig(step_limit=10_000))
-    if variant == "gate_active":
+    if variant in GATING:
         policy = ForwardPolicy(policy)
     robot = load_robot_config("sim")
     timer = StageTimer()
@@ -165,7 +170,7 @@ def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path |
             stack.callback(busy.kill)
         source = stack.enter_context(ReadAhead(open_recording(FIXTURE), prepare=prepare))
         recorder = None
-        if variant == "recorder":
+        if variant in RECORDING:
             from runtime.sources.mcap_recording import McapWriter
 
             folder = Path(stack.enter_context(tempfile.TemporaryDirectory(dir=workdir)))
@@ -190,7 +195,7 @@ def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path |
         "variant": variant,
         "steps": len(rows),
         "ended_by": result.ended_by,
-        "gate_checks": int(sum(1 for st in result.steps[1:] if not st.is_stop)) if variant == "gate_active" else 0,
+        "gate_checks": int(sum(1 for st in result.steps[1:] if not st.is_stop)) if variant in GATING else 0,
         "stages": timer.summary(skip_steps=1),
         "step_ms_p50": float(np.percentile(wall, 50)),
         "step_ms_p95": float(np.percentile(wall, 95)),
@@ -258,6 +263,17 @@ def main(argv: list[str] | None = None) -> int:
             per_variant["prepare_p50_gain_ms"] = without["step_ms_p50"] - with_p["step_ms_p50"]
             print(f"{preset}: prepare ahead under load saves {per_variant['prepare_p50_gain_ms']:.1f} ms p50, "
                   f"{per_variant['prepare_p95_gain_ms']:.1f} ms p95", flush=True)
+    goals: dict[str, float] = {}
+    for preset, per_variant in results["builds"].items():
+        full = per_variant.get("full")
+        if full is None:
+            continue
+        results[f"overhead_ms_p95_{preset}_full"] = full["overhead_ms_p95"]
+        goals[f"overhead_ms_p95_{preset}_full"] = 15.0
+        results[f"gate_ms_p95_{preset}_full"] = full["overhead_by_stage_ms_p95"].get("safety_gate", 0.0)
+        goals[f"gate_ms_p95_{preset}_full"] = 3.0
+    results["goals"] = goals
+    results["goal_kinds"] = {k: "at_most" for k in goals}
     path = run.write(args.out, results, CODE_PATHS)
     print(f"wrote {path}")
     return 0
