@@ -6,7 +6,11 @@ made once at the start (`dynam3d record --source sim`): both sides replay the sa
 and neither pays the sim's render time, whose run-to-run noise would otherwise swamp a few milliseconds. The
 step's wall time (`step_ms` of each recorded step, the warm-up step left out) is compared in the same run:
 `offload_overhead_ms_p50` = remote p50 - local p50 (goal <= 15 ms at 640x480). Bytes each way per step come from
-the robot's `profile.json` (goal up <= 300 kB at 640x480, JPEG 90 + lossless depth). Then, with the tiny build:
+the robot's `profile.json` (goal up <= 300 kB at 640x480, JPEG 90 + lossless depth). Where the machine has two
+cores or more, the robot's processes run on one half of them and the server on the other (`os.sched_setaffinity`),
+so the overhead is the split's, not the two processes competing for one core; `server_cpu_ms_per_step_mean` is the
+server's CPU time over each remote run per step. (The robot's CPU time per step, split by stage, is not measured
+yet.) Then, with the tiny build:
 `server_lost_to_halt_ms` (the server killed; goal <= [remote] server_lost_s + 100 ms) and `reconnect_s` (the
 server killed and started again at once: loss -> first answer, which includes the new server loading its models,
 and `reconnect_after_ready_s`, its "serving" line -> the robot's first answer).
@@ -18,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -79,7 +84,9 @@ def one_run(cmd: list[str], runs: Path) -> tuple[list[float], dict]:
     from runtime.sources.mcap_recording import McapRecording
 
     before = set(runs.iterdir()) if runs.exists() else set()
-    out = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=1200)
+    cores = split_cores()
+    out = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=1200,
+                         preexec_fn=(lambda: os.sched_setaffinity(0, cores[0])) if cores else None)
     if out.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{out.stderr[-3000:]}")
     (run,) = set(runs.iterdir()) - before
@@ -87,6 +94,33 @@ def one_run(cmd: list[str], runs: Path) -> tuple[list[float], dict]:
     profile = json.loads((run / "profile.json").read_text())
     profile["offload_ms"] = offload_ms(run)
     return steps[1:], profile
+
+
+def split_cores() -> tuple[set[int], set[int]] | None:
+    """(robot cores, server cores): the two processes on different cores where the machine has two or more, so the
+    overhead measured is the split's, not the two processes competing for one core; None on one core."""
+    cores = sorted(os.sched_getaffinity(0))
+    if len(cores) < 2:
+        return None
+    half = len(cores) // 2
+    return set(cores[:half]), set(cores[half:])
+
+
+def pin(pid: int, cores: set[int] | None) -> None:
+    """Put every thread of process `pid` on `cores` (threads started later inherit it from theirs)."""
+    if cores is None:
+        return
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            os.sched_setaffinity(int(task.name), cores)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process `pid` so far (all its threads)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _p(values: list[float], q: float) -> float:
@@ -111,8 +145,11 @@ def bench_build(preset: str, steps: int, rounds: int, work: Path, sources: dict[
     local_robot = robot_file(work, jpeg_quality=90)
     ids = [f"bench{i}" for i in range(len(sources) * rounds)]  # a fresh robot id (empty memory) per remote run,
     out: dict[str, Any] = {}  # as each local run starts with an empty memory
+    cores = split_cores()
     with ServeProcess(build, free_port(), work / f"mem-{preset}", ",".join(ids)) as server:
+        pin(server.proc.pid, cores[1] if cores else None)
         for name, source in sources.items():
+            server_cpu_ms: list[float] = []
             local: list[float] = []
             remote: list[float] = []
             networks: list[dict] = []
@@ -123,8 +160,11 @@ def bench_build(preset: str, steps: int, rounds: int, work: Path, sources: dict[
                 ms, local_profile = one_run(profile_cmd(source, steps, work / "runs", local_robot, build=build),
                                             work / "runs")
                 local += ms
+                pin(server.proc.pid, cores[1] if cores else None)  # threads it started since
+                cpu0 = cpu_s(server.proc.pid)
                 ms, profile = one_run(profile_cmd(source, steps, work / "runs", robot, remote=server.endpoint),
                                       work / "runs")
+                server_cpu_ms.append(1e3 * (cpu_s(server.proc.pid) - cpu0) / max(1, len(ms) + 1))
                 remote += ms
                 networks.append(profile["network"])
                 direct += profile["offload_ms"]
@@ -142,6 +182,10 @@ def bench_build(preset: str, steps: int, rounds: int, work: Path, sources: dict[
                 "network_ms_p50": {k: net[k]["p50"] for k in ("send_ms", "server_ms", "receive_ms", "rtt_ms")},
                 "network_ms_p95": {k: net[k]["p95"] for k in ("send_ms", "server_ms", "receive_ms", "rtt_ms")},
                 "stage_ms_p50_local_remote": {k: np.mean(v, axis=0).round(2).tolist() for k, v in stages.items()},
+                # the server's CPU time over each remote run (warm-up step included) per step: a mean, not a p50
+                "server_cpu_ms_per_step_mean": float(np.mean(server_cpu_ms)),
+                "server_cpu_share_of_one_core": float(np.mean(server_cpu_ms)) / max(1e-9, _p(remote, 50)),
+                "cores": {"robot": sorted(cores[0]), "server": sorted(cores[1])} if cores else "one core: not split",
             }
             r = out[name]
             print(f"{preset} {name}: step p50 local {r['step_ms_p50_local']:.0f} ms, remote "
@@ -260,6 +304,13 @@ def main(argv: list[str] | None = None) -> int:
             steps, rounds = PLAN.get(preset, (6, 2))
             results["builds"][preset] = bench_build(preset, args.steps or steps, args.rounds or rounds, work,
                                                      sources)
+        goals: dict[str, float] = {}
+        for preset, per_source in results["builds"].items():
+            key = f"offload_overhead_ms_p50_{preset}_640x480"
+            results[key] = per_source["sim_640x480"]["offload_overhead_ms_p50"]
+            goals[key] = 15.0
+        results["goals"] = goals
+        results["goal_kinds"] = {k: "at_most" for k in goals}
         results["real_d435_640x480"] = bench_real_frame()
         results["faults"] = bench_faults(work)
     run.write(args.out, results, CODE_PATHS)
