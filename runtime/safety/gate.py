@@ -187,13 +187,30 @@ class ObstacleGate:
         return np.maximum(ahead[inside], 0.0)
 
 
+_RAYS: dict[bytes, np.ndarray] = {}  # per camera, image size, stride and mount: each pixel's ray in the base frame
+
+
+def _rays_base(K: np.ndarray, shape: tuple[int, int], stride: int, R_base_cam: np.ndarray) -> np.ndarray:
+    """[h, w, 3] base-frame direction of each `stride`-th pixel at unit depth (z = 1 in the camera): a point at
+    depth z is z * ray + t. Made once per camera, size, stride and mount (the gate and the monitor see the same)."""
+    key = np.concatenate([np.asarray(K, np.float64).ravel(), np.asarray(R_base_cam, np.float64).ravel(),
+                          [shape[0], shape[1], stride]]).tobytes()
+    rays = _RAYS.get(key)
+    if rays is None:
+        v, u = np.mgrid[0 : shape[0] : stride, 0 : shape[1] : stride].astype(np.float64)
+        fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+        cam = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u)], axis=-1)
+        rays = cam @ np.asarray(R_base_cam, np.float64).T
+        if len(_RAYS) >= 8:
+            _RAYS.clear()
+        _RAYS[key] = rays
+    return rays
+
+
 def depth_points_base(frame: Frame, T_base_cam: np.ndarray, stride: int = 1) -> np.ndarray:
     """Valid depth pixels of `frame` (every `stride`-th) as Nx3 points in the base frame."""
     depth = frame.depth_m[::stride, ::stride]
-    v, u = np.nonzero(depth > 0)
-    z = depth[v, u].astype(np.float64)
-    u = u * stride
-    v = v * stride
-    fx, fy, cx, cy = frame.K[0, 0], frame.K[1, 1], frame.K[0, 2], frame.K[1, 2]
-    p_cam = np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=1)
-    return p_cam @ T_base_cam[:3, :3].T + T_base_cam[:3, 3]
+    valid = depth > 0
+    rays = _rays_base(frame.K, frame.depth_m.shape, stride, T_base_cam[:3, :3])
+    z = depth[valid].astype(np.float64)
+    return rays[valid] * z[:, None] + T_base_cam[:3, 3]
