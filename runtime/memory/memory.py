@@ -4,7 +4,8 @@ One `update` (reference §1.2 steps 4-5): frustum-cull stored points with the fr
 the oldest points if over capacity, insert the frame's grid cells, encode its 2D instances in one batched call, merge
 them into the K nearest 3D instances the discriminator accepts or create new ones, then refresh the zones of the
 cells the frame touched. All positions live in the "memory frame": the world frame, shifted so the camera sits at
-floor height when the profile drops the camera height (reference §2.1).
+floor height when the profile drops the camera height (reference §2.1). What follows a loss of points (removal from
+instances and zones, re-encoding, zone refresh) is in `upkeep.py`; `UpdateStats.stage_ms` times each stage.
 """
 
 from __future__ import annotations

@@ -25,6 +25,8 @@ class UpdateStats:
     background_points: int = 0  # inserted points whose segment is floor/wall/ceiling (issue 18)
     zones_updated: int = 0
     zones_removed: int = 0
+    # ms per stage: cull, insert, density, evict, background, grouping, proposals, merges, reencode, zones (each
+    # where it ran) and total
     stage_ms: dict[str, float] = field(default_factory=dict)
 
 
