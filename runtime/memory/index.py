@@ -105,8 +105,8 @@ class VoxelIndex:
 
         Exact box-against-plane test (a voxel is dropped when it lies wholly outside one of the six planes), on the
         voxels of the frustum's bounding box, or on the stored voxels when there are fewer of those. The image spans
-        pixel `-margin_px` to `width - 1 + margin_px`: 0.5 for nearest-pixel culling, 1.0 for the reference's
-        truncation toward zero (a projection in (-1, 0) lands on pixel 0).
+        pixel `-margin_px` to `width - 1 + margin_px`: 0.5 for nearest-pixel culling, 1.5 for the reference's
+        truncation toward zero after its +0.5 px principal-point shift (cull.GATHER_MARGIN_PX).
         """
         m, wr, hb = margin_px, width - 1 + margin_px, height - 1 + margin_px
         corners_px = np.array([[-m, -m], [wr, -m], [-m, hb], [wr, hb]])

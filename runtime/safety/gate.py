@@ -88,9 +88,14 @@ class ObstacleGate:
         return depth_points_base(frame, self.T_base_cam, self.config.pixel_stride)
 
     def evidence(self, frame: Frame | None, memory_points_world: np.ndarray | None = None,
-                 T_world_base: np.ndarray | None = None, lidar_points_base: np.ndarray | None = None) -> Evidence:
-        """Obstacle points around the robot now, from `frame`'s depth, the memory (world points) and the lidar."""
-        depth = self.depth_points_base(frame) if frame is not None else np.zeros((0, 3))
+                 T_world_base: np.ndarray | None = None, lidar_points_base: np.ndarray | None = None,
+                 depth_base: np.ndarray | None = None) -> Evidence:
+        """Obstacle points around the robot now, from `frame`'s depth, the memory (world points) and the lidar.
+        `depth_base`: `depth_points_base(frame)` where the caller made it already."""
+        if depth_base is not None:
+            depth = depth_base
+        else:
+            depth = self.depth_points_base(frame) if frame is not None else np.zeros((0, 3))
         memory = np.zeros((0, 3))
         if memory_points_world is not None and len(memory_points_world) and T_world_base is not None:
             T_base_world = np.linalg.inv(T_world_base)
@@ -197,6 +202,24 @@ class ObstacleGate:
 
 
 UNALIGNED_DEPTH = "depth_unaligned"  # Frame.extras key: (depth_m HxW, K_depth 3x3, T_color_depth 4x4)
+_RAYS: dict[bytes, np.ndarray] = {}  # per camera, image size, stride and mount: each pixel's ray in the base frame
+
+
+def _rays_base(K: np.ndarray, shape: tuple[int, int], stride: int, R_base_cam: np.ndarray) -> np.ndarray:
+    """[h, w, 3] base-frame direction of each `stride`-th pixel at unit depth (z = 1 in the camera): a point at
+    depth z is z * ray + t. Made once per camera, size, stride and mount (the gate and the monitor see the same)."""
+    key = np.concatenate([np.asarray(K, np.float64).ravel(), np.asarray(R_base_cam, np.float64).ravel(),
+                          [shape[0], shape[1], stride]]).tobytes()
+    rays = _RAYS.get(key)
+    if rays is None:
+        v, u = np.mgrid[0 : shape[0] : stride, 0 : shape[1] : stride].astype(np.float64)
+        fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+        cam = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u)], axis=-1)
+        rays = cam @ np.asarray(R_base_cam, np.float64).T
+        if len(_RAYS) >= 8:
+            _RAYS.clear()
+        _RAYS[key] = rays
+    return rays
 
 
 def depth_points_base(frame: Frame, T_base_cam: np.ndarray, stride: int = 1) -> np.ndarray:
@@ -210,11 +233,8 @@ def depth_points_base(frame: Frame, T_base_cam: np.ndarray, stride: int = 1) -> 
     if unaligned is not None:
         depth, K, T_color_depth = unaligned
         T = T @ np.asarray(T_color_depth, dtype=np.float64)
+    rays = _rays_base(K, depth.shape, stride, T[:3, :3])
     depth = depth[::stride, ::stride]
-    v, u = np.nonzero(depth > 0)
-    z = depth[v, u].astype(np.float64)
-    u = u * stride
-    v = v * stride
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    p_cam = np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=1)
-    return p_cam @ T[:3, :3].T + T[:3, 3]
+    valid = depth > 0
+    z = depth[valid].astype(np.float64)
+    return rays[valid] * z[:, None] + T[:3, 3]
