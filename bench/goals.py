@@ -101,6 +101,14 @@ GOALS: tuple[Goal, ...] = (
          "offload: bytes up per real D435 640x480 frame"),
     Goal("offload_server_lost_to_halt", "offload", "faults.server_lost_to_halt_ms", "<=", 1100.0, "ms",
          "offload: server killed -> robot halted"),
+    # the web view must not slow the step (bench/loop.py viz_web row: the same loop without and with --viz web)
+    Goal("loop_viz_web_p95_delta", "loop", "builds.tiny.viz_web.viz_overhead_p95_delta_ms", "<=", 3.0, "ms",
+         "step overhead p95 with --viz web minus without, tiny"),
+    # ROS 2 bags (bench/sources.py): reading a bag against the project's own MCAP, same frames, 640x480
+    Goal("bag_extra_ms_p50_mcap", "sources", "bag_extra_ms.bag_mcap.p50", "<=", 5.0, "ms",
+         "ROS 2 bag (MCAP storage) read minus own MCAP read, p50 per frame"),
+    Goal("bag_extra_ms_p50_sqlite3", "sources", "bag_extra_ms.bag_sqlite3.p50", "<=", 5.0, "ms",
+         "ROS 2 bag (sqlite3 storage) read minus own MCAP read, p50 per frame"),
     # perception (bench/perception.py)
     Goal("segmenter_iou_heldout_mean", "perception", "segmenter_iou_heldout_mean", ">=", 0.75, "",
          "weight-free segmenter mean best-match IoU, held-out seeds of both families"),
@@ -118,6 +126,8 @@ GOALS: tuple[Goal, ...] = (
          "soak, max_points alone: update p99 last 1k / first 1k"),
     # safety (bench/safety.py)
     Goal("safety_contacts", "safety", "contacts_total", "==", 0, "", "safety: body contacts, all episodes"),
+    Goal("safety_anywhere_lidar_contacts", "safety", "start_anywhere.lidar.contacts_total", "==", 0, "",
+         "safety, starting anywhere with the lidar: body contacts"),
     Goal("safety_popup_stop_ms", "safety", "popup_stop.latency_ms.max", "<=", 183.3, "ms",
          "pop-up obstacle: first frame showing it -> zero command, max"),
     Goal("safety_camera_loss_ms", "safety", "camera_loss_stop_ms.max", "<=", 320.0, "ms",

@@ -60,6 +60,9 @@ def test_a_command_decided_before_stop_never_follows_it() -> None:
         time.sleep(0.2)
         decided_seq = base._stops  # what a tick captured just before the stop
         base.stop()
+        # the firmware stamps a command when it receives it: let what was sent before the stop arrive first (a loaded
+        # machine delays the sim's reader thread), so every command stamped after t_stop was sent after the stop
+        time.sleep(0.1)
         t_stop = time.monotonic()
         assert base._send(0.2, 0.0, seq=decided_seq, tick_s=time.monotonic())  # the late send goes out as zero
         base.reset()
