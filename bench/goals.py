@@ -78,25 +78,10 @@ def lookup(data: dict, dotted: str) -> object:
 
 
 GOALS: tuple[Goal, ...] = (
-    # memory (bench/memory.py): the update in the configuration a robot runs, and the like-for-like baseline
-    Goal("memory_update_p50_1e5", "memory", "update_ms_p50.100000", "<=", 5.0, "ms",
-         "memory update p50, 1e5 stored points"),
-    Goal("memory_update_p50_1e6", "memory", "update_ms_p50.1000000", "<=", 15.0, "ms",
-         "memory update p50, 1e6 stored points"),
-    Goal("memory_update_p95_spread_1e5", "memory", "map_100000.update_ms_p95", "<=", 1.5, "ms",
-         "memory update p95 <= 1.5 x p50, 1e5 points", per="map_100000.update_ms_p50"),
-    Goal("memory_outside_scaling", "memory", "outside_scaling", "<=", 1.5, "x",
-         "update time with 10x more points outside the view"),
-    Goal("memory_naive_ratio", "memory", "naive_ratio_cull_insert_only", ">=", 10.0, "x",
-         "public code's cull + append / our cull + insert + density bound, 1e5 points"),
-    # the loop (bench/loop.py): step overhead with the gate, the recorder and the monitor
-    Goal("loop_tiny_overhead_p95", "loop", "builds.tiny.gate_active.overhead_ms_p95", "<=", 15.0, "ms",
-         "tiny step overhead p95, gate active"),
-    Goal("loop_demo_overhead_p95", "loop", "builds.demo.gate_active.overhead_ms_p95", "<=", 15.0, "ms",
-         "demo step overhead p95, gate active"),
-    # offload (bench/offload.py)
-    Goal("offload_overhead_p50_640", "offload", "builds.tiny.sim_640x480.offload_overhead_ms_p50", "<=", 15.0, "ms",
-         "offload: remote - local step p50, tiny, 640x480"),
+    # memory (bench/memory.py), the loop's full variant (bench/loop.py) and the offload overhead (bench/offload.py)
+    # declare their goals in the JSON itself (`goals` + `goal_kinds`, each the figure of the same key): see
+    # `declared_goals`
+    # offload (bench/offload.py): the figures its `goals` block does not declare
     Goal("offload_bytes_up_d435", "offload", "real_d435_640x480.jpeg90.bytes_up_per_step", "<=", 300000, "B",
          "offload: bytes up per real D435 640x480 frame"),
     Goal("offload_server_lost_to_halt", "offload", "faults.server_lost_to_halt_ms", "<=", 1100.0, "ms",
@@ -138,9 +123,38 @@ GOALS: tuple[Goal, ...] = (
 NOT_MET: dict[str, tuple[str, str]] = {}
 
 
+_KINDS = {"at_most": "<=", "at_least": ">="}
+
+
 def load_result(name: str, results: Path = RESULTS) -> dict | None:
     path = results / f"{name}.json"
     return json.loads(path.read_text()) if path.exists() else None
+
+
+def _unit(key: str) -> str:
+    return "ms" if "_ms" in key else "x" if ("ratio" in key or "scaling" in key or "_over_" in key) else ""
+
+
+def declared_goals(results: Path = RESULTS) -> list[Goal]:
+    """The goals a result declares itself: `goals` {key: target} with `goal_kinds` {key: at_most|at_least}, each
+    the figure of the same top-level key (bench/memory.py, loop.py, offload.py write them so). A kind that is not
+    one of those two is an error, so a bench cannot declare a goal that is never checked."""
+    out = []
+    for path in sorted(results.glob("*.json")):
+        data = json.loads(path.read_text())
+        kinds = data.get("goal_kinds")
+        if not isinstance(kinds, dict):
+            continue
+        for key, target in (data.get("goals") or {}).items():
+            if key not in kinds or kinds[key] not in _KINDS:
+                raise ValueError(f"{path.name}: goal {key!r} has no goal_kinds entry at_most or at_least")
+            out.append(Goal(f"{path.stem}.{key}", path.stem, key, _KINDS[kinds[key]], float(target), _unit(key),
+                            f"{path.stem}: {key}"))
+    return out
+
+
+def all_goals(results: Path = RESULTS) -> list[Goal]:
+    return [*GOALS, *declared_goals(results)]
 
 
 def judge(goal: Goal, data: dict | None) -> Verdict:
@@ -160,7 +174,7 @@ def judge(goal: Goal, data: dict | None) -> Verdict:
 def verdicts(results: Path = RESULTS) -> list[Verdict]:
     cache: dict[str, dict | None] = {}
     out = []
-    for goal in GOALS:
+    for goal in all_goals(results):
         if goal.result not in cache:
             cache[goal.result] = load_result(goal.result, results)
         out.append(judge(goal, cache[goal.result]))

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.goals import GOALS, NOT_MET, RESULTS, Goal, fmt, judge, not_met_table, verdicts
+from bench.goals import GOALS, NOT_MET, RESULTS, Goal, all_goals, declared_goals, fmt, judge, not_met_table, verdicts
 from tools.bench_summary import DOCS, generated_block, results_table, write_docs
 
 REPO = Path(__file__).resolve().parents[1]
@@ -34,11 +34,11 @@ def test_goal_met_or_named_as_not_met(verdict) -> None:
 
 
 def test_not_met_names_only_known_goals() -> None:
-    assert set(NOT_MET) <= {g.id for g in GOALS}, "NOT_MET names a goal bench/goals.py does not have"
+    assert set(NOT_MET) <= {g.id for g in all_goals()}, "NOT_MET names a goal that no table or JSON declares"
 
 
 def test_goal_ids_are_unique_and_files_exist() -> None:
-    ids = [g.id for g in GOALS]
+    ids = [g.id for g in all_goals()]
     assert len(ids) == len(set(ids))
     missing = sorted({g.result for g in GOALS if not (RESULTS / f"{g.result}.json").exists()})
     assert not missing, f"goals name results that are not committed: {missing}"
@@ -80,8 +80,18 @@ def test_the_check_can_fail(tmp_path: Path) -> None:
         (tmp_path / f"{name}.json").write_text(json.dumps({}))
     table = not_met_table(tmp_path)
     assert "not measured" in table and "not explained" in table
+    # a result that declares its own goals is judged by them
+    (tmp_path / "decl.json").write_text(json.dumps({"fast_ms": 7.0, "big_ratio": 12.0, "goals": {
+        "fast_ms": 5.0, "big_ratio": 10.0}, "goal_kinds": {"fast_ms": "at_most", "big_ratio": "at_least"}}))
+    declared = {g.id: judge(g, json.loads((tmp_path / "decl.json").read_text())) for g in declared_goals(tmp_path)}
+    assert not declared["decl.fast_ms"].met and declared["decl.big_ratio"].met
+    assert "decl.fast_ms" in not_met_table(tmp_path) and "decl.big_ratio" not in not_met_table(tmp_path)
+    (tmp_path / "bad.json").write_text(json.dumps({"x": 1, "goals": {"x": 1}, "goal_kinds": {"x": "roughly"}}))
+    with pytest.raises(ValueError, match="at_most or at_least"):
+        declared_goals(tmp_path)
+    (tmp_path / "bad.json").unlink()
     docs = tmp_path / "performance.md"
     docs.write_text("x\n<!-- generated: current-results -->\nold\n<!-- end: current-results -->\n"
                     "<!-- generated: goals-not-met -->\nold\n<!-- end: goals-not-met -->\n")
     write_docs(docs, tmp_path)
-    assert generated_block("goals-not-met", docs.read_text()) == table
+    assert generated_block("goals-not-met", docs.read_text()) == not_met_table(tmp_path)
