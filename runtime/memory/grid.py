@@ -165,13 +165,30 @@ def grid_depth(depth_m: np.ndarray, grid: GridTransform, profile: CompatProfile)
         return np.repeat(samples, n).astype(np.float32)
     u, v = grid.centre_pixels_px()
     d = depth_m[v, u].astype(np.float32).reshape(-1)
-    col_edges, row_edges = grid.cell_bounds_px()
-    for k in np.flatnonzero(d <= 0):
-        r, c = divmod(int(k), n)
-        block = depth_m[row_edges[r] : row_edges[r + 1], col_edges[c] : col_edges[c + 1]]
-        good = block[block > 0]
-        d[k] = float(np.median(good)) if good.size else 0.0
+    holes = np.flatnonzero(d <= 0)
+    if holes.size:
+        d[holes] = block_medians(depth_m, holes, n, *grid.cell_bounds_px())
     return d
+
+
+def block_medians(depth_m: np.ndarray, cells: np.ndarray, n: int, col_edges: np.ndarray, row_edges: np.ndarray
+                  ) -> np.ndarray:
+    """`np.median` of the valid (> 0) pixels of each cell's block (0 where none), all cells in one pass: blocks
+    padded to the largest with +inf, sorted, the middle one or two taken (the same float as `np.median`)."""
+    r, c = np.divmod(cells, n)
+    r0, r1, c0, c1 = row_edges[r], row_edges[r + 1], col_edges[c], col_edges[c + 1]
+    bh, bw = int((r1 - r0).max()), int((c1 - c0).max())
+    rows = r0[:, None] + np.arange(bh)[None, :]
+    cols = c0[:, None] + np.arange(bw)[None, :]
+    ok = ((rows < r1[:, None])[:, :, None] & (cols < c1[:, None])[:, None, :])
+    block = depth_m[np.minimum(rows, r1[:, None] - 1)[:, :, None], np.minimum(cols, c1[:, None] - 1)[:, None, :]]
+    ok &= block > 0
+    vals = np.sort(np.where(ok, block, np.inf).reshape(cells.size, -1), axis=1)
+    count = ok.reshape(cells.size, -1).sum(axis=1)
+    at = np.arange(cells.size)
+    lo, hi = vals[at, np.maximum(count - 1, 0) // 2], vals[at, np.minimum(count // 2, vals.shape[1] - 1)]
+    med = (lo + hi) / vals.dtype.type(2)
+    return np.where(count > 0, med, 0.0).astype(np.float32)
 
 
 def cell_geometry(
