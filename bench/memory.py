@@ -35,7 +35,7 @@ from runtime.compat import get_compat
 from runtime.config.robot import load_robot_config
 from runtime.frames.frame import Frame
 from runtime.memory import Memory
-from runtime.memory.cull import frustum_cull_mask
+from runtime.memory.cull import fill_depth_holes, frustum_cull_mask
 from runtime.memory.readout import UpdateStats
 from runtime.memory.zones import cell_codes
 
@@ -218,7 +218,8 @@ def run_public(stored: np.ndarray, frames) -> dict:
     for frame, feats, _ in frames:
         t = time.perf_counter()
         T = frame.T_world_cam
-        hit = frustum_cull_mask(pos, T, K, frame.depth_m, trunc_pixels=prof.cull_trunc_pixels,
+        depth = fill_depth_holes(frame.depth_m)  # preprocess_depth over the whole image (reference §1.2 step 4)
+        hit = frustum_cull_mask(pos, T, K, depth, trunc_pixels=prof.cull_trunc_pixels,
                                 far_inclusive=prof.cull_far_inclusive, fill_holes=prof.cull_fill_holes)
         pos[hit] = -10000.0
         fts[hit] = 0

@@ -56,8 +56,8 @@ def frustum_cull_mask(
     out = np.zeros(n, dtype=bool)
     if n == 0:
         return out
-    if fill_holes:
-        depth_m = fill_depth_holes(depth_m)
+    if fill_holes:  # the fill of `fill_depth_holes`, applied below to the pixels the candidates land on only
+        depth_m = np.asarray(depth_m, np.float32)
     R = T_mem_cam[:3, :3]
     t = T_mem_cam[:3, 3]
     # camera coordinates: R^T (p - t); only z first, to drop most points cheaply
@@ -87,7 +87,10 @@ def frustum_cull_mask(
         v = np.floor(np.float32(K[1, 1]) * y + np.float32(K[1, 2] + 0.5 + PIXEL_EPS))
         inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
     idx = np.flatnonzero(inside)
-    d = depth_m[v[idx].astype(np.intp), u[idx].astype(np.intp)]
+    ui = u[idx].astype(np.intp)
+    d = depth_m[v[idx].astype(np.intp), ui]
+    if fill_holes:
+        d = np.where(d == 0, depth_m.max(axis=0)[ui], d)
     hit = zc[idx] < d + np.float32(noise_m)
     if not fill_holes:  # the reference culls even where a column had no depth at all (d = 0 after the fill)
         hit &= d > 0
