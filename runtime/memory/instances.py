@@ -23,6 +23,16 @@ def centre_of(store: PatchStore, slots: np.ndarray) -> np.ndarray:
     return store.positions[slots].astype(np.float64).mean(axis=0).astype(np.float32)
 
 
+def centres_of(store: PatchStore, sets: list[np.ndarray]) -> np.ndarray:
+    """[len(sets),3] `centre_of` of each set in one pass (the same floats: a float64 sum per set, then the mean)."""
+    sizes = np.fromiter((s.size for s in sets), dtype=np.int64, count=len(sets))
+    if sizes.size == 0 or not sizes.all():
+        return np.stack([centre_of(store, s) for s in sets]) if sets else np.zeros((0, 3), np.float32)
+    p = store.positions[np.concatenate(sets)].astype(np.float64)
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    return (np.add.reduceat(p, starts, axis=0) / sizes[:, None]).astype(np.float32)
+
+
 # Sets whose sizes differ by more than SIZE_CLASS_RATIO go into separate encoder calls: the transformer's cost grows
 # with batch x padded length^2, so padding small instances to the points of the largest costs several times what
 # separate size classes cost (tiny build, static fixture). Below SMALL_SET_POINTS padding is cheaper than another call.

@@ -27,7 +27,7 @@ from runtime.memory.density import superseded
 from runtime.memory.frame_geometry import grid_for, prepare_frame_geometry, prepared_frame_geometry
 from runtime.memory.grid import CellGeometry, GridTransform, cell_geometry, memory_pose
 from runtime.memory.index import VoxelIndex
-from runtime.memory.instances import centre_of, decide_merges, encode_point_sets
+from runtime.memory.instances import centres_of, decide_merges, encode_point_sets
 from runtime.memory.layers import RowTable
 from runtime.memory.networks import MemoryNetworks
 from runtime.memory.proposals import ProposalIndex
@@ -260,7 +260,7 @@ class Memory(PointUpkeep, MemorySnapshot):
         if not sets:
             self._reencode_stale(sorted(stale), dirty_cells)
             return np.zeros(0, np.int64)
-        centres = np.stack([centre_of(self.store, s) for s in sets])
+        centres = centres_of(self.store, sets)
         prof, cfg = self.compat, self.config
         a = encode_point_sets(self.networks, self.store, sets, centres, prof.norm_of_world_position)
         t = self._lap("grouping", t)

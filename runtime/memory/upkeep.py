@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from runtime.memory.instances import centre_of, encode_point_sets
+from runtime.memory.instances import centres_of, encode_point_sets
 from runtime.memory.readout import UpdateStats
 from runtime.memory.zones import cell_centres, cell_codes, encode_zones
 
@@ -41,7 +41,7 @@ class PointUpkeep:
         t0 = time.perf_counter()
         inst = self.instances
         sets = [inst.members[r] for r in rows]
-        centres = np.stack([centre_of(self.store, s) for s in sets])
+        centres = centres_of(self.store, sets)
         feats = encode_point_sets(
             self.networks, self.store, sets, centres, self.compat.norm_of_world_position,
             self.config.max_points_per_encoding,
