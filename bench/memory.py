@@ -171,14 +171,15 @@ def run_ours(profile: str, near: int, far: int, frames, area: float = 1.0) -> tu
     cfg = robot_config(near + far)
     mem = Memory(StubNetworks(), profile, cfg)
     near_pts = prefill(mem, near, far, area)
-    per, cpu, stages, in_view = [], [], {k: [] for k in STAGES}, []
+    per, cpu, stages = [], [], {k: [] for k in STAGES}
+    # the points inside the culling frustum of the first frames, in the prefilled map (brute force, before the timed
+    # loop: run between timed updates, its whole-map temporaries evicted the caches and made the next updates slow)
+    live = np.flatnonzero(mem.store.alive)
+    far = np.full((H, W), 1e9, np.float32)
+    in_view = [int(frustum_cull_mask(mem.store.positions[live], f.T_world_cam, K, far).sum()) for f, _, _ in frames[:5]]
+    del live, far
     gc.collect()
     for frame, feats, labels in frames:
-        if len(in_view) < 5:  # count the points inside the culling frustum (untimed, brute force) on a few frames
-            live = np.flatnonzero(mem.store.alive)
-            far = np.full((H, W), 1e9, np.float32)
-            inside = frustum_cull_mask(mem.store.positions[live], frame.T_world_cam, K, far)
-            in_view.append(int(inside.sum()))
         c = time.process_time()
         t = time.perf_counter()
         stats = mem.update(frame, feats, labels)
