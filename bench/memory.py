@@ -5,8 +5,11 @@ The memory runs with the Scout Mini file's `[memory]` bounds (density bound on; 
 so a map of 1e6 points can exist: eviction is measured by bench-soak_capped), background handling on, in the `paper`
 and the `reference` profile. Networks are stubbed with constant-time functions, so the numbers are the memory's own
 work; each update's stages (cull, insert, density, evict, background, grouping, proposals, merges, reencode, zones)
-are reported as p50 / p95. The maps are filled at the density the bound allows (random points, at most
-`max_points_per_voxel` per voxel; the 1e6 map covers ten times the floor area of the 1e5 one).
+are reported as p50 / p95, and `update_cpu_p95_over_p50_*` gives the tail in CPU time beside the wall-clock one (a
+preempted update is slow on the wall clock only). The maps are filled at the density the bound allows (random points,
+at most `max_points_per_voxel` per voxel; the 1e6 map covers ten times the floor area of the 1e5 one), cut into
+compact instances of 192 points. Random volumes are harder than a depth camera's surfaces: each view cuts through ~30
+instances, which the `paper` profile re-encodes from all their remaining points (its largest stage).
 
 Like-for-like baseline (`public_cull_append`): what the public code does per frame for culling and storing
 (reference §2.3, §3: every stored row projected, sentinels included; culled rows overwritten with sentinels; every
@@ -269,6 +272,8 @@ def main(argv: list[str] | None = None) -> int:
             key = f"update_p95_over_p50_at_{tags[n]}_{profile}"
             res[key] = r["update_ms_p95"] / r["update_ms_p50"]
             goals[key], kinds[key] = 1.5, "at_most"
+            # the same ratio in CPU time (no goal): under load it tells the update's own tail from preemption
+            res[f"update_cpu_p95_over_p50_at_{tags[n]}_{profile}"] = r["update_cpu_ms_p95"] / r["update_cpu_ms_p50"]
         key = f"like_for_like_ratio_at_{tags[small]}_{profile}"
         res[key] = public["cull_append_ms_p50"] / base["cull_insert_density_ms_p50"]
         goals[key], kinds[key] = 10.0, "at_least"
@@ -280,7 +285,8 @@ def main(argv: list[str] | None = None) -> int:
     res["goals"] = goals
     res["goal_kinds"] = kinds
     run.write(args.out, res, CODE_PATHS)
-    print(json.dumps({k: res[k] for k in goals} | {k: v for k, v in res.items() if k.startswith("whole_")}, indent=2))
+    shown = {k: v for k, v in res.items() if k.startswith(("whole_", "update_cpu_p95"))}
+    print(json.dumps({k: res[k] for k in goals} | shown, indent=2))
     for profile in PROFILES:
         for name, r in res["profiles"][profile].items():
             if "stages_ms_p50" in r:
