@@ -89,14 +89,31 @@ class VoxelIndex:
             bucket.extend(ss[a:b], sp[a:b])
 
     def remove_dead(self, codes: np.ndarray, alive: np.ndarray) -> None:
-        """Filter the buckets `codes` down to the slots still alive (call right after releasing slots)."""
-        for code in np.unique(codes).tolist():
-            bucket = self.buckets.get(code)
-            if bucket is None:
+        """Filter the buckets `codes` down to the slots still alive (call right after releasing slots).
+
+        Every touched bucket is read in one gather and filtered in one mask; only the write-back is per bucket."""
+        buckets = self.buckets
+        found = [(c, b) for c in np.unique(codes).tolist() if (b := buckets.get(c)) is not None]
+        for c in [c for c, b in found if b.n == 0]:
+            del buckets[c]
+        found = [(c, b) for c, b in found if b.n]
+        if not found:
+            return
+        slots = np.concatenate([b.slots[: b.n] for _, b in found])
+        live = alive[slots]
+        sizes = np.fromiter((b.n for _, b in found), np.int64, len(found))
+        kept = np.add.reduceat(live.astype(np.int64), np.concatenate([[0], np.cumsum(sizes)[:-1]]))
+        kept_slots = slots[live]
+        kept_pos = np.concatenate([b.positions[: b.n] for _, b in found])[live]
+        at = 0
+        for (code, b), k in zip(found, kept.tolist()):
+            if k == 0:
+                del buckets[code]
                 continue
-            bucket.keep(alive[bucket.view()])
-            if bucket.n == 0:
-                del self.buckets[code]
+            b.slots[:k] = kept_slots[at : at + k]
+            b.positions[:k] = kept_pos[at : at + k]
+            b.n = k
+            at += k
 
     def frustum_voxels(
         self, T_mem_cam: np.ndarray, K: np.ndarray, width: int, height: int, far_m: float, margin_px: float = 0.5
