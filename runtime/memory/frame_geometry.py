@@ -35,9 +35,10 @@ class FrameGeometry:
 
 
 @lru_cache(maxsize=16)
-def grid_for(height: int, width: int, n: int) -> GridTransform:
-    """One `GridTransform` per frame size: its cell bounds and centres are computed once, not on every update."""
-    return GridTransform(height, width, n)
+def grid_for(height: int, width: int, n: int, model_size: int = 336) -> GridTransform:
+    """One `GridTransform` per frame size (and crop): its cell bounds and centres are computed once, not on every
+    update."""
+    return GridTransform(height, width, n, model_size)
 
 
 def make_frame_geometry(frame: Frame, profile: CompatProfile, floor_z_m: float, grid: GridTransform

@@ -35,6 +35,11 @@ TWO_PI = 2.0 * math.pi
 _EPS_PX = 1e-9  # floor() guard for pixel boundaries computed through a float scale
 
 
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
 @dataclass(frozen=True)
 class GridTransform:
     """The n x n cell grid of a HxW frame, derived from the frame's `CropGeometry` (see module docstring)."""
@@ -81,12 +86,22 @@ class GridTransform:
 
     def cell_centres_px(self) -> tuple[np.ndarray, np.ndarray]:
         """(u, v) of the n*n cell centres in full-resolution OpenCV pixel coordinates, row-major (CLIP token order)."""
-        c = self.geometry.cell_centres_full()
-        return c[..., 0].reshape(-1) - 0.5, c[..., 1].reshape(-1) - 0.5
+        return self._centres
 
     def centre_pixels_px(self) -> tuple[np.ndarray, np.ndarray]:
         """[n,n] integer (u, v) of the pixel holding each cell centre."""
-        return self.geometry.cell_pixels_full()
+        return self._centre_pixels
+
+    # made once per grid (read-only): every update of a frame size reads the same ones
+    @cached_property
+    def _centres(self) -> tuple[np.ndarray, np.ndarray]:
+        c = self.geometry.cell_centres_full()
+        return _frozen(c[..., 0].reshape(-1) - 0.5), _frozen(c[..., 1].reshape(-1) - 0.5)
+
+    @cached_property
+    def _centre_pixels(self) -> tuple[np.ndarray, np.ndarray]:
+        u, v = self.geometry.cell_pixels_full()
+        return _frozen(np.array(u)), _frozen(np.array(v))
 
     def corner_pixels_px(self) -> tuple[np.ndarray, np.ndarray]:
         """[n] integer columns and rows of the pixels holding the cells' top-left corners (nearest down-sampling)."""

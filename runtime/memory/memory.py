@@ -195,7 +195,7 @@ class Memory(PointUpkeep, MemorySnapshot):
         cfg = self.config
         t = time.perf_counter()
         if isinstance(grid, CropGeometry):
-            grid = GridTransform.from_crop(grid)
+            grid = grid_for(grid.height, grid.width, grid.grid, grid.crop_size)  # = GridTransform.from_crop, cached
         grid = grid or grid_for(frame.height, frame.width, cfg.grid_size)
         geom = prepared_frame_geometry(frame, T, self.compat, cfg.floor_z_m, grid)
         if geom is None:
