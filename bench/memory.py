@@ -5,8 +5,11 @@ The memory runs with the Scout Mini file's `[memory]` bounds (density bound on; 
 so a map of 1e6 points can exist: eviction is measured by bench-soak_capped), background handling on, in the `paper`
 and the `reference` profile. Networks are stubbed with constant-time functions, so the numbers are the memory's own
 work; each update's stages (cull, insert, density, evict, background, grouping, proposals, merges, reencode, zones)
-are reported as p50 / p95. The maps are filled at the density the bound allows (random points, at most
-`max_points_per_voxel` per voxel; the 1e6 map covers ten times the floor area of the 1e5 one).
+are reported as p50 / p95, and `update_cpu_p95_over_p50_*` gives the tail in CPU time beside the wall-clock one (a
+preempted update is slow on the wall clock only). The maps are filled at the density the bound allows (random points,
+at most `max_points_per_voxel` per voxel; the 1e6 map covers ten times the floor area of the 1e5 one), cut into
+compact instances of 192 points. Random volumes are harder than a depth camera's surfaces: each view cuts through ~30
+instances, which the `paper` profile re-encodes from all their remaining points (its largest stage).
 
 Like-for-like baseline (`public_cull_append`): what the public code does per frame for culling and storing
 (reference §2.3, §3: every stored row projected, sentinels included; culled rows overwritten with sentinels; every
@@ -35,7 +38,7 @@ from runtime.compat import get_compat
 from runtime.config.robot import load_robot_config
 from runtime.frames.frame import Frame
 from runtime.memory import Memory
-from runtime.memory.cull import frustum_cull_mask
+from runtime.memory.cull import fill_depth_holes, frustum_cull_mask
 from runtime.memory.readout import UpdateStats
 from runtime.memory.zones import cell_codes
 
@@ -171,14 +174,15 @@ def run_ours(profile: str, near: int, far: int, frames, area: float = 1.0) -> tu
     cfg = robot_config(near + far)
     mem = Memory(StubNetworks(), profile, cfg)
     near_pts = prefill(mem, near, far, area)
-    per, cpu, stages, in_view = [], [], {k: [] for k in STAGES}, []
+    per, cpu, stages = [], [], {k: [] for k in STAGES}
+    # the points inside the culling frustum of the first frames, in the prefilled map (brute force, before the timed
+    # loop: run between timed updates, its whole-map temporaries evicted the caches and made the next updates slow)
+    live = np.flatnonzero(mem.store.alive)
+    far = np.full((H, W), 1e9, np.float32)
+    in_view = [int(frustum_cull_mask(mem.store.positions[live], f.T_world_cam, K, far).sum()) for f, _, _ in frames[:5]]
+    del live, far
     gc.collect()
     for frame, feats, labels in frames:
-        if len(in_view) < 5:  # count the points inside the culling frustum (untimed, brute force) on a few frames
-            live = np.flatnonzero(mem.store.alive)
-            far = np.full((H, W), 1e9, np.float32)
-            inside = frustum_cull_mask(mem.store.positions[live], frame.T_world_cam, K, far)
-            in_view.append(int(inside.sum()))
         c = time.process_time()
         t = time.perf_counter()
         stats = mem.update(frame, feats, labels)
@@ -218,7 +222,8 @@ def run_public(stored: np.ndarray, frames) -> dict:
     for frame, feats, _ in frames:
         t = time.perf_counter()
         T = frame.T_world_cam
-        hit = frustum_cull_mask(pos, T, K, frame.depth_m, trunc_pixels=prof.cull_trunc_pixels,
+        depth = fill_depth_holes(frame.depth_m)  # preprocess_depth over the whole image (reference §1.2 step 4)
+        hit = frustum_cull_mask(pos, T, K, depth, trunc_pixels=prof.cull_trunc_pixels,
                                 far_inclusive=prof.cull_far_inclusive, fill_holes=prof.cull_fill_holes)
         pos[hit] = -10000.0
         fts[hit] = 0
@@ -267,6 +272,8 @@ def main(argv: list[str] | None = None) -> int:
             key = f"update_p95_over_p50_at_{tags[n]}_{profile}"
             res[key] = r["update_ms_p95"] / r["update_ms_p50"]
             goals[key], kinds[key] = 1.5, "at_most"
+            # the same ratio in CPU time (no goal): under load it tells the update's own tail from preemption
+            res[f"update_cpu_p95_over_p50_at_{tags[n]}_{profile}"] = r["update_cpu_ms_p95"] / r["update_cpu_ms_p50"]
         key = f"like_for_like_ratio_at_{tags[small]}_{profile}"
         res[key] = public["cull_append_ms_p50"] / base["cull_insert_density_ms_p50"]
         goals[key], kinds[key] = 10.0, "at_least"
@@ -278,7 +285,8 @@ def main(argv: list[str] | None = None) -> int:
     res["goals"] = goals
     res["goal_kinds"] = kinds
     run.write(args.out, res, CODE_PATHS)
-    print(json.dumps({k: res[k] for k in goals} | {k: v for k, v in res.items() if k.startswith("whole_")}, indent=2))
+    shown = {k: v for k, v in res.items() if k.startswith(("whole_", "update_cpu_p95"))}
+    print(json.dumps({k: res[k] for k in goals} | shown, indent=2))
     for profile in PROFILES:
         for name, r in res["profiles"][profile].items():
             if "stages_ms_p50" in r:
