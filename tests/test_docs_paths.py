@@ -28,6 +28,7 @@ FIGURES_ALLOWED = {
     ("docs/gpu.md", "816 s"): "the export time of the GPU check's build on the 2-core CPU, timed once by hand",
     ("docs/gpu.md", "275 MB"): "host copies per decoder call, computed from the tensor sizes (an estimate)",
     ("docs/remote.md", "120 s"): "a configuration default ([remote] step_timeout_s), not a measurement",
+    ("docs/viz.md", "120 s"): "how long the browser test takes under load, a wall-clock observation of the test run",
     ("docs/robustness.md", "517 MB"): "an uncapped soak before the memory bounds existed (history)",
     ("docs/robustness.md", "338 s"): "the duration of that uncapped soak (history)",
     ("docs/robustness.md", "161.2 ms"): "a probe run before the arena fix (history)",

@@ -22,8 +22,14 @@ from tests.conftest import DATA
 
 
 def _robot_with(tmp_path: Path, text: str) -> Path:
+    """sim.toml plus `text`; a table `text` opens that sim.toml already has gets the keys inside it instead."""
     p = tmp_path / "robot.toml"
-    p.write_text((ROBOTS_DIR / "sim.toml").read_text() + text)
+    base = (ROBOTS_DIR / "sim.toml").read_text()
+    header, _, keys = text.strip().partition("\n")
+    if header.startswith("[") and f"\n{header}\n" in f"\n{base}":
+        base = f"\n{base}".replace(f"\n{header}\n", f"\n{header}\n{keys}\n", 1).lstrip("\n")
+        text = ""
+    p.write_text(base + text)
     return p
 
 
