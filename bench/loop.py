@@ -13,9 +13,16 @@ Goal: `overhead_ms_p50` <= 10.
 Each build runs in four variants, so what a real run adds is measured too: `plain` (no recorder; the untrained
 policy mostly says "stop.", so the safety gate is idle), `recorder` (every frame and step record written to an MCAP
 file as `dynam3d run` does), `gate_active` (each decided action is replaced by a 0.75 m forward motion after the
-policy ran, so the obstacle gate checks the corridor every step) and `full` (the recorder and the active gate
-together; a dry run has no base, so the collision monitor, which watches motions, does not run and is not in these
-figures). Goals (`goals`, each the figure of the same key, at most): the `full` variant's overhead p95 <= 15 ms and
+policy ran, so the obstacle gate checks the corridor every step) and `full`: the recorder, the active gate and the
+collision monitor, as a robot runs them. A recording has no base, so `full` drives one: the AgileX sim firmware on a
+private python-can virtual bus behind the real AgileX bridge (as `run --source sim` does, without the sim's
+renderer, whose CPU would blur the figures), the motions closed-loop on its odometry, each watched by a real
+`CollisionMonitor` that reads a camera looping over the fixture's frames at 30 fps (placed with the odometry, into
+the gate's local map, as live) and may stop the base. The time the step waits for the base to drive (each monitored
+motion, the reset after a monitor stop included) is subtracted like the networks' (`motion_ms_*`); what the monitor
+costs is what remains on the control path (its threads' start and join, the local map it fed, the status record)
+and its reader thread's CPU time per step (`monitor_cpu_ms_*`, off the control path, while the base drives).
+Goals (`goals`, each the figure of the same key, at most): the `full` variant's overhead p95 <= 15 ms and
 its `safety_gate` stage (the gate with its local map) p95 <= 3 ms, per build. Two more answer whether making the CLIP
 input and the cell geometry ahead of the step (the "prepare ahead" chain) pays: `loaded` and `loaded_no_prepare` run
 the plain loop while one busy process holds a core, with and without it; `prepare_p95_gain_ms` is the difference of
@@ -42,9 +49,9 @@ OUT = REPO / "bench" / "results" / "loop.json"
 # everything a step runs (the commands and cli excepted; the view for the viz_web row), and the exported graphs
 CODE_PATHS = ("bench/loop.py", "runtime/frames", "runtime/sources", "runtime/poses", "runtime/perception",
               "runtime/memory", "runtime/policy", "runtime/safety", "runtime/geometry", "runtime/artifacts",
-              "runtime/loop/navigator.py", "runtime/loop/viz.py", "runtime/loop/viz_draw.py",
-              "runtime/loop/viz_worker.py", "runtime/loop/viz_web.py", "runtime/profiling", "runtime/compat.py",
-              "export", "models", "tests/data/static")
+              "runtime/loop/navigator.py", "runtime/loop/drive.py", "firmware_bridge", "runtime/loop/viz.py",
+              "runtime/loop/viz_draw.py", "runtime/loop/viz_worker.py", "runtime/loop/viz_web.py", "runtime/profiling",
+              "runtime/compat.py", "export", "models", "tests/data/static")
 
 
 class TimedSession:
@@ -86,6 +93,7 @@ class TimedSession:
 VARIANTS = ("plain", "recorder", "gate_active", "full", "loaded", "loaded_no_prepare")
 RECORDING = ("recorder", "full")
 GATING = ("gate_active", "full")
+MONITORED = ("full",)
 LOADED = ("loaded", "loaded_no_prepare")
 
 
@@ -96,6 +104,69 @@ def _busy_process() -> Any:
 
     return subprocess.Popen([sys.executable, "-c", "while True: pass"])
 GATE_FORWARD_M = 0.75
+CAMERA_FPS = 30.0
+
+
+class CameraLoop:
+    """The monitor's camera: the fixture's frames over and over, each a fresh shallow copy (the pose join sets the
+    odometry's pose on it, as on a live frame)."""
+
+    def __init__(self, frames: list[Any]) -> None:
+        self.frames, self.count = frames, 0
+
+    def read(self, timeout_s: float = 1.0) -> Any:
+        import copy
+
+        frame = copy.copy(self.frames[self.count % len(self.frames)])
+        self.count += 1
+        return frame
+
+
+def _monitored_base(stack: Any, gate: Any, counter: dict[str, float]) -> tuple[Any, Any, Any]:
+    """(base, monitor, pose_of): the AgileX sim firmware on a private virtual bus, the real bridge over it with the
+    short-motion limits, and a `CollisionMonitor` on a looping camera whose reader thread's CPU time is counted."""
+    import os
+
+    from firmware_bridge.factory import open_base
+    from firmware_bridge.sim.agilex import AgilexSimFirmware
+    from runtime.poses.odometry_join import odometry_pose_join
+    from runtime.safety.collision_monitor import CollisionMonitor
+    from runtime.sources import open_recording
+
+    with open_recording(FIXTURE) as recording:
+        frames = list(recording)
+    channel = f"bench-loop-{os.getpid()}-{time.monotonic_ns()}"
+    firmware = AgilexSimFirmware(channel=channel, interface="virtual").start()
+    stack.callback(firmware.stop)
+    base = stack.enter_context(open_base("agilex", channel=channel, interface="virtual", limits="test"))
+    monitor = CollisionMonitor(CameraLoop(frames), base, gate.T_base_cam, gate.footprint, gate.config,
+                               base.limits.max_linear_mps, fps=CAMERA_FPS)
+    read_loop = monitor._read_loop
+
+    def timed_read_loop(*args: Any) -> None:
+        t0 = time.thread_time()
+        try:
+            read_loop(*args)
+        finally:
+            counter["monitor_cpu_s"] += time.thread_time() - t0
+
+    monitor._read_loop = timed_read_loop  # type: ignore[method-assign]
+    return base, monitor, odometry_pose_join(base, gate.T_base_cam)
+
+
+def _time_motions(driver: Any, counter: dict[str, float]) -> None:
+    """Count the time the step waits for the base (each monitored motion, with the reset after a monitor stop)."""
+    run = driver._run
+
+    def timed(*args: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return run(*args)
+        finally:
+            counter["motion_s"] += time.perf_counter() - t0
+            counter["motions"] += 1
+
+    driver._run = timed
 
 
 class ForwardPolicy:
@@ -141,7 +212,7 @@ def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path |
     build = load_build(cached_build(preset))
     profile = get_compat(build.compat)
     sessions = SessionFactory(build)
-    counter = {"network_s": 0.0}
+    counter = {"network_s": 0.0, "motion_s": 0.0, "motions": 0, "monitor_cpu_s": 0.0}
     calls: list[tuple[float, float]] = []
     plain = sessions.session
     sessions.session = lambda name: TimedSession(plain(name), counter, calls)  # type: ignore[method-assign]
@@ -154,13 +225,17 @@ def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path |
     timer = StageTimer()
     origin_s = time.perf_counter() - timer.now_s()
     per_step: list[dict] = []
-    marks = {"t": time.perf_counter(), "net": 0.0}
+    marks = {"t": time.perf_counter(), "net": 0.0, "motion": 0.0, "monitor": 0.0}
 
     def on_step(record: Any) -> None:
         now = time.perf_counter()
-        net = counter["network_s"] - marks["net"]
-        per_step.append({"wall_ms": (now - marks["t"]) * 1e3, "network_ms": net * 1e3})
+        per_step.append({"wall_ms": (now - marks["t"]) * 1e3,
+                         "network_ms": (counter["network_s"] - marks["net"]) * 1e3,
+                         "motion_ms": (counter["motion_s"] - marks["motion"]) * 1e3,
+                         "monitor_cpu_ms": (counter["monitor_cpu_s"] - marks["monitor"]) * 1e3,
+                         "stops": sum(1 for i in record.safety if i["kind"] in ("stop_zone", "camera_silent"))})
         marks["t"], marks["net"] = now, counter["network_s"]
+        marks["motion"], marks["monitor"] = counter["motion_s"], counter["monitor_cpu_s"]
 
     # as `dynam3d run/profile --source` replays it: decoded, the CLIP input and cell geometry made ahead, at idle
     # priority
@@ -179,8 +254,13 @@ def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path |
             recorder = McapWriter(folder / "recording.mcap", T_base_cam=robot.extrinsic.T_base_cam())
             stack.callback(recorder.close)
         gate = ObstacleGate(robot.extrinsic.T_base_cam(), step_m=0.25)
-        nav = Navigator(source, perception, memory, policy, gate, "go to the table", timer=timer, dry_run=True,
-                        on_step=on_step, recorder=recorder, viz=viz)
+        base = monitor = pose_of = None
+        if variant in MONITORED:
+            base, monitor, pose_of = _monitored_base(stack, gate, counter)
+        nav = Navigator(source, perception, memory, policy, gate, "go to the table", base=base, timer=timer,
+                        dry_run=base is None, on_step=on_step, recorder=recorder, viz=viz, monitor=monitor,
+                        pose_of=pose_of)
+        _time_motions(nav.driver, counter)
         marks["t"] = time.perf_counter()
         result = nav.run(steps + 1, stop_on_action=False)
     per_stage = timer.per_step_ms()
@@ -188,11 +268,25 @@ def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path |
     rows = per_step[1:]
     wall = np.array([r["wall_ms"] for r in rows])
     net = np.array([r["network_ms"] for r in rows])
+    motion = np.array([r["motion_ms"] for r in rows])
+    monitor_cpu = np.array([r["monitor_cpu_ms"] for r in rows])
     seg = np.asarray(segment[1 : len(per_step)])
-    overhead = wall - net - seg
+    overhead = wall - net - seg - motion
     by_stage = overhead_by_stage(timer.spans, calls, origin_s, skip_steps=1, steps=len(rows))
     by_stage["between_stages"] = overhead - sum((v for k, v in by_stage.items() if k != "segment"), np.zeros(len(rows)))
     by_stage.pop("segment", None)
+    if "motion" in by_stage:  # the motion stage's time outside the base's driving: the monitor's start and join
+        by_stage["motion"] = by_stage["motion"] - motion
+    moving = monitor_cpu[motion > 0]
+    monitored = {
+        "motions": int(counter["motions"]), "monitor_stops": int(sum(r["stops"] for r in rows)),
+        "motion_ms_p50": float(np.percentile(motion, 50)), "motion_ms_p95": float(np.percentile(motion, 95)),
+        "monitor_frames": monitor.frames_seen,
+        "monitor_cpu_ms_p50": float(np.percentile(moving, 50)) if moving.size else 0.0,
+        "monitor_cpu_ms_p95": float(np.percentile(moving, 95)) if moving.size else 0.0,
+        "monitor_cpu_share_of_motion_p50": float(np.percentile(moving / motion[motion > 0], 50)) if moving.size
+        else 0.0,
+    } if monitor is not None else {}
     return {
         "variant": variant,
         "steps": len(rows),
@@ -211,6 +305,7 @@ def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path |
         "overhead_by_stage_ms_p50": {k: float(np.percentile(v, 50)) for k, v in by_stage.items()},
         "overhead_by_stage_ms_p95": {k: float(np.percentile(v, 95)) for k, v in by_stage.items()},
         "prompt_tokens_p50": float(np.percentile([s.policy["prompt_tokens"] for s in result.steps[1:]], 50)),
+        **monitored,
     }
 
 
@@ -320,6 +415,10 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['network_ms_p50']:.0f} ms, segmenter {r['segmenter_ms_p50']:.1f} ms, overhead p50 "
                   f"{r['overhead_ms_p50']:.1f} (p95 {r['overhead_ms_p95']:.1f}) ms ({r['overhead_share_p50']:.1%}) "
                   f"[{time.perf_counter() - t0:.0f} s]", flush=True)
+            if "motions" in r:
+                print(f"  monitored motions {r['motions']} ({r['monitor_stops']} monitor stops), motion p50 "
+                      f"{r['motion_ms_p50']:.0f} ms, monitor thread CPU p50 {r['monitor_cpu_ms_p50']:.1f} (p95 "
+                      f"{r['monitor_cpu_ms_p95']:.1f}) ms per step, {r['monitor_frames']} frames", flush=True)
             parts = sorted(r["overhead_by_stage_ms_p50"].items(), key=lambda kv: -kv[1])
             print("  overhead by stage, p50 ms: " + ", ".join(f"{k} {v:.2f}" for k, v in parts if v >= 0.05),
                   flush=True)

@@ -279,6 +279,13 @@ class Navigator:
         """
         result = EpisodeResult(steps=[], ended_by="step_limit")
         self._result = result
+        try:
+            self._episode(result, max_steps, stop_on_action)
+        finally:
+            self.close_views()  # the queued ROS views go into the recording before it is closed, on error too
+        return result
+
+    def _episode(self, result: EpisodeResult, max_steps: int, stop_on_action: bool) -> None:
         with self.stop:
             for index in range(max_steps):
                 if self.stop.requested:
@@ -304,7 +311,7 @@ class Navigator:
                         if self._ros_views is None:
                             from runtime.sources.ros_views import RosViews
 
-                            self._ros_views = RosViews(self.recorder)
+                            self._ros_views = RosViews(self.recorder, background=True)  # the cloud off this thread
                         self._ros_views.step(index, frame, self.memory, record.action)
                     self.recorder.write_json("/dynam3d/step", frame.stamp_s, vars(record))
                     for intervention in record.safety:
@@ -334,7 +341,12 @@ class Navigator:
                 self.base.stop()
             except Exception as exc:  # the base may already be gone (link down); stopping must not mask the result
                 log.warning("stopping the base at the end failed: %s", exc)
-        return result
+
+    def close_views(self) -> None:
+        """Write the ROS views still queued into the recording (before the recorder closes)."""
+        if self._ros_views is not None:
+            self._ros_views.close()
+            self._ros_views = None
 
 
 def _host_monotonic(frame: Frame) -> float | None:

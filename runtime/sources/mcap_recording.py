@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import logging
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -74,6 +75,8 @@ class McapWriter:
         self.fps = fps
         self.count = 0
         self._closed = False
+        # the ROS views' memory cloud is encoded and written on their own thread (ros_views): one writer at a time
+        self._lock = threading.Lock()
 
     def _channel(self, topic: str, schema: str | None) -> int:
         ch = self._channels.get(topic)
@@ -88,7 +91,8 @@ class McapWriter:
         return ch
 
     def _put(self, topic: str, schema: str | None, ns: int, data: bytes) -> None:
-        self._w.add_message(self._channel(topic, schema), log_time=ns, data=data, publish_time=ns)
+        with self._lock:
+            self._w.add_message(self._channel(topic, schema), log_time=ns, data=data, publish_time=ns)
 
     def write_json(self, topic: str, stamp_s: float, record: dict) -> None:
         """Log a JSON object on `topic` at `stamp_s` (motion commands, base feedback, loop events)."""
@@ -100,8 +104,9 @@ class McapWriter:
         """Log a CDR-encoded ROS 2 message of a schema beyond ros2_msgs' (tf, clouds, markers: `ros_views`)."""
         if self._closed:
             raise RecordingError(f"{self.path}: writer is closed")
-        if schema_name not in self._schema_ids:
-            self._schema_ids[schema_name] = self._w.register_schema(schema_name, "ros2msg", schema_text.encode())
+        with self._lock:
+            if schema_name not in self._schema_ids:
+                self._schema_ids[schema_name] = self._w.register_schema(schema_name, "ros2msg", schema_text.encode())
         self._put(topic, schema_name, stamp_ns, data)
 
     def write_frame(self, frame: Frame) -> None:
@@ -119,7 +124,8 @@ class McapWriter:
                 "source": frame.source,
             }
             self._put(CALIBRATION_TOPIC, None, ns, json.dumps(cal).encode())
-            self._w.add_metadata("dynam3d.calibration", {k: json.dumps(v) for k, v in cal.items()})
+            with self._lock:
+                self._w.add_metadata("dynam3d.calibration", {k: json.dumps(v) for k, v in cal.items()})
         where = f"{self.path}: frame {frame.index}"
         raw = depth_m_to_raw(frame.depth_m, frame.depth_scale_m, where)
         self._put(RGB_TOPIC, "sensor_msgs/msg/Image", ns, ros2_msgs.encode_image(ns, "camera_color_optical_frame",
@@ -151,10 +157,11 @@ class McapWriter:
 
     def close(self) -> None:
         """Finish the file (summary, index); safe to call twice."""
-        if not self._closed:
-            self._closed = True
-            self._w.finish()
-            self._file.close()
+        with self._lock:
+            if not self._closed:
+                self._closed = True
+                self._w.finish()
+                self._file.close()
 
     def abort(self) -> None:
         """Close the file without finishing it (after a write failed); what was written stays readable."""

@@ -8,7 +8,10 @@ odom -> base_link per step (REP 105; the recording's world is the odometry frame
 
 Messages are built and CDR-encoded with the rosbags typestore (ROS 2 Humble definitions), whose ros2msg text is the
 MCAP schema, so what ROS tools decode is what rosbags defines. The memory cloud is the costly part (one copy of the
-live points), hence the low rate; tf and the action are a few hundred bytes a step.
+live points, and a Python object per marker: tens of ms at 1e5 points), hence the low rate; tf and the action are a
+few hundred bytes a step. With `background=True` (the loop's) the control thread only takes the memory's arrays (the
+next update cannot change them) and a writer thread builds, encodes and writes the cloud and markers, as the viewer
+does (`VizWorker`: a bounded queue, a snapshot dropped and counted when it falls behind); `close()` drains it.
 """
 
 from __future__ import annotations
@@ -38,13 +41,23 @@ def _typestore():
 class RosViews:
     """Writes the ROS views of each step into a `McapWriter` (its `write_cdr`)."""
 
-    def __init__(self, writer: Any, memory_every_steps: int = 10) -> None:
+    def __init__(self, writer: Any, memory_every_steps: int = 10, background: bool = False) -> None:
         if memory_every_steps < 1:
             raise ValueError(f"memory_every_steps must be >= 1, got {memory_every_steps}")
         self.writer = writer
         self.memory_every_steps = memory_every_steps
         self.ts = _typestore()
         self._static_written = False
+        self.worker = None
+        if background:
+            from runtime.loop.viz_worker import VizWorker
+
+            self.worker = VizWorker(self._write_arrays, capacity=2, name="ros-views")
+
+    def close(self, timeout_s: float = 30.0) -> None:
+        """Write what the thread has queued (background mode), then stop it."""
+        if self.worker is not None:
+            self.worker.close(timeout_s)
 
     def _put(self, topic: str, msg: Any, ns: int) -> None:
         name = msg.__msgtype__
@@ -82,9 +95,19 @@ class RosViews:
             self.write_memory(ns, memory)
 
     def write_memory(self, ns: int, memory: Any) -> None:
-        from runtime.loop.viz import memory_view
+        from runtime.loop.viz import _memory_arrays
 
-        view = memory_view(memory)
+        arrays = _memory_arrays(memory)  # on the caller's thread: the next update replaces, never writes, these
+        if self.worker is not None:
+            self.worker.submit((ns, arrays))
+        else:
+            self._write_arrays((ns, arrays))
+
+    def _write_arrays(self, item: tuple[int, tuple]) -> None:
+        from runtime.loop.viz_draw import make_view
+
+        ns, arrays = item
+        view = make_view(*arrays)
         self._put(CLOUD_TOPIC, self.cloud(ns, view.points, view.colours_rgb, view.instance_ids), ns)
         self._put(MARKERS_TOPIC, self.markers(ns, view), ns)
 
