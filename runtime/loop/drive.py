@@ -29,7 +29,7 @@ import numpy as np
 
 from runtime.frames import Frame
 from runtime.safety.collision_monitor import STOP_KINDS, CollisionMonitor
-from runtime.safety.gate import GateDecision, ObstacleGate
+from runtime.safety.gate import GateDecision, ObstacleGate, depth_points_grid
 from runtime.safety.local_map import LocalObstacleMap
 from runtime.safety.observed import ObservedFloor, check_turn_observed
 from runtime.safety.scan_map import ScanObstacleMap, T_from_pose
@@ -61,9 +61,10 @@ class Driver:
     def _add_moving_frame(self, pose_of: Callable[[Frame], Frame]) -> Callable[[Frame], None]:
         def add(frame: Frame) -> None:
             posed = pose_of(frame)
-            self.local_map.add(posed)
+            grid = depth_points_grid(posed, self.gate.T_base_cam, self.gate.config.pixel_stride)  # deprojected once
+            self.local_map.add(posed, grid[0])
             if self.observing:
-                self.observed.add(posed)
+                self.observed.add(posed, grid)
 
         return add
 
@@ -102,7 +103,9 @@ class Driver:
     def plan(self, turn_rad: float, forward_m: float, frame: Frame) -> tuple[float, float, list[str]]:
         """Gate the whole action on the decision's frame: (allowed turn, allowed forward, reasons)."""
         reasons = []
-        depth_base = self.gate.depth_points_base(frame)  # deprojected once for the local map and the gate
+        # deprojected once for the local map, the gate and the observed floor
+        grid = depth_points_grid(frame, self.gate.T_base_cam, self.gate.config.pixel_stride)
+        depth_base = grid[0]
         self.local_map.add(frame, depth_base)
         try:
             lidar = self.lidar_points()
@@ -113,7 +116,7 @@ class Driver:
         if turn.reason:
             reasons.append(turn.reason)
         if self.observing and frame.T_world_base is not None:
-            self.observed.add(frame)
+            self.observed.add(frame, grid)
         if self.observing and abs(turn.allowed) > 1e-9 and frame.T_world_base is not None:
             unseen = check_turn_observed(self.gate, turn.allowed, self.observed, frame.T_world_base)
             if unseen.reason:

@@ -228,6 +228,12 @@ def depth_points_base(frame: Frame, T_base_cam: np.ndarray, stride: int = 1) -> 
     Where the source kept the depth image before its alignment to colour (`extras["depth_unaligned"]`: RealSense
     files and the live camera), that one is used: the D435's depth stream is about 79 degrees wide at 640x480 (87 at
     848x480) against the colour stream's 55, and alignment crops it to the colour view."""
+    return depth_points_grid(frame, T_base_cam, stride)[0]
+
+
+def depth_points_grid(frame: Frame, T_base_cam: np.ndarray, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """`depth_points_base` and the [h, w] mask of the `stride` grid's pixels they come from (row-major order), so a
+    coarser grid's points can be taken from them (`coarser_points`) instead of deprojecting the frame again."""
     depth, K, T = frame.depth_m, frame.K, np.asarray(T_base_cam, dtype=np.float64)
     unaligned = frame.extras.get(UNALIGNED_DEPTH) if frame.extras else None
     if unaligned is not None:
@@ -237,4 +243,12 @@ def depth_points_base(frame: Frame, T_base_cam: np.ndarray, stride: int = 1) -> 
     depth = depth[::stride, ::stride]
     valid = depth > 0
     z = depth[valid].astype(np.float64)
-    return rays[valid] * z[:, None] + T[:3, 3]
+    return rays[valid] * z[:, None] + T[:3, 3], valid
+
+
+def coarser_points(points: np.ndarray, valid: np.ndarray, factor: int) -> np.ndarray:
+    """Of `depth_points_grid`'s points at stride s, those at stride `factor` * s: the same pixels, the same values
+    (a pixel's point depends on that pixel alone), without a second deprojection."""
+    pick = np.zeros(valid.shape, bool)
+    pick[::factor, ::factor] = True
+    return points[pick[valid]]

@@ -41,6 +41,19 @@ def _unpack(packed: np.ndarray) -> np.ndarray:
     return np.stack([(packed >> 42) & mask, (packed >> 21) & mask, packed & mask], axis=1) - _OFFSET
 
 
+def _merge(keys: np.ndarray, seen_s: np.ndarray, new: np.ndarray, stamp_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted unique `keys` with their last-seen times, and sorted unique `new` keys seen at `stamp_s`: the union,
+    sorted, each key with its latest sighting. Two sorted arrays merge in O(n) (a search and an insert), where a sort
+    of their concatenation by (key, time) would be O(n log n) on every frame."""
+    at = np.searchsorted(keys, new)
+    found = at < keys.size
+    found[found] = keys[at[found]] == new[found]
+    seen_s = seen_s.copy()
+    seen_s[at[found]] = np.maximum(seen_s[at[found]], stamp_s)
+    fresh = ~found
+    return np.insert(keys, at[fresh], new[fresh]), np.insert(seen_s, at[fresh], stamp_s)
+
+
 class LocalObstacleMap:
     """World-frame obstacle voxels seen in the last `keep_s` seconds within `radius_m` of the robot."""
 
@@ -74,13 +87,7 @@ class LocalObstacleMap:
         if self._keys.size:
             see_through = self._seen_through(frame, T)
             self._keys, self._seen_s = self._keys[~see_through], self._seen_s[~see_through]
-        keys = np.concatenate([self._keys, new])
-        seen = np.concatenate([self._seen_s, np.full(new.size, stamp)])
-        order = np.lexsort((-seen, keys))  # per key, the latest sighting first
-        keys, seen = keys[order], seen[order]
-        first = np.ones(keys.size, bool)
-        first[1:] = keys[1:] != keys[:-1]
-        keys, seen = keys[first], seen[first]
+        keys, seen = _merge(self._keys, self._seen_s, new, stamp)
         live = seen >= self._newest_s - self.keep_s
         centres = (_unpack(keys) + 0.5) * self.voxel_m
         live &= np.hypot(centres[:, 0] - T[0, 3], centres[:, 1] - T[1, 3]) <= self.radius_m

@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from runtime.frames import Frame
-from runtime.safety.gate import TURN_SAMPLE_RAD, GateDecision, ObstacleGate, depth_points_base
+from runtime.safety.gate import TURN_SAMPLE_RAD, GateDecision, ObstacleGate, coarser_points, depth_points_base
 
 _OFFSET = 1 << 30
 SAMPLE_M = 0.05
@@ -40,18 +40,26 @@ class ObservedFloor:
         return int(self._keys.size)
 
     def _merge(self, xy_world: np.ndarray, centre_xy: np.ndarray) -> None:
-        keys = _pack(np.floor(xy_world / self.cell_m))
-        merged = np.union1d(self._keys, keys)
+        keys = np.unique(_pack(np.floor(xy_world / self.cell_m)))
+        at = np.searchsorted(self._keys, keys)  # two sorted arrays: their union by a search and an insert, O(n)
+        found = at < self._keys.size
+        found[found] = self._keys[at[found]] == keys[found]
+        merged = np.insert(self._keys, at[~found], keys[~found])
         cells = np.stack([(merged >> 32) - _OFFSET, (merged & 0xFFFFFFFF) - _OFFSET], axis=1)
         centres = (cells + 0.5) * self.cell_m
         self._keys = merged[np.hypot(*(centres - centre_xy).T) <= self.radius_m]
 
-    def add(self, frame: Frame) -> None:
-        """The cells `frame`'s depth points fall in (it needs `T_world_base`), and the body's cells at its pose."""
+    def add(self, frame: Frame, depth_grid: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """The cells `frame`'s depth points fall in (it needs `T_world_base`), and the body's cells at its pose.
+        `depth_grid`: `depth_points_grid(frame)` at the gate's stride where the caller made it (every other of its
+        points in each direction are this map's, so the frame is not deprojected again)."""
         if frame.T_world_base is None:
             return
         g = self.gate
-        pts = depth_points_base(frame, g.T_base_cam, 2 * g.config.pixel_stride)
+        if depth_grid is not None:
+            pts = coarser_points(*depth_grid, 2)
+        else:
+            pts = depth_points_base(frame, g.T_base_cam, 2 * g.config.pixel_stride)
         pts = pts[(pts[:, 2] < g.footprint.height_m) & (np.hypot(pts[:, 0], pts[:, 1]) <= self.radius_m)]
         T = np.asarray(frame.T_world_base, dtype=np.float64)
         world = pts[:, :2] @ T[:2, :2].T + T[:2, 3]

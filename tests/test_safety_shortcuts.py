@@ -1,0 +1,73 @@
+"""The gate's faster paths decide as the ones they replaced: the local map's merge (was a lexsort of the
+concatenation) and the observed floor taken from the gate's own deprojection (was a second one at twice the stride)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from runtime.config.robot import load_robot_config
+from runtime.safety.gate import ObstacleGate, coarser_points, depth_points_base, depth_points_grid
+from runtime.safety.local_map import _merge
+from runtime.safety.observed import ObservedFloor, _pack
+from runtime.sources import open_recording
+
+FIXTURE = Path(__file__).parent / "data" / "static"
+
+
+def _lexsort_merge(keys, seen, new, stamp):
+    """The map's former merge: concatenate, sort by key then latest sighting first, keep the first of each key."""
+    keys = np.concatenate([keys, new])
+    seen = np.concatenate([seen, np.full(new.size, stamp)])
+    order = np.lexsort((-seen, keys))
+    keys, seen = keys[order], seen[order]
+    first = np.ones(keys.size, bool)
+    first[1:] = keys[1:] != keys[:-1]
+    return keys[first], seen[first]
+
+
+def test_merge_keeps_each_voxels_latest_sighting_as_the_sort_did() -> None:
+    rng = np.random.default_rng(0)
+    for trial in range(200):
+        keys = np.unique(rng.integers(-50, 50, rng.integers(0, 60)))
+        seen = rng.uniform(0, 10, keys.size)
+        new = np.unique(rng.integers(-50, 50, rng.integers(0, 60)))
+        stamp = float(rng.uniform(0, 12))  # older than some kept sightings too (a monitor frame placed late)
+        got_k, got_s = _merge(keys, seen, new, stamp)
+        want_k, want_s = _lexsort_merge(keys, seen, new, stamp)
+        np.testing.assert_array_equal(got_k, want_k, err_msg=f"trial {trial}")
+        np.testing.assert_array_equal(got_s, want_s, err_msg=f"trial {trial}")
+    assert _merge(np.zeros(0, np.int64), np.zeros(0), np.array([3, 5]), 1.0)[0].tolist() == [3, 5]
+
+
+def test_observed_floor_from_the_gates_deprojection_has_the_same_cells() -> None:
+    robot = load_robot_config("sim")
+    gate = ObstacleGate(robot.extrinsic.T_base_cam())
+    stride = gate.config.pixel_stride
+    own, shared = ObservedFloor(gate), ObservedFloor(gate)
+    with open_recording(FIXTURE) as source:
+        frames = [f for _, f in zip(range(12), source, strict=False)]
+    for frame in frames:
+        grid = depth_points_grid(frame, gate.T_base_cam, stride)
+        np.testing.assert_array_equal(grid[0], depth_points_base(frame, gate.T_base_cam, stride))
+        coarse = coarser_points(*grid, 2)
+        np.testing.assert_allclose(coarse, depth_points_base(frame, gate.T_base_cam, 2 * stride), atol=1e-9)
+        own.add(frame)
+        shared.add(frame, grid)
+        np.testing.assert_array_equal(own._keys, shared._keys)
+    assert len(own) > 100
+
+
+def test_observed_cells_merge_as_a_union_of_sorted_sets() -> None:
+    robot = load_robot_config("sim")
+    floor = ObservedFloor(ObstacleGate(robot.extrinsic.T_base_cam()), cell_m=0.1, radius_m=50.0)
+    rng = np.random.default_rng(1)
+    want = np.zeros(0, np.int64)
+    for _ in range(20):
+        xy = rng.uniform(-3, 3, (rng.integers(0, 300), 2))
+        before = floor._keys.copy()
+        floor._merge(xy, np.zeros(2))
+        want = np.union1d(before, _pack(np.floor(xy / 0.1)))
+        np.testing.assert_array_equal(floor._keys, want)
+    assert want.size > 100
