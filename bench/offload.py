@@ -9,8 +9,11 @@ step's wall time (`step_ms` of each recorded step, the warm-up step left out) is
 the robot's `profile.json` (goal up <= 300 kB at 640x480, JPEG 90 + lossless depth). Where the machine has two
 cores or more, the robot's processes run on one half of them and the server on the other (`os.sched_setaffinity`),
 so the overhead is the split's, not the two processes competing for one core; `server_cpu_ms_per_step_mean` is the
-server's CPU time over each remote run per step. (The robot's CPU time per step, split by stage, is not measured
-yet.) Then, with the tiny build:
+server's CPU time over each remote run per step. Each process's CPU time per step (`robot_cpu_ms`, `server_cpu_ms`:
+p50/p95 in ms and as a share of one core; all threads, from /proc when the robot prints each step) stands beside
+the wall-clock difference, the robot's split by stage in `robot_cpu_split_ms` (frame encode, gate, recorder, reply
+decode, and the rest: transport and glue); goal: robot CPU p50 <= 30 ms per step at 640x480. Then, with the tiny
+build:
 `server_lost_to_halt_ms` (the server killed; goal <= [remote] server_lost_s + 100 ms) and `reconnect_s` (the
 server killed and started again at once: loss -> first answer, which includes the new server loading its models,
 and `reconnect_after_ready_s`, its "serving" line -> the robot's first answer).
@@ -23,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -78,22 +82,85 @@ def offload_ms(run: Path) -> list[float]:
     return [v for k, v in sorted(per.items()) if k > 0]
 
 
-def one_run(cmd: list[str], runs: Path) -> tuple[list[float], dict]:
-    """Run one profile; the step_ms of its recorded steps (warm-up left out) and its profile.json (with `offload_ms`
-    per step added for a remote run)."""
+STEP_LINE = re.compile(r"^step\s+(\d+)\s")
+ROBOT_SPANS = ("frame_encode", "safety_gate", "record", "reply_decode")  # the robot's own CPU-bound stages
+
+
+def one_run(cmd: list[str], runs: Path, server_pid: int | None = None) -> tuple[list[float], dict]:
+    """Run one profile; the step_ms of its recorded steps (warm-up left out) and its profile.json, with per step
+    (warm-up left out) `offload_ms` for a remote run, the robot process's CPU time (`robot_cpu_ms`: all its threads,
+    read from /proc when it prints each step's line) and, with `server_pid`, the server's over the same interval."""
     from runtime.sources.mcap_recording import McapRecording
 
     before = set(runs.iterdir()) if runs.exists() else set()
     cores = split_cores()
-    out = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=1200,
-                         preexec_fn=(lambda: os.sched_setaffinity(0, cores[0])) if cores else None)
-    if out.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed:\n{out.stderr[-3000:]}")
+    robot_cpu: list[float] = []
+    server_cpu: list[float] = []
+    allowed: dict[str, list[int]] = {}
+    with tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=err, text=True,
+                                preexec_fn=(lambda: os.sched_setaffinity(0, cores[0])) if cores else None)
+        last: tuple[float, float] | None = None
+        for line in proc.stdout:
+            if STEP_LINE.match(line):  # printed at each step's end: the CPU since the last line is this step's
+                now = (cpu_ns(proc.pid), cpu_ns(server_pid) if server_pid else 0.0)
+                if last is None:
+                    allowed["robot"] = cores_of(proc.pid)
+                    allowed["server"] = cores_of(server_pid) if server_pid else []
+                else:
+                    robot_cpu.append((now[0] - last[0]) / 1e6)
+                    server_cpu.append((now[1] - last[1]) / 1e6)
+                last = now
+        code = proc.wait(1200)
+        err.seek(0)
+        if code != 0:
+            raise RuntimeError(f"{' '.join(cmd)} failed:\n{err.read()[-3000:]}")
     (run,) = set(runs.iterdir()) - before
     steps = [r["step_ms"] for _, _, r in McapRecording(run / "recording.mcap").iter_json("/dynam3d/step")]
     profile = json.loads((run / "profile.json").read_text())
     profile["offload_ms"] = offload_ms(run)
+    profile["robot_cpu_ms"] = robot_cpu
+    profile["server_cpu_ms"] = server_cpu if server_pid else []
+    profile["robot_spans_ms"] = spans_ms(run, ROBOT_SPANS)
+    profile["cores_seen"] = allowed
     return steps[1:], profile
+
+
+def cores_of(pid: int) -> list[int]:
+    """The cores every thread of `pid` may run on now (their union), as the kernel has them."""
+    seen: set[int] = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            seen |= os.sched_getaffinity(int(task.name))
+        except (ProcessLookupError, PermissionError):
+            pass
+    return sorted(seen)
+
+
+def spans_ms(run: Path, stages: tuple[str, ...]) -> dict[str, list[float]]:
+    """Per stage of `stages`, its time per step (warm-up left out; 0 where a step had none), from trace.json."""
+    per: dict[str, dict[int, float]] = {k: {} for k in stages}
+    last = 0
+    for e in json.loads((run / "trace.json").read_text())["traceEvents"]:
+        step = e.get("args", {}).get("step")
+        if step is None:
+            continue
+        last = max(last, step)
+        if e["name"] in per:
+            per[e["name"]][step] = per[e["name"]].get(step, 0.0) + e["dur"] / 1e3
+    return {k: [v.get(i, 0.0) for i in range(1, last + 1)] for k, v in per.items()}
+
+
+def cpu_ns(pid: int) -> float:
+    """CPU nanoseconds of the live threads of process `pid` so far (/proc schedstat: ns, where stat counts 10 ms
+    ticks, too coarse for one step)."""
+    total = 0.0
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            total += int((task / "schedstat").read_text().split()[0])
+        except (FileNotFoundError, ProcessLookupError, IndexError):
+            pass
+    return total
 
 
 def split_cores() -> tuple[set[int], set[int]] | None:
@@ -155,15 +222,25 @@ def bench_build(preset: str, steps: int, rounds: int, work: Path, sources: dict[
             networks: list[dict] = []
             direct: list[float] = []
             stages: dict[str, list[float]] = {}
+            robot_cpu: list[float] = []
+            robot_cpu_local: list[float] = []
+            server_cpu: list[float] = []
+            spans: dict[str, list[float]] = {}
             for _ in range(rounds):
                 robot = robot_file(work, ids.pop(), jpeg_quality=90)
                 ms, local_profile = one_run(profile_cmd(source, steps, work / "runs", local_robot, build=build),
                                             work / "runs")
                 local += ms
+                robot_cpu_local += local_profile["robot_cpu_ms"]
                 pin(server.proc.pid, cores[1] if cores else None)  # threads it started since
                 cpu0 = cpu_s(server.proc.pid)
                 ms, profile = one_run(profile_cmd(source, steps, work / "runs", robot, remote=server.endpoint),
-                                      work / "runs")
+                                      work / "runs", server.proc.pid)
+                robot_cpu += profile["robot_cpu_ms"]
+                cores_seen = profile["cores_seen"]
+                server_cpu += profile["server_cpu_ms"]
+                for k, v in profile["robot_spans_ms"].items():
+                    spans.setdefault(k, []).extend(v)
                 server_cpu_ms.append(1e3 * (cpu_s(server.proc.pid) - cpu0) / max(1, len(ms) + 1))
                 remote += ms
                 networks.append(profile["network"])
@@ -186,6 +263,8 @@ def bench_build(preset: str, steps: int, rounds: int, work: Path, sources: dict[
                 "server_cpu_ms_per_step_mean": float(np.mean(server_cpu_ms)),
                 "server_cpu_share_of_one_core": float(np.mean(server_cpu_ms)) / max(1e-9, _p(remote, 50)),
                 "cores": {"robot": sorted(cores[0]), "server": sorted(cores[1])} if cores else "one core: not split",
+                "cores_seen_at_step_0": cores_seen,  # the threads' affinity as the kernel had it, per process
+                **cpu_split(robot_cpu, robot_cpu_local, server_cpu, spans, _p(remote, 50)),
             }
             r = out[name]
             print(f"{preset} {name}: step p50 local {r['step_ms_p50_local']:.0f} ms, remote "
@@ -193,6 +272,26 @@ def bench_build(preset: str, steps: int, rounds: int, work: Path, sources: dict[
                   f"{r['offload_in_step_ms_p50']:.1f} ms), up "
                   f"{r['bytes_up_per_step'] / 1e3:.0f} kB, down {r['bytes_down_per_step'] / 1e3:.1f} kB", flush=True)
     return out
+
+
+def cpu_split(robot_cpu: list[float], robot_cpu_local: list[float], server_cpu: list[float],
+              spans: dict[str, list[float]], step_ms_p50: float) -> dict:
+    """Each process's CPU time per step (p50/p95, ms and as a share of one core at the remote step's p50), and the
+    robot's split: its CPU-bound stages' spans (on its own core, so about their CPU time; the monitor runs only
+    while a base drives, so not in a dry run: bench-loop's `monitor_cpu_ms_*`), and the rest of its CPU
+    (`transport_and_rest`: Zenoh's threads, the wait for the answer, the frame read, the loop's glue)."""
+    def stat(values: list[float]) -> dict:
+        return {"p50": _p(values, 50), "p95": _p(values, 95),
+                "share_of_one_core_p50": _p(values, 50) / max(1e-9, step_ms_p50)}
+
+    n = min([len(robot_cpu)] + [len(v) for v in spans.values()])
+    named = np.sum([v[:n] for v in spans.values()], axis=0) if spans and n else np.zeros(n)
+    rest = (np.asarray(robot_cpu[:n]) - named).tolist()
+    split = {k: stat(v) for k, v in spans.items()}
+    split["monitor"] = "not run: a dry run has no base (bench-loop's full variant measures it)"
+    split["transport_and_rest"] = stat(rest)
+    return {"robot_cpu_ms": stat(robot_cpu), "robot_cpu_ms_local": stat(robot_cpu_local),
+            "server_cpu_ms": stat(server_cpu), "robot_cpu_split_ms": split}
 
 
 def bench_real_frame(repeats: int = 5) -> dict:
@@ -309,6 +408,9 @@ def main(argv: list[str] | None = None) -> int:
             key = f"offload_overhead_ms_p50_{preset}_640x480"
             results[key] = per_source["sim_640x480"]["offload_overhead_ms_p50"]
             goals[key] = 15.0
+            key = f"robot_cpu_ms_p50_{preset}_640x480"
+            results[key] = per_source["sim_640x480"]["robot_cpu_ms"]["p50"]
+            goals[key] = 30.0
         results["goals"] = goals
         results["goal_kinds"] = {k: "at_most" for k in goals}
         results["real_d435_640x480"] = bench_real_frame()

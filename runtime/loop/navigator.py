@@ -301,23 +301,13 @@ class Navigator:
                     result.ended_by = f"halted:{exc.reason}"
                     break
                 self._rest_since_s = time.monotonic() if record.motions else None
-                self.timer.next_step()
                 result.steps.append(record)
                 if record.policy.get("stalled"):
                     result.stalls += 1
                 if self.recorder is not None:
-                    self.recorder.write_frame(frame)
-                    if hasattr(self.recorder, "write_cdr"):  # tf, memory, action for ROS tools (ros_views)
-                        if self._ros_views is None:
-                            from runtime.sources.ros_views import RosViews
-
-                            self._ros_views = RosViews(self.recorder, background=True)  # the cloud off this thread
-                        self._ros_views.step(index, frame, self.memory, record.action)
-                    self.recorder.write_json("/dynam3d/step", frame.stamp_s, vars(record))
-                    for intervention in record.safety:
-                        self.recorder.write_json("/dynam3d/safety", frame.stamp_s, intervention)
-                    if self.base is not None:
-                        self.recorder.write_json("/dynam3d/base_status", frame.stamp_s, _status_dict(self.base))
+                    with self.timer.stage("record"):  # the step's own: the frame, its records, the ROS views
+                        self._record(frame, index, record)
+                self.timer.next_step()
                 if self.viz is not None:  # a snapshot into the view's bounded queue: never waits for the viewer
                     self.viz.log_step(index, frame, self.memory, record,
                                       segments=getattr(self.provider, "last_segments", None),
@@ -341,6 +331,22 @@ class Navigator:
                 self.base.stop()
             except Exception as exc:  # the base may already be gone (link down); stopping must not mask the result
                 log.warning("stopping the base at the end failed: %s", exc)
+
+    def _record(self, frame: Frame, index: int, record: StepRecord) -> None:
+        """The step into the recording: the frame, tf and the action (and every 10 steps the memory) for ROS tools,
+        the step record, the monitor's interventions, the base's status."""
+        self.recorder.write_frame(frame)
+        if hasattr(self.recorder, "write_cdr"):  # tf, memory, action for ROS tools (ros_views)
+            if self._ros_views is None:
+                from runtime.sources.ros_views import RosViews
+
+                self._ros_views = RosViews(self.recorder, background=True)  # the cloud off this thread
+            self._ros_views.step(index, frame, self.memory, record.action)
+        self.recorder.write_json("/dynam3d/step", frame.stamp_s, vars(record))
+        for intervention in record.safety:
+            self.recorder.write_json("/dynam3d/safety", frame.stamp_s, intervention)
+        if self.base is not None:
+            self.recorder.write_json("/dynam3d/base_status", frame.stamp_s, _status_dict(self.base))
 
     def close_views(self) -> None:
         """Write the ROS views still queued into the recording (before the recorder closes)."""
