@@ -71,3 +71,42 @@ def test_observed_cells_merge_as_a_union_of_sorted_sets() -> None:
         want = np.union1d(before, _pack(np.floor(xy / 0.1)))
         np.testing.assert_array_equal(floor._keys, want)
     assert want.size > 100
+
+
+def _random_pose(rng: np.random.Generator) -> np.ndarray:
+    """A base pose in a world whose axes point anywhere (a recording's world need not be z-up)."""
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    w, x, y, z = q
+    T = np.eye(4)
+    T[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                 [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                 [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+    T[:3, 3] = rng.uniform(-20, 20, 3)
+    return T
+
+
+def test_memory_points_beyond_every_check_are_left_out_without_changing_a_decision() -> None:
+    from runtime.safety.config import SafetyConfig
+
+    gate = ObstacleGate(np.eye(4), config=SafetyConfig(min_memory_points=3), step_m=0.25)
+    rng = np.random.default_rng(2)
+    changed_by_memory = 0
+    for trial in range(60):
+        T_world_base = _random_pose(rng)
+        base_pts = np.concatenate([rng.uniform([-3, -3, -0.2], [4, 3, 1.6], (3000, 3)),
+                                   rng.uniform([0.3, -0.5, 0.1], [2.0, 0.5, 1.0], (rng.integers(0, 8), 3))])
+        world = (base_pts @ T_world_base[:3, :3].T + T_world_base[:3, 3]).astype(np.float32)
+        forward = float(rng.choice([0.25, 0.75, 1.5, 3.0]))
+        turn = float(rng.uniform(-np.pi, np.pi))
+        full = gate.evidence(None, world, T_world_base)
+        cut = gate.evidence(None, world, T_world_base, forward_m=forward)
+        assert len(cut.memory) <= len(full.memory)
+        for heading in (0.0, turn):
+            a = gate.check_forward(forward, None, heading_rad=heading, evidence=full)
+            b = gate.check_forward(forward, None, heading_rad=heading, evidence=cut)
+            assert (a.allowed, a.nearest_obstacle_m, a.reason) == (b.allowed, b.nearest_obstacle_m, b.reason), trial
+            changed_by_memory += a.shortened
+        a, b = gate.check_turn(turn, None, evidence=full), gate.check_turn(turn, None, evidence=cut)
+        assert (a.allowed, a.reason) == (b.allowed, b.reason), trial
+    assert changed_by_memory > 10  # the memory points did decide some of these

@@ -111,7 +111,8 @@ class Driver:
             lidar = self.lidar_points()
         except LidarError as exc:
             return 0.0, 0.0, [f"motion refused: {exc}"]
-        ev = self.gate.evidence(frame, self.memory_points(), frame.T_world_base, lidar, depth_base)
+        ev = self.gate.evidence(frame, self.memory_points(), frame.T_world_base, lidar, depth_base,
+                                forward_m=forward_m)
         turn = self.gate.check_turn(turn_rad, frame, evidence=ev)
         if turn.reason:
             reasons.append(turn.reason)
@@ -149,7 +150,8 @@ class Driver:
                 else:
                     self.local_map.add(fresh)
                     try:
-                        ev = self.gate.evidence(fresh, self.memory_points(), fresh.T_world_base, self.lidar_points())
+                        ev = self.gate.evidence(fresh, self.memory_points(), fresh.T_world_base, self.lidar_points(),
+                                                forward_m=forward)
                         again = self.gate.check_forward(forward, fresh, evidence=ev)
                     except LidarError as exc:
                         again = GateDecision("forward", forward, 0.0, None, f"forward refused: {exc}")

@@ -33,6 +33,7 @@ from runtime.safety.footprint import Footprint
 
 ROUNDING_SLACK_M = 0.005  # the bridge's distance tolerance absorbs depth quantisation
 TURN_SAMPLE_RAD = math.radians(2.0)
+REACH_SLACK_M = 0.05  # beyond float32 rounding of world points far from the origin
 
 
 @dataclass(frozen=True)
@@ -89,9 +90,11 @@ class ObstacleGate:
 
     def evidence(self, frame: Frame | None, memory_points_world: np.ndarray | None = None,
                  T_world_base: np.ndarray | None = None, lidar_points_base: np.ndarray | None = None,
-                 depth_base: np.ndarray | None = None) -> Evidence:
+                 depth_base: np.ndarray | None = None, forward_m: float | None = None) -> Evidence:
         """Obstacle points around the robot now, from `frame`'s depth, the memory (world points) and the lidar.
-        `depth_base`: `depth_points_base(frame)` where the caller made it already."""
+        `depth_base`: `depth_points_base(frame)` where the caller made it already. `forward_m`: the longest forward
+        these points will be checked for; memory points farther from the base than any check of a turn or of that
+        forward can reach (`reach_radius_m`) are left out before the transform (a memory holds up to 1e6)."""
         if depth_base is not None:
             depth = depth_base
         else:
@@ -99,10 +102,23 @@ class ObstacleGate:
         memory = np.zeros((0, 3))
         if memory_points_world is not None and len(memory_points_world) and T_world_base is not None:
             T_base_world = np.linalg.inv(T_world_base)
-            pts = np.asarray(memory_points_world, dtype=np.float64)
-            memory = pts @ T_base_world[:3, :3].T + T_base_world[:3, 3]
+            pts = np.asarray(memory_points_world)
+            if forward_m is not None:
+                pts = pts[_within(pts, np.asarray(T_world_base)[:3, 3], self.reach_radius_m(forward_m))]
+            memory = pts.astype(np.float64) @ T_base_world[:3, :3].T + T_base_world[:3, 3]
         lidar = np.zeros((0, 3)) if lidar_points_base is None else np.asarray(lidar_points_base, dtype=np.float64)
         return Evidence(self._obstacles(depth), self._obstacles(memory), self._obstacles(lidar.reshape(-1, 3)))
+
+    def reach_radius_m(self, forward_m: float) -> float:
+        """The farthest (3D) any check reaches from the base origin: the turn's swept circle or the corner of the
+        forward corridor `forward_m` + stop distance past the bumper (in the plane: a turn keeps the distance), at
+        up to the body's height, plus slack."""
+        f, m = self.footprint, self.config.side_margin_m
+        turn = math.hypot(max(f.front_m, f.rear_m) + m, max(f.left_m, f.right_m) + m)
+        corridor = math.hypot(f.front_m + max(forward_m, 0.0) + self.config.stop_distance_m,
+                              max(f.left_m, f.right_m) + m)
+        height = max(abs(self.config.floor_clearance_m), f.height_m)
+        return math.hypot(max(turn, corridor), height) + REACH_SLACK_M
 
     def _obstacles(self, pts: np.ndarray) -> np.ndarray:
         z = pts[:, 2]
@@ -199,6 +215,16 @@ class ObstacleGate:
         ahead = x - f.front_m
         inside = (ahead > -f.length_m) & (ahead <= reach_m) & (y <= f.left_m + m) & (y >= -f.right_m - m)
         return np.maximum(ahead[inside], 0.0)
+
+
+def _within(pts_world: np.ndarray, centre: np.ndarray, radius_m: float) -> np.ndarray:
+    """Mask of world points within `radius_m` of `centre` (3D: whatever way the world's axes point), computed in
+    the points' own precision (no float64 copy of a large memory)."""
+    d2 = np.zeros(len(pts_world), pts_world.dtype)
+    for axis in range(3):
+        d = pts_world[:, axis] - pts_world.dtype.type(centre[axis])
+        d2 += d * d
+    return d2 <= radius_m * radius_m
 
 
 UNALIGNED_DEPTH = "depth_unaligned"  # Frame.extras key: (depth_m HxW, K_depth 3x3, T_color_depth 4x4)
