@@ -122,6 +122,7 @@ def one_run(cmd: list[str], runs: Path, server_pid: int | None = None) -> tuple[
     profile["robot_cpu_ms"] = robot_cpu
     profile["server_cpu_ms"] = server_cpu if server_pid else []
     profile["robot_spans_ms"] = spans_ms(run, ROBOT_SPANS)
+    profile["control_thread_cpu_ms"] = json.loads((run / "summary.json").read_text())["control_thread_cpu_ms"][1:]
     profile["cores_seen"] = allowed
     return steps[1:], profile
 
@@ -226,6 +227,7 @@ def bench_build(preset: str, steps: int, rounds: int, work: Path, sources: dict[
             robot_cpu_local: list[float] = []
             server_cpu: list[float] = []
             spans: dict[str, list[float]] = {}
+            control: list[dict] = []
             for _ in range(rounds):
                 robot = robot_file(work, ids.pop(), jpeg_quality=90)
                 ms, local_profile = one_run(profile_cmd(source, steps, work / "runs", local_robot, build=build),
@@ -241,6 +243,7 @@ def bench_build(preset: str, steps: int, rounds: int, work: Path, sources: dict[
                 server_cpu += profile["server_cpu_ms"]
                 for k, v in profile["robot_spans_ms"].items():
                     spans.setdefault(k, []).extend(v)
+                control += profile["control_thread_cpu_ms"]
                 server_cpu_ms.append(1e3 * (cpu_s(server.proc.pid) - cpu0) / max(1, len(ms) + 1))
                 remote += ms
                 networks.append(profile["network"])
@@ -264,7 +267,8 @@ def bench_build(preset: str, steps: int, rounds: int, work: Path, sources: dict[
                 "server_cpu_share_of_one_core": float(np.mean(server_cpu_ms)) / max(1e-9, _p(remote, 50)),
                 "cores": {"robot": sorted(cores[0]), "server": sorted(cores[1])} if cores else "one core: not split",
                 "cores_seen_at_step_0": cores_seen,  # the threads' affinity as the kernel had it, per process
-                **cpu_split(robot_cpu, robot_cpu_local, server_cpu, spans, _p(remote, 50)),
+                **cpu_split(robot_cpu, robot_cpu_local, server_cpu, control, encode_cpu_ms(source), _p(remote, 50)),
+                "robot_spans_ms_p50": {k: _p(v, 50) for k, v in spans.items()},  # wall, for comparison
             }
             r = out[name]
             print(f"{preset} {name}: step p50 local {r['step_ms_p50_local']:.0f} ms, remote "
@@ -274,24 +278,43 @@ def bench_build(preset: str, steps: int, rounds: int, work: Path, sources: dict[
     return out
 
 
-def cpu_split(robot_cpu: list[float], robot_cpu_local: list[float], server_cpu: list[float],
-              spans: dict[str, list[float]], step_ms_p50: float) -> dict:
+def cpu_split(robot_cpu: list[float], robot_cpu_local: list[float], server_cpu: list[float], control: list[dict],
+              encode_ms: list[float], step_ms_p50: float) -> dict:
     """Each process's CPU time per step (p50/p95, ms and as a share of one core at the remote step's p50), and the
-    robot's split: its CPU-bound stages' spans (on its own core, so about their CPU time; the monitor runs only
-    while a base drives, so not in a dry run: bench-loop's `monitor_cpu_ms_*`), and the rest of its CPU
-    (`transport_and_rest`: Zenoh's threads, the wait for the answer, the frame read, the loop's glue)."""
+    robot's split: its control thread's parts (`decide`: the encode's packing, the wait, the reply's decode;
+    `gate`; `record`; what else the step ran), the frame encode (JPEG + zstd depth, made on
+    the reader thread: measured here on the same frames) and the rest of the other threads (Zenoh's transport, the
+    reader's frame decode). The monitor runs only while a base drives, so not in a dry run: bench-loop's
+    `monitor_cpu_ms_*` measures it."""
     def stat(values: list[float]) -> dict:
         return {"p50": _p(values, 50), "p95": _p(values, 95),
                 "share_of_one_core_p50": _p(values, 50) / max(1e-9, step_ms_p50)}
 
-    n = min([len(robot_cpu)] + [len(v) for v in spans.values()])
-    named = np.sum([v[:n] for v in spans.values()], axis=0) if spans and n else np.zeros(n)
-    rest = (np.asarray(robot_cpu[:n]) - named).tolist()
-    split = {k: stat(v) for k, v in spans.items()}
+    n = min(len(robot_cpu), len(control))
+    rows = control[:n]
+    split = {k: stat([r.get(k, 0.0) for r in rows]) for k in ("decide", "gate", "record")}
+    split["control_other"] = stat([r["step"] - r["decide"] - r.get("gate", 0.0) - r.get("record", 0.0) for r in rows])
+    split["frame_encode"] = stat(encode_ms)
+    other = [robot_cpu[i] - rows[i]["step"] for i in range(n)]
+    split["transport_and_other_threads"] = stat([max(0.0, o - _p(encode_ms, 50)) for o in other])
     split["monitor"] = "not run: a dry run has no base (bench-loop's full variant measures it)"
-    split["transport_and_rest"] = stat(rest)
     return {"robot_cpu_ms": stat(robot_cpu), "robot_cpu_ms_local": stat(robot_cpu_local),
-            "server_cpu_ms": stat(server_cpu), "robot_cpu_split_ms": split}
+            "server_cpu_ms": stat(server_cpu), "robot_cpu_split_ms": split,
+            "robot_other_threads_cpu_ms": stat(other)}
+
+
+def encode_cpu_ms(source: str, quality: int = 90, frames: int = 8) -> list[float]:
+    """CPU time (this process, one thread) of the frame's JPEG + zstd depth for the first `frames` of `source`."""
+    from runtime.remote.codec import frame_blobs
+    from runtime.sources.open import open_recording
+
+    out = []
+    with open_recording(source) as recording:
+        for _, frame in zip(range(frames), recording, strict=False):
+            t0 = time.thread_time()
+            frame_blobs(frame, quality)
+            out.append((time.thread_time() - t0) * 1e3)
+    return out
 
 
 def bench_real_frame(repeats: int = 5) -> dict:

@@ -314,6 +314,7 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
                             status="incomplete", provider=provider, viz=viz)
                     raise
                 extra.update(_contacts(contacts))
+                extra["control_thread_cpu_ms"] = navigator.cpu_ms
             code = _finish(result, run, timer, memory, args, mode, extra, provider=provider, viz=viz)
             if viz is not None and args.viz_hold:
                 viz.hold(stop)

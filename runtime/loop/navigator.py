@@ -160,6 +160,11 @@ class Navigator:
         self.contacts = contacts  # a simulator's contact counter: {"contacts": n, ...}
         self.capture_time = capture_time or _host_monotonic  # a frame's capture time on time.monotonic, or None
         self._result: EpisodeResult | None = None
+        # per step, the control thread's CPU time (ms): decide (a remote run: encode glue, the wait, the reply's
+        # decode), gate, record and the whole step (not the frame read before it); other threads (readers, Zenoh, the
+        # monitor) are not in it
+        self.cpu_ms: list[dict[str, float]] = []
+        self._cpu: dict[str, float] = {}
         self._rest_since_s: float | None = None
         self.driver = Driver(gate, None if self.dry_run else base, monitor, self._memory_points, self._read_after,
                              pose_of)
@@ -225,7 +230,9 @@ class Navigator:
         """Decide and act on one frame."""
         t0 = time.perf_counter()
         timer = self.timer
+        cpu = self._cpu = {"decide": -time.thread_time()}  # this thread's CPU per part (ms), into `cpu_ms`
         decided = self.provider.decide(frame, self.instruction, index, timer)
+        cpu["decide"] += time.thread_time()
         action = decided.action
         if action is None:  # no usable decision (a stale answer was discarded): stay at rest, read a fresh frame
             return StepRecord(step=index, stamp_s=frame.stamp_s, action="hold", action_text="", note=decided.note,
@@ -245,8 +252,10 @@ class Navigator:
             record.note = (f"LLM call exceeded its bound ({decided.policy.get('llm_ms', 0):.0f} ms); the decision was "
                            "discarded and the base held at rest")
         elif not action.stop:
+            cpu["gate"] = -time.thread_time()
             with timer.stage("safety_gate"):
                 plan = self.driver.plan(float(action.turn_rad), float(action.forward_m), frame)
+            cpu["gate"] += time.thread_time()
             with timer.stage("motion"):
                 self.driver.execute(plan, record)
             if self.dry_run:
@@ -294,6 +303,7 @@ class Navigator:
                 frame = self._read_frame(result, after_s=self._rest_since_s)
                 if frame is None:
                     break
+                step_cpu_s = time.thread_time()
                 try:
                     record = self.step(frame, index)
                 except StepHalted as exc:  # the provider cannot decide (server lost): nothing moves, the run is saved
@@ -304,9 +314,14 @@ class Navigator:
                 result.steps.append(record)
                 if record.policy.get("stalled"):
                     result.stalls += 1
+                cpu = dict(self._cpu)
                 if self.recorder is not None:
+                    cpu["record"] = -time.thread_time()
                     with self.timer.stage("record"):  # the step's own: the frame, its records, the ROS views
                         self._record(frame, index, record)
+                    cpu["record"] += time.thread_time()
+                cpu["step"] = time.thread_time() - step_cpu_s
+                self.cpu_ms.append({k: round(v * 1e3, 4) for k, v in cpu.items()})
                 self.timer.next_step()
                 if self.viz is not None:  # a snapshot into the view's bounded queue: never waits for the viewer
                     self.viz.log_step(index, frame, self.memory, record,
