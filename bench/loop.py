@@ -306,7 +306,16 @@ def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path |
         "overhead_by_stage_ms_p95": {k: float(np.percentile(v, 95)) for k, v in by_stage.items()},
         "prompt_tokens_p50": float(np.percentile([s.policy["prompt_tokens"] for s in result.steps[1:]], 50)),
         **monitored,
+        # the control thread's CPU time in the gate (its plan), per step that gated: a figure load cannot inflate
+        "gate_cpu_ms_p50": _pct([c["gate"] for c in nav.cpu_ms[1:] if "gate" in c], 50),
+        "gate_cpu_ms_p95": _pct([c["gate"] for c in nav.cpu_ms[1:] if "gate" in c], 95),
+        "record_cpu_ms_p50": _pct([c["record"] for c in nav.cpu_ms[1:] if "record" in c], 50),
+        "record_cpu_ms_p95": _pct([c["record"] for c in nav.cpu_ms[1:] if "record" in c], 95),
     }
+
+
+def _pct(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else 0.0
 
 
 class _TimedViz:
@@ -415,6 +424,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['network_ms_p50']:.0f} ms, segmenter {r['segmenter_ms_p50']:.1f} ms, overhead p50 "
                   f"{r['overhead_ms_p50']:.1f} (p95 {r['overhead_ms_p95']:.1f}) ms ({r['overhead_share_p50']:.1%}) "
                   f"[{time.perf_counter() - t0:.0f} s]", flush=True)
+            if r["gate_cpu_ms_p50"]:
+                print(f"  gate CPU p50 {r['gate_cpu_ms_p50']:.2f} (p95 {r['gate_cpu_ms_p95']:.2f}) ms, recorder CPU "
+                      f"p50 {r['record_cpu_ms_p50']:.2f} (p95 {r['record_cpu_ms_p95']:.2f}) ms", flush=True)
             if "motions" in r:
                 print(f"  monitored motions {r['motions']} ({r['monitor_stops']} monitor stops), motion p50 "
                       f"{r['motion_ms_p50']:.0f} ms, monitor thread CPU p50 {r['monitor_cpu_ms_p50']:.1f} (p95 "
