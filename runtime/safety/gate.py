@@ -33,6 +33,7 @@ from runtime.safety.footprint import Footprint
 
 ROUNDING_SLACK_M = 0.005  # the bridge's distance tolerance absorbs depth quantisation
 TURN_SAMPLE_RAD = math.radians(2.0)
+REACH_SLACK_M = 0.05  # beyond float32 rounding of world points far from the origin
 
 
 @dataclass(frozen=True)
@@ -89,9 +90,11 @@ class ObstacleGate:
 
     def evidence(self, frame: Frame | None, memory_points_world: np.ndarray | None = None,
                  T_world_base: np.ndarray | None = None, lidar_points_base: np.ndarray | None = None,
-                 depth_base: np.ndarray | None = None) -> Evidence:
+                 depth_base: np.ndarray | None = None, forward_m: float | None = None) -> Evidence:
         """Obstacle points around the robot now, from `frame`'s depth, the memory (world points) and the lidar.
-        `depth_base`: `depth_points_base(frame)` where the caller made it already."""
+        `depth_base`: `depth_points_base(frame)` where the caller made it already. `forward_m`: the longest forward
+        these points will be checked for; memory points farther from the base than any check of a turn or of that
+        forward can reach (`reach_radius_m`) are left out before the transform (a memory holds up to 1e6)."""
         if depth_base is not None:
             depth = depth_base
         else:
@@ -99,10 +102,23 @@ class ObstacleGate:
         memory = np.zeros((0, 3))
         if memory_points_world is not None and len(memory_points_world) and T_world_base is not None:
             T_base_world = np.linalg.inv(T_world_base)
-            pts = np.asarray(memory_points_world, dtype=np.float64)
-            memory = pts @ T_base_world[:3, :3].T + T_base_world[:3, 3]
+            pts = np.asarray(memory_points_world)
+            if forward_m is not None:
+                pts = pts[_within(pts, np.asarray(T_world_base)[:3, 3], self.reach_radius_m(forward_m))]
+            memory = pts.astype(np.float64) @ T_base_world[:3, :3].T + T_base_world[:3, 3]
         lidar = np.zeros((0, 3)) if lidar_points_base is None else np.asarray(lidar_points_base, dtype=np.float64)
         return Evidence(self._obstacles(depth), self._obstacles(memory), self._obstacles(lidar.reshape(-1, 3)))
+
+    def reach_radius_m(self, forward_m: float) -> float:
+        """The farthest (3D) any check reaches from the base origin: the turn's swept circle or the corner of the
+        forward corridor `forward_m` + stop distance past the bumper (in the plane: a turn keeps the distance), at
+        up to the body's height, plus slack."""
+        f, m = self.footprint, self.config.side_margin_m
+        turn = math.hypot(max(f.front_m, f.rear_m) + m, max(f.left_m, f.right_m) + m)
+        corridor = math.hypot(f.front_m + max(forward_m, 0.0) + self.config.stop_distance_m,
+                              max(f.left_m, f.right_m) + m)
+        height = max(abs(self.config.floor_clearance_m), f.height_m)
+        return math.hypot(max(turn, corridor), height) + REACH_SLACK_M
 
     def _obstacles(self, pts: np.ndarray) -> np.ndarray:
         z = pts[:, 2]
@@ -201,6 +217,16 @@ class ObstacleGate:
         return np.maximum(ahead[inside], 0.0)
 
 
+def _within(pts_world: np.ndarray, centre: np.ndarray, radius_m: float) -> np.ndarray:
+    """Mask of world points within `radius_m` of `centre` (3D: whatever way the world's axes point), computed in
+    the points' own precision (no float64 copy of a large memory)."""
+    d2 = np.zeros(len(pts_world), pts_world.dtype)
+    for axis in range(3):
+        d = pts_world[:, axis] - pts_world.dtype.type(centre[axis])
+        d2 += d * d
+    return d2 <= radius_m * radius_m
+
+
 UNALIGNED_DEPTH = "depth_unaligned"  # Frame.extras key: (depth_m HxW, K_depth 3x3, T_color_depth 4x4)
 _RAYS: dict[bytes, np.ndarray] = {}  # per camera, image size, stride and mount: each pixel's ray in the base frame
 
@@ -228,6 +254,12 @@ def depth_points_base(frame: Frame, T_base_cam: np.ndarray, stride: int = 1) -> 
     Where the source kept the depth image before its alignment to colour (`extras["depth_unaligned"]`: RealSense
     files and the live camera), that one is used: the D435's depth stream is about 79 degrees wide at 640x480 (87 at
     848x480) against the colour stream's 55, and alignment crops it to the colour view."""
+    return depth_points_grid(frame, T_base_cam, stride)[0]
+
+
+def depth_points_grid(frame: Frame, T_base_cam: np.ndarray, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """`depth_points_base` and the [h, w] mask of the `stride` grid's pixels they come from (row-major order), so a
+    coarser grid's points can be taken from them (`coarser_points`) instead of deprojecting the frame again."""
     depth, K, T = frame.depth_m, frame.K, np.asarray(T_base_cam, dtype=np.float64)
     unaligned = frame.extras.get(UNALIGNED_DEPTH) if frame.extras else None
     if unaligned is not None:
@@ -237,4 +269,12 @@ def depth_points_base(frame: Frame, T_base_cam: np.ndarray, stride: int = 1) -> 
     depth = depth[::stride, ::stride]
     valid = depth > 0
     z = depth[valid].astype(np.float64)
-    return rays[valid] * z[:, None] + T[:3, 3]
+    return rays[valid] * z[:, None] + T[:3, 3], valid
+
+
+def coarser_points(points: np.ndarray, valid: np.ndarray, factor: int) -> np.ndarray:
+    """Of `depth_points_grid`'s points at stride s, those at stride `factor` * s: the same pixels, the same values
+    (a pixel's point depends on that pixel alone), without a second deprojection."""
+    pick = np.zeros(valid.shape, bool)
+    pick[::factor, ::factor] = True
+    return points[pick[valid]]
