@@ -42,16 +42,18 @@ from typing import Any
 import numpy as np
 
 from bench.common import BenchRun
+from bench.loop_monitor import _monitored_base, _time_motions
 
 REPO = Path(__file__).resolve().parents[1]
 FIXTURE = REPO / "tests" / "data" / "static"
 OUT = REPO / "bench" / "results" / "loop.json"
 # everything a step runs (the commands and cli excepted; the view for the viz_web row), and the exported graphs
-CODE_PATHS = ("bench/loop.py", "runtime/frames", "runtime/sources", "runtime/poses", "runtime/perception",
-              "runtime/memory", "runtime/policy", "runtime/safety", "runtime/geometry", "runtime/artifacts",
-              "runtime/loop/navigator.py", "runtime/loop/drive.py", "firmware_bridge", "runtime/loop/viz.py",
-              "runtime/loop/viz_draw.py", "runtime/loop/viz_worker.py", "runtime/loop/viz_web.py", "runtime/profiling",
-              "runtime/compat.py", "export", "models", "tests/data/static")
+CODE_PATHS = ("bench/loop.py", "bench/loop_monitor.py", "bench/loop_viz_web.py", "runtime/frames", "runtime/sources",
+              "runtime/poses", "runtime/perception", "runtime/memory", "runtime/policy", "runtime/safety",
+              "runtime/geometry", "runtime/artifacts", "runtime/loop/navigator.py", "runtime/loop/drive.py",
+              "firmware_bridge", "runtime/loop/viz.py", "runtime/loop/viz_draw.py", "runtime/loop/viz_worker.py",
+              "runtime/loop/viz_web.py", "runtime/profiling", "runtime/compat.py", "export", "models",
+              "tests/data/static")
 
 
 class TimedSession:
@@ -104,69 +106,6 @@ def _busy_process() -> Any:
 
     return subprocess.Popen([sys.executable, "-c", "while True: pass"])
 GATE_FORWARD_M = 0.75
-CAMERA_FPS = 30.0
-
-
-class CameraLoop:
-    """The monitor's camera: the fixture's frames over and over, each a fresh shallow copy (the pose join sets the
-    odometry's pose on it, as on a live frame)."""
-
-    def __init__(self, frames: list[Any]) -> None:
-        self.frames, self.count = frames, 0
-
-    def read(self, timeout_s: float = 1.0) -> Any:
-        import copy
-
-        frame = copy.copy(self.frames[self.count % len(self.frames)])
-        self.count += 1
-        return frame
-
-
-def _monitored_base(stack: Any, gate: Any, counter: dict[str, float]) -> tuple[Any, Any, Any]:
-    """(base, monitor, pose_of): the AgileX sim firmware on a private virtual bus, the real bridge over it with the
-    short-motion limits, and a `CollisionMonitor` on a looping camera whose reader thread's CPU time is counted."""
-    import os
-
-    from firmware_bridge.factory import open_base
-    from firmware_bridge.sim.agilex import AgilexSimFirmware
-    from runtime.poses.odometry_join import odometry_pose_join
-    from runtime.safety.collision_monitor import CollisionMonitor
-    from runtime.sources import open_recording
-
-    with open_recording(FIXTURE) as recording:
-        frames = list(recording)
-    channel = f"bench-loop-{os.getpid()}-{time.monotonic_ns()}"
-    firmware = AgilexSimFirmware(channel=channel, interface="virtual").start()
-    stack.callback(firmware.stop)
-    base = stack.enter_context(open_base("agilex", channel=channel, interface="virtual", limits="test"))
-    monitor = CollisionMonitor(CameraLoop(frames), base, gate.T_base_cam, gate.footprint, gate.config,
-                               base.limits.max_linear_mps, fps=CAMERA_FPS)
-    read_loop = monitor._read_loop
-
-    def timed_read_loop(*args: Any) -> None:
-        t0 = time.thread_time()
-        try:
-            read_loop(*args)
-        finally:
-            counter["monitor_cpu_s"] += time.thread_time() - t0
-
-    monitor._read_loop = timed_read_loop  # type: ignore[method-assign]
-    return base, monitor, odometry_pose_join(base, gate.T_base_cam)
-
-
-def _time_motions(driver: Any, counter: dict[str, float]) -> None:
-    """Count the time the step waits for the base (each monitored motion, with the reset after a monitor stop)."""
-    run = driver._run
-
-    def timed(*args: Any) -> Any:
-        t0 = time.perf_counter()
-        try:
-            return run(*args)
-        finally:
-            counter["motion_s"] += time.perf_counter() - t0
-            counter["motions"] += 1
-
-    driver._run = timed
 
 
 class ForwardPolicy:
@@ -318,68 +257,6 @@ def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else 0.0
 
 
-class _TimedViz:
-    """A `RerunViz` whose `log_step` (all the loop itself does for the view) is timed on the control thread."""
-
-    def __init__(self, viz: Any) -> None:
-        self.viz, self.log_step_ms = viz, []
-
-    def log_step(self, *args: Any, **kwargs: Any) -> bool:
-        t0 = time.perf_counter()
-        ok = self.viz.log_step(*args, **kwargs)
-        self.log_step_ms.append((time.perf_counter() - t0) * 1e3)
-        return ok
-
-
-def bench_viz_web(preset: str, steps: int) -> dict:
-    """The `--viz web` row: the plain loop without and with the web view (served on a free loopback port, its stream
-    read by a connected client as a browser's viewer would), in one run. Goal: step overhead p95 within 3 ms of the
-    plain step's (`viz_overhead_p95_delta_ms`); `log_step_ms_*` is the loop's own cost of the view per step."""
-    import os
-    import socket
-    import subprocess
-    import tempfile
-
-    from runtime.loop.viz import RerunViz
-    from runtime.loop.viz_web import WebSpec, rerun_executable
-
-    def free_port() -> int:
-        while True:
-            with socket.socket() as a, socket.socket() as b:
-                a.bind(("127.0.0.1", 0))
-                port = a.getsockname()[1]
-                try:
-                    b.bind(("127.0.0.1", port + 1))
-                except OSError:
-                    continue
-                return port
-
-    without = bench_build(preset, steps, "plain")
-    with tempfile.TemporaryDirectory() as tmp:
-        viz = RerunViz(Path(tmp) / "viz.rrd", web=WebSpec(web_port=free_port()))
-        client = subprocess.Popen([str(rerun_executable()), viz.viewer.grpc_url, "--save", str(Path(tmp) / "seen.rrd"),
-                                   "--bind", "127.0.0.1", "--port", str(free_port())], stdout=subprocess.DEVNULL,
-                                  stderr=subprocess.DEVNULL, env=dict(os.environ, RERUN_APP_ONLY="true"))
-        timed = _TimedViz(viz)
-        try:
-            with_viz = bench_build(preset, steps, "plain", viz=timed)
-        finally:
-            viz.close()
-            client.terminate()
-            client.wait(10)
-    log_ms = np.asarray(timed.log_step_ms[1:])
-    return {
-        "steps": with_viz["steps"],
-        "step_ms_p50": with_viz["step_ms_p50"], "step_ms_p95": with_viz["step_ms_p95"],
-        "plain_step_ms_p50": without["step_ms_p50"], "plain_step_ms_p95": without["step_ms_p95"],
-        "overhead_ms_p50": with_viz["overhead_ms_p50"], "overhead_ms_p95": with_viz["overhead_ms_p95"],
-        "plain_overhead_ms_p50": without["overhead_ms_p50"], "plain_overhead_ms_p95": without["overhead_ms_p95"],
-        "viz_overhead_p95_delta_ms": with_viz["overhead_ms_p95"] - without["overhead_ms_p95"],
-        "log_step_ms_p50": float(np.percentile(log_ms, 50)), "log_step_ms_p95": float(np.percentile(log_ms, 95)),
-        "viz": viz.stats(), "goal_p95_delta_ms": 3.0,
-    }
-
-
 def overhead_by_stage(spans: list[Any], calls: list[tuple[float, float]], origin_s: float, skip_steps: int,
                       steps: int) -> dict[str, np.ndarray]:
     """Per stage and step, the span's time outside network calls (ms): where the overhead is spent.
@@ -435,6 +312,8 @@ def main(argv: list[str] | None = None) -> int:
             print("  overhead by stage, p50 ms: " + ", ".join(f"{k} {v:.2f}" for k, v in parts if v >= 0.05),
                   flush=True)
         if args.viz_web:
+            from bench.loop_viz_web import bench_viz_web
+
             r = per_variant["viz_web"] = bench_viz_web(preset, args.steps)
             print(f"{preset}/viz_web: overhead p95 {r['overhead_ms_p95']:.1f} ms vs {r['plain_overhead_ms_p95']:.1f} "
                   f"without (delta {r['viz_overhead_p95_delta_ms']:+.1f}, goal <= 3), log_step p50 "

@@ -39,11 +39,12 @@ from typing import Any
 import numpy as np
 
 from bench.common import BenchRun
+from bench.proc_cpu import cores_of, cpu_ns, cpu_s, pin, split_cores
 from tools.serve_process import ServeProcess, free_port
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "bench" / "results" / "offload.json"
-CODE_PATHS = ("bench/offload.py", "runtime/remote", "runtime/loop", "runtime/commands/serve.py",
+CODE_PATHS = ("bench/offload.py", "bench/proc_cpu.py", "runtime/remote", "runtime/loop", "runtime/commands/serve.py",
               "tools/serve_process.py")
 FIXTURE = REPO / "tests" / "data" / "static"
 REAL_D435_BAG = REPO / "tests" / "data" / "realsense" / "single_depth_color_640x480.bag"  # in the repository
@@ -127,17 +128,6 @@ def one_run(cmd: list[str], runs: Path, server_pid: int | None = None) -> tuple[
     return steps[1:], profile
 
 
-def cores_of(pid: int) -> list[int]:
-    """The cores every thread of `pid` may run on now (their union), as the kernel has them."""
-    seen: set[int] = set()
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        try:
-            seen |= os.sched_getaffinity(int(task.name))
-        except (ProcessLookupError, PermissionError):
-            pass
-    return sorted(seen)
-
-
 def spans_ms(run: Path, stages: tuple[str, ...]) -> dict[str, list[float]]:
     """Per stage of `stages`, its time per step (warm-up left out; 0 where a step had none), from trace.json."""
     per: dict[str, dict[int, float]] = {k: {} for k in stages}
@@ -150,45 +140,6 @@ def spans_ms(run: Path, stages: tuple[str, ...]) -> dict[str, list[float]]:
         if e["name"] in per:
             per[e["name"]][step] = per[e["name"]].get(step, 0.0) + e["dur"] / 1e3
     return {k: [v.get(i, 0.0) for i in range(1, last + 1)] for k, v in per.items()}
-
-
-def cpu_ns(pid: int) -> float:
-    """CPU nanoseconds of the live threads of process `pid` so far (/proc schedstat: ns, where stat counts 10 ms
-    ticks, too coarse for one step)."""
-    total = 0.0
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        try:
-            total += int((task / "schedstat").read_text().split()[0])
-        except (FileNotFoundError, ProcessLookupError, IndexError):
-            pass
-    return total
-
-
-def split_cores() -> tuple[set[int], set[int]] | None:
-    """(robot cores, server cores): the two processes on different cores where the machine has two or more, so the
-    overhead measured is the split's, not the two processes competing for one core; None on one core."""
-    cores = sorted(os.sched_getaffinity(0))
-    if len(cores) < 2:
-        return None
-    half = len(cores) // 2
-    return set(cores[:half]), set(cores[half:])
-
-
-def pin(pid: int, cores: set[int] | None) -> None:
-    """Put every thread of process `pid` on `cores` (threads started later inherit it from theirs)."""
-    if cores is None:
-        return
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        try:
-            os.sched_setaffinity(int(task.name), cores)
-        except (ProcessLookupError, PermissionError):
-            pass
-
-
-def cpu_s(pid: int) -> float:
-    """User + system CPU seconds of process `pid` so far (all its threads)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _p(values: list[float], q: float) -> float:

@@ -21,12 +21,13 @@ from runtime.artifacts.manifest import load_build
 from runtime.artifacts.sessions import SessionFactory
 from runtime.compat import CompatProfile, announce_compat, compat_origin, get_compat
 from runtime.config.robot import RobotConfig, load_robot_config
-from runtime.errors import ConfigError, StorageError
+from runtime.errors import ConfigError
 from runtime.frames import Frame
 from runtime.frames.prepare import chain_prepares
 from runtime.loop.arming import ArmedBase, armed_up_front, ask_on_terminal, check_can_arm
-from runtime.loop.navigator import EpisodeResult, Navigator, StepRecord, _host_monotonic
-from runtime.loop.run_folder import RunFolder, atomic_write_json
+from runtime.loop.finish import finish_run
+from runtime.loop.navigator import Navigator, StepRecord, _host_monotonic
+from runtime.loop.run_folder import RunFolder
 from runtime.loop.shutdown import StopRequest
 from runtime.loop.viz_web import web_spec
 from runtime.policy.actions import MOVE_STEP_M, TURN_STEP_RAD
@@ -38,7 +39,6 @@ from runtime.safety.mount_check import START_CLEAR_M, check_mount
 from runtime.sources import FrameSource
 from runtime.sources.open import is_recording_spec
 from runtime.sources.registry import SourceOptions, source_plugin
-from runtime.user_errors import user_message
 
 log = logging.getLogger(__name__)
 
@@ -310,12 +310,12 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
                     result = navigator.run(max_steps, stop_on_action=stop_on_action)
                 except BaseException as exc:  # the run folder is written for a failed episode too, then it propagates
                     partial = navigator.partial_result(f"error: {type(exc).__name__}: {exc}")
-                    _finish(partial, run, timer, memory, args, mode, {**extra, **_contacts(contacts)},
+                    finish_run(partial, run, timer, memory, args, mode, {**extra, **_contacts(contacts)},
                             status="incomplete", provider=provider, viz=viz)
                     raise
                 extra.update(_contacts(contacts))
                 extra["control_thread_cpu_ms"] = navigator.cpu_ms
-            code = _finish(result, run, timer, memory, args, mode, extra, provider=provider, viz=viz)
+            code = finish_run(result, run, timer, memory, args, mode, extra, provider=provider, viz=viz)
             if viz is not None and args.viz_hold:
                 viz.hold(stop)
             return code
@@ -356,70 +356,3 @@ def _contacts(contacts: Callable[[], dict] | None) -> dict:
         return {}
     snap = contacts()
     return {"contacts": snap["contacts"], "min_clearance_m": snap["min_clearance_m"], "contact_events": snap["events"]}
-
-
-def _finish(result: EpisodeResult, run: RunFolder, timer: StageTimer, memory: Any, args: argparse.Namespace,
-            mode: str, extra: dict | None = None, status: str = "complete", provider: Any = None,
-            viz: Any = None) -> int:
-    """Save memory, profile, trace, chart and summary; print the profile table; return the exit code.
-
-    `status` is "complete" for an episode that ended (by any `ended_by`), "incomplete" when a step raised. A remote
-    run has no memory here (the server keeps it): its profile gains the network time and bytes per step."""
-    skip = 1 if len(result.steps) > 1 else 0  # the first step pays session and cache warm-up
-    summary = timer.summary(skip_steps=skip)
-    profile = {"skip_steps": skip, "stages": summary}
-    network = getattr(provider, "stats", None)
-    if network is not None:
-        profile["network"] = network.summary(skip_steps=skip)
-    summary_doc = {
-        "status": status, "mode": mode, "instruction": args.instruction, "ended_by": result.ended_by,
-        "steps": len(result.steps), "frame_timeouts": result.frame_timeouts, "stalls": result.stalls,
-        "stale_frames": result.stale_frames, "gate_interventions": result.gate_interventions,
-        "monitor_interventions": result.monitor_interventions,
-        "actions": [s.action for s in result.steps],
-        "memory": memory.summary() if memory is not None else getattr(provider, "memory_summary", {}),
-        **({"viz": viz.stats()} if viz is not None else {}),  # steps drawn and dropped (the queue was full)
-        **(extra or {}),
-    }
-    # each artifact on its own, the small ones first: one that cannot be written (disk full, a size limit) is
-    # reported and the others still land
-    saves: list[tuple[Path, Callable[[], None]]] = [
-        (run.summary_json, lambda: atomic_write_json(run.summary_json, summary_doc)),
-        (run.profile_json, lambda: atomic_write_json(run.profile_json, profile)),
-        (run.trace_json, lambda: timer.write_chrome_trace(run.trace_json)),
-        (run.chart_png, lambda: timer.write_png(run.chart_png)),
-    ]
-    if memory is not None:
-        saves.append((run.memory, lambda: memory.save(run.memory)))
-        if args.keep_memory and args.memory:
-            saves.append((Path(args.memory), lambda: memory.save(args.memory)))
-    failed = save_each(saves)
-    if memory is not None and args.keep_memory and args.memory and Path(args.memory) not in failed:
-        log.info("memory kept in %s", args.memory)
-    print(f"\nepisode ended by {result.ended_by} after {len(result.steps)} steps; run folder {run.path}")
-    if extra and "contacts" in extra:
-        print(f"safety: {extra['contacts']} contacts of the robot's body, min clearance {extra['min_clearance_m']} m, "
-              f"{result.gate_interventions} gate and {result.monitor_interventions} monitor interventions")
-    print(f"per-stage latency (ms, first {skip} step excluded):")
-    print(timer.format_table(skip_steps=skip))
-    sys.stdout.flush()
-    if failed:
-        raise StorageError(
-            f"could not save {'; '.join(f'{p}: {why}' for p, why in failed.items())}; the rest of the run folder "
-            f"{run.path} was saved. Free space or lift the file size limit (`ulimit -f`), or write the runs "
-            f"elsewhere (--runs-dir)"
-        )
-    return result.exit_code
-
-
-def save_each(saves: list[tuple[Path, Callable[[], None]]]) -> dict[Path, str]:
-    """Run every save even when some fail; the failures as {path: one-line reason}, each logged as it happens."""
-    failed: dict[Path, str] = {}
-    for path, save in saves:
-        try:
-            save()
-        except Exception as exc:  # noqa: BLE001 (each artifact on its own: a failure must not skip the others)
-            why = user_message(exc) or f"{type(exc).__name__}: {exc}"
-            log.error("could not save %s: %s", path, why)
-            failed[path] = why
-    return failed

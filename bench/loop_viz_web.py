@@ -1,0 +1,74 @@
+"""bench-loop's `viz_web` row: the same loop without and with `--viz web` (a stream client connected), and the
+time `log_step` takes on the control thread."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.loop import bench_build
+
+
+class _TimedViz:
+    """A `RerunViz` whose `log_step` (all the loop itself does for the view) is timed on the control thread."""
+
+    def __init__(self, viz: Any) -> None:
+        self.viz, self.log_step_ms = viz, []
+
+    def log_step(self, *args: Any, **kwargs: Any) -> bool:
+        t0 = time.perf_counter()
+        ok = self.viz.log_step(*args, **kwargs)
+        self.log_step_ms.append((time.perf_counter() - t0) * 1e3)
+        return ok
+
+
+def bench_viz_web(preset: str, steps: int) -> dict:
+    """The `--viz web` row: the plain loop without and with the web view (served on a free loopback port, its stream
+    read by a connected client as a browser's viewer would), in one run. Goal: step overhead p95 within 3 ms of the
+    plain step's (`viz_overhead_p95_delta_ms`); `log_step_ms_*` is the loop's own cost of the view per step."""
+    import os
+    import socket
+    import subprocess
+    import tempfile
+
+    from runtime.loop.viz import RerunViz
+    from runtime.loop.viz_web import WebSpec, rerun_executable
+
+    def free_port() -> int:
+        while True:
+            with socket.socket() as a, socket.socket() as b:
+                a.bind(("127.0.0.1", 0))
+                port = a.getsockname()[1]
+                try:
+                    b.bind(("127.0.0.1", port + 1))
+                except OSError:
+                    continue
+                return port
+
+    without = bench_build(preset, steps, "plain")
+    with tempfile.TemporaryDirectory() as tmp:
+        viz = RerunViz(Path(tmp) / "viz.rrd", web=WebSpec(web_port=free_port()))
+        client = subprocess.Popen([str(rerun_executable()), viz.viewer.grpc_url, "--save", str(Path(tmp) / "seen.rrd"),
+                                   "--bind", "127.0.0.1", "--port", str(free_port())], stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL, env=dict(os.environ, RERUN_APP_ONLY="true"))
+        timed = _TimedViz(viz)
+        try:
+            with_viz = bench_build(preset, steps, "plain", viz=timed)
+        finally:
+            viz.close()
+            client.terminate()
+            client.wait(10)
+    log_ms = np.asarray(timed.log_step_ms[1:])
+    return {
+        "steps": with_viz["steps"],
+        "step_ms_p50": with_viz["step_ms_p50"], "step_ms_p95": with_viz["step_ms_p95"],
+        "plain_step_ms_p50": without["step_ms_p50"], "plain_step_ms_p95": without["step_ms_p95"],
+        "overhead_ms_p50": with_viz["overhead_ms_p50"], "overhead_ms_p95": with_viz["overhead_ms_p95"],
+        "plain_overhead_ms_p50": without["overhead_ms_p50"], "plain_overhead_ms_p95": without["overhead_ms_p95"],
+        "viz_overhead_p95_delta_ms": with_viz["overhead_ms_p95"] - without["overhead_ms_p95"],
+        "log_step_ms_p50": float(np.percentile(log_ms, 50)), "log_step_ms_p95": float(np.percentile(log_ms, 95)),
+        "viz": viz.stats(), "goal_p95_delta_ms": 3.0,
+    }
