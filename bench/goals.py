@@ -120,7 +120,40 @@ GOALS: tuple[Goal, ...] = (
 )
 
 # goal id -> (why it is not met, what would close it). Only goals a committed JSON misses may be listed.
-NOT_MET: dict[str, tuple[str, str]] = {}
+NOT_MET: dict[str, tuple[str, str]] = {
+    "memory.update_ms_p50_at_1e5_paper": (
+        "the paper profile re-encodes every partly culled instance each update (`reencode` is the largest stage): the "
+        "bench's instances are volumes of random points, so a view cuts into many of them, and their float16 features "
+        "are gathered and cast for the encoder (memory bandwidth); the 1e5 map also runs first in the process and its "
+        "cull is slower than the 1e6 map's (`profiles.paper.map_100000.stages_ms_p50`)",
+        "a bench scene of surfaces seen from poses with instances as the memory makes them (kept beside this stress "
+        "scene), a warm-up map before the timed ones, and re-encoding from cached float32 features of the instances "
+        "that lost points"),
+    "memory.like_for_like_ratio_at_1e5_paper": (
+        "the paper cull culls more points than the reference's and computes a median depth per hole cell; insert and "
+        "density then touch more cells (`profiles.paper.map_100000.cull_insert_density_ms_p50`)",
+        "the same warm-up as above, and the hole cells' medians and the density gather on the candidate cells only"),
+    "loop.overhead_ms_p95_tiny_full": (
+        "with the gate, the recorder and the collision monitor on, the gate's p95 (local map add, evidence, plan) and "
+        "the recorder's MCAP writes (`builds.tiny.full.overhead_by_stage_ms_p95`) exceed the 15 ms budget together",
+        "the gate within its 3 ms goal (below) and the recorder's per-step writes moved to its own thread as the "
+        "ROS views already are"),
+    "loop.overhead_ms_p95_demo_full": (
+        "as for tiny: the safety gate is the largest stage at p95 (`builds.demo.full.overhead_by_stage_ms_p95`), "
+        "then the recorder and the decoder's non-network time", "as for tiny"),
+    "loop.gate_ms_p95_tiny_full": (
+        "the gate adds every decision frame to its local map (see-through projection of the kept voxels, key "
+        "packing) and the observed floor, then builds the evidence and plans the turn and the corridor; the monitor's "
+        "frames make the local map larger", "a smaller local map (voxel centres stored, a radius cut before the "
+        "see-through test) or the local map maintained on the monitor's thread so a decision only reads it"),
+    "loop.gate_ms_p95_demo_full": ("as for tiny", "as for tiny"),
+    "loop_viz_web_p95_delta": (
+        "on the tiny build a step takes about 40 ms, so the view's logging thread draws every step and competes with "
+        "the control thread for the interpreter and the two cores (the demo build's 1 s steps show no difference: "
+        "`builds.demo.viz_web.viz_overhead_p95_delta_ms`)",
+        "a cap on the view's drawing rate (a few Hz, the rest counted as dropped) or drawing in the rerun child "
+        "process from the queued arrays"),
+}
 
 
 _KINDS = {"at_most": "<=", "at_least": ">="}

@@ -165,7 +165,10 @@ def bench_build(preset: str, steps: int, rounds: int, work: Path, sources: dict[
     ids = [f"bench{i}" for i in range(len(sources) * rounds)]  # a fresh robot id (empty memory) per remote run,
     out: dict[str, Any] = {}  # as each local run starts with an empty memory
     cores = split_cores()
-    with ServeProcess(build, free_port(), work / f"mem-{preset}", ",".join(ids)) as server:
+    # the server on its half of the cores from its start (its sessions' threads sized to them), as each local run
+    # is on the robot's half: the networks get as many cores in both, so the difference is the split's own
+    with ServeProcess(build, free_port(), work / f"mem-{preset}", ",".join(ids),
+                      cores=cores[1] if cores else None) as server:
         pin(server.proc.pid, cores[1] if cores else None)
         for name, source in sources.items():
             server_cpu_ms: list[float] = []

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import socket
 import subprocess
@@ -24,12 +25,15 @@ class ServeProcess:
     """`dynam3d serve` in its own process listening on 127.0.0.1:`port`; its merged output is kept line by line."""
 
     def __init__(self, build: Path, port: int, memory_dir: Path, robots: str = "r1", *extra: str,
-                 scheme: str = "tcp") -> None:
+                 scheme: str = "tcp", cores: set[int] | None = None) -> None:
+        """`cores`: run the server on these cores from its start, so its onnxruntime sessions size their thread
+        pools to them (pinning a running server leaves pools sized for every core, spinning on fewer)."""
         self.endpoint = f"{scheme}/127.0.0.1:{port}"
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "runtime.cli", "serve", "--build", str(build), "--listen", self.endpoint,
              "--robots", robots, "--memory-dir", str(memory_dir), *extra],
             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            preexec_fn=(lambda: os.sched_setaffinity(0, cores)) if cores else None,
         )
         self.lines: list[str] = []
         self.ready_wall_s: float | None = None  # wall clock when "serving as" was printed
