@@ -14,7 +14,7 @@ import json
 import re
 from pathlib import Path
 
-from bench.goals import not_met_table
+from bench.goals import lookup, not_met_table
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results"
@@ -93,16 +93,6 @@ FIGURES = [
     ("soak_capped", "rss_mb.ratio", "soak, max_points alone (20,000, no density bound): RSS last 1k / first 1k", "x"),
     ("soak_capped", "update_ms_p99.ratio", "soak, max_points alone: update p99 last 1k / first 1k", "x"),
 ]
-
-
-def lookup(data: dict, dotted: str) -> object:
-    """`data["a"]["b"]` for "a.b" (keys may hold dots only where a level is a number, e.g. "100000")."""
-    node: object = data
-    for part in dotted.split("."):
-        if not isinstance(node, dict) or part not in node:
-            return None
-        node = node[part]
-    return node
 
 
 def _fmt(value: object, unit: str) -> str:
