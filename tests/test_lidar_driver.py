@@ -78,6 +78,12 @@ def test_bad_bytes_are_skipped_and_scans_go_on() -> None:
         for k in range(6):
             sim.send_raw(b"\x00\x13\xff\x77\xa5\x5a" + os.urandom(7 * (k + 1)))
             time.sleep(0.03)
+        # A garbage node that passes the standard mode's two check bits lands in the scan being built, as it would on a
+        # real link: the driver cannot tell it from a measurement. What it must do is resynchronise, so the scans
+        # that end well after the burst are clean (two revolutions of slack for a driver thread that lags the sim).
+        time.sleep(0.1)
+        lidar.read(1.0)
+        lidar.read(1.0)
         for _ in range(3):
             scan = lidar.read(1.0)
             assert len(scan) >= 355 and np.allclose(scan.ranges_m, 2.0, atol=0.002)
