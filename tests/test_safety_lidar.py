@@ -161,7 +161,11 @@ def test_the_slow_zone_caps_the_speed_and_lifts_the_cap_once_clear(rig) -> None:
         while rig.firmware.true_pose()[0] < 0.3 and time.monotonic() < deadline:
             time.sleep(0.005)
         box = rig.world.add_box(rig.ahead(FRONT_M + (stop_m + slow_m) / 2 + 0.15), size_m=(0.3, 0.3, 1.3))
-        time.sleep(0.15)
+        # they stay until the monitor has capped the speed (a fixed stay missed every scan on a loaded machine)
+        seen_by = time.monotonic() + 3.0
+        while rig.base.speed_cap_mps is None and time.monotonic() < seen_by:
+            time.sleep(0.005)
+        time.sleep(0.05)
         rig.world.remove_object(box)
         events["out_s"] = time.monotonic()
 
