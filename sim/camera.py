@@ -1,5 +1,6 @@
-"""Camera model of the sim: D435i colour intrinsics, the base-to-camera extrinsic, and the OpenGL matrices that make
-pybullet render exactly the pinhole image those describe (and turn its depth buffer back into metric z-depth)."""
+"""Camera model of the sim: D435i colour and depth-stream intrinsics, the depth imager's offset from the colour one,
+the base-to-camera extrinsic, and the OpenGL matrices that make pybullet render exactly the pinhole image those
+describe (and turn its depth buffer back into metric z-depth)."""
 
 from __future__ import annotations
 
@@ -13,6 +14,16 @@ D435I_FY = 615.0
 D435I_CX = 320.0
 D435I_CY = 240.0
 
+# D435 depth stream at 640x480 as the recording in tests/data/realsense/ calibrates it: fx 390, 79 deg wide and 63 tall
+# (the colour stream: 55 x 42). The depth imager's optical frame in the colour optical frame, T_color_depth: that
+# recording's translation (14 mm along the colour camera's x); its 0.7 deg rotation is left out (parallel imagers).
+D435_DEPTH_FX = 390.43
+D435_DEPTH_FY = 390.43
+D435_DEPTH_CX = 331.39
+D435_DEPTH_CY = 242.19
+T_COLOR_DEPTH = np.array([[1.0, 0.0, 0.0, 0.01431], [0.0, 1.0, 0.0, 0.0006], [0.0, 0.0, 1.0, 0.00061],
+                          [0.0, 0.0, 0.0, 1.0]])
+
 # Optical frame (x right, y down, z forward) expressed in a REP 103 body frame (x forward, y left, z up).
 R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
@@ -22,17 +33,20 @@ T_OPTICAL_GL = np.diag([1.0, -1.0, -1.0, 1.0])
 
 def d435i_K(width: int = D435I_WIDTH, height: int = D435I_HEIGHT) -> np.ndarray:
     """Colour intrinsics of a D435i at `width` x `height`, scaled from 640x480 (pixel centres at integer u, v)."""
+    return _scaled_K(D435I_FX, D435I_FY, D435I_CX, D435I_CY, width, height)
+
+
+def d435_depth_K(width: int = D435I_WIDTH, height: int = D435I_HEIGHT) -> np.ndarray:
+    """Depth-stream intrinsics of a D435 at `width` x `height`, scaled from the recording's 640x480 calibration."""
+    return _scaled_K(D435_DEPTH_FX, D435_DEPTH_FY, D435_DEPTH_CX, D435_DEPTH_CY, width, height)
+
+
+def _scaled_K(fx: float, fy: float, cx: float, cy: float, width: int, height: int) -> np.ndarray:
     if width <= 0 or height <= 0:
         raise ValueError(f"image size must be positive, got {width}x{height}")
     sx = width / D435I_WIDTH
     sy = height / D435I_HEIGHT
-    return np.array(
-        [
-            [D435I_FX * sx, 0.0, (D435I_CX + 0.5) * sx - 0.5],
-            [0.0, D435I_FY * sy, (D435I_CY + 0.5) * sy - 0.5],
-            [0.0, 0.0, 1.0],
-        ]
-    )
+    return np.array([[fx * sx, 0.0, (cx + 0.5) * sx - 0.5], [0.0, fy * sy, (cy + 0.5) * sy - 0.5], [0.0, 0.0, 1.0]])
 
 
 def make_T_base_cam(height_m: float = 1.25, forward_m: float = 0.0, pitch_down_rad: float = 0.0) -> np.ndarray:

@@ -25,11 +25,13 @@ def _needs_pybullet(exc: ModuleNotFoundError) -> ConfigError:
 
 class MonitorView(FrameSource):
     """The collision monitor's camera in the sim: the world rendered small (`SimWorld.render_small`) at the base's
-    true pose, stamped with `time.monotonic`. The loop's decision frames keep the full size."""
+    true pose, stamped with `time.monotonic`. The loop's decision frames keep the full size. With `wide_depth`, the
+    depth stream before alignment too (`extras["depth_unaligned"]`, `SimWorld.render_depth_stream`), at this size."""
 
     def __init__(self, world: Any, pose_fn: Any, origin: tuple[float, float, float], width: int = 160,
-                 height: int = 120) -> None:
+                 height: int = 120, wide_depth: bool = False) -> None:
         self.world, self.pose_fn, self.origin, self.width, self.height = world, pose_fn, origin, width, height
+        self.wide_depth = wide_depth
         self.index = 0
 
     def read(self, timeout_s: float = 1.0) -> Any:
@@ -39,6 +41,7 @@ class MonitorView(FrameSource):
 
         from runtime.frames import Frame
         from runtime.geometry.transforms import T_from_xy_yaw
+        from runtime.safety.gate import UNALIGNED_DEPTH
 
         stamp = time.monotonic()
         x, y, yaw = self.pose_fn()
@@ -47,10 +50,13 @@ class MonitorView(FrameSource):
         T_world_base = T_from_xy_yaw(ox + c * x - s * y, oy + s * x + c * y, oyaw + yaw)
         T_world_cam = T_world_base @ self.world.T_base_cam
         rgb, depth, mask, K = self.world.render_small(T_world_cam, self.width, self.height)
+        extras = {}
+        if self.wide_depth:
+            extras[UNALIGNED_DEPTH] = self.world.render_depth_stream(T_world_cam, self.width, self.height)
         self.index += 1
         return Frame(rgb=rgb, depth_m=depth, K=K, stamp_s=stamp, depth_scale_m=self.world.depth_scale_m,
                      T_world_cam=T_world_cam, T_world_base=np.asarray(T_world_base), index=self.index,
-                     source="sim:monitor", instance_mask=mask)
+                     source="sim:monitor", instance_mask=mask, extras=extras)
 
 
 class SimSourcePlugin:
@@ -70,7 +76,8 @@ class SimSourcePlugin:
                          stack: contextlib.ExitStack) -> ClosedLoop:
         """Sim world + AgilexSimFirmware on a virtual CAN bus + the real AgileX backend over it. The firmware moves
         like a real base, not like the robot file (`sim.base_model`: track, slip, noise, jitter drawn from the seed),
-        so the odometry that places the gate's map drifts from the world as it would on the robot."""
+        so the odometry that places the gate's map drifts from the world as it would on the robot. With a base
+        (not a dry run) the frames carry the depth stream before alignment, as a RealSense's do."""
         try:
             from sim.base_model import BaseImperfection
             from sim.contacts import ContactWatch
@@ -96,8 +103,9 @@ class SimSourcePlugin:
             base = stack.enter_context(open_base("agilex", channel=firmware.host_channel, interface="virtual",
                                                  limits=limits))
         origin = world.start_pose
+        wide = base is not None  # the depth stream's full width for the gate and the monitor: a second render
         source = SimFrameSource.from_pose_provider(world, firmware.true_pose, origin_pose=origin,
-                                                   clock_fn=time.monotonic)
+                                                   clock_fn=time.monotonic, wide_depth=wide)
         stack.callback(source.close)
         contacts = None
         if b is not None:
@@ -107,7 +115,7 @@ class SimSourcePlugin:
         pose_of = None
         if base is not None:
             pose_of = odometry_pose_join(base, world.T_base_cam, T_from_xy_yaw(*origin))
-        monitor_source = MonitorView(world, firmware.true_pose, origin)
+        monitor_source = MonitorView(world, firmware.true_pose, origin, wide_depth=wide)
         lidar_port = None
         if options.lidar is not None and options.lidar.enabled:  # [lidar] in the robot file: ray casts on a pty
             from sim.lidar import start_sim_lidar

@@ -3,6 +3,9 @@
 Frames carry `T_world_cam`, the ground-truth `instance_mask`, `depth_scale_m = 0.001` (depth is quantised to 1 mm),
 a sim-time `stamp_s`, `T_world_base`, and `extras` with `T_base_cam`, `base_pose` (world), `odom_pose` (what a
 pose provider returned, when it has an origin) and the world edits applied just before the frame (`edits`).
+With `wide_depth`, also `depth_unaligned`: the D435's depth stream before its alignment to colour (79 degrees wide
+against the colour's 55), as the RealSense sources give it, for the safety layers; a second render per frame, so
+only where they run (the closed loop with a base, `bench/safety.py`).
 A scenario ends with `EndOfStream`; a pose-driven source runs until `num_frames` (or forever).
 """
 
@@ -16,6 +19,7 @@ import numpy as np
 
 from runtime.errors import ConfigError, EndOfStream
 from runtime.frames import Frame
+from runtime.safety.gate import UNALIGNED_DEPTH
 from runtime.sources import FrameSource
 from sim.scenarios import Scenario, build_scenario
 from sim.world import SimWorld
@@ -42,6 +46,7 @@ class SimFrameSource(FrameSource):
         num_frames: int | None = None,
         *,
         world: SimWorld | None = None,
+        wide_depth: bool = False,
     ) -> None:
         self._owns_world = world is None
         self.world = SimWorld(seed=seed, width=width, height=height) if world is None else world
@@ -54,6 +59,7 @@ class SimFrameSource(FrameSource):
         self._origin: tuple[float, ...] | None = None
         self._index = 0
         self._closed = False
+        self.wide_depth = wide_depth
 
     @classmethod
     def from_pose_provider(
@@ -65,6 +71,7 @@ class SimFrameSource(FrameSource):
         clock_fn: Callable[[], float] | None = None,
         num_frames: int | None = None,
         origin_pose: tuple[float, float, float] | None = None,
+        wide_depth: bool = False,
     ) -> SimFrameSource:
         """A source that renders `world` at `pose_fn()` -> (x_m, y_m, yaw_rad) on every read.
 
@@ -89,6 +96,7 @@ class SimFrameSource(FrameSource):
         self._origin = None if origin_pose is None else tuple(float(v) for v in origin_pose)
         self._index = 0
         self._closed = False
+        self.wide_depth = wide_depth
         return self
 
     # -- facts a recorder needs ------------------------------------------------------------------------------------
@@ -152,6 +160,9 @@ class SimFrameSource(FrameSource):
         T_world_base = self.world.T_world_base
         T_world_cam = self.world.T_world_cam
         rgb, depth_m, mask = self.world.render(T_world_cam)
+        wide = {}
+        if self.wide_depth:
+            wide[UNALIGNED_DEPTH] = self.world.render_depth_stream(T_world_cam, self.world.width, self.world.height)
         self._index += 1
         return Frame(
             rgb=rgb,
@@ -169,6 +180,7 @@ class SimFrameSource(FrameSource):
                 "base_pose": pose,
                 "edits": edits,
                 "odom_pose": odom_pose,
+                **wide,
             },
         )
 

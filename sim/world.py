@@ -12,13 +12,17 @@ import logging
 import math
 import threading
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
 from runtime.errors import ConfigError
 from runtime.geometry.transforms import T_from_xy_yaw
 from sim._pybullet import load_pybullet
+from sim.bodies import create_body
 from sim.camera import (
+    T_COLOR_DEPTH,
+    d435_depth_K,
     d435i_K,
     gl_projection_matrix,
     gl_view_matrix,
@@ -113,32 +117,7 @@ class SimWorld:
 
     # -- construction -------------------------------------------------------------------------------------------
     def _create_body(self, part: Part, anchor: np.ndarray) -> int:
-        rgba = [*part.rgb, 1.0]
-        if part.shape == "box":
-            vis = p.createVisualShape(
-                p.GEOM_BOX, halfExtents=part.half_extents, rgbaColor=rgba, physicsClientId=self._cid
-            )
-            col = p.createCollisionShape(p.GEOM_BOX, halfExtents=part.half_extents, physicsClientId=self._cid)
-        elif part.shape == "cylinder":
-            vis = p.createVisualShape(
-                p.GEOM_CYLINDER, radius=part.radius, length=part.length, rgbaColor=rgba, physicsClientId=self._cid
-            )
-            col = p.createCollisionShape(
-                p.GEOM_CYLINDER, radius=part.radius, height=part.length, physicsClientId=self._cid
-            )
-        elif part.shape == "sphere":
-            vis = p.createVisualShape(p.GEOM_SPHERE, radius=part.radius, rgbaColor=rgba, physicsClientId=self._cid)
-            col = p.createCollisionShape(p.GEOM_SPHERE, radius=part.radius, physicsClientId=self._cid)
-        else:
-            raise ConfigError(f"unknown sim part shape {part.shape!r}; use box, cylinder or sphere")
-        pos = (anchor + np.asarray(part.offset)).tolist()
-        return p.createMultiBody(
-            baseMass=0.0,
-            baseCollisionShapeIndex=col,
-            baseVisualShapeIndex=vis,
-            basePosition=pos,
-            physicsClientId=self._cid,
-        )
+        return create_body(part, anchor, self._cid)
 
     def _add(self, spec: ObjectSpec) -> int:
         oid = self._next_id
@@ -291,41 +270,55 @@ class SimWorld:
         collision monitor's view: TinyRenderer holds the interpreter while it draws, so a full-size frame at camera
         rate would starve the simulated firmware's and the bridge's threads."""
         K = d435i_K(width, height)
-        saved = (self.width, self.height, self.K, self._proj)
+        proj = gl_projection_matrix(K, width, height, NEAR_M, self.far_m)
         with self.lock:
-            try:
-                self.width, self.height, self.K = width, height, K
-                self._proj = gl_projection_matrix(K, width, height, NEAR_M, self.far_m)
-                rgb, depth, mask = self._render(T_world_cam)
-            finally:
-                self.width, self.height, self.K, self._proj = saved
+            rgb, depth, mask = self._render(T_world_cam, width, height, proj)
         return rgb, depth, mask, K
 
-    def _render(self, T_world_cam: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def render_depth_stream(self, T_world_cam: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray,
+                                                                                                np.ndarray]:
+        """The D435's depth stream before its alignment to colour, for the colour camera at `T_world_cam`: depth_m
+        at `width` x `height` through the depth imager (`d435_depth_K`: 79 degrees wide where the colour is 55, 14 mm
+        beside it), quantised and range-limited like `render`'s. Returns (depth_m, K_depth, T_color_depth): a
+        `Frame.extras["depth_unaligned"]` as the RealSense sources give it. A second render: its cost is the colour's
+        at that size."""
+        K = d435_depth_K(width, height)
+        proj = gl_projection_matrix(K, width, height, NEAR_M, self.far_m)
+        T = np.asarray(T_world_cam, dtype=np.float64) @ T_COLOR_DEPTH
+        with self.lock:
+            depth = self._render(T, width, height, proj, depth_only=True)[1]
+        return depth, K, T_COLOR_DEPTH.copy()
+
+    def _render(self, T_world_cam: np.ndarray | None, width: int | None = None, height: int | None = None,
+                proj: list[float] | None = None, depth_only: bool = False) -> tuple[Any, np.ndarray, Any]:
         if self._cid is None:
             raise ConfigError("this SimWorld is closed; create a new one to render")
         T = self.T_world_cam if T_world_cam is None else np.asarray(T_world_cam, dtype=np.float64)
         if T.shape != (4, 4):
             raise ConfigError(f"render needs a 4x4 T_world_cam, got shape {T.shape}")
+        w, h = (self.width, self.height) if width is None else (width, height)
         _, _, rgba, depth_buf, seg = p.getCameraImage(
-            self.width,
-            self.height,
+            w,
+            h,
             viewMatrix=gl_view_matrix(T),
-            projectionMatrix=self._proj,
+            projectionMatrix=self._proj if proj is None else proj,
             renderer=p.ER_TINY_RENDERER,
             shadow=0,
             lightDirection=[0.4, 0.6, 1.0],
             lightAmbientCoeff=0.7,
             lightDiffuseCoeff=0.4,
             lightSpecularCoeff=0.05,
+            flags=p.ER_NO_SEGMENTATION_MASK if depth_only else 0,
             physicsClientId=self._cid,
         )
-        rgba = np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)
-        rgb = np.ascontiguousarray(rgba[..., :3])
-        z = linear_depth_m(np.asarray(depth_buf, dtype=np.float64).reshape(self.height, self.width), NEAR_M, self.far_m)
+        z = linear_depth_m(np.asarray(depth_buf, dtype=np.float64).reshape(h, w), NEAR_M, self.far_m)
         raw = np.where(np.isfinite(z) & (z <= self.max_range_m), np.rint(z / self.depth_scale_m), 0.0)
         depth_m = (raw.astype(np.uint16).astype(np.float32) * np.float32(self.depth_scale_m)).astype(np.float32)
-        seg = np.asarray(seg, dtype=np.int64).reshape(self.height, self.width)
+        if depth_only:
+            return None, depth_m, None
+        rgba = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)
+        rgb = np.ascontiguousarray(rgba[..., :3])
+        seg = np.asarray(seg, dtype=np.int64).reshape(h, w)
         lut = np.zeros(max(self._body_instance, default=0) + 2, dtype=np.uint16)
         for body, oid in self._body_instance.items():
             lut[body + 1] = oid

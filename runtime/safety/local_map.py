@@ -26,7 +26,7 @@ import numpy as np
 from runtime.frames import Frame
 from runtime.safety.config import SafetyConfig
 from runtime.safety.footprint import Footprint
-from runtime.safety.gate import depth_points_base
+from runtime.safety.gate import UNALIGNED_DEPTH, depth_points_base
 
 _OFFSET = 1 << 20  # voxel indices are packed into one int64 key, 21 bits per axis (+-5 km at 5 cm)
 
@@ -52,6 +52,15 @@ def _merge(keys: np.ndarray, seen_s: np.ndarray, new: np.ndarray, stamp_s: float
     seen_s[at[found]] = np.maximum(seen_s[at[found]], stamp_s)
     fresh = ~found
     return np.insert(keys, at[fresh], new[fresh]), np.insert(seen_s, at[fresh], stamp_s)
+
+
+def _depth_view(frame: Frame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(depth_m, K, T_cam_depth) of the depth image the safety layers use: the unaligned one where the frame has it."""
+    unaligned = frame.extras.get(UNALIGNED_DEPTH) if frame.extras else None
+    if unaligned is None:
+        return frame.depth_m, frame.K, np.eye(4)
+    depth_m, K, T_color_depth = unaligned
+    return depth_m, K, np.asarray(T_color_depth, dtype=np.float64)
 
 
 class LocalObstacleMap:
@@ -95,24 +104,25 @@ class LocalObstacleMap:
         return int(new.size)
 
     def _seen_through(self, frame: Frame, T_world_base: np.ndarray) -> np.ndarray:
-        """Mask of kept voxels that `frame` shows free space at: in the image, in front of its valid depth."""
-        T_cam_world = np.linalg.inv(T_world_base @ self.T_base_cam)
+        """Mask of kept voxels that `frame` shows free space at: in the image, in front of its valid depth (the depth
+        stream before alignment where the frame has it, as `depth_points_base` adds from)."""
+        depth_m, K, T_cam_depth = _depth_view(frame)
+        T_cam_world = np.linalg.inv(T_world_base @ self.T_base_cam @ T_cam_depth)
         p = self.points_world().astype(np.float64) @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
         z = p[:, 2]
         out = np.zeros(len(p), bool)
         front = z > 0.05
-        K = frame.K
         u = np.full(len(p), -1, np.int64)
         v = np.full(len(p), -1, np.int64)
         u[front] = np.round(K[0, 0] * p[front, 0] / z[front] + K[0, 2]).astype(np.int64)
         v[front] = np.round(K[1, 1] * p[front, 1] / z[front] + K[1, 2]).astype(np.int64)
-        inside = front & (u >= 0) & (u < frame.width) & (v >= 0) & (v < frame.height)
+        inside = front & (u >= 0) & (u < depth_m.shape[1]) & (v >= 0) & (v < depth_m.shape[0])
         if not inside.any():
             return out
         # the nearest valid depth in a 5x5 window: a thin post's voxel that projects a pixel beside the post onto the
         # wall behind it is not taken as seen through. Beyond the image's edge is unknown, like a hole (OpenCV's
         # default border for erode is FLT_MAX, a finite depth: holes along a Kinect's edge would clear what they hide)
-        depth = np.where(frame.depth_m > 0, frame.depth_m, np.float32(np.inf)).astype(np.float32)
+        depth = np.where(depth_m > 0, depth_m, np.float32(np.inf)).astype(np.float32)
         nearest = cv2.erode(depth, np.ones((5, 5), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=np.inf)
         measured = nearest[v[inside], u[inside]].astype(np.float64)
         zi = z[inside]
