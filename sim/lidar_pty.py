@@ -13,17 +13,17 @@ Faults a test can cause: `spinning = False` (the motor stops: no nodes), `health
 from __future__ import annotations
 
 import errno
-import fcntl
 import math
 import os
 import select
 import struct
 import threading
 import time
-import tty
 from collections.abc import Callable
 
 import numpy as np
+
+from firmware_bridge.sim.pty_pair import close_fds, open_raw_pty
 
 SERIAL_BYTES = bytes(range(0x10, 0x20))
 
@@ -62,11 +62,7 @@ class SimRPLidar:
         self._thread: threading.Thread | None = None
 
     def start(self) -> SimRPLidar:
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._master)
-        tty.setraw(self._slave)
-        fcntl.fcntl(self._master, fcntl.F_SETFL, fcntl.fcntl(self._master, fcntl.F_GETFL) | os.O_NONBLOCK)
-        self.port = os.ttyname(self._slave)
+        self._master, self._slave, self.port = open_raw_pty()
         self._running = True
         self._thread = threading.Thread(target=self._run, name="sim-rplidar", daemon=True)
         self._thread.start()
@@ -93,12 +89,7 @@ class SimRPLidar:
 
     def _close(self) -> None:
         with self._lock:
-            for fd in (self._master, self._slave):
-                if fd is not None:
-                    try:
-                        os.close(fd)
-                    except OSError:
-                        pass
+            close_fds(self._master, self._slave)
             self._master = self._slave = None
 
     def send_raw(self, data: bytes) -> None:

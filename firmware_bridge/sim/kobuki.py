@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import fcntl
 import logging
 import math
 import os
@@ -18,11 +17,11 @@ import select
 import sys
 import threading
 import time
-import tty
 
 from firmware_bridge.kobuki import protocol as kp
 from firmware_bridge.sim.control import serve_commands
 from firmware_bridge.sim.kinematics import DiffDrive
+from firmware_bridge.sim.pty_pair import close_fds, open_raw_pty
 
 log = logging.getLogger(__name__)
 
@@ -57,12 +56,7 @@ class KobukiSimFirmware:
         return self._parser.bad_checksum + self._parser.bad_length
 
     def start(self) -> KobukiSimFirmware:
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._master)
-        tty.setraw(self._slave)
-        fl = fcntl.fcntl(self._master, fcntl.F_GETFL)
-        fcntl.fcntl(self._master, fcntl.F_SETFL, fl | os.O_NONBLOCK)
-        self.port = os.ttyname(self._slave)
+        self._master, self._slave, self.port = open_raw_pty()
         self._running = True
         self._thread = threading.Thread(target=self._run, name="kobuki-sim", daemon=True)
         self._thread.start()
@@ -72,12 +66,7 @@ class KobukiSimFirmware:
         self._running = False
         if self._thread is not None:
             self._thread.join(timeout=2.0)
-        for fd in (self._master, self._slave):
-            if fd is not None:
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
+        close_fds(self._master, self._slave)
         self._master = self._slave = None
 
     def __enter__(self) -> KobukiSimFirmware:

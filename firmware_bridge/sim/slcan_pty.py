@@ -5,16 +5,16 @@ python-can's real serial code path, since this kernel has no SocketCAN."""
 from __future__ import annotations
 
 import errno
-import fcntl
 import logging
 import os
 import queue
 import select
 import threading
 import time
-import tty
 
 import can
+
+from firmware_bridge.sim.pty_pair import close_fds, open_raw_pty
 
 log = logging.getLogger(__name__)
 
@@ -23,11 +23,7 @@ class SlcanPtyBus:
     """The adapter side of a pty pair: `slave_path` is the channel to give the host; `send`/`recv` like a bus."""
 
     def __init__(self) -> None:
-        self.master_fd, self._slave_fd = os.openpty()
-        tty.setraw(self.master_fd)
-        tty.setraw(self._slave_fd)  # raw on both ends, or the line discipline rewrites \r and binary bytes
-        fcntl.fcntl(self.master_fd, fcntl.F_SETFL, fcntl.fcntl(self.master_fd, fcntl.F_GETFL) | os.O_NONBLOCK)
-        self.slave_path = os.ttyname(self._slave_fd)
+        self.master_fd, self._slave_fd, self.slave_path = open_raw_pty()
         self._rx: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
         self._buf = bytearray()
         self._lock = threading.Lock()
@@ -124,8 +120,4 @@ class SlcanPtyBus:
 
     def shutdown(self) -> None:
         self._closed = True
-        for fd in (self.master_fd, self._slave_fd):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+        close_fds(self.master_fd, self._slave_fd)
