@@ -52,9 +52,11 @@ SEEN_SAMPLES = 10  # an object counts as in view with this many pixels of every 
 
 
 def _stack(stack: ExitStack, seed: int, start: tuple[float, float, float] | None = None,
-           removed: tuple[int, ...] = (), robot_name: str = "sim", safety: Any = None) -> SimpleNamespace:
+           removed: tuple[int, ...] = (), robot_name: str = "sim", safety: Any = None,
+           wide_depth: bool = True) -> SimpleNamespace:
     """World with the body, firmware, backend, posed source, contact watch and the loop's driver; with the robot
-    file's `[lidar]`, the sim's lidar on a pty read by the real driver, in the monitor and the gate."""
+    file's `[lidar]`, the sim's lidar on a pty read by the real driver, in the monitor and the gate. `wide_depth`:
+    the frames carry the depth stream before alignment, as `run --source sim` renders them (False: colour view only)."""
     from firmware_bridge.factory import open_base
     from runtime.config.robot import load_robot_config
     from runtime.geometry.transforms import T_from_xy_yaw
@@ -86,11 +88,11 @@ def _stack(stack: ExitStack, seed: int, start: tuple[float, float, float] | None
     base = stack.enter_context(open_base("agilex", channel=channel, interface="virtual", limits=limits))
     seen: dict = {}
     source = Recorded(SimFrameSource.from_pose_provider(world, firmware.true_pose, origin_pose=start,
-                                                        clock_fn=time.monotonic), seen)
+                                                        clock_fn=time.monotonic, wide_depth=wide_depth), seen)
     pose_of = odometry_pose_join(base, world.T_base_cam, T_from_xy_yaw(*start))
     watch = ContactWatch(world, firmware.true_pose, start).start()
     stack.callback(watch.stop)
-    view = Recorded(MonitorView(world, firmware.true_pose, start), seen)
+    view = Recorded(MonitorView(world, firmware.true_pose, start, wide_depth=wide_depth), seen)
     gate = ObstacleGate(world.T_base_cam, robot.body, robot.safety, MOVE_STEP_M, TURN_STEP_RAD)
     lidar = None
     if robot.lidar.enabled:
@@ -229,7 +231,7 @@ def episode(seed: int, steps: int, baseline: bool = False) -> dict:
         w.set_body(b.length_m, b.width_m, b.height_m)
         start, removed = _free_start(w, rng, 0.5 * math.hypot(b.length_m, b.width_m))
     with ExitStack() as stack:
-        r = _stack(stack, seed, start, tuple(removed))
+        r = _stack(stack, seed, start, tuple(removed), wide_depth=not baseline)  # the old gate: colour view
         driver = BaselineDriver(r) if baseline else r.driver
         x, y, yaw = start
         for _ in range(rng.randint(1, 3)):  # in the start frame's view, beyond the blind zone

@@ -8,7 +8,11 @@ configurations of the same episode:
 - `camera_accepting`: the camera alone, turns into unobserved floor accepted (the sim robot file, whose premise this
   start breaks): the contacts the premise was there to prevent;
 - `camera_strict`: the camera alone with the shipped default (`accept_unobserved_turns = false`): refusals instead;
-- `lidar`: the sim robot with its 2D lidar (`sim_lidar`): the goal is 0 contacts.
+- `lidar`: the sim robot with its 2D lidar (`sim_lidar`): the goal is 0 contacts;
+- `camera_accepting_colour_view`, `camera_strict_colour_view`: the two camera variants with the depth aligned to
+  colour only (55 degrees wide, the sim before it rendered the depth stream): what the 79 degree stream changes.
+
+Each episode also reports its process time (`cpu_s`: every thread, renders included).
 """
 
 from __future__ import annotations
@@ -16,9 +20,11 @@ from __future__ import annotations
 import dataclasses
 import math
 import random
+import statistics
+import time
 from contextlib import ExitStack
 
-VARIANTS = ("camera_accepting", "camera_strict", "lidar")
+VARIANTS = ("camera_accepting", "camera_strict", "lidar", "camera_accepting_colour_view", "camera_strict_colour_view")
 
 
 def _start_anywhere(world, rng: random.Random) -> tuple[float, float, float]:
@@ -56,7 +62,7 @@ def episode_anywhere(seed: int, steps: int, variant: str) -> dict:
     rng = random.Random(5000 + seed)
     robot = "sim_lidar" if variant == "lidar" else "sim"
     safety = None
-    if variant == "camera_strict":
+    if variant.startswith("camera_strict"):
         safety = dataclasses.replace(load_robot_config("sim").safety, accept_unobserved_turns=False)
     with ExitStack() as probe:
         from sim.world import SimWorld
@@ -66,7 +72,9 @@ def episode_anywhere(seed: int, steps: int, variant: str) -> dict:
         w.set_body(b.length_m, b.width_m, b.height_m, b.origin_x_m, b.origin_y_m)
         start = _start_anywhere(w, rng)
     with ExitStack() as stack:
-        r = _stack(stack, seed, start, (), robot_name=robot, safety=safety)
+        cpu_s = time.process_time()
+        r = _stack(stack, seed, start, (), robot_name=robot, safety=safety,
+                   wide_depth=not variant.endswith("_colour_view"))
         placed = _place_near(r.world, rng, start, r.robot.body)
         r.watch.sample()
         refusals = unobserved = monitor_n = motions = 0
@@ -84,10 +92,11 @@ def episode_anywhere(seed: int, steps: int, variant: str) -> dict:
             motions += len(rec.motions)
         r.watch.sample()
         snap = r.watch.snapshot()
+        cpu_s = time.process_time() - cpu_s
     return {"seed": seed, "variant": variant, "start": [round(v, 3) for v in start], "placed": placed,
             "contacts": snap["contacts"], "min_clearance_m": snap["min_clearance_m"], "refusals": refusals,
             "unobserved_turns_stopped": unobserved, "monitor_stops": monitor_n, "slowed_s": round(slowed_s, 3),
-            "motions": motions, "contact_events": snap["events"]}
+            "motions": motions, "cpu_s": round(cpu_s, 2), "contact_events": snap["events"]}
 
 
 def summary(episodes: list[dict]) -> dict:
@@ -100,6 +109,8 @@ def summary(episodes: list[dict]) -> dict:
                         "unobserved_turns_stopped": sum(e["unobserved_turns_stopped"] for e in eps),
                         "monitor_stops": sum(e["monitor_stops"] for e in eps),
                         "slow_zone_s": round(sum(e["slowed_s"] for e in eps), 3),
-                        "motions": sum(e["motions"] for e in eps)}
-    out["goal"] = "lidar: 0 contacts; camera variants: contacts and refusals reported"
+                        "motions": sum(e["motions"] for e in eps),
+                        "cpu_s_p50": round(statistics.median(e["cpu_s"] for e in eps), 2) if eps else None}
+    out["goal"] = ("lidar: 0 contacts; camera variants: contacts and refusals reported, with the depth stream's "
+                   "79 degrees and with the colour view's 55")
     return out
