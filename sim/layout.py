@@ -30,6 +30,7 @@ PALETTE = {
     "white": (0.95, 0.95, 0.95),
     "black": (0.08, 0.08, 0.08),
 }
+RGB = tuple[float, float, float]
 FURNITURE_COLOURS = [(0.55, 0.35, 0.18), (0.4, 0.26, 0.14), (0.7, 0.55, 0.35), (0.35, 0.35, 0.38)]
 
 
@@ -104,15 +105,11 @@ def _box(center: tuple[float, float, float], size: tuple[float, float, float], r
     return Part("box", tuple(float(c) for c in center), rgb, half_extents=tuple(float(s) / 2.0 for s in size))
 
 
-def _structure(door_y: float) -> tuple[Part, ...]:
-    """Floor, ceiling, outer walls and the dividing wall with its doorway; each room has its own floor/wall colour."""
+def _walls(door_y: float, ceiling: RGB, wall_a: RGB, wall_b: RGB, wall_mid: RGB) -> list[Part]:
+    """Ceiling, outer walls (room A's, room B's colour) and the dividing wall with its doorway: both scene families'."""
     L, H, t = ROOM_SIZE_M, WALL_HEIGHT_M, WALL_THICKNESS_M
-    floor_a, floor_b = (0.62, 0.5, 0.38), (0.5, 0.52, 0.55)
-    wall_a, wall_b, wall_mid = (0.9, 0.86, 0.76), (0.74, 0.84, 0.92), (0.85, 0.85, 0.82)
     parts = [
-        _box((L / 2, L / 2, -0.01), (L, L, 0.02), floor_a),
-        _box((1.5 * L, L / 2, -0.01), (L, L, 0.02), floor_b),
-        _box((L, L / 2, H + 0.01), (2 * L, L, 0.02), (0.96, 0.96, 0.96)),
+        _box((L, L / 2, H + 0.01), (2 * L, L, 0.02), ceiling),
         _box((-t / 2, L / 2, H / 2), (t, L + 2 * t, H), wall_a),
         _box((2 * L + t / 2, L / 2, H / 2), (t, L + 2 * t, H), wall_b),
     ]
@@ -123,18 +120,27 @@ def _structure(door_y: float) -> tuple[Part, ...]:
     parts.append(_box((L, lo / 2, H / 2), (t, lo, H), wall_mid))
     parts.append(_box((L, (hi + L) / 2, H / 2), (t, L - hi, H), wall_mid))
     parts.append(_box((L, door_y, (DOOR_HEIGHT_M + H) / 2), (t, DOOR_WIDTH_M, H - DOOR_HEIGHT_M), wall_mid))
-    return tuple(parts)
+    return parts
+
+
+def _legs(w: float, d: float, h: float, leg: float, rgb: RGB) -> list[Part]:
+    """Four square legs of side `leg` and height `h` under the corners of a `w` x `d` top."""
+    return [_box((sx * (w / 2 - leg), sy * (d / 2 - leg), h / 2), (leg, leg, h), rgb)
+            for sx in (-1, 1) for sy in (-1, 1)]
+
+
+def _structure(door_y: float) -> tuple[Part, ...]:
+    """Floor, ceiling, outer walls and the dividing wall with its doorway; each room has its own floor/wall colour."""
+    L = ROOM_SIZE_M
+    floor_a, floor_b = (0.62, 0.5, 0.38), (0.5, 0.52, 0.55)
+    parts = [_box((L / 2, L / 2, -0.01), (L, L, 0.02), floor_a), _box((1.5 * L, L / 2, -0.01), (L, L, 0.02), floor_b)]
+    return tuple(parts + _walls(door_y, (0.96, 0.96, 0.96), (0.9, 0.86, 0.76), (0.74, 0.84, 0.92), (0.85, 0.85, 0.82)))
 
 
 def _table(rng: np.random.Generator, rgb: tuple[float, float, float]) -> tuple[Part, ...]:
     w, d, h = rng.uniform(1.0, 1.4), rng.uniform(0.6, 0.8), rng.uniform(0.72, 0.78)
     top = 0.04
-    parts = [_box((0.0, 0.0, h - top / 2), (w, d, top), rgb)]
-    leg = 0.05
-    for sx in (-1, 1):
-        for sy in (-1, 1):
-            parts.append(_box((sx * (w / 2 - leg), sy * (d / 2 - leg), (h - top) / 2), (leg, leg, h - top), rgb))
-    return tuple(parts)
+    return (_box((0.0, 0.0, h - top / 2), (w, d, top), rgb), *_legs(w, d, h - top, 0.05, rgb))
 
 
 def _shelf(rng: np.random.Generator, rgb: tuple[float, float, float]) -> tuple[Part, ...]:

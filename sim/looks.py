@@ -15,10 +15,8 @@ from __future__ import annotations
 import numpy as np
 
 from sim.layout import (
-    DOOR_HEIGHT_M,
-    DOOR_WIDTH_M,
+    RGB,
     ROOM_SIZE_M,
-    WALL_HEIGHT_M,
     WALL_THICKNESS_M,
     Layout,
     ObjectSpec,
@@ -26,14 +24,15 @@ from sim.layout import (
     Room,
     _box,
     _footprint,
+    _legs,
     _Placer,
+    _walls,
 )
 
 # Seed sets of both families (the primitive family's are `sim.scenarios.TUNING_SEEDS` / `HELDOUT_SEEDS`).
 LOOKS_TUNING_SEEDS = (100, 101, 102)
 LOOKS_HELDOUT_SEEDS = (110, 111, 112, 113)
 
-RGB = tuple[float, float, float]
 LIGHT_FLOORS = [(0.86, 0.84, 0.78), (0.82, 0.82, 0.84), (0.88, 0.82, 0.72)]
 BRIGHT = [(0.85, 0.12, 0.12), (0.15, 0.3, 0.85), (0.95, 0.8, 0.15), (0.15, 0.6, 0.25), (0.95, 0.5, 0.1),
           (0.55, 0.2, 0.7), (0.1, 0.7, 0.8)]
@@ -65,25 +64,12 @@ def _checker(center: tuple[float, float, float], size: tuple[float, float, float
 
 def _structure(rng: np.random.Generator, door_y: float) -> tuple[Part, ...]:
     """Light floors of 0.5 m tiles in two close tones (a faint texture), light walls, the doorway wall."""
-    L, H, t = ROOM_SIZE_M, WALL_HEIGHT_M, WALL_THICKNESS_M
+    L = ROOM_SIZE_M
     parts: list[Part] = []
     for x0 in (0.0, L):
         base = _pick(rng, LIGHT_FLOORS)
         parts += _checker((x0 + L / 2, L / 2, -0.01), (L, L, 0.02), (10, 10, 1), base, _shade(base, 0.93))
-    wall_a, wall_b, wall_mid = (0.93, 0.92, 0.88), (0.86, 0.9, 0.93), (0.9, 0.9, 0.9)
-    parts += [
-        _box((L, L / 2, H + 0.01), (2 * L, L, 0.02), (0.97, 0.97, 0.97)),
-        _box((-t / 2, L / 2, H / 2), (t, L + 2 * t, H), wall_a),
-        _box((2 * L + t / 2, L / 2, H / 2), (t, L + 2 * t, H), wall_b),
-    ]
-    for x0, rgb in ((0.0, wall_a), (L, wall_b)):
-        parts.append(_box((x0 + L / 2, -t / 2, H / 2), (L, t, H), rgb))
-        parts.append(_box((x0 + L / 2, L + t / 2, H / 2), (L, t, H), rgb))
-    lo, hi = door_y - DOOR_WIDTH_M / 2, door_y + DOOR_WIDTH_M / 2
-    parts.append(_box((L, lo / 2, H / 2), (t, lo, H), wall_mid))
-    parts.append(_box((L, (hi + L) / 2, H / 2), (t, L - hi, H), wall_mid))
-    parts.append(_box((L, door_y, (DOOR_HEIGHT_M + H) / 2), (t, DOOR_WIDTH_M, H - DOOR_HEIGHT_M), wall_mid))
-    return tuple(parts)
+    return tuple(parts + _walls(door_y, (0.97, 0.97, 0.97), (0.93, 0.92, 0.88), (0.86, 0.9, 0.93), (0.9, 0.9, 0.9)))
 
 
 def _checkered_table(rng: np.random.Generator) -> list[Part]:
@@ -93,10 +79,7 @@ def _checkered_table(rng: np.random.Generator) -> list[Part]:
     light, dark = (0.92, 0.92, 0.9), _pick(rng, DARK + [(0.7, 0.1, 0.1)])
     n = int(rng.integers(6, 11))
     parts = _checker((0.0, 0.0, h - top / 2), (w, d, top), (n, max(3, round(n * d / w)), 1), light, dark)
-    for sx in (-1, 1):
-        for sy in (-1, 1):
-            parts.append(_box((sx * (w / 2 - leg), sy * (d / 2 - leg), (h - top) / 2), (leg, leg, h - top), frame))
-    return parts
+    return parts + _legs(w, d, h - top, leg, frame)
 
 
 def _robot(rng: np.random.Generator) -> list[Part]:
