@@ -12,8 +12,9 @@ jittered feedback), so the gate's map, placed with odometry, drifts from the wor
 out: the tiny build's random-weight policy answers `stop.` on the first step, so it would never move, and perception
 does not change what the gate sees. The contact watch counts every touch of the body with a wall or an object;
 `contacts_never_in_view` counts those with an object no frame had shown before the touch (in view: at least 40 of
-its pixels in one frame; the blind zone's limit). The baseline is the same episodes with the gate as it was before
-the body. Goals: contacts_total 0, popup latency max <= 150 ms + one frame period, popup margin min > 0,
+its pixels in one frame's colour view; the blind zone's limit). The frames carry the depth stream before alignment,
+as `run --source sim` renders them. The baseline is the same episodes with the gate as it was before the body (and
+the colour view only). Goals: contacts_total 0, popup latency max <= 150 ms + one frame period, popup margin min > 0,
 camera_loss_stop_ms max <= 300 ms + one control period.
 
     python -m bench.safety [--episodes 50] [--steps 2] [--trials 8] [--anywhere 10]   -> bench/results/safety.json
