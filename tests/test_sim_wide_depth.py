@@ -110,3 +110,18 @@ def test_the_local_map_clears_what_only_the_depth_stream_sees_through(world: Sim
     assert _near_post(local, xy) >= 3
     local.add(_frame(world, wide=True))  # the depth stream sees the wall behind it: cleared at once
     assert _near_post(local, xy) == 0
+
+
+@pytest.mark.parametrize("dry_run", [False, True])
+def test_the_closed_loop_renders_the_depth_stream_only_when_a_base_moves(dry_run: bool) -> None:
+    import contextlib
+
+    from runtime.sources.registry import SourceOptions
+    from sim.plugin import plugin
+
+    robot = load_robot_config("sim")
+    with contextlib.ExitStack() as stack:
+        rig = plugin.open_closed_loop(SourceOptions(seed=0, width=W, height=H), robot.base.base_limits(), dry_run,
+                                      stack)
+        frames = [rig.source.read(), rig.monitor_source.read()]
+    assert all((UNALIGNED_DEPTH in f.extras) is (not dry_run) for f in frames)
