@@ -125,3 +125,33 @@ def test_the_closed_loop_renders_the_depth_stream_only_when_a_base_moves(dry_run
                                       stack)
         frames = [rig.source.read(), rig.monitor_source.read()]
     assert all((UNALIGNED_DEPTH in f.extras) is (not dry_run) for f in frames)
+
+
+def test_the_monitor_stops_for_a_post_beside_the_bumper_only_the_depth_stream_shows() -> None:
+    """A 4 cm post 0.19 m past the bumper at the corridor's edge (31 degrees off the axis): in the stop zone of a
+    forward, outside the colour view all the way."""
+    import contextlib
+
+    from runtime.safety.collision_monitor import CollisionMonitor
+    from runtime.sources.registry import SourceOptions
+    from sim.plugin import plugin
+
+    robot = load_robot_config("sim")
+    limits = robot.base.base_limits()
+    stopped = {}
+    for wide in (True, False):
+        with contextlib.ExitStack() as stack:
+            rig = plugin.open_closed_loop(SourceOptions(seed=0, width=W, height=H), limits, False, stack)
+            world = rig.source.world
+            for obj in world.objects:
+                world.remove_object(obj.id)
+            x, y, yaw = world.start_pose
+            world.add_box((x + 0.5, y + 0.32), size_m=(0.04, 0.04, 1.0), name="post")
+            view = rig.monitor_source if wide else MonitorView(world, rig.monitor_source.pose_fn, world.start_pose)
+            monitor = CollisionMonitor(view, rig.base, rig.T_base_cam, robot.body, robot.safety,
+                                       limits.max_linear_mps, capture_time=lambda f: f.stamp_s)
+            result, interventions = monitor.run("forward", 0.5, lambda base=rig.base: base.forward(0.5))
+            stopped[wide] = [i for i in interventions if i["kind"] == "stop_zone"], result
+    assert stopped[True][0] and stopped[True][0][0]["source"] == "depth" and not stopped[True][1].ok
+    assert stopped[True][1].achieved < 0.1  # stopped at once: the post was in the stop zone from the start
+    assert not stopped[False][0] and stopped[False][1].ok  # the colour view never showed it
