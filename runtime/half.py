@@ -46,3 +46,19 @@ def to_float32(a: np.ndarray) -> np.ndarray:
     """`a.astype(np.float32)` for a float16 array (other dtypes go through numpy)."""
     a = np.asarray(a)
     return _cast(a, cv2.CV_32F, np.float32) if a.dtype == np.float16 else a.astype(np.float32)
+
+
+def to_float32_into(a: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """`out[...] = a.astype(np.float32)` for a float16 `a` [n,d] and a C-contiguous float32 `out` of its shape,
+    written in place (the same bits as `to_float32`); returns `out`. A reused `out` saves the page faults of a
+    fresh array on every call, which cost as much as the cast itself for the encoder's batches."""
+    if a.shape != out.shape or out.dtype != np.float32 or a.dtype != np.float16 or not out.flags.c_contiguous:
+        raise ValueError(f"to_float32_into needs float16 {out.shape} into float32 C-contiguous, got {a.dtype} "
+                         f"{a.shape} into {out.dtype} {out.shape}")
+    if a.size == 0 or a.ndim != 2 or not _OPENCV:
+        np.copyto(out, a)
+        return out
+    got = cv2.multiply(np.ascontiguousarray(a), 1.0, dst=out, dtype=cv2.CV_32F)
+    if got is not out and not np.shares_memory(got, out):  # an OpenCV that reallocated: copy its result
+        np.copyto(out, got)
+    return out

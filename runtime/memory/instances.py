@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from runtime.half import to_float32
+from runtime.half import to_float32, to_float32_into
 from runtime.memory.layers import RowTable
 from runtime.memory.networks import MemoryNetworks
 from runtime.memory.proposals import ProposalIndex
+from runtime.memory.scratch import EncodeScratch
 from runtime.memory.store import PatchStore
 from runtime.norms import row_norms
 
@@ -75,9 +76,20 @@ def bounded_calls(sizes: np.ndarray, idx: np.ndarray, max_pairs: int = MAX_PAIRS
     return out
 
 
-def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray, norm_of_world_position: bool
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """features [B,N,D], per-point codes [B,N,7] and mask [B,N] of point sets padded to the longest."""
+def _gather_float32(store: PatchStore, rows: np.ndarray, scratch: EncodeScratch | None) -> np.ndarray:
+    """`to_float32(store.features[rows])`, into `scratch`'s buffers when given (and the batch fits them)."""
+    buf = None if scratch is None else scratch.rows(rows.size, store.feature_dim)
+    if buf is None:
+        return to_float32(store.features[rows])
+    half, out = buf
+    np.take(store.features, rows, axis=0, out=half, mode="clip")  # "clip": unbuffered; every row is in range
+    return to_float32_into(half, out)
+
+
+def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray, norm_of_world_position: bool,
+                  scratch: EncodeScratch | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """features [B,N,D], per-point codes [B,N,7] and mask [B,N] of point sets padded to the longest. With
+    `scratch`, the features are a view of its buffers, valid until the next batch."""
     sizes = [s.size for s in sets]
     b, n_max = len(sets), max(sizes)
     # every set's points at once, in set order, then laid into padded rows with one gather. Each column is
@@ -92,13 +104,13 @@ def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray
     np.cos(th, out=codes[:, 5])
     codes[:, 6] = store.scale[slots]
     if b == 1:  # one set needs no padding: the gathered rows are the batch (often a large re-encoded instance)
-        return to_float32(store.features[slots])[None], codes[None], np.ones((1, n_max), bool)
+        return _gather_float32(store, slots, scratch)[None], codes[None], np.ones((1, n_max), bool)
     # one gather of every padded row in float16 (pads repeat a set's first point), one fast cast, pads zeroed
     lengths = np.asarray(sizes, np.int64)
     mask = np.arange(n_max)[None, :] < lengths[:, None]
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     at = np.where(mask, starts[:, None] + np.arange(n_max)[None, :], starts[:, None])
-    feats = to_float32(store.features[slots[at]])
+    feats = _gather_float32(store, slots[at].reshape(-1), scratch).reshape(b, n_max, store.feature_dim)
     feats[~mask] = 0.0
     pos = np.zeros((b, n_max, 7), np.float32)
     pos[mask] = codes
@@ -112,9 +124,11 @@ def encode_point_sets(
     centres: np.ndarray,
     norm_of_world_position: bool,
     cap: int | None = None,
+    scratch: EncodeScratch | None = None,
 ) -> np.ndarray:
     """Instance-encoder embeddings [len(sets), D] of point sets, one padded, masked call per size class
     (reference §4.2: the public code encodes each set alone, unpadded; a masked key changes nothing).
+    `scratch` holds the batches' feature buffers between calls (fresh arrays without it).
 
     Per point e_i = [p_i - c (3), ||p_i|| (or ||p_i - c||), sin theta_i, cos theta_i, s_i].
     """
@@ -124,7 +138,7 @@ def encode_point_sets(
     sizes = np.fromiter((s.size for s in sets), dtype=np.int64, count=len(sets))
     out = np.empty((len(sets), store.feature_dim), np.float32)
     for idx in (call for cls in size_classes(sizes) for call in bounded_calls(sizes, cls)):
-        batch = _padded_batch(store, [sets[i] for i in idx], centres[idx], norm_of_world_position)
+        batch = _padded_batch(store, [sets[i] for i in idx], centres[idx], norm_of_world_position, scratch)
         emb = np.asarray(networks.encode_instances(*batch), dtype=np.float32)
         if emb.shape != (idx.size, store.feature_dim):
             raise ValueError(f"instance encoder returned {emb.shape}, expected {(idx.size, store.feature_dim)}")

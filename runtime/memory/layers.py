@@ -38,6 +38,18 @@ class MemberLists:
                 self._lists[r] = self.keep(r, self._lists[r])
         return self._lists[r]
 
+    def many(self, rows: list[int], keep_many: Callable[[list[int], list[np.ndarray]], list[np.ndarray]]
+             ) -> list[np.ndarray]:
+        """`[self[r] for r in rows]` with the stale rows filtered in one call `keep_many(rows, members)` (the same
+        arrays as `keep` row by row gives, without a numpy round per row)."""
+        lists = self._lists
+        stale = [r for r in rows if r in self._stale]
+        if stale:
+            for r, m in zip(stale, keep_many(stale, [lists[r] for r in stale]), strict=True):
+                lists[r] = m
+            self._stale.difference_update(stale)
+        return [lists[r] for r in rows]
+
     def __setitem__(self, r: int, members: np.ndarray) -> None:
         r = int(r)
         self._lists[r] = members

@@ -32,6 +32,7 @@ from runtime.memory.layers import RowTable
 from runtime.memory.networks import MemoryNetworks
 from runtime.memory.proposals import ProposalIndex
 from runtime.memory.readout import Readout, UpdateStats, agent_frame
+from runtime.memory.scratch import EncodeScratch
 from runtime.memory.snapshot import MemorySnapshot
 from runtime.memory.store import PatchStore
 from runtime.memory.upkeep import PointUpkeep
@@ -77,6 +78,7 @@ class Memory(PointUpkeep, MemorySnapshot):
         self.last_geometry: CellGeometry | None = None
         self._points_world: np.ndarray | None = None
         self._stage_ms: dict[str, float] = {}
+        self._encode_scratch = EncodeScratch()
 
     def warm_up(self) -> None:
         """Run the instance encoder once at its largest call (`max_points_per_encoding` points), before the robot
@@ -262,7 +264,8 @@ class Memory(PointUpkeep, MemorySnapshot):
             return np.zeros(0, np.int64)
         centres = centres_of(self.store, sets)
         prof, cfg = self.compat, self.config
-        a = encode_point_sets(self.networks, self.store, sets, centres, prof.norm_of_world_position)
+        a = encode_point_sets(self.networks, self.store, sets, centres, prof.norm_of_world_position,
+                              scratch=self._encode_scratch)
         t = self._lap("grouping", t)
         targets = decide_merges(
             self.networks, self.instances, a, centres, prof.num_merge_proposals, self.proposals,

@@ -13,6 +13,7 @@ import numpy as np
 
 from runtime.memory.instances import centres_of, encode_point_sets
 from runtime.memory.readout import UpdateStats
+from runtime.memory.scratch import EncodeScratch
 from runtime.memory.zones import cell_centres, cell_codes, encode_zones
 
 
@@ -20,6 +21,7 @@ class PointUpkeep:
     """Removal, re-encoding and zone refresh for `Memory` (see the module docstring)."""
 
     _stage_ms: dict[str, float]
+    _encode_scratch: EncodeScratch
 
     def _lap(self, name: str, t0: float) -> float:
         """Add the time since `t0` to stage `name` of this update; returns now."""
@@ -40,23 +42,25 @@ class PointUpkeep:
             return []
         t0 = time.perf_counter()
         inst = self.instances
-        sets = [inst.members[r] for r in rows]
+        sets = inst.members.many(rows, self._owned_members_many)
         centres = centres_of(self.store, sets)
         feats = encode_point_sets(
             self.networks, self.store, sets, centres, self.compat.norm_of_world_position,
-            self.config.max_points_per_encoding,
+            self.config.max_points_per_encoding, self._encode_scratch,
         )
-        old_cells = [int(inst.cell[r]) for r in rows]
-        new_cells = cell_codes(centres, self.config.zone_size_m)
-        for i, r in enumerate(rows):
-            inst.features[r] = feats[i]
-            inst.positions[r] = centres[i]
-            inst.set_cell(r, int(new_cells[i]))
+        at = np.asarray(rows, np.int64)  # distinct rows
+        old_cells = inst.cell[at].tolist()
+        new_cells = cell_codes(centres, self.config.zone_size_m).tolist()
+        inst.features[at] = feats
+        inst.positions[at] = centres
+        for r, old, new in zip(rows, old_cells, new_cells, strict=True):
+            if old != new:
+                inst.set_cell(r, new)
         inst.mark_moved(rows)
         if dirty_cells is not None:
-            for i, r in enumerate(rows):
+            for r, old, new in zip(rows, old_cells, new_cells, strict=True):
                 if r in stale:
-                    dirty_cells.update((old_cells[i], int(new_cells[i])))
+                    dirty_cells.update((old, new))
         self._lap("reencode", t0)
         return old_cells
 
@@ -101,6 +105,16 @@ class PointUpkeep:
     def _owned_members(self, r: int, members: np.ndarray) -> np.ndarray:
         """The members of instance r that still belong to it (lazy filter of `MemberLists`)."""
         return members[self.store.instance[members] == r]
+
+    def _owned_members_many(self, rows: list[int], lists: list[np.ndarray]) -> list[np.ndarray]:
+        """`_owned_members` of many rows in one gather (the same arrays, in the same order)."""
+        sizes = np.fromiter((m.size for m in lists), np.int64, len(lists))
+        flat = np.concatenate(lists)
+        own = self.store.instance[flat] == np.repeat(np.asarray(rows, np.int64), sizes)
+        ends = np.concatenate([[0], np.cumsum(own)])[np.cumsum(sizes)].tolist()
+        kept = flat[own]
+        out = [kept[a:b].copy() for a, b in zip([0, *ends[:-1]], ends, strict=True)]
+        return out
 
     def _delete_zone(self, cell: int, stats: UpdateStats) -> None:
         z = self.zone_of_cell.pop(cell)
