@@ -26,38 +26,65 @@ def decode_voxel_codes(codes: np.ndarray) -> np.ndarray:
     return np.stack([(codes >> (2 * _BITS)) & _MASK, (codes >> _BITS) & _MASK, codes & _MASK], axis=1) - _OFF
 
 
-class _Bucket:
-    """The slots of one voxel and a copy of their positions (contiguous, so culling reads no scattered rows)."""
+_MAX_SLOT = 2**31 - 1  # slots are kept as int32 beside the positions' bits (the store's `instance` is int32 too)
 
-    __slots__ = ("slots", "positions", "n")
+
+def _records(slots: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """[n,4] int32 rows: the float32 bits of a position (3) and its slot: one row copy moves both."""
+    rec = np.empty((slots.size, 4), np.int32)
+    rec.view(np.float32)[:, :3] = positions
+    rec[:, 3] = slots
+    return rec
+
+
+def split_records(rec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(slots int64 [n], positions float32 [n,3] C-contiguous) of records."""
+    return rec[:, 3].astype(np.int64), np.ascontiguousarray(rec.view(np.float32)[:, :3])
+
+
+class _Bucket:
+    """The slots of one voxel and a copy of their positions (contiguous, so culling reads no scattered rows), as
+    int32 records (`_records`): one concatenation gathers both, one slice assignment writes both back."""
+
+    __slots__ = ("rec", "n")
 
     def __init__(self) -> None:
-        self.slots = np.zeros(16, dtype=np.int64)
-        self.positions = np.zeros((16, 3), dtype=np.float32)
+        self.rec = np.zeros((16, 4), dtype=np.int32)
         self.n = 0
 
+    @property
+    def slots(self) -> np.ndarray:
+        """The slot column (int32 view, capacity rows)."""
+        return self.rec[:, 3]
+
+    @property
+    def positions(self) -> np.ndarray:
+        """The position columns (float32 view [capacity,3])."""
+        return self.rec.view(np.float32)[:, :3]
+
     def extend(self, new: np.ndarray, positions: np.ndarray) -> None:
-        need = self.n + new.size
-        if need > self.slots.size:
-            size = max(need, 2 * self.slots.size)
-            grown = np.zeros(size, dtype=np.int64)
-            grown[: self.n] = self.slots[: self.n]
-            self.slots = grown
-            grown_p = np.zeros((size, 3), dtype=np.float32)
-            grown_p[: self.n] = self.positions[: self.n]
-            self.positions = grown_p
-        self.slots[self.n : need] = new
-        self.positions[self.n : need] = positions
+        self.extend_records(_records(np.asarray(new), np.asarray(positions, np.float32)))
+
+    def extend_records(self, rec: np.ndarray) -> None:
+        need = self.n + rec.shape[0]
+        if need > self.rec.shape[0]:
+            grown = np.zeros((max(need, 2 * self.rec.shape[0]), 4), dtype=np.int32)
+            grown[: self.n] = self.rec[: self.n]
+            self.rec = grown
+        self.rec[self.n : need] = rec
         self.n = need
 
     def view(self) -> np.ndarray:
-        return self.slots[: self.n]
+        """The live slots (int64 copy)."""
+        return self.rec[: self.n, 3].astype(np.int64)
 
     def keep(self, mask: np.ndarray) -> None:
-        kept = self.slots[: self.n][mask]
-        self.positions[: kept.size] = self.positions[: self.n][mask]
-        self.slots[: kept.size] = kept
-        self.n = kept.size
+        kept = self.rec[: self.n][mask]
+        self.rec[: kept.shape[0]] = kept
+        self.n = kept.shape[0]
+
+
+Gathered = tuple[list[tuple[int, _Bucket]], np.ndarray]  # (code, bucket) pairs and their records, in that order
 
 
 class VoxelIndex:
@@ -74,19 +101,20 @@ class VoxelIndex:
         """Add slots (with their positions [n,3], the store's) under their voxel codes."""
         if slots.size == 0:
             return
+        if int(slots.max()) > _MAX_SLOT:
+            raise ValueError(f"slot {int(slots.max())} does not fit the index's int32 records")
         order = np.argsort(codes, kind="stable")
-        sc, ss = codes[order], slots[order]
-        sp = np.asarray(positions, np.float32)[order]
+        sc = codes[order]
+        rec = _records(slots[order], np.asarray(positions, np.float32)[order])
         cuts = np.flatnonzero(np.diff(sc)) + 1
-        starts = np.concatenate([[0], cuts])
-        ends = np.concatenate([cuts, [sc.size]])
+        starts = np.concatenate([[0], cuts]).tolist()
+        ends = np.concatenate([cuts, [sc.size]]).tolist()
         buckets = self.buckets
-        for a, b in zip(starts.tolist(), ends.tolist()):
-            code = int(sc[a])
+        for code, a, b in zip(sc[starts].tolist(), starts, ends, strict=True):
             bucket = buckets.get(code)
             if bucket is None:
                 bucket = buckets[code] = _Bucket()
-            bucket.extend(ss[a:b], sp[a:b])
+            bucket.extend_records(rec[a:b])
 
     def remove_dead(self, codes: np.ndarray, alive: np.ndarray) -> None:
         """Filter the buckets `codes` down to the slots still alive (call right after releasing slots).
@@ -99,21 +127,30 @@ class VoxelIndex:
         found = [(c, b) for c, b in found if b.n]
         if not found:
             return
-        slots = np.concatenate([b.slots[: b.n] for _, b in found])
-        live = alive[slots]
+        rec = np.concatenate([b.rec[: b.n] for _, b in found])
+        self.keep_gathered((found, rec), alive[rec[:, 3]])
+
+    def keep_gathered(self, gathered: Gathered, keep: np.ndarray) -> None:
+        """Keep only the records where `keep` is True in the buckets of `gathered` (from `gather_records`, no
+        insertion since); a bucket left empty is deleted, one that keeps everything is not rewritten."""
+        found, rec = gathered
+        if not found:
+            return
         sizes = np.fromiter((b.n for _, b in found), np.int64, len(found))
-        kept = np.add.reduceat(live.astype(np.int64), np.concatenate([[0], np.cumsum(sizes)[:-1]]))
-        kept_slots = slots[live]
-        kept_pos = np.concatenate([b.positions[: b.n] for _, b in found])[live]
-        at = 0
-        for (code, b), k in zip(found, kept.tolist()):
+        ends = np.cumsum(sizes)
+        kept_before = np.concatenate([[0], np.cumsum(keep)])
+        lo, hi = kept_before[ends - sizes].tolist(), kept_before[ends].tolist()
+        kept_rec = rec[keep]
+        buckets = self.buckets
+        for (code, b), n, a, z in zip(found, sizes.tolist(), lo, hi, strict=True):
+            k = z - a
+            if k == n:
+                continue
             if k == 0:
                 del buckets[code]
                 continue
-            b.slots[:k] = kept_slots[at : at + k]
-            b.positions[:k] = kept_pos[at : at + k]
+            b.rec[:k] = kept_rec[a:z]
             b.n = k
-            at += k
 
     def frustum_voxels(
         self, T_mem_cam: np.ndarray, K: np.ndarray, width: int, height: int, far_m: float, margin_px: float = 0.5
@@ -161,21 +198,23 @@ class VoxelIndex:
         """All slots of the given voxels."""
         return self.gather_with_positions(codes)[0]
 
+    def gather_records(self, codes: np.ndarray) -> Gathered:
+        """The buckets of the given (distinct) voxels that exist, and all their records (for `keep_gathered`)."""
+        buckets = self.buckets
+        found = [(c, b) for c in codes.tolist() if (b := buckets.get(c)) is not None]
+        if not found:
+            return found, np.zeros((0, 4), np.int32)
+        return found, np.concatenate([b.rec[: b.n] for _, b in found])
+
     def gather_with_positions(self, codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """All slots of the given voxels and their positions [n,3] float32, read from the buckets' own copies."""
-        buckets = self.buckets
-        found = [b for c in codes.tolist() if (b := buckets.get(c)) is not None]
-        if not found:
-            return np.zeros(0, dtype=np.int64), np.zeros((0, 3), np.float32)
-        slots = np.concatenate([b.slots[: b.n] for b in found])
-        positions = np.concatenate([b.positions[: b.n] for b in found])
-        return slots, positions
+        return split_records(self.gather_records(codes)[1])
 
     def n_entries(self) -> int:
         return sum(b.n for b in self.buckets.values())
 
     def nbytes(self) -> int:
-        return sum(b.slots.nbytes + b.positions.nbytes for b in self.buckets.values())
+        return sum(b.rec.nbytes for b in self.buckets.values())
 
     # persistence: the bucket content order matters only for speed, but keep it for bit-exact replays
     def state(self) -> dict[str, np.ndarray]:

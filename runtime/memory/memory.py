@@ -26,7 +26,7 @@ from runtime.memory.cull import GATHER_MARGIN_PX, frustum_cull_mask
 from runtime.memory.density import superseded
 from runtime.memory.frame_geometry import grid_for, prepare_frame_geometry, prepared_frame_geometry
 from runtime.memory.grid import CellGeometry, GridTransform, cell_geometry, memory_pose
-from runtime.memory.index import VoxelIndex
+from runtime.memory.index import VoxelIndex, split_records
 from runtime.memory.instances import centres_of, decide_merges, encode_point_sets
 from runtime.memory.layers import RowTable
 from runtime.memory.networks import MemoryNetworks
@@ -161,13 +161,14 @@ class Memory(PointUpkeep, MemorySnapshot):
         cfg = self.config
         far_m = min(cfg.cull_far_m, frame.depth_stats().max_m + cfg.cull_noise_m)
         if far_m > cfg.cull_near_m:
-            cand, cand_pos = self.index.gather_with_positions(
+            gathered = self.index.gather_records(
                 self.index.frustum_voxels(
                     T, frame.K, frame.width, frame.height, far_m, GATHER_MARGIN_PX[self.compat.cull_trunc_pixels]
                 )
             )
         else:
-            cand, cand_pos = np.zeros(0, np.int64), np.zeros((0, 3), np.float32)
+            gathered = ([], np.zeros((0, 4), np.int32))
+        cand, cand_pos = split_records(gathered[1])
         prof = self.compat
         hit = frustum_cull_mask(
             cand_pos, T, frame.K, frame.depth_m, far_m=cfg.cull_far_m, noise_m=cfg.cull_noise_m, near_m=cfg.cull_near_m,
@@ -175,7 +176,7 @@ class Memory(PointUpkeep, MemorySnapshot):
         )
         culled = cand[hit]
         stats.culled = int(culled.size)
-        return self._remove_points(culled, stats, stale)
+        return self._remove_points(culled, stats, stale, (gathered, ~hit))
 
     def _insert(
         self,

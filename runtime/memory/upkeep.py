@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 
+from runtime.memory.index import Gathered
 from runtime.memory.instances import centres_of, encode_point_sets
 from runtime.memory.readout import UpdateStats
 from runtime.memory.scratch import EncodeScratch
@@ -64,9 +65,12 @@ class PointUpkeep:
         self._lap("reencode", t0)
         return old_cells
 
-    def _remove_points(self, slots: np.ndarray, stats: UpdateStats, defer: set[int] | None = None) -> set[int]:
+    def _remove_points(self, slots: np.ndarray, stats: UpdateStats, defer: set[int] | None = None,
+                       gathered: tuple[Gathered, np.ndarray] | None = None) -> set[int]:
         """Drop points (culled, evicted or superseded) and update their instances/zones; returns zone cells to
         refresh. With `defer`, the instances the profile re-encodes after a partial loss are added to it instead.
+        `gathered`: the index records the slots were picked from (`VoxelIndex.gather_records`) and the mask of
+        those kept, so the index is filtered without a second gather (the culling case).
 
         Owners only get their live counts lowered (their member arrays are filtered lazily on the next read), so the
         cost does not grow with the number of instances a cull touches.
@@ -76,9 +80,12 @@ class PointUpkeep:
             return dirty
         store, inst = self.store, self.instances
         owners = store.instance[slots]
-        codes = store.voxel[slots]
+        codes = store.voxel[slots] if gathered is None else None
         store.release(slots)
-        self.index.remove_dead(codes, store.alive)
+        if codes is not None:
+            self.index.remove_dead(codes, store.alive)
+        else:
+            self.index.keep_gathered(*gathered)
         emptied, partial = inst.members.drop(owners[owners >= 0])
         for r in emptied.tolist():
             # discard: all points culled (reference §3, "instance discard")
