@@ -76,6 +76,9 @@ def bounded_calls(sizes: np.ndarray, idx: np.ndarray, max_pairs: int = MAX_PAIRS
     return out
 
 
+PER_SET_ROWS = 64  # from this longest set on, a batch is gathered and cast set by set (fewer rows than the padded)
+
+
 def _gather_float32(store: PatchStore, rows: np.ndarray, scratch: EncodeScratch | None) -> np.ndarray:
     """`to_float32(store.features[rows])`, into `scratch`'s buffers when given (and the batch fits them)."""
     buf = None if scratch is None else scratch.rows(rows.size, store.feature_dim)
@@ -110,7 +113,16 @@ def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray
     mask = np.arange(n_max)[None, :] < lengths[:, None]
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     at = np.where(mask, starts[:, None] + np.arange(n_max)[None, :], starts[:, None])
-    feats = _gather_float32(store, slots[at].reshape(-1), scratch).reshape(b, n_max, store.feature_dim)
+    buf = None if scratch is None or n_max < PER_SET_ROWS else scratch.rows(b * n_max, store.feature_dim)
+    if buf is None:
+        feats = _gather_float32(store, slots[at].reshape(-1), scratch).reshape(b, n_max, store.feature_dim)
+    else:  # set by set: the pads are neither gathered nor cast, and each set's float16 rows stay in cache
+        half, out = buf
+        feats = out.reshape(b, n_max, store.feature_dim)
+        for i, s in enumerate(sets):
+            rows = half[: s.size]
+            np.take(store.features, s, axis=0, out=rows, mode="clip")
+            to_float32_into(rows, feats[i, : s.size])
     feats[~mask] = 0.0
     pos = np.zeros((b, n_max, 7), np.float32)
     pos[mask] = codes
