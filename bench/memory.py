@@ -18,6 +18,12 @@ same frames. `like_for_like_ratio_*` divides its p50 by the p50 of our cull + in
 the same work; `whole_update_ratio_*` divides it by our whole update, which also does the instance and zone work
 (labelled, no goal). `--quick` uses smaller maps for a smoke run.
 
+Warm-up: before the timed maps, one untimed map of the small size is built and updated (10 frames) and thrown away,
+so the first timed map does not pay the process's warm-up (first-touch page faults of the allocator's arenas, lazy
+imports, first calls into numpy / OpenCV / SciPy): in an idle run without it, the first map (paper, 1e5) was 1.3x
+slower than the same map with 1e6 points added far away that ran right after it (`outside_scaling_paper` 0.79), in
+every stage alike. The scene, sizes, poses and what is timed are the same with or without it.
+
 Each goal in `goals` names the figure of the same key; `goal_kinds` says whether the figure must be at most or at
 least the goal.
 """
@@ -250,11 +256,13 @@ def main(argv: list[str] | None = None) -> int:
     frames = sequence(50)
     res: dict = {"frames": len(frames), "quick": args.quick, "profiles": {},
                  "config": "scout_mini_d435i [memory] bounds, max_points raised to the map size; background on",
+                 "warm_up": f"one untimed {PROFILES[0]} map of {small} points, 10 frames, before the timed maps",
                  "public_cull_append_covers": "cull + append only (every stored row tested, arrays concatenated per "
                                               "step); like_for_like_ratio divides it by our cull + insert + density "
                                               "(+ evict); whole_update_ratio by our whole update (instances, zones)"}
     goals: dict[str, float] = {}
     kinds: dict[str, str] = {}
+    run_ours(PROFILES[0], small, 0, frames[:10])  # warm-up, untimed (module docstring)
     for profile in PROFILES:
         runs: dict = {}
         base, stored = run_ours(profile, small, 0, frames)
