@@ -42,3 +42,24 @@ def test_shapes_and_views(shape: tuple) -> None:
     strided = np.random.default_rng(1).normal(size=(50, 40)).astype(np.float32)[:, ::3]
     _bits_equal(to_float16(strided), strided.astype(np.float16))
     assert to_float16(np.arange(4)).dtype == np.float16  # other dtypes go through numpy
+
+
+def test_cast_into_a_reused_buffer_gives_the_same_bits_in_place() -> None:
+    from runtime.half import to_float32_into
+
+    h = np.arange(2**16, dtype=np.uint32).astype(np.uint16).view(np.float16).reshape(256, 256)
+    out = np.full((512, 256), 7.0, np.float32)  # a larger buffer: its first rows are written, the rest kept
+    got = to_float32_into(h, out[:256])
+    assert np.shares_memory(got, out)
+    _bits_equal(out[:256], h.astype(np.float32))
+    assert (out[256:] == 7.0).all()
+
+
+def test_cast_into_a_wrong_buffer_says_what_it_needs() -> None:
+    from runtime.half import to_float32_into
+
+    h = np.zeros((4, 8), np.float16)
+    with pytest.raises(ValueError, match="float16 .* into float32 C-contiguous"):
+        to_float32_into(h, np.zeros((4, 9), np.float32))
+    with pytest.raises(ValueError, match="C-contiguous"):
+        to_float32_into(h, np.zeros((4, 16), np.float32)[:, ::2])

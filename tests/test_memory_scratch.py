@@ -1,0 +1,124 @@
+"""The memory's reused pieces give what the fresh ones gave: encoder batches from `EncodeScratch`, the index's
+gathered-bucket filter (`keep_gathered`) against `remove_dead`, and `MemberLists.many` against row-by-row reads."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from runtime.memory.index import VoxelIndex
+from runtime.memory.instances import _padded_batch
+from runtime.memory.layers import MemberLists
+from runtime.memory.scratch import EncodeScratch
+from runtime.memory.store import PatchStore
+
+
+def _store(n: int = 600, d: int = 16, seed: int = 0) -> PatchStore:
+    rng = np.random.default_rng(seed)
+    store = PatchStore(d, 64)
+    store.insert(rng.uniform(-2, 2, (n, 3)).astype(np.float32), rng.uniform(0, 6, n), rng.uniform(0, 1, n),
+                 rng.standard_normal((n, d)).astype(np.float16), seq=0)
+    return store
+
+
+@pytest.mark.parametrize("sizes", [[3, 5, 2], [70, 100, 64], [130], [90, 8]])
+def test_batches_from_the_scratch_equal_fresh_ones(sizes: list[int]) -> None:
+    """Small sets (one padded gather), sets from 64 points (set by set) and a single set, twice in a row into
+    the same buffers (the second call must not see the first's rows): the same bits as without a scratch."""
+    store = _store()
+    rng = np.random.default_rng(1)
+    scratch = EncodeScratch()
+    for _ in range(2):
+        sets = [rng.choice(600, s, replace=False) for s in sizes]
+        centres = np.stack([store.positions[s].mean(axis=0) for s in sets]).astype(np.float32)
+        fresh = _padded_batch(store, sets, centres, True)
+        reused = _padded_batch(store, sets, centres, True, scratch)
+        for a, b in zip(fresh, reused, strict=True):
+            assert a.dtype == b.dtype and a.shape == b.shape
+            np.testing.assert_array_equal(a.view(np.uint8), b.view(np.uint8))
+        assert not reused[0][~reused[2]].any(), "pads must be zero"
+
+
+def test_a_batch_above_the_scratch_bound_gets_fresh_arrays() -> None:
+    scratch = EncodeScratch(max_bytes=6 * 16 * 10)  # 10 rows of 16 values
+    assert scratch.rows(11, 16) is None
+    half, full = scratch.rows(10, 16)
+    assert half.shape == full.shape == (10, 16) and scratch.nbytes() <= 6 * 16 * 10
+    with pytest.raises(ValueError, match="max_bytes must be > 0"):
+        EncodeScratch(0)
+
+
+def _index_pair(seed: int) -> tuple[PatchStore, VoxelIndex, VoxelIndex]:
+    store = _store(800, 4, seed)
+    slots = np.flatnonzero(store.alive)
+    pair = []
+    for _ in range(2):
+        index = VoxelIndex(0.5)
+        index.insert(slots, index.codes_of(store.positions[slots]), store.positions[slots])
+        pair.append(index)
+    return store, pair[0], pair[1]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_keep_gathered_leaves_the_index_remove_dead_leaves(seed: int) -> None:
+    """Drop a random subset (whole voxels emptied included) of the points of some voxels: the filtered buckets,
+    their order and the deleted voxels are the same either way, and gathering reads the positions back."""
+    store, a, b = _index_pair(seed)
+    rng = np.random.default_rng(seed)
+    codes = np.array(list(a.buckets.keys()))[rng.random(len(a.buckets)) < 0.5]
+    gathered = a.gather_records(codes)
+    slots, positions = a.gather_with_positions(codes)
+    np.testing.assert_array_equal(positions, store.positions[slots])
+    drop = rng.random(slots.size) < 0.4
+    drop[: int(a.buckets[int(codes[0])].n)] = True  # the first voxel loses every point
+    store.release(slots[drop])
+    a.keep_gathered(gathered, ~drop)
+    b.remove_dead(b.codes_of(positions[drop]), store.alive)
+    assert int(codes[0]) not in a.buckets
+    assert a.buckets.keys() == b.buckets.keys() and list(a.buckets) == list(b.buckets)
+    for code, bucket in a.buckets.items():
+        np.testing.assert_array_equal(bucket.view(), b.buckets[code].view())
+        np.testing.assert_array_equal(bucket.positions[: bucket.n], b.buckets[code].positions[: bucket.n])
+    sa, sb = a.state(), b.state()
+    assert all(np.array_equal(sa[k], sb[k]) and sa[k].dtype == sb[k].dtype for k in sa)
+
+
+def test_members_many_equals_row_by_row_reads() -> None:
+    owner = np.array([0, 1, 0, 2, 1, 1, 0, 2, 2, 0])  # point -> row after some points changed hands
+
+    def keep(r: int, m: np.ndarray) -> np.ndarray:
+        return m[owner[m] == r]
+
+    def keep_many(rows: list[int], lists: list[np.ndarray]) -> list[np.ndarray]:
+        return [keep(r, m) for r, m in zip(rows, lists, strict=True)]
+
+    def fresh() -> MemberLists:
+        lists = MemberLists(4, keep)
+        for r, m in enumerate([[0, 1, 2, 6], [1, 4, 5, 3], [3, 7, 8], []]):
+            lists[r] = np.asarray(m, np.int64)
+        lists.drop(np.array([0, 1, 2]))  # marks rows 0-2 stale
+        return lists
+
+    by_row = fresh()
+    want = [by_row[r] for r in (2, 0, 3, 1)]
+    got = fresh().many([2, 0, 3, 1], keep_many)
+    for w, g in zip(want, got, strict=True):
+        np.testing.assert_array_equal(w, g)
+
+
+def test_owned_members_many_equals_owned_members() -> None:
+    """The memory's batched filter (one gather of the owners) against its row-by-row one, an empty list included."""
+    from types import SimpleNamespace
+
+    from runtime.memory.upkeep import PointUpkeep
+
+    rng = np.random.default_rng(5)
+    mem = SimpleNamespace(store=SimpleNamespace(instance=rng.integers(-1, 4, 50).astype(np.int32)))
+    rows = [3, 0, 2, 1]
+    lists = [rng.choice(50, 12, replace=False), np.zeros(0, np.int64), rng.choice(50, 30, replace=False),
+             rng.choice(50, 5, replace=False)]
+    got = PointUpkeep._owned_members_many(mem, rows, lists)
+    for r, m, g in zip(rows, lists, got, strict=True):
+        want = PointUpkeep._owned_members(mem, r, m)
+        assert g.dtype == want.dtype
+        np.testing.assert_array_equal(g, want)
