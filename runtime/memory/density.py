@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from runtime.memory.index import VoxelIndex, voxel_codes
+from runtime.memory.index import Gathered, VoxelIndex, split_records, voxel_codes
 from runtime.memory.store import PatchStore
 
 
@@ -26,22 +26,38 @@ def superseded(
     to a surface): a frame is never thinned against itself. Candidates come from the index voxels of the new
     points, so the cost grows with the points near the new ones, not with the map.
     """
+    return superseded_in_index(store, index, new_positions, voxel_m, max_per_voxel)[0]
+
+
+def superseded_in_index(
+    store: PatchStore, index: VoxelIndex, new_positions: np.ndarray, voxel_m: float, max_per_voxel: int,
+    index_codes: np.ndarray | None = None,
+) -> tuple[np.ndarray, Gathered, np.ndarray]:
+    """`superseded`, with the index records it read and the mask of those kept (for `VoxelIndex.keep_gathered`, so
+    removing the slots needs no second gather). `index_codes`: the index's codes of `new_positions`, if known."""
+    none = np.zeros(0, np.int64)
     if new_positions.shape[0] == 0 or store.n_alive == 0:
-        return np.zeros(0, np.int64)
+        return none, ([], np.zeros((0, 4), np.int32)), np.zeros(0, bool)
     new_codes = voxel_codes(np.floor(new_positions / voxel_m))
     wanted, n_new = np.unique(new_codes, return_counts=True)
-    cand, cand_pos = index.gather_with_positions(np.unique(index.codes_of(new_positions)))
+    if index_codes is None:
+        index_codes = index.codes_of(new_positions)
+    gathered = index.gather_records(np.unique(index_codes))
+    cand, cand_pos = split_records(gathered[1])
+    keep = np.ones(cand.size, bool)
     if cand.size == 0:
-        return np.zeros(0, np.int64)
+        return none, gathered, keep
     old_codes = voxel_codes(np.floor(cand_pos / voxel_m))
     at = np.clip(np.searchsorted(wanted, old_codes), 0, wanted.size - 1)
-    shared = wanted[at] == old_codes
+    shared = np.flatnonzero(wanted[at] == old_codes)
     cand, old_codes, at = cand[shared], old_codes[shared], at[shared]
     if cand.size == 0:
-        return np.zeros(0, np.int64)
+        return none, gathered, keep
     room = np.maximum(0, max_per_voxel - n_new[at])  # old points a voxel may keep beside the new ones
     order = np.lexsort((-cand, -store.seq[cand], old_codes))  # per voxel, newest first (later slot first on a tie)
     codes_sorted = old_codes[order]
     starts = np.flatnonzero(np.r_[True, codes_sorted[1:] != codes_sorted[:-1]])
     rank = np.arange(codes_sorted.size) - np.repeat(starts, np.diff(np.r_[starts, codes_sorted.size]))
-    return np.sort(cand[order][rank >= room[order]])
+    drop = order[rank >= room[order]]
+    keep[shared[drop]] = False
+    return np.sort(cand[drop]), gathered, keep

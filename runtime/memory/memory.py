@@ -23,7 +23,7 @@ from runtime.half import to_float16
 from runtime.memory.background import background_of
 from runtime.memory.config import MemoryConfig
 from runtime.memory.cull import GATHER_MARGIN_PX, frustum_cull_mask
-from runtime.memory.density import superseded
+from runtime.memory.density import superseded_in_index
 from runtime.memory.frame_geometry import grid_for, prepare_frame_geometry, prepared_frame_geometry
 from runtime.memory.grid import CellGeometry, GridTransform, cell_geometry, memory_pose
 from runtime.memory.index import VoxelIndex, split_records
@@ -206,11 +206,13 @@ class Memory(PointUpkeep, MemorySnapshot):
         flat_labels = labels.reshape(-1)
         keep = np.flatnonzero(geom.valid & (flat_labels >= 0))
         t = self._lap("insert", t)
+        new_positions = geom.points_mem[keep]
+        codes = self.index.codes_of(new_positions)  # = the codes of the stored copies (the same float32 values)
         if cfg.max_points_per_voxel is not None:
-            replaced = superseded(self.store, self.index, geom.points_mem[keep], cfg.density_voxel_m,
-                                  cfg.max_points_per_voxel)
+            replaced, gathered, kept = superseded_in_index(self.store, self.index, new_positions, cfg.density_voxel_m,
+                                                           cfg.max_points_per_voxel, codes)
             stats.replaced = int(replaced.size)
-            dirty_cells |= self._remove_points(replaced, stats, stale)
+            dirty_cells |= self._remove_points(replaced, stats, stale, (gathered, kept))
             t = self._lap("density", t)
         if self.config.max_points is not None:
             over = self.store.n_alive + keep.size - self.config.max_points
@@ -220,13 +222,10 @@ class Memory(PointUpkeep, MemorySnapshot):
                 dirty_cells |= self._remove_points(evicted, stats, stale)
             t = self._lap("evict", t)
         slots = self.store.insert(
-            geom.points_mem[keep], geom.theta[keep], geom.scale_m[keep], to_float16(feats[keep]),
-            seq=self.frame_count,
+            new_positions, geom.theta[keep], geom.scale_m[keep], to_float16(feats[keep]), seq=self.frame_count,
         )
-        positions = self.store.positions[slots]
-        codes = self.index.codes_of(positions)
         self.store.voxel[slots] = codes
-        self.index.insert(slots, codes, positions)
+        self.index.insert(slots, codes, new_positions)
         stats.inserted = int(slots.size)
         self._lap("insert", t)
         return slots, flat_labels, keep, geom
