@@ -28,6 +28,18 @@ def _opencv_matches_numpy() -> bool:
 _OPENCV = _opencv_matches_numpy()
 
 
+def _opencv_casts_in_place() -> bool:
+    """Whether `cv2.multiply(..., dst=out)` writes into a float32 `out` (a binding may reallocate instead)."""
+    if not _OPENCV:
+        return False
+    out = np.zeros((2, 3), np.float32)
+    got = cv2.multiply(np.ones((2, 3), np.float16), 1.0, dst=out, dtype=cv2.CV_32F)
+    return bool(np.shares_memory(got, out) and (out == 1.0).all())
+
+
+_OPENCV_IN_PLACE = _opencv_casts_in_place()
+
+
 def _cast(a: np.ndarray, depth: int, dtype: type) -> np.ndarray:
     a = np.asarray(a)
     if a.size == 0 or a.ndim == 0 or not _OPENCV:
@@ -48,10 +60,14 @@ def to_float32(a: np.ndarray) -> np.ndarray:
     return _cast(a, cv2.CV_32F, np.float32) if a.dtype == np.float16 else a.astype(np.float32)
 
 
-def to_float32_into(a: np.ndarray, out: np.ndarray) -> np.ndarray:
+def to_float32_into(a: np.ndarray, out: np.ndarray, checked: bool = False) -> np.ndarray:
     """`out[...] = a.astype(np.float32)` for a float16 `a` [n,d] and a C-contiguous float32 `out` of its shape,
     written in place (the same bits as `to_float32`); returns `out`. A reused `out` saves the page faults of a
-    fresh array on every call, which cost as much as the cast itself for the encoder's batches."""
+    fresh array on every call, which cost as much as the cast itself for the encoder's batches. `checked`: the
+    caller made both arrays as required (C-contiguous 2-D float16 / float32 of one shape): no checks."""
+    if checked and _OPENCV_IN_PLACE and a.size:
+        cv2.multiply(a, 1.0, dst=out, dtype=cv2.CV_32F)
+        return out
     if a.shape != out.shape or out.dtype != np.float32 or a.dtype != np.float16 or not out.flags.c_contiguous:
         raise ValueError(f"to_float32_into needs float16 {out.shape} into float32 C-contiguous, got {a.dtype} "
                          f"{a.shape} into {out.dtype} {out.shape}")

@@ -53,6 +53,13 @@ def test_cast_into_a_reused_buffer_gives_the_same_bits_in_place() -> None:
     assert np.shares_memory(got, out)
     _bits_equal(out[:256], h.astype(np.float32))
     assert (out[256:] == 7.0).all()
+    import runtime.half
+
+    assert runtime.half._OPENCV_IN_PLACE, "this OpenCV does not cast into a given buffer: the fast path is off"
+    out[:] = 7.0
+    to_float32_into(h, out[256:], checked=True)  # the unchecked path the encoder batches take
+    _bits_equal(out[256:], h.astype(np.float32))
+    assert (out[:256] == 7.0).all()
 
 
 def test_cast_into_a_wrong_buffer_says_what_it_needs() -> None:

@@ -119,10 +119,11 @@ def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray
     else:  # set by set: the pads are neither gathered nor cast, and each set's float16 rows stay in cache
         half, out = buf
         feats = out.reshape(b, n_max, store.feature_dim)
-        for i, s in enumerate(sets):
+        source = store.features
+        for i, s in enumerate(sets):  # half and out are C-contiguous [rows, D]: so are these slices
             rows = half[: s.size]
-            np.take(store.features, s, axis=0, out=rows, mode="clip")
-            to_float32_into(rows, feats[i, : s.size])
+            source.take(s, axis=0, out=rows, mode="clip")
+            to_float32_into(rows, feats[i, : s.size], checked=True)
     feats[~mask] = 0.0
     pos = np.zeros((b, n_max, 7), np.float32)
     pos[mask] = codes
