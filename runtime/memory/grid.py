@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -206,6 +206,15 @@ def block_medians(depth_m: np.ndarray, cells: np.ndarray, n: int, col_edges: np.
     return np.where(count > 0, med, 0.0).astype(np.float32)
 
 
+@lru_cache(maxsize=8)
+def _cell_rays(grid: GridTransform, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    """[n*n,3] float64 camera rays (x/z, y/z, 1) of the cell centres: fixed for a camera, so made once."""
+    u, v = grid.cell_centres_px()
+    xn = (u - cx) / fx
+    yn = (v - cy) / fy
+    return _frozen(np.stack([xn, yn, np.ones_like(xn)], axis=1))
+
+
 def cell_geometry(
     frame: Frame, T_mem_cam: np.ndarray, profile: CompatProfile, grid: GridTransform | None = None
 ) -> CellGeometry:
@@ -213,10 +222,7 @@ def cell_geometry(
     grid = grid or GridTransform(frame.height, frame.width)
     d = grid_depth(frame.depth_m, grid, profile)
     K = frame.K
-    u, v = grid.cell_centres_px()
-    xn = (u - K[0, 2]) / K[0, 0]
-    yn = (v - K[1, 2]) / K[1, 1]
-    rays = np.stack([xn, yn, np.ones_like(xn)], axis=1)
+    rays = _cell_rays(grid, float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
     valid = d > 0
     pc = rays * d[:, None]
     R = T_mem_cam[:3, :3]

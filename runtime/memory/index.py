@@ -114,7 +114,12 @@ class VoxelIndex:
             bucket = buckets.get(code)
             if bucket is None:
                 bucket = buckets[code] = _Bucket()
-            bucket.extend_records(rec[a:b])
+            n = bucket.n
+            if n + b - a > bucket.rec.shape[0]:
+                bucket.extend_records(rec[a:b])
+            else:  # `extend_records` inlined: one slice write per bucket (a frame touches ~100)
+                bucket.rec[n : n + b - a] = rec[a:b]
+                bucket.n = n + b - a
 
     def remove_dead(self, codes: np.ndarray, alive: np.ndarray) -> None:
         """Filter the buckets `codes` down to the slots still alive (call right after releasing slots).
