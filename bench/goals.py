@@ -123,16 +123,18 @@ GOALS: tuple[Goal, ...] = (
 NOT_MET: dict[str, tuple[str, str]] = {
     "memory.update_ms_p50_at_1e5_paper": (
         "the paper profile re-encodes every partly culled instance each update (`reencode` is the largest stage): the "
-        "bench's instances are volumes of random points, so a view cuts into many of them, and their float16 features "
-        "are gathered and cast for the encoder (memory bandwidth); the 1e5 map also runs first in the process and its "
-        "cull is slower than the 1e6 map's (`profiles.paper.map_100000.stages_ms_p50`)",
+        "bench's instances are volumes of random points, so a view cuts into about 47 of them, whose ~6,500 float16 "
+        "feature rows are gathered and cast to float32 for the encoder every update (memory bandwidth, about 1.5 ms "
+        "of CPU here); the committed figure predates the bench's warm-up map and the reused encoder buffers "
+        "(`profiles.paper.map_100000.stages_ms_p50`)",
         "a bench scene of surfaces seen from poses with instances as the memory makes them (kept beside this stress "
-        "scene), a warm-up map before the timed ones, and re-encoding from cached float32 features of the instances "
-        "that lost points"),
+        "scene), or an instance encoder that takes float16 features (no cast)"),
     "memory.like_for_like_ratio_at_1e5_paper": (
         "the paper cull culls more points than the reference's and computes a median depth per hole cell; insert and "
-        "density then touch more cells (`profiles.paper.map_100000.cull_insert_density_ms_p50`)",
-        "the same warm-up as above, and the hole cells' medians and the density gather on the candidate cells only"),
+        "density then touch more cells (`profiles.paper.map_100000.cull_insert_density_ms_p50`); the committed "
+        "figure predates the warm-up map and the index's gathered-bucket removal",
+        "the idle rerun with the warm-up; then the index's per-bucket writes (about 100 buckets a frame) as one "
+        "array"),
     "loop.overhead_ms_p95_tiny_full": (
         "with the gate, the recorder and the collision monitor on, the gate's p95 (local map add, evidence, plan) and "
         "the recorder's MCAP writes (`builds.tiny.full.overhead_by_stage_ms_p95`) exceed the 15 ms budget together",
