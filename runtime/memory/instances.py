@@ -108,13 +108,12 @@ def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray
     codes[:, 6] = store.scale[slots]
     if b == 1:  # one set needs no padding: the gathered rows are the batch (often a large re-encoded instance)
         return _gather_float32(store, slots, scratch)[None], codes[None], np.ones((1, n_max), bool)
-    # one gather of every padded row in float16 (pads repeat a set's first point), one fast cast, pads zeroed
     lengths = np.asarray(sizes, np.int64)
     mask = np.arange(n_max)[None, :] < lengths[:, None]
-    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-    at = np.where(mask, starts[:, None] + np.arange(n_max)[None, :], starts[:, None])
     buf = None if scratch is None or n_max < PER_SET_ROWS else scratch.rows(b * n_max, store.feature_dim)
-    if buf is None:
+    if buf is None:  # one gather of every padded row in float16 (pads repeat a set's first point), one fast cast
+        starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+        at = np.where(mask, starts[:, None] + np.arange(n_max)[None, :], starts[:, None])
         feats = _gather_float32(store, slots[at].reshape(-1), scratch).reshape(b, n_max, store.feature_dim)
     else:  # set by set: the pads are neither gathered nor cast, and each set's float16 rows stay in cache
         half, out = buf
