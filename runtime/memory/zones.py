@@ -35,18 +35,19 @@ def encode_zones(
     """
     if not member_sets:
         return np.zeros((0, instances.feature_dim), np.float32)
-    n_max = max(m.size for m in member_sets)
-    b = len(member_sets)
+    sizes = np.fromiter((m.size for m in member_sets), np.int64, len(member_sets))
+    b, n_max = sizes.size, int(sizes.max())
+    # every zone's members at once (the same values row by row as one zone at a time), laid out by the mask
+    p = np.concatenate(member_positions)
+    rel = p - np.repeat(np.asarray(centres), sizes, axis=0)
+    mask = np.arange(n_max)[None, :] < sizes[:, None]
     feats = np.zeros((b, n_max, instances.feature_dim), np.float32)
+    feats[mask] = instances.features[np.concatenate(member_sets)]
+    codes = np.empty((p.shape[0], 4), np.float32)
+    codes[:, :3] = rel
+    codes[:, 3] = row_norms(p if norm_of_world_position else rel)
     pos = np.zeros((b, n_max, 4), np.float32)
-    mask = np.zeros((b, n_max), bool)
-    for i, m in enumerate(member_sets):
-        p = member_positions[i]
-        rel = p - centres[i]
-        feats[i, : m.size] = instances.features[m]
-        pos[i, : m.size, :3] = rel
-        pos[i, : m.size, 3] = row_norms(p if norm_of_world_position else rel)
-        mask[i, : m.size] = True
+    pos[mask] = codes
     out = np.asarray(networks.encode_zones(feats, pos, mask), dtype=np.float32)
     if out.shape != (b, instances.feature_dim):
         raise ValueError(f"zone encoder returned {out.shape}, expected {(b, instances.feature_dim)}")
