@@ -122,3 +122,18 @@ def test_owned_members_many_equals_owned_members() -> None:
         want = PointUpkeep._owned_members(mem, r, m)
         assert g.dtype == want.dtype
         np.testing.assert_array_equal(g, want)
+
+
+def test_zone_centres_in_one_pass_equal_each_zone_mean() -> None:
+    """`_with_mean_centres` gives every zone the bits of `positions.astype(float64).mean(axis=0)` as float32 (sizes
+    1 to 300, so sums of more than the 8 values where numpy's pairwise summation would start are covered)."""
+    from runtime.memory.upkeep import _with_mean_centres
+
+    rng = np.random.default_rng(7)
+    given = np.float32([1.0, 3.0, 1.0])
+    todo = [(i, np.arange(n), (rng.normal(size=(n, 3)) * 10 ** rng.uniform(-3, 3)).astype(np.float32),
+             given if i % 5 == 0 else None) for i, n in enumerate(rng.integers(1, 300, 60).tolist())]
+    for (cell, _, positions, centre), (cell2, _, _, got) in zip(todo, _with_mean_centres(todo), strict=True):
+        assert cell == cell2
+        want = given if centre is not None else positions.astype(np.float64).mean(axis=0).astype(np.float32)
+        np.testing.assert_array_equal(got.view(np.uint32), want.view(np.uint32))

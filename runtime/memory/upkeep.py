@@ -134,7 +134,7 @@ class PointUpkeep:
             return
         inst, zones, cfg = self.instances, self.zones, self.config
         centres_of_cells = cell_centres(cells, cfg.zone_size_m)
-        todo: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
+        todo: list[tuple[int, np.ndarray, np.ndarray, np.ndarray | None]] = []
         for i, cell in enumerate(cells.tolist()):
             members = inst.rows_in_cell(cell)
             exists = cell in self.zone_of_cell
@@ -147,10 +147,11 @@ class PointUpkeep:
                 positions = np.repeat(centre[None], members.size, axis=0)  # quantised member positions (§5)
             else:
                 positions = inst.positions[members]
-                centre = positions.astype(np.float64).mean(axis=0).astype(np.float32)
+                centre = None  # the members' mean, below for every such zone at once
             todo.append((cell, members, positions, centre))
         if not todo:
             return
+        todo = _with_mean_centres(todo)
         feats = encode_zones(
             self.networks, inst, [t[1] for t in todo], [t[2] for t in todo], np.stack([t[3] for t in todo]),
             self.compat.norm_of_world_position,
@@ -165,3 +166,21 @@ class PointUpkeep:
                 zones.members[z] = members
             stats.zones_updated += 1
 
+
+def _with_mean_centres(todo: list[tuple[int, np.ndarray, np.ndarray, np.ndarray | None]]
+                       ) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
+    """Fill the missing centres with the mean of the zone's member positions: a float64 sum per zone (`reduceat`, the
+    same sums as `mean(axis=0)`'s), divided by the count, as float32."""
+    need = [j for j, t in enumerate(todo) if t[3] is None]
+    if not need:
+        return todo  # type: ignore[return-value]
+    parts = [todo[j][2] for j in need]
+    sizes = np.fromiter((p.shape[0] for p in parts), np.int64, len(parts))
+    sums = np.add.reduceat(np.concatenate(parts).astype(np.float64), np.concatenate([[0], np.cumsum(sizes)[:-1]]),
+                           axis=0)
+    means = (sums / sizes[:, None]).astype(np.float32)
+    out = list(todo)
+    for k, j in enumerate(need):
+        cell, members, positions, _ = todo[j]
+        out[j] = (cell, members, positions, means[k])
+    return out  # type: ignore[return-value]
