@@ -1,5 +1,6 @@
 """The memory's reused pieces give what the fresh ones gave: encoder batches from `EncodeScratch`, the index's
-gathered-bucket filter (`keep_gathered`) against `remove_dead`, and `MemberLists.many` against row-by-row reads."""
+gathered-bucket filter (`keep_gathered`) against `remove_dead`, `MemberLists.many` against row-by-row reads, and the
+zone centres of one `reduceat` against each zone's mean."""
 
 from __future__ import annotations
 
