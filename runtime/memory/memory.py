@@ -23,15 +23,16 @@ from runtime.half import to_float16
 from runtime.memory.background import background_of
 from runtime.memory.config import MemoryConfig
 from runtime.memory.cull import GATHER_MARGIN_PX, frustum_cull_mask
-from runtime.memory.density import superseded
+from runtime.memory.density import superseded_in_index
 from runtime.memory.frame_geometry import grid_for, prepare_frame_geometry, prepared_frame_geometry
 from runtime.memory.grid import CellGeometry, GridTransform, cell_geometry, memory_pose
-from runtime.memory.index import VoxelIndex
+from runtime.memory.index import VoxelIndex, split_records
 from runtime.memory.instances import centres_of, decide_merges, encode_point_sets
 from runtime.memory.layers import RowTable
 from runtime.memory.networks import MemoryNetworks
 from runtime.memory.proposals import ProposalIndex
 from runtime.memory.readout import Readout, UpdateStats, agent_frame
+from runtime.memory.scratch import EncodeScratch
 from runtime.memory.snapshot import MemorySnapshot
 from runtime.memory.store import PatchStore
 from runtime.memory.upkeep import PointUpkeep
@@ -77,6 +78,7 @@ class Memory(PointUpkeep, MemorySnapshot):
         self.last_geometry: CellGeometry | None = None
         self._points_world: np.ndarray | None = None
         self._stage_ms: dict[str, float] = {}
+        self._encode_scratch = EncodeScratch()
 
     def warm_up(self) -> None:
         """Run the instance encoder once at its largest call (`max_points_per_encoding` points), before the robot
@@ -159,13 +161,14 @@ class Memory(PointUpkeep, MemorySnapshot):
         cfg = self.config
         far_m = min(cfg.cull_far_m, frame.depth_stats().max_m + cfg.cull_noise_m)
         if far_m > cfg.cull_near_m:
-            cand, cand_pos = self.index.gather_with_positions(
+            gathered = self.index.gather_records(
                 self.index.frustum_voxels(
                     T, frame.K, frame.width, frame.height, far_m, GATHER_MARGIN_PX[self.compat.cull_trunc_pixels]
                 )
             )
         else:
-            cand, cand_pos = np.zeros(0, np.int64), np.zeros((0, 3), np.float32)
+            gathered = ([], np.zeros((0, 4), np.int32))
+        cand, cand_pos = split_records(gathered[1])
         prof = self.compat
         hit = frustum_cull_mask(
             cand_pos, T, frame.K, frame.depth_m, far_m=cfg.cull_far_m, noise_m=cfg.cull_noise_m, near_m=cfg.cull_near_m,
@@ -173,7 +176,7 @@ class Memory(PointUpkeep, MemorySnapshot):
         )
         culled = cand[hit]
         stats.culled = int(culled.size)
-        return self._remove_points(culled, stats, stale)
+        return self._remove_points(culled, stats, stale, (gathered, ~hit))
 
     def _insert(
         self,
@@ -203,11 +206,13 @@ class Memory(PointUpkeep, MemorySnapshot):
         flat_labels = labels.reshape(-1)
         keep = np.flatnonzero(geom.valid & (flat_labels >= 0))
         t = self._lap("insert", t)
+        new_positions = geom.points_mem[keep]
+        codes = self.index.codes_of(new_positions)  # = the codes of the stored copies (the same float32 values)
         if cfg.max_points_per_voxel is not None:
-            replaced = superseded(self.store, self.index, geom.points_mem[keep], cfg.density_voxel_m,
-                                  cfg.max_points_per_voxel)
+            replaced, gathered, kept = superseded_in_index(self.store, self.index, new_positions, cfg.density_voxel_m,
+                                                           cfg.max_points_per_voxel, codes)
             stats.replaced = int(replaced.size)
-            dirty_cells |= self._remove_points(replaced, stats, stale)
+            dirty_cells |= self._remove_points(replaced, stats, stale, (gathered, kept))
             t = self._lap("density", t)
         if self.config.max_points is not None:
             over = self.store.n_alive + keep.size - self.config.max_points
@@ -217,13 +222,10 @@ class Memory(PointUpkeep, MemorySnapshot):
                 dirty_cells |= self._remove_points(evicted, stats, stale)
             t = self._lap("evict", t)
         slots = self.store.insert(
-            geom.points_mem[keep], geom.theta[keep], geom.scale_m[keep], to_float16(feats[keep]),
-            seq=self.frame_count,
+            new_positions, geom.theta[keep], geom.scale_m[keep], to_float16(feats[keep]), seq=self.frame_count,
         )
-        positions = self.store.positions[slots]
-        codes = self.index.codes_of(positions)
         self.store.voxel[slots] = codes
-        self.index.insert(slots, codes, positions)
+        self.index.insert(slots, codes, new_positions)
         stats.inserted = int(slots.size)
         self._lap("insert", t)
         return slots, flat_labels, keep, geom
@@ -262,7 +264,8 @@ class Memory(PointUpkeep, MemorySnapshot):
             return np.zeros(0, np.int64)
         centres = centres_of(self.store, sets)
         prof, cfg = self.compat, self.config
-        a = encode_point_sets(self.networks, self.store, sets, centres, prof.norm_of_world_position)
+        a = encode_point_sets(self.networks, self.store, sets, centres, prof.norm_of_world_position,
+                              scratch=self._encode_scratch)
         t = self._lap("grouping", t)
         targets = decide_merges(
             self.networks, self.instances, a, centres, prof.num_merge_proposals, self.proposals,

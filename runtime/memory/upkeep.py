@@ -11,8 +11,10 @@ import time
 
 import numpy as np
 
+from runtime.memory.index import Gathered
 from runtime.memory.instances import centres_of, encode_point_sets
 from runtime.memory.readout import UpdateStats
+from runtime.memory.scratch import EncodeScratch
 from runtime.memory.zones import cell_centres, cell_codes, encode_zones
 
 
@@ -20,6 +22,7 @@ class PointUpkeep:
     """Removal, re-encoding and zone refresh for `Memory` (see the module docstring)."""
 
     _stage_ms: dict[str, float]
+    _encode_scratch: EncodeScratch
 
     def _lap(self, name: str, t0: float) -> float:
         """Add the time since `t0` to stage `name` of this update; returns now."""
@@ -40,29 +43,34 @@ class PointUpkeep:
             return []
         t0 = time.perf_counter()
         inst = self.instances
-        sets = [inst.members[r] for r in rows]
+        sets = inst.members.many(rows, self._owned_members_many)
         centres = centres_of(self.store, sets)
         feats = encode_point_sets(
             self.networks, self.store, sets, centres, self.compat.norm_of_world_position,
-            self.config.max_points_per_encoding,
+            self.config.max_points_per_encoding, self._encode_scratch,
         )
-        old_cells = [int(inst.cell[r]) for r in rows]
-        new_cells = cell_codes(centres, self.config.zone_size_m)
-        for i, r in enumerate(rows):
-            inst.features[r] = feats[i]
-            inst.positions[r] = centres[i]
-            inst.set_cell(r, int(new_cells[i]))
+        at = np.asarray(rows, np.int64)  # distinct rows
+        old_cells = inst.cell[at].tolist()
+        new_cells = cell_codes(centres, self.config.zone_size_m).tolist()
+        inst.features[at] = feats
+        inst.positions[at] = centres
+        for r, old, new in zip(rows, old_cells, new_cells, strict=True):
+            if old != new:
+                inst.set_cell(r, new)
         inst.mark_moved(rows)
         if dirty_cells is not None:
-            for i, r in enumerate(rows):
+            for r, old, new in zip(rows, old_cells, new_cells, strict=True):
                 if r in stale:
-                    dirty_cells.update((old_cells[i], int(new_cells[i])))
+                    dirty_cells.update((old, new))
         self._lap("reencode", t0)
         return old_cells
 
-    def _remove_points(self, slots: np.ndarray, stats: UpdateStats, defer: set[int] | None = None) -> set[int]:
+    def _remove_points(self, slots: np.ndarray, stats: UpdateStats, defer: set[int] | None = None,
+                       gathered: tuple[Gathered, np.ndarray] | None = None) -> set[int]:
         """Drop points (culled, evicted or superseded) and update their instances/zones; returns zone cells to
         refresh. With `defer`, the instances the profile re-encodes after a partial loss are added to it instead.
+        `gathered`: the index records the slots were picked from (`VoxelIndex.gather_records`) and the mask of
+        those kept, so the index is filtered without a second gather (the culling case).
 
         Owners only get their live counts lowered (their member arrays are filtered lazily on the next read), so the
         cost does not grow with the number of instances a cull touches.
@@ -72,9 +80,12 @@ class PointUpkeep:
             return dirty
         store, inst = self.store, self.instances
         owners = store.instance[slots]
-        codes = store.voxel[slots]
+        codes = store.voxel[slots] if gathered is None else None
         store.release(slots)
-        self.index.remove_dead(codes, store.alive)
+        if codes is not None:
+            self.index.remove_dead(codes, store.alive)
+        else:
+            self.index.keep_gathered(*gathered)
         emptied, partial = inst.members.drop(owners[owners >= 0])
         for r in emptied.tolist():
             # discard: all points culled (reference §3, "instance discard")
@@ -102,6 +113,16 @@ class PointUpkeep:
         """The members of instance r that still belong to it (lazy filter of `MemberLists`)."""
         return members[self.store.instance[members] == r]
 
+    def _owned_members_many(self, rows: list[int], lists: list[np.ndarray]) -> list[np.ndarray]:
+        """`_owned_members` of many rows in one gather (the same arrays, in the same order)."""
+        sizes = np.fromiter((m.size for m in lists), np.int64, len(lists))
+        flat = np.concatenate(lists)
+        own = self.store.instance[flat] == np.repeat(np.asarray(rows, np.int64), sizes)
+        ends = np.concatenate([[0], np.cumsum(own)])[np.cumsum(sizes)].tolist()
+        kept = flat[own]
+        out = [kept[a:b].copy() for a, b in zip([0, *ends[:-1]], ends, strict=True)]
+        return out
+
     def _delete_zone(self, cell: int, stats: UpdateStats) -> None:
         z = self.zone_of_cell.pop(cell)
         self.zones.delete(z)
@@ -113,7 +134,7 @@ class PointUpkeep:
             return
         inst, zones, cfg = self.instances, self.zones, self.config
         centres_of_cells = cell_centres(cells, cfg.zone_size_m)
-        todo: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
+        todo: list[tuple[int, np.ndarray, np.ndarray, np.ndarray | None]] = []
         for i, cell in enumerate(cells.tolist()):
             members = inst.rows_in_cell(cell)
             exists = cell in self.zone_of_cell
@@ -126,10 +147,11 @@ class PointUpkeep:
                 positions = np.repeat(centre[None], members.size, axis=0)  # quantised member positions (§5)
             else:
                 positions = inst.positions[members]
-                centre = positions.astype(np.float64).mean(axis=0).astype(np.float32)
+                centre = None  # the members' mean, below for every such zone at once
             todo.append((cell, members, positions, centre))
         if not todo:
             return
+        todo = _with_mean_centres(todo)
         feats = encode_zones(
             self.networks, inst, [t[1] for t in todo], [t[2] for t in todo], np.stack([t[3] for t in todo]),
             self.compat.norm_of_world_position,
@@ -144,3 +166,21 @@ class PointUpkeep:
                 zones.members[z] = members
             stats.zones_updated += 1
 
+
+def _with_mean_centres(todo: list[tuple[int, np.ndarray, np.ndarray, np.ndarray | None]]
+                       ) -> list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
+    """Fill the missing centres with the mean of the zone's member positions: a float64 sum per zone (`reduceat`, the
+    same sums as `mean(axis=0)`'s), divided by the count, as float32."""
+    need = [j for j, t in enumerate(todo) if t[3] is None]
+    if not need:
+        return todo  # type: ignore[return-value]
+    parts = [todo[j][2] for j in need]
+    sizes = np.fromiter((p.shape[0] for p in parts), np.int64, len(parts))
+    sums = np.add.reduceat(np.concatenate(parts).astype(np.float64), np.concatenate([[0], np.cumsum(sizes)[:-1]]),
+                           axis=0)
+    means = (sums / sizes[:, None]).astype(np.float32)
+    out = list(todo)
+    for k, j in enumerate(need):
+        cell, members, positions, _ = todo[j]
+        out[j] = (cell, members, positions, means[k])
+    return out  # type: ignore[return-value]
