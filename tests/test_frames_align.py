@@ -108,6 +108,8 @@ def test_occlusions_and_random_depth_keep_the_nearest() -> None:
     assert (out > 0).any()
     ident = _same(raw, _K(140.0, 160, 120), _K(140.0, 160, 120), (160, 120), np.eye(4), 0.001)
     assert np.count_nonzero(ident) > 0
+    fine = _same(raw, _K(140.0, 160, 120), _K(840.0, 960, 720), (960, 720), _T(0.0, (0.03, 0.0, 0.0)), 0.001)
+    assert (fine > 0).mean() > 0.5  # 6-7 pixel splats, wider than the offsets the splat precomputes
 
 
 def test_edge_cases_match() -> None:
@@ -126,3 +128,6 @@ def test_edge_cases_match() -> None:
     _same(column, _K(5.0, 1, 7), _K(5.0, 1, 7), (1, 7), T, 0.001)
     behind = np.full((48, 64), 30, np.uint16)  # 3 cm: some points fall behind a colour camera 10 cm ahead
     _same(behind, K, K, (64, 48), _T(0.4, (0.0, 0.0, -0.1)), 0.001, BROWN_CONRADY)
+    wide = _K(40.0, 64, 48)  # a 77 deg lens turned 42 deg: near points behind the colour camera project (mirrored)
+    scattered = np.random.default_rng(111).integers(20, 4000, (48, 64)).astype(np.uint16)
+    assert _same(scattered, wide, wide, (64, 48), _T(0.741, (-0.184, 0.0, -0.077)), 0.001).any()
