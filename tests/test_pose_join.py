@@ -9,7 +9,7 @@ import pytest
 
 from runtime.errors import PoseError
 from runtime.frames.frame import Frame
-from runtime.poses.poses import PoseJoin, PoseSource
+from runtime.poses.poses import OutsideHistory, PoseJoin, PoseSource, history_from_ns, pose_inside
 from runtime.sources.source import FrameSource
 
 
@@ -50,6 +50,18 @@ class _Stamps(FrameSource):
             raise EndOfStream("done")
         return Frame(rgb=np.zeros((2, 2, 3), np.uint8), depth_m=np.ones((2, 2), np.float32), K=np.eye(3),
                      stamp_s=self.stamps.pop(0), depth_scale_m=0.001)
+
+
+def test_recorded_samples_are_sorted_and_a_repeated_stamp_keeps_the_first() -> None:
+    """A bag's /tf or odometry in arrival order: out of order, one stamp twice (the second copy is dropped)."""
+    first, second, later = _T(0.1, 1.0), _T(0.2, 9.0), _T(0.3, 3.0)
+    poses = history_from_ns([(3_000_000_000, later), (1_000_000_000, first), (1_000_000_000, second)], "bag /odom")
+    assert len(poses) == 2 and poses.span_s == (1.0, 3.0)
+    assert np.array_equal(pose_inside(poses, 1.0), first)
+    assert np.allclose(pose_inside(poses, 2.0)[:3, 3], [2.0, 0.0, 0.0])
+    with pytest.raises(OutsideHistory, match=r"^bag /odom: t=3.000001 s is outside \[1.000000, 3.000000\] s$"):
+        pose_inside(poses, 3.000001)
+    assert issubclass(OutsideHistory, PoseError)
 
 
 def test_join_applies_T_base_cam_and_refuses_frames_outside() -> None:

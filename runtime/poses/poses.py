@@ -90,6 +90,31 @@ class PoseSource:
             return interpolate_pose(self._poses[i - 1], self._poses[i], (stamp_s - t0) / (t1 - t0))
 
 
+class OutsideHistory(PoseError):
+    """A stamp before the first or after the last sample of a recorded history: the frame has no pose there."""
+
+
+def history_from_ns(samples: list[tuple[int, np.ndarray]], name: str) -> PoseSource:
+    """A `PoseSource` of recorded (stamp ns, T) samples in any order: sorted by stamp (stable, so of samples sharing a
+    stamp the first recorded is kept and the others dropped), the way a bag's /tf or odometry arrives."""
+    poses = PoseSource(name=name)
+    last = None
+    for ns, T in sorted(samples, key=lambda s: s[0]):
+        if ns != last:
+            poses.add(ns / 1e9, T)
+            last = ns
+    return poses
+
+
+def pose_inside(poses: PoseSource, stamp_s: float) -> np.ndarray:
+    """`poses.pose_at(stamp_s)`, or `OutsideHistory` (a short message a reader can log per skipped frame) when the
+    stamp lies outside the history's span: recorded poses are interpolated, never extrapolated."""
+    first, last = poses.span_s
+    if not first <= stamp_s <= last:
+        raise OutsideHistory(f"{poses.name}: t={stamp_s:.6f} s is outside [{first:.6f}, {last:.6f}] s")
+    return poses.pose_at(stamp_s)
+
+
 class PoseJoin(FrameSource):
     """A `FrameSource` that gives each frame of `source` its pose: T_world_cam = T_world_base(stamp) @ T_base_cam."""
 

@@ -10,13 +10,10 @@ from __future__ import annotations
 import numpy as np
 
 from runtime.errors import PoseError
-from runtime.poses.poses import PoseSource
+from runtime.poses.poses import OutsideHistory, PoseSource, history_from_ns, pose_inside
 
 WORLD_FRAMES = ("map", "odom")
-
-
-class OutsideHistory(PoseError):
-    """A stamp before the first or after the last sample of a dynamic transform: the frame has no pose."""
+__all__ = ["WORLD_FRAMES", "OutsideHistory", "TfTree"]
 
 
 class TfTree:
@@ -44,16 +41,8 @@ class TfTree:
     def finish(self) -> None:
         """Sort the dynamic histories (duplicates of a stamp keep the first) once every message is in."""
         for child, samples in self._samples.items():
-            if child in self._static:
-                continue
-            samples.sort(key=lambda s: s[0])
-            poses = PoseSource(name=f"{self.where} /tf {self._parent[child]} -> {child}")
-            last = None
-            for ns, T in samples:
-                if ns != last:
-                    poses.add(ns / 1e9, T)
-                    last = ns
-            self._dynamic[child] = poses
+            if child not in self._static:
+                self._dynamic[child] = history_from_ns(samples, f"{self.where} /tf {self._parent[child]} -> {child}")
         self._samples.clear()
 
     @property
@@ -94,11 +83,7 @@ class TfTree:
         for child in chain[: chain.index(ancestor)]:
             edge = self._static.get(child)
             if edge is None:
-                poses = self._dynamic[child]
-                first, last = poses.span_s
-                if not first <= stamp_s <= last:
-                    raise OutsideHistory(f"{poses.name}: t={stamp_s:.6f} s is outside [{first:.6f}, {last:.6f}] s")
-                edge = poses.pose_at(stamp_s)
+                edge = pose_inside(self._dynamic[child], stamp_s)
             T = edge @ T
         return T
 

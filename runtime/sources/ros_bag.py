@@ -24,9 +24,9 @@ from runtime.errors import Dynam3DError, EndOfStream, FrameError, PoseError, Rec
 from runtime.frames.align import align_depth_to_color
 from runtime.frames.depth_units import raw_to_depth_m
 from runtime.frames.frame import Frame
-from runtime.poses.poses import PoseSource
+from runtime.poses.poses import OutsideHistory, PoseSource, history_from_ns, pose_inside
 from runtime.sources import bag_decode as dec
-from runtime.sources.bag_tf import OutsideHistory, TfTree
+from runtime.sources.bag_tf import TfTree
 from runtime.sources.bag_topics import INFO, ODOMETRY, TF, BagOptions, find_topics, topic_list
 from runtime.sources.source import FrameSource
 
@@ -141,16 +141,7 @@ class RosBag(FrameSource):
                              f"{topic_list(self._types)}")
 
     def _odometry(self, samples: list[tuple[int, np.ndarray]]) -> PoseSource | None:
-        if not samples:
-            return None
-        samples.sort(key=lambda s: s[0])
-        poses = PoseSource(name=f"{self.path} {self.topics.odom}")
-        last = None
-        for ns, T in samples:
-            if ns != last:
-                poses.add(ns / 1e9, T)
-                last = ns
-        return poses
+        return history_from_ns(samples, f"{self.path} {self.topics.odom}") if samples else None
 
     def _choose_poses(self) -> None:
         """tf when it places the camera in map/odom; else odometry with the mount from tf_static or the robot."""
@@ -193,10 +184,7 @@ class RosBag(FrameSource):
             T_world_cam = self.tree.lookup(self.world_frame, self.camera_frame, stamp_s)
             base = self.base_frame
             return T_world_cam, None if base is None else self.tree.lookup(self.world_frame, base, stamp_s)
-        span = self._odom.span_s
-        if not span[0] <= stamp_s <= span[1]:
-            raise OutsideHistory(f"{self._odom.name}: t={stamp_s:.6f} s is outside [{span[0]:.6f}, {span[1]:.6f}] s")
-        T_world_base = self._odom.pose_at(stamp_s)
+        T_world_base = pose_inside(self._odom, stamp_s)
         return T_world_base @ self.T_base_cam, T_world_base
 
     def _iter_pairs(self) -> Iterator[tuple[tuple, tuple]]:
