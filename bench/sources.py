@@ -3,8 +3,8 @@
 Run: `.venv/bin/python -m bench.sources` (or `make bench-sources`) -> bench/results/sources.json.
 The sim renders 640x480 frames with known poses; they are written once as the project's MCAP (`McapWriter`, zstd
 chunks) and as rosbags-written bags laid out as realsense-ros 4.x and a diff-drive controller publish them
-(tests/bag_fixtures.py): aligned depth in MCAP and in sqlite3 storage, and (for scale, no goal, one pass) JPEG
-colour with depth registered to colour by runtime.frames.align. Each pass times every `read()` (decode, pairing,
+(tests/bag_fixtures.py): aligned depth in MCAP and in sqlite3 storage, and (for scale, no goal) JPEG colour with
+depth registered to colour by runtime.frames.align. Each pass times every `read()` (decode, pairing,
 pose lookup) after the file is open; passes alternate between the readers so load from other processes falls on
 both. The goal is the issue's: the bag adds at most 5 ms per frame (p50) over the own MCAP. CPU time per frame is
 reported beside wall time.
@@ -22,7 +22,7 @@ from bench.common import BenchRun, summary_ms
 
 CODE_PATHS = ("bench/sources.py", "runtime/sources/ros_bag.py", "runtime/sources/bag_decode.py",
               "runtime/sources/bag_tf.py", "runtime/sources/bag_topics.py", "runtime/sources/mcap_recording.py",
-              "runtime/sources/ros_views.py")
+              "runtime/sources/ros_views.py", "runtime/frames/align.py")
 GOAL_EXTRA_MS_P50 = 5.0
 
 
@@ -82,6 +82,28 @@ def recorder_views(root: Path, frames: list, T_base_cam, points: int = 100_000, 
             "mean_per_step_ms": summary_ms(step_s)["p50"] + mem["p50"] / every}
 
 
+def registration(frames: list, passes: int) -> dict:
+    """`align_depth_to_color` alone, as the unaligned bag's reader calls it: each frame's depth registered from the
+    bag fixture's depth camera (same intrinsics, 15 mm aside) to colour, wall and CPU time per call."""
+    import numpy as np
+
+    from runtime.frames.align import align_depth_to_color
+    from runtime.frames.depth_units import depth_m_to_raw
+    from tests.bag_fixtures import T_FRAME_OPTICAL, T_LINK_COLOUR
+
+    T_colour_depth = np.linalg.inv(T_LINK_COLOUR @ T_FRAME_OPTICAL) @ T_FRAME_OPTICAL
+    raws = [depth_m_to_raw(f.depth_m, 0.001) for f in frames]
+    wall, cpu = [], []
+    for _ in range(passes):
+        for f, raw in zip(frames, raws, strict=True):
+            h, w = raw.shape
+            t0, c0 = time.perf_counter(), time.process_time()
+            align_depth_to_color(raw, f.K, f.K, (w, h), T_colour_depth, 0.001)
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+    return {"wall_ms": summary_ms(wall), "cpu_ms": summary_ms(cpu)}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=30, help="frames per recording (default %(default)s)")
@@ -108,15 +130,14 @@ def main(argv: list[str] | None = None) -> int:
         cpus: dict[str, list[float]] = {k: [] for k in paths}
         for name in ("own_mcap", "bag_mcap", "bag_sqlite3"):  # one untimed pass each: file cache and imports
             _pass(paths[name])
-        for i in range(args.passes):
+        for _ in range(args.passes):
             for name, path in paths.items():
-                if name == "bag_unaligned_jpeg" and i > 0:
-                    continue  # ~1 s a frame (the numpy registration): one pass is enough for scale
                 w_, c_ = _pass(path)
                 assert len(w_) == len(frames), (name, len(w_))
                 walls[name] += w_
                 cpus[name] += c_
         views = recorder_views(root, frames, T_base_cam)
+    register = registration(frames, args.passes)
     res: dict = {"frames": len(frames), "passes": args.passes, "resolution": [args.width, args.height],
                  "read_ms": {k: summary_ms(v) for k, v in walls.items()},
                  "read_cpu_ms": {k: summary_ms(v) for k, v in cpus.items()}}
@@ -126,11 +147,12 @@ def main(argv: list[str] | None = None) -> int:
     res["bag_extra_cpu_ms_p50"] = {k: res["read_cpu_ms"][k]["p50"] - res["read_cpu_ms"]["own_mcap"]["p50"]
                                    for k in ("bag_mcap", "bag_sqlite3")}
     res["recorder_ros_views"] = views
+    res["register_depth_to_colour"] = register
     res["goals"] = {"bag_extra_ms_p50": GOAL_EXTRA_MS_P50,
                     "met": all(v["p50"] <= GOAL_EXTRA_MS_P50 for v in res["bag_extra_ms"].values())}
     run.write(args.out, res, CODE_PATHS, extra_versions=("rosbags", "mcap"))
-    print(json.dumps({k: res[k] for k in ("read_ms", "bag_extra_ms", "bag_extra_cpu_ms_p50", "recorder_ros_views",
-                                           "goals")}, indent=2))
+    print(json.dumps({k: res[k] for k in ("read_ms", "read_cpu_ms", "bag_extra_ms", "bag_extra_cpu_ms_p50",
+                                           "recorder_ros_views", "register_depth_to_colour", "goals")}, indent=2))
     return 0
 
 
