@@ -126,6 +126,11 @@ def test_edge_cases_match() -> None:
     assert (_same(far, K, K, (64, 48), T, 0.001) == 65535).sum() > 1000
     column = np.full((7, 1), 1200, np.uint16)  # one pixel wide, an odd number of rows
     _same(column, _K(5.0, 1, 7), _K(5.0, 1, 7), (1, 7), T, 0.001)
+    only = _same(np.full((1, 1), 800, np.uint16), _K(2.0, 1, 1), _K(2.0, 3, 3), (3, 3), np.eye(4), 0.001)
+    assert (only == 800).sum() == 4  # one depth pixel covering 2x2 colour pixels
+    row = np.full((1, 9), 700, np.uint16)  # one row: the band, and a window of it, is a single row
+    row[0, :4] = 0
+    _same(row, _K(5.0, 9, 1), _K(5.0, 9, 1), (9, 1), T, 0.001)
     behind = np.full((48, 64), 30, np.uint16)  # 3 cm: some points fall behind a colour camera 10 cm ahead
     _same(behind, K, K, (64, 48), _T(0.4, (0.0, 0.0, -0.1)), 0.001, BROWN_CONRADY)
     wide = _K(40.0, 64, 48)  # a 77 deg lens turned 42 deg: near points behind the colour camera project (mirrored)

@@ -196,7 +196,7 @@ def align_depth_to_color(
             if win is None:
                 continue
             c0, c1 = win
-            if (r1 - r0) * (c1 - c0) == 1:  # one pixel would be a one-row product: widen it
+            if (r1 - r0) * (c1 - c0) == 1 and not single:  # one pixel would be a one-row product: widen it
                 c0, c1 = (c0, c1 + 1) if c1 < w_d else (c0 - 1, c1)
             _band(depth_raw, r0, r1, c0, c1, rays, R_T, t, color_K, coeffs, (W, H), depth_scale_m, single, zbuf,
                   work)
