@@ -12,7 +12,7 @@ flat colour image. Every value goes through the same float64 operations in the s
 matmul of (n, 3) rows, which BLAS rounds the same for any n > 1), so the output is bit-identical, also where a corner
 lands exactly on a pixel boundary (tests/test_frames_align.py checks it against the old code). A process that has not
 yet freed a multi-megabyte array runs glibc's default 128 kB trim threshold and pays page faults for the band
-temporaries (about 2x slower); every reader here frees one per frame (the depth in metres) before this runs.
+temporaries (about 2x slower); the readers here free one every frame (the float64 step of the depth in metres).
 """
 
 from __future__ import annotations
@@ -26,19 +26,21 @@ EMPTY = np.uint16(65535)  # z-buffer holds raw - 1 (0..65534), so 65535 is "no d
 
 def _pixels(P: np.ndarray, t: np.ndarray, K: np.ndarray, coeffs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Colour pixel (trunc(p + 0.5), librealsense's rounding) of rows P + t in the colour camera."""
-    X, Y, Z = P[:, 0] + t[0], P[:, 1] + t[1], P[:, 2] + t[2]
-    x = X / Z
-    y = Y / Z
+    Z = P[:, 2] + t[2]
+    x = np.add(P[:, 0], t[0])
+    y = np.add(P[:, 1], t[1])
+    x /= Z  # in place from here: the same operations in the same order, without a fresh array for each
+    y /= Z
     if np.any(coeffs):
         k1, k2, p1, p2, k3 = coeffs[:5]
         r2 = x * x + y * y
         f = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
         x, y = x * f + 2 * p1 * x * y + p2 * (r2 + 2 * x * x), y * f + 2 * p2 * x * y + p1 * (r2 + 2 * y * y)
-    px = x * K[0, 0] + K[0, 2]
-    py = y * K[1, 1] + K[1, 2]
-    px += 0.5
-    py += 0.5
-    return px.astype(np.int64), py.astype(np.int64)  # the cast truncates toward zero, as np.trunc did
+    for p, f, c in ((x, K[0, 0], K[0, 2]), (y, K[1, 1], K[1, 2])):
+        p *= f
+        p += c
+        p += 0.5
+    return x.astype(np.int64), y.astype(np.int64)  # the cast truncates toward zero, as np.trunc did
 
 
 def _rows(rx: np.ndarray, ry: np.ndarray, u: np.ndarray, v: np.ndarray, z: np.ndarray, R_T: np.ndarray,
@@ -107,7 +109,8 @@ def _band(depth: np.ndarray, r0: int, r1: int, c0: int, c1: int, rays: tuple, R_
             corners.append(_pixels(np.matmul(A, R_T, out=P), t, K, coeffs))
         (x0, y0), (x1, y1) = corners
         ok = raw != 0
-    ok &= (x0 >= 0) & (y0 >= 0) & (x1 < W) & (y1 < H) & (x1 >= x0) & (y1 >= y0)
+    for test in (x0 >= 0, y0 >= 0, x1 < W, y1 < H, x1 >= x0, y1 >= y0):
+        ok &= test
     if not ok.all():
         sel = np.flatnonzero(ok)
         x0, y0, x1, y1, raw = x0[sel], y0[sel], x1[sel], y1[sel], raw[sel]
