@@ -58,22 +58,20 @@ def _rows(rx: np.ndarray, ry: np.ndarray, u: np.ndarray, v: np.ndarray, z: np.nd
     return P[:1] if pad else P
 
 
-def _splat(zbuf: np.ndarray, W: int, x0: np.ndarray, y0: np.ndarray, x1: np.ndarray, y1: np.ndarray,
-           d: np.ndarray) -> None:
-    """Keep the nearest raw - 1 over each pixel's colour rectangle [x0, x1] x [y0, y1].
+def _splat(zbuf: np.ndarray, row0: np.ndarray, sx: np.ndarray, sy: np.ndarray, d: np.ndarray, W: int) -> None:
+    """Keep the nearest depth `d` (raw - 1) over each pixel's colour rectangle: from flat index `row0` (top left),
+    `sx` columns and `sy` rows more.
 
     Offset (dx, dy) is clamped to each pixel's own span: a pixel narrower than dx writes its depth again onto a
     colour pixel it already covers, which a minimum leaves as it is, so no pixel has to be selected out per offset.
     """
     if d.size == 0:
         return
-    sx, sy = x1 - x0, y1 - y0
-    row0 = y0 * W + x0
-    d = d - np.uint16(1)
-    span_x = int(sx.max())
-    x_offsets = [np.minimum(sx, dx) for dx in range(1, span_x + 1)] if span_x <= 4 else None  # the usual 1-3
-    for dy in range(int(sy.max()) + 1):
-        row = row0 + np.minimum(sy, dy) * W if dy else row0
+    span_x, span_y = int(sx.max()), int(sy.max())
+    even_x, even_y = int(sx.min()) == span_x, int(sy.min()) == span_y  # one span for all (shared intrinsics): no clamp
+    x_offsets = [dx if even_x else np.minimum(sx, dx) for dx in range(1, span_x + 1)] if span_x <= 4 else None
+    for dy in range(span_y + 1):
+        row = row0 if dy == 0 else row0 + (dy * W if even_y else np.minimum(sy, dy) * W)
         np.minimum.at(zbuf, row, d)
         for dx in range(1, span_x + 1):
             np.minimum.at(zbuf, row + (x_offsets[dx - 1] if x_offsets is not None else np.minimum(sx, dx)), d)
@@ -111,10 +109,17 @@ def _band(depth: np.ndarray, r0: int, r1: int, c0: int, c1: int, rays: tuple, R_
         ok = raw != 0
     for test in (x0 >= 0, y0 >= 0, x1 < W, y1 < H, x1 >= x0, y1 >= y0):
         ok &= test
-    if not ok.all():
+    sx, sy, row0 = x1 - x0, y1 - y0, y0 * W + x0
+    d = raw - np.uint16(1)
+    bad = ~ok
+    n_bad = np.count_nonzero(bad)
+    if n_bad * 8 < ok.size:  # few out: make them write "no depth" from pixel 0 (a no-op) rather than gather the rest
+        for a, value in ((row0, 0), (sx, 0), (sy, 0), (d, EMPTY)):
+            np.copyto(a, value, where=bad)
+    elif n_bad:
         sel = np.flatnonzero(ok)
-        x0, y0, x1, y1, raw = x0[sel], y0[sel], x1[sel], y1[sel], raw[sel]
-    _splat(zbuf, W, x0, y0, x1, y1, raw)
+        row0, sx, sy, d = row0[sel], sx[sel], sy[sel], d[sel]
+    _splat(zbuf, row0, sx, sy, d, W)
 
 
 def _windows(depth: np.ndarray, starts: np.ndarray, ends: np.ndarray, near_rays: tuple, T: np.ndarray,
