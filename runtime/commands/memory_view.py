@@ -45,12 +45,11 @@ def view(args: argparse.Namespace) -> dict:
     rrd = args.rrd if args.rrd is not None else Path(args.path).with_suffix(".viz.rrd")
     viz = RerunViz(rrd, web=web)
     try:
-        viz.path_xyz = [p for p in path_xyz[:-1]]
         T = np.eye(4)
         if len(path_xyz):
             T[:3, 3] = path_xyz[-1]
         viz.worker.submit(StepSnapshot(index=0, action=f"saved memory {Path(args.path).name}", T_world_cam=T,
-                                       memory=memory))
+                                       path_xyz=path_xyz if len(path_xyz) else T[None, :3, 3], memory=memory))
         viz.stop_logging()
         summary = {"file": str(args.path), "points": int(len(memory[0])), "instances": int(len(np.unique(
             memory[1][memory[1] >= 0]))), "zones": int(len(memory[2]))}

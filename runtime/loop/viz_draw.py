@@ -68,6 +68,7 @@ class StepSnapshot:
     segments: np.ndarray | None = None  # [g,g] patch labels
     T_world_cam: np.ndarray | None = None
     T_world_base: np.ndarray | None = None
+    path_xyz: np.ndarray | None = None  # [n,3] the camera's positions so far, this step's last
     memory: tuple[np.ndarray, np.ndarray, np.ndarray, float] | None = None  # points, ids, zone positions, zone size
     gate: str = ""
     gate_decisions: int = 0
