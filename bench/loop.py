@@ -29,7 +29,7 @@ the plain loop while one busy process holds a core, with and without it; `prepar
 their step p95. p95 is reported beside every p50.
 
     python -m bench.loop [--builds tiny,demo] [--steps N] [--variants plain,recorder,gate_active,loaded,...]
-                                                                               -> bench/results/loop.json
+                         [--viz-web-only]                                      -> bench/results/loop.json
 """
 
 from __future__ import annotations
@@ -284,9 +284,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated, of " + ", ".join(VARIANTS))
     parser.add_argument("--no-viz-web", dest="viz_web", action="store_false",
                         help="skip the --viz web row (it needs the [viz] extra)")
+    parser.add_argument("--viz-web-only", action="store_true",
+                        help="run only the --viz web row (with its own plain baseline), no other variant")
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args(argv)
-    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    if args.viz_web_only and not args.viz_web:
+        parser.error("--viz-web-only and --no-viz-web exclude each other; drop one")
+    variants = [] if args.viz_web_only else [v.strip() for v in args.variants.split(",") if v.strip()]
     unknown = sorted(set(variants) - set(VARIANTS))
     if unknown:
         parser.error(f"--variants: unknown {', '.join(unknown)}; choose from {', '.join(VARIANTS)}")
@@ -317,7 +321,8 @@ def main(argv: list[str] | None = None) -> int:
             r = per_variant["viz_web"] = bench_viz_web(preset, args.steps)
             print(f"{preset}/viz_web: overhead p95 {r['overhead_ms_p95']:.1f} ms vs {r['plain_overhead_ms_p95']:.1f} "
                   f"without (delta {r['viz_overhead_p95_delta_ms']:+.1f}, goal <= 3), log_step p50 "
-                  f"{r['log_step_ms_p50']:.2f} (p95 {r['log_step_ms_p95']:.2f}) ms, dropped {r['viz']['dropped']}",
+                  f"{r['log_step_ms_p50']:.2f} (p95 {r['log_step_ms_p95']:.2f}) ms, drew {r['viz']['logged']} of "
+                  f"{r['viz']['submitted']} steps (at most {r['viz_max_hz']:g} Hz)",
                   flush=True)
         if all(v in per_variant for v in LOADED):
             with_p, without = per_variant["loaded"], per_variant["loaded_no_prepare"]

@@ -28,13 +28,15 @@ class _TimedViz:
 def bench_viz_web(preset: str, steps: int) -> dict:
     """The `--viz web` row: the plain loop without and with the web view (served on a free loopback port, its stream
     read by a connected client as a browser's viewer would), in one run. Goal: step overhead p95 within 3 ms of the
-    plain step's (`viz_overhead_p95_delta_ms`); `log_step_ms_*` is the loop's own cost of the view per step."""
+    plain step's (`viz_overhead_p95_delta_ms`); `log_step_ms_*` is the loop's own cost of the view per step. The view
+    draws at its default rate (`viz_max_hz`): `viz.dropped` counts the steps a newer one replaced before their turn,
+    `viz.send_cpu_ms_mean` the robot process's CPU per drawn step (the pickle to the drawing process)."""
     import os
     import socket
     import subprocess
     import tempfile
 
-    from runtime.loop.viz import RerunViz
+    from runtime.loop.viz import DEFAULT_MAX_HZ, RerunViz
     from runtime.loop.viz_web import WebSpec, rerun_executable
 
     def free_port() -> int:
@@ -70,5 +72,5 @@ def bench_viz_web(preset: str, steps: int) -> dict:
         "plain_overhead_ms_p50": without["overhead_ms_p50"], "plain_overhead_ms_p95": without["overhead_ms_p95"],
         "viz_overhead_p95_delta_ms": with_viz["overhead_ms_p95"] - without["overhead_ms_p95"],
         "log_step_ms_p50": float(np.percentile(log_ms, 50)), "log_step_ms_p95": float(np.percentile(log_ms, 95)),
-        "viz": viz.stats(), "goal_p95_delta_ms": 3.0,
+        "viz": viz.stats(), "viz_max_hz": DEFAULT_MAX_HZ, "goal_p95_delta_ms": 3.0,
     }

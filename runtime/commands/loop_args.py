@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import argparse
 
-from runtime.commands.arg_types import folder_path, non_negative_int, nonblank_text, positive_int
+from runtime.commands.arg_types import folder_path, non_negative_int, nonblank_text, positive_float, positive_int
 from runtime.commands.bag_args import add_bag_args
 from runtime.commands.pose_args import add_pose_arguments
+from runtime.loop.viz_rate import DEFAULT_MAX_HZ as DEFAULT_VIZ_HZ
 from runtime.loop.viz_web import LOOPBACK, viz_mode
 
 DEFAULT_INSTRUCTION = (
@@ -53,7 +54,7 @@ def add_loop_arguments(parser: argparse.ArgumentParser, build_required: bool = T
 
 
 def add_viz_arguments(parser: argparse.ArgumentParser) -> None:
-    """`--viz [save|connect|web[:PORT]]`, `--viz-bind`, `--viz-hold` (run, profile, demo and serve)."""
+    """`--viz [save|connect|web[:PORT]]`, `--viz-bind`, `--viz-hold`, `--viz-hz` (run, profile, demo and serve)."""
     parser.add_argument("--viz", nargs="?", const="save", default=None, type=viz_mode,
                         metavar="save|connect|web[:PORT]",
                         help="log colour, depth, segments, the memory (points by instance, boxes, zones), map, path, "
@@ -66,6 +67,9 @@ def add_viz_arguments(parser: argparse.ArgumentParser) -> None:
                              "no authentication)")
     parser.add_argument("--viz-hold", action="store_true",
                         help="with --viz web: keep serving the view after the episode until Ctrl-C")
+    parser.add_argument("--viz-hz", type=positive_float, default=DEFAULT_VIZ_HZ, metavar="HZ",
+                        help=f"with --viz: draw at most HZ steps a second (default {DEFAULT_VIZ_HZ:g}); a step not "
+                             "drawn yet is replaced by the next (counted as dropped), the last step is always drawn")
 
 
 def check_loop_usage(args: argparse.Namespace, command: str) -> None:

@@ -88,7 +88,8 @@ def main(args: argparse.Namespace) -> int:
             from runtime.loop.viz import RerunViz
 
             Path(args.memory_dir).mkdir(parents=True, exist_ok=True)
-            viz = RerunViz(Path(args.memory_dir) / f"viz-{args.server_id}.rrd", connect=args.viz == "connect", web=web)
+            viz = RerunViz(Path(args.memory_dir) / f"viz-{args.server_id}.rrd", connect=args.viz == "connect", web=web,
+                           max_hz=args.viz_hz)
         server = Server(table, args.server_id, robots, config, faults, viz=viz, viz_robot=viz_robot)
         try:
             server.serve_forever(stop)

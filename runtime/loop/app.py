@@ -332,7 +332,7 @@ def _open_viz(args: argparse.Namespace, run: RunFolder, robot: RobotConfig) -> A
 
     stop_m, slow_m = robot.safety.zones_m(robot.base.base_limits().max_linear_mps)
     return RerunViz(run.path / "viz.rrd", connect=args.viz == "connect", web=web_spec(args),
-                    zones=SafetyZones.of(robot.body, stop_m, slow_m))
+                    zones=SafetyZones.of(robot.body, stop_m, slow_m), max_hz=args.viz_hz)
 
 
 def fixed_pose_join(T_base_cam: Any) -> Callable[[Frame], Frame]:

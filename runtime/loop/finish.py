@@ -39,7 +39,7 @@ def finish_run(result: EpisodeResult, run: RunFolder, timer: StageTimer, memory:
         "monitor_interventions": result.monitor_interventions,
         "actions": [s.action for s in result.steps],
         "memory": memory.summary() if memory is not None else getattr(provider, "memory_summary", {}),
-        **({"viz": viz.stats()} if viz is not None else {}),  # steps drawn and dropped (the queue was full)
+        **({"viz": viz.stats()} if viz is not None else {}),  # steps drawn, and dropped (replaced by a newer one)
         **(extra or {}),
     }
     # each artifact on its own, the small ones first: one that cannot be written (disk full, a size limit) is

@@ -30,7 +30,7 @@ import numpy as np
 
 from runtime.errors import ConfigError
 from runtime.frames import Frame
-from runtime.loop.viz_child import FRAME_HEADER, open_rerun
+from runtime.loop.viz_child import BUFFER_HEADER, FRAME_HEADER, open_rerun
 from runtime.loop.viz_draw import MemoryView, SafetyZones, StepSnapshot, make_view
 from runtime.loop.viz_rate import DEFAULT_MAX_HZ, RateCappedWorker
 
@@ -155,12 +155,19 @@ class RerunViz:
         return self.worker.submit(snap)
 
     def _send(self, snap: StepSnapshot) -> None:
-        """The worker's draw: one pickle down the pipe (the write waits for the child, never the loop)."""
-        payload = pickle.dumps(snap, protocol=pickle.HIGHEST_PROTOCOL)
+        """The worker's draw: one pickle down the pipe, the arrays written from their own memory (the interpreter
+        lock is free while the bytes go; the write waits for the child, never the loop)."""
+        buffers: list[pickle.PickleBuffer] = []
+        payload = pickle.dumps(snap, protocol=5, buffer_callback=buffers.append)
         try:
-            self.proc.stdin.write(FRAME_HEADER.pack(len(payload)))
-            self.proc.stdin.write(payload)
-            self.proc.stdin.flush()
+            out = self.proc.stdin
+            out.write(FRAME_HEADER.pack(len(payload), len(buffers)))
+            out.write(payload)
+            for buf in buffers:
+                raw = buf.raw()
+                out.write(BUFFER_HEADER.pack(raw.nbytes))
+                out.write(raw)
+            out.flush()
         except (BrokenPipeError, ValueError, OSError):
             self._send_failed += 1
             raise ConfigError(f"the view's drawing process has ended (exit {self.proc.poll()})") from None
@@ -189,7 +196,7 @@ class RerunViz:
         self._closed = True
         self.worker.close()
         try:
-            self.proc.stdin.write(FRAME_HEADER.pack(0))
+            self.proc.stdin.write(FRAME_HEADER.pack(0, 0))
             self.proc.stdin.close()
         except (BrokenPipeError, ValueError, OSError):
             pass

@@ -1,7 +1,8 @@
 """The view's drawing process: rerun runs here, not in the robot's interpreter.
 
 `RerunViz` (runtime/loop/viz.py) starts `python -m runtime.loop.viz_child` and writes each step's snapshot to its
-stdin as a length-prefixed pickle (a zero length ends it). This process builds the rerun archetypes (the Python
+stdin as a length-prefixed pickle (protocol 5, the arrays' bytes out of band, written from their own memory; a zero
+length ends it). This process builds the rerun archetypes (the Python
 conversions of points, colours, boxes, images), encodes them and writes the file and the stream: none of that
 holds the robot's interpreter lock or runs at the robot's priority (it lowers its own, before any thread starts).
 It says `ready` on stdout once its sinks are open, and, at the end, one JSON line of what it drew.
@@ -23,7 +24,8 @@ from typing import Any, BinaryIO
 from runtime.errors import ConfigError
 
 log = logging.getLogger("runtime.loop.viz")
-FRAME_HEADER = struct.Struct("<Q")  # payload length in bytes; 0 ends the stream
+FRAME_HEADER = struct.Struct("<QI")  # pickle length in bytes (0 ends the stream), number of out-of-band buffers
+BUFFER_HEADER = struct.Struct("<Q")  # one out-of-band buffer's length, its bytes follow
 NICE = 10  # below the loop's threads; still a share of a busy core, so the last step is drawn
 
 
@@ -77,15 +79,20 @@ def serve(stream: BinaryIO, drawer: Drawer) -> dict[str, int | float]:
     logged = failed = 0
     cpu_s = 0.0
     while (head := _read_exact(stream, FRAME_HEADER.size)) is not None:
-        (size,) = FRAME_HEADER.unpack(head)
+        size, n_buffers = FRAME_HEADER.unpack(head)
         if size == 0:
             break
         payload = _read_exact(stream, size)
-        if payload is None:
+        buffers = []
+        for _ in range(n_buffers):
+            length = _read_exact(stream, BUFFER_HEADER.size)
+            buffers.append(None if length is None else _read_exact(stream, BUFFER_HEADER.unpack(length)[0]))
+        if payload is None or None in buffers:
             break
         t0 = time.thread_time()
         try:
-            drawer.draw(pickle.loads(payload))  # noqa: S301 - written by our parent process over a private pipe
+            snap = pickle.loads(payload, buffers=buffers)  # noqa: S301 - written by our parent over a private pipe
+            drawer.draw(snap)
             logged += 1
         except Exception as exc:  # a bad step is skipped, the view goes on
             failed += 1
