@@ -107,3 +107,19 @@ def test_the_run_view_draws_its_last_step_and_counts_the_ones_it_skipped(tmp_pat
     assert 1 <= stats["logged"] <= 2, "at most the first step and the last"
     texts = [str(c) for c in RrdReader(tmp_path / "viz.rrd").stream() if c.entity_path == "/log/decision"]
     assert any("step 5 action" in t for t in texts), "the last step is in the recording"
+
+
+def test_viz_hz_on_the_command_line_must_be_a_positive_rate(capsys: pytest.CaptureFixture[str]) -> None:
+    import argparse
+
+    from runtime.commands.loop_args import add_viz_arguments
+
+    parser = argparse.ArgumentParser(prog="dynam3d run")
+    add_viz_arguments(parser)
+    assert parser.parse_args(["--viz", "web", "--viz-hz", "0.5"]).viz_hz == 0.5
+    assert parser.parse_args(["--viz"]).viz_hz == 4.0
+    for bad in ("0", "-2", "inf", "fast"):
+        with pytest.raises(SystemExit) as exit_info:
+            parser.parse_args(["--viz", "--viz-hz", bad])
+        assert exit_info.value.code == 2
+        assert "--viz-hz" in capsys.readouterr().err
