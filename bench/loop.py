@@ -322,7 +322,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{preset}/viz_web: overhead p95 {r['overhead_ms_p95']:.1f} ms vs {r['plain_overhead_ms_p95']:.1f} "
                   f"without (delta {r['viz_overhead_p95_delta_ms']:+.1f}, goal <= 3), log_step p50 "
                   f"{r['log_step_ms_p50']:.2f} (p95 {r['log_step_ms_p95']:.2f}) ms, drew {r['viz']['logged']} of "
-                  f"{r['viz']['submitted']} steps (at most {r['viz_max_hz']:g} Hz)",
+                  f"{r['viz']['submitted']} steps (at most {r['viz_max_hz']:g} Hz); CPU ms per step beside the loop: "
+                  + ", ".join(f"{k} {v:.1f}" for k, v in r["beside_cpu_ms_per_step"].items()),
                   flush=True)
         if all(v in per_variant for v in LOADED):
             with_p, without = per_variant["loaded"], per_variant["loaded_no_prepare"]

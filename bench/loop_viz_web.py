@@ -25,6 +25,14 @@ class _TimedViz:
         return ok
 
 
+def _process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a running process (its threads, not its children), from /proc."""
+    import os
+
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def bench_viz_web(preset: str, steps: int) -> dict:
     """The `--viz web` row: the plain loop without and with the web view (served on a free loopback port, its stream
     read by a connected client as a browser's viewer would), in one run. Goal: step overhead p95 within 3 ms of the
@@ -57,8 +65,11 @@ def bench_viz_web(preset: str, steps: int) -> dict:
                                    "--bind", "127.0.0.1", "--port", str(free_port())], stdout=subprocess.DEVNULL,
                                   stderr=subprocess.DEVNULL, env=dict(os.environ, RERUN_APP_ONLY="true"))
         timed = _TimedViz(viz)
+        pids = {"client": client.pid, "viewer": viz.viewer.proc.pid, "drawing": viz.proc.pid}
+        cpu0 = {k: _process_cpu_s(p) for k, p in pids.items()}
         try:
             with_viz = bench_build(preset, steps, "plain", viz=timed)
+            cpu1 = {k: _process_cpu_s(p) for k, p in pids.items()}
         finally:
             viz.close()
             client.terminate()
@@ -73,4 +84,7 @@ def bench_viz_web(preset: str, steps: int) -> dict:
         "viz_overhead_p95_delta_ms": with_viz["overhead_ms_p95"] - without["overhead_ms_p95"],
         "log_step_ms_p50": float(np.percentile(log_ms, 50)), "log_step_ms_p95": float(np.percentile(log_ms, 95)),
         "viz": viz.stats(), "viz_max_hz": DEFAULT_MAX_HZ, "goal_p95_delta_ms": 3.0,
+        # CPU of the processes beside the loop, per step: the stream client stands in for a browser (on a laptop,
+        # not the robot, in use), the viewer is rerun's server (idle priority), drawing is rerun itself (nice 10)
+        "beside_cpu_ms_per_step": {k: round((cpu1[k] - cpu0[k]) * 1e3 / (with_viz["steps"] + 1), 2) for k in pids},
     }
