@@ -102,7 +102,6 @@ class RerunViz:
                 self.viewer.close()
             raise
         self._path = _Path()
-        self._sent = self._send_failed = 0
         self._child_stats: dict | None = None
         self.worker = RateCappedWorker(self._send, max_hz=max_hz)
         self._closed = False
@@ -169,9 +168,7 @@ class RerunViz:
                 out.write(raw)
             out.flush()
         except (BrokenPipeError, ValueError, OSError):
-            self._send_failed += 1
             raise ConfigError(f"the view's drawing process has ended (exit {self.proc.poll()})") from None
-        self._sent += 1
 
     def stats(self) -> dict:
         """For the run summary: steps handed over, drawn, dropped (a newer one replaced them before their turn),
