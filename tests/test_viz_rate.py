@@ -123,3 +123,22 @@ def test_viz_hz_on_the_command_line_must_be_a_positive_rate(capsys: pytest.Captu
             parser.parse_args(["--viz", "--viz-hz", bad])
         assert exit_info.value.code == 2
         assert "--viz-hz" in capsys.readouterr().err
+
+
+def test_a_drawing_process_that_dies_costs_the_run_nothing(tmp_path: Path) -> None:
+    pytest.importorskip("rerun", reason="needs the [viz] extra")
+    from runtime.loop.viz import RerunViz
+    from tests.test_loop_viz import _memory
+
+    mem, frame = _memory()
+    viz = RerunViz(tmp_path / "viz.rrd", max_hz=1000.0)
+    viz.proc.kill()
+    viz.proc.wait(10)
+    for i in range(3):
+        assert viz.log_step(i, frame, mem, "stop.") is True, "the loop's hand-over never fails"
+    deadline = time.monotonic() + 10.0
+    while viz.worker.failed == 0 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    viz.close()  # no exception: the end of the view is reported, not raised
+    stats = viz.stats()
+    assert stats["failed"] >= 1 and stats["submitted"] == 3 and stats["draw_cpu_ms_mean"] is None
