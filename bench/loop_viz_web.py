@@ -33,6 +33,11 @@ def _process_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+# A p95 of 20 steps is their 19th value: one preempted step decides it. The tiny build's steps take ~50 ms, so its
+# row times at least this many on each side (seconds of bench time); the demo's 1 s steps keep the bench's count.
+ROW_STEPS_AT_LEAST = {"tiny": 80}
+
+
 def bench_viz_web(preset: str, steps: int) -> dict:
     """The `--viz web` row: the plain loop without and with the web view (served on a free loopback port, its stream
     read by a connected client as a browser's viewer would), in one run. Goal: step overhead p95 within 3 ms of the
@@ -58,12 +63,16 @@ def bench_viz_web(preset: str, steps: int) -> dict:
                     continue
                 return port
 
+    steps = max(steps, ROW_STEPS_AT_LEAST.get(preset, 0))
     without = bench_build(preset, steps, "plain")
     with tempfile.TemporaryDirectory() as tmp:
         viz = RerunViz(Path(tmp) / "viz.rrd", web=WebSpec(web_port=free_port()))
+        # the client stands in for the browser, which runs on the engineer's laptop, not on the robot: here it
+        # shares the robot's two cores, so it runs at the lowest priority, as the viewer's server does
         client = subprocess.Popen([str(rerun_executable()), viz.viewer.grpc_url, "--save", str(Path(tmp) / "seen.rrd"),
                                    "--bind", "127.0.0.1", "--port", str(free_port())], stdout=subprocess.DEVNULL,
-                                  stderr=subprocess.DEVNULL, env=dict(os.environ, RERUN_APP_ONLY="true"))
+                                  stderr=subprocess.DEVNULL, env=dict(os.environ, RERUN_APP_ONLY="true"),
+                                  preexec_fn=lambda: os.nice(19))
         timed = _TimedViz(viz)
         pids = {"client": client.pid, "viewer": viz.viewer.proc.pid, "drawing": viz.proc.pid}
         cpu0 = {k: _process_cpu_s(p) for k, p in pids.items()}
@@ -85,6 +94,7 @@ def bench_viz_web(preset: str, steps: int) -> dict:
         "log_step_ms_p50": float(np.percentile(log_ms, 50)), "log_step_ms_p95": float(np.percentile(log_ms, 95)),
         "viz": viz.stats(), "viz_max_hz": DEFAULT_MAX_HZ, "goal_p95_delta_ms": 3.0,
         # CPU of the processes beside the loop, per step: the stream client stands in for a browser (on a laptop,
-        # not the robot, in use), the viewer is rerun's server (idle priority), drawing is rerun itself (nice 10)
+        # not the robot, in use; nice 19 here), the viewer is rerun's server (idle priority), drawing is rerun itself
+        # (nice 10)
         "beside_cpu_ms_per_step": {k: round((cpu1[k] - cpu0[k]) * 1e3 / (with_viz["steps"] + 1), 2) for k in pids},
     }
