@@ -34,8 +34,9 @@ def _process_cpu_s(pid: int) -> float:
 
 
 # A p95 of 20 steps is their 19th value: one preempted step decides it. The tiny build's steps take ~50 ms, so its
-# row times at least this many on each side (seconds of bench time); the demo's 1 s steps keep the bench's count.
-ROW_STEPS_AT_LEAST = {"tiny": 80}
+# row times every frame of the fixture on each side (39 after the warm-up, seconds of bench time); the demo's 1 s
+# steps keep the bench's count.
+ROW_STEPS_AT_LEAST = {"tiny": 39}
 
 
 def bench_viz_web(preset: str, steps: int) -> dict:
