@@ -1,22 +1,24 @@
 """Offload benchmark: the robot/workstation split over Zenoh on loopback against the same loop run locally.
 
 For each build, the same dry-run `dynam3d profile` is run locally (`--build`) and remotely (`--remote`, against a
-`dynam3d serve` process on 127.0.0.1), alternating, on the static fixture (320x240) and on a 640x480 sim recording
-made once at the start (`dynam3d record --source sim`): both sides replay the same frames, so they do the same work
-and neither pays the sim's render time, whose run-to-run noise would otherwise swamp a few milliseconds. The
-step's wall time (`step_ms` of each recorded step, the warm-up step left out) is compared in the same run:
-`offload_overhead_ms_p50` = remote p50 - local p50 (goal <= 15 ms at 640x480). Bytes each way per step come from
-the robot's `profile.json` (goal up <= 300 kB at 640x480, JPEG 90 + lossless depth). Where the machine has two
-cores or more, the robot's processes run on one half of them and the server on the other (`os.sched_setaffinity`),
-so the overhead is the split's, not the two processes competing for one core; `server_cpu_ms_per_step_mean` is the
-server's CPU time over each remote run per step. Each process's CPU time per step (`robot_cpu_ms`, `server_cpu_ms`:
-p50/p95 in ms and as a share of one core; all threads, from /proc when the robot prints each step) stands beside
-the wall-clock difference, the robot's split by stage in `robot_cpu_split_ms` (frame encode, gate, recorder, reply
-decode, and the rest: transport and glue); goal: robot CPU p50 <= 30 ms per step at 640x480. Then, with the tiny
-build:
-`server_lost_to_halt_ms` (the server killed; goal <= [remote] server_lost_s + 100 ms) and `reconnect_s` (the
-server killed and started again at once: loss -> first answer, which includes the new server loading its models,
-and `reconnect_after_ready_s`, its "serving" line -> the robot's first answer).
+`dynam3d serve` process on 127.0.0.1) on the static fixture (320x240) and on a 640x480 sim recording made once at
+the start (`dynam3d record --source sim`): both sides replay the same frames from an empty memory, so step i does the
+same work on both, and neither pays the sim's render time. Each round is one local and one remote run; step i of the
+remote run is paired with step i of the local one (`step_ms` of each recorded step, the warm-up left out), the order
+alternates between rounds and the robot's and the server's cores swap every other pair of rounds, so drift and one
+core's load cancel. `offload_overhead_ms_p50` = the median of the per-pair remote - local differences (goal <= 15 ms
+at 640x480), with the 95 % order-statistic CI of that median and a verdict (met, missed, or not shown where the CI
+straddles the goal: bench/offload_stats.py); the old p50 - p50 and the split's own spans (`offload_in_step_ms_*`)
+stand beside it. Bytes each way per step come from the robot's `profile.json` (goal up <= 300 kB at 640x480, JPEG
+90 + lossless depth). Where the machine has two cores or more, the robot's processes run on one half of them and
+the server on the other (`os.sched_setaffinity`), so the overhead is the split's, not the two processes competing
+for one core. Each process's CPU time per step (`robot_cpu_ms`, `server_cpu_ms`: p50/p95 in ms and as a share of one
+core; all threads, from /proc when the robot prints each step) stands beside the wall-clock difference, the robot's
+split by thread and stage in `robot_cpu_split_ms` (control thread: decide, gate, recorder; Zenoh's threads; the
+reader thread with the frame encode); goal: robot CPU p50 <= 30 ms per step at 640x480. Then, with the tiny build
+(bench/offload_faults.py): `server_lost_to_halt_ms` (the server killed; goal <= [remote] server_lost_s + 100 ms) and
+`reconnect_s` (the server killed and started again at once: loss -> first answer, which includes the new server
+loading its models, and `reconnect_after_ready_s`, its "serving" line -> the robot's first answer).
 
     python -m bench.offload [--builds tiny,demo] [--steps N] [--rounds R]   -> bench/results/offload.json
 """
@@ -27,11 +29,9 @@ import argparse
 import json
 import os
 import re
-import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -39,18 +39,24 @@ from typing import Any
 import numpy as np
 
 from bench.common import BenchRun
-from bench.proc_cpu import cores_of, cpu_ns, cpu_s, pin, split_cores
+from bench.offload_stats import cpu_split, paired_overhead
+from bench.proc_cpu import cores_of, cpu_ns, cpu_ns_by_thread_group, cpu_s, pin, split_cores
 from tools.serve_process import ServeProcess, free_port
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "bench" / "results" / "offload.json"
-CODE_PATHS = ("bench/offload.py", "bench/proc_cpu.py", "runtime/remote", "runtime/loop", "runtime/commands/serve.py",
+CODE_PATHS = ("bench/offload.py", "bench/offload_stats.py", "bench/offload_faults.py", "bench/proc_cpu.py",
+              "runtime/remote", "runtime/loop", "runtime/commands/serve.py", "runtime/frames/depth_units.py",
               "tools/serve_process.py")
 FIXTURE = REPO / "tests" / "data" / "static"
 REAL_D435_BAG = REPO / "tests" / "data" / "realsense" / "single_depth_color_640x480.bag"  # in the repository
 SERVER_LOST_S = 1.0
 SIM_FRAMES = 16  # enough for the longest profile run (steps + the warm-up step)
-PLAN = {"tiny": (8, 3), "demo": (3, 1)}  # (timed steps per run, local/remote pairs): the demo LLM is slow on CPU
+# per build and source: (timed steps per run, local/remote rounds); pairs = steps x rounds. The demo step is 1.6 s of
+# models on one core, so its 640x480 source gets enough pairs for a CI of the median (~2.5 min), its 320x240 few
+PLAN = {"tiny": {"static_320x240": (8, 3), "sim_640x480": (8, 4)},
+        "demo": {"static_320x240": (3, 2), "sim_640x480": (6, 6)}}
+GOAL_OVERHEAD_MS = 15.0
 
 
 def robot_file(folder: Path, name: str = "bench", **remote: object) -> Path:
@@ -87,29 +93,30 @@ STEP_LINE = re.compile(r"^step\s+(\d+)\s")
 ROBOT_SPANS = ("frame_encode", "safety_gate", "record", "reply_decode")  # the robot's own CPU-bound stages
 
 
-def one_run(cmd: list[str], runs: Path, server_pid: int | None = None) -> tuple[list[float], dict]:
-    """Run one profile; the step_ms of its recorded steps (warm-up left out) and its profile.json, with per step
-    (warm-up left out) `offload_ms` for a remote run, the robot process's CPU time (`robot_cpu_ms`: all its threads,
-    read from /proc when it prints each step's line) and, with `server_pid`, the server's over the same interval."""
+def one_run(cmd: list[str], runs: Path, server_pid: int | None = None,
+            cores: set[int] | None = None) -> tuple[list[float], dict]:
+    """Run one profile on `cores`; the step_ms of its recorded steps (warm-up left out) and its profile.json, with per
+    step (warm-up left out) `offload_ms` for a remote run, the robot process's CPU time by thread group
+    (`robot_cpu_ms`: bench.proc_cpu's groups, read from /proc when it prints each step's line) and, with
+    `server_pid`, the server's over the same interval."""
     from runtime.sources.mcap_recording import McapRecording
 
     before = set(runs.iterdir()) if runs.exists() else set()
-    cores = split_cores()
-    robot_cpu: list[float] = []
+    robot_cpu: list[dict] = []
     server_cpu: list[float] = []
     allowed: dict[str, list[int]] = {}
     with tempfile.TemporaryFile("w+") as err:
         proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=err, text=True,
-                                preexec_fn=(lambda: os.sched_setaffinity(0, cores[0])) if cores else None)
-        last: tuple[float, float] | None = None
+                                preexec_fn=(lambda: os.sched_setaffinity(0, cores)) if cores else None)
+        last: tuple[dict, float] | None = None
         for line in proc.stdout:
             if STEP_LINE.match(line):  # printed at each step's end: the CPU since the last line is this step's
-                now = (cpu_ns(proc.pid), cpu_ns(server_pid) if server_pid else 0.0)
+                now = (cpu_ns_by_thread_group(proc.pid), cpu_ns(server_pid) if server_pid else 0.0)
                 if last is None:
                     allowed["robot"] = cores_of(proc.pid)
                     allowed["server"] = cores_of(server_pid) if server_pid else []
                 else:
-                    robot_cpu.append((now[0] - last[0]) / 1e6)
+                    robot_cpu.append({k: (v - last[0].get(k, 0.0)) / 1e6 for k, v in now[0].items()})
                     server_cpu.append((now[1] - last[1]) / 1e6)
                 last = now
         code = proc.wait(1200)
@@ -157,104 +164,114 @@ def record_sim(work: Path) -> Path:
     return out
 
 
-def bench_build(preset: str, steps: int, rounds: int, work: Path, sources: dict[str, str]) -> dict:
+def round_setup(j: int, cores: tuple[set[int], set[int]] | None) -> tuple[tuple[str, str], set[int] | None,
+                                                                           set[int] | None]:
+    """Round `j`'s order (local first on even rounds, remote first on odd) and (robot cores, server cores): the two
+    halves swapped every other pair of rounds, so four rounds see each order on each core once and neither drift
+    nor one core's load lands on one side only."""
+    order = ("local", "remote") if j % 2 == 0 else ("remote", "local")
+    if cores is None:
+        return order, None, None
+    robot, server = cores if (j // 2) % 2 == 0 else (cores[1], cores[0])
+    return order, robot, server
+
+
+def bench_source(server: ServeProcess, build: Path, source: str, steps: int, rounds: int, work: Path,
+                 ids: list[str]) -> dict:
+    """`rounds` local/remote pairs of runs of `steps` timed steps each on `source`; the step of index i of a remote
+    run is paired with the step of index i of its round's local run (same frames, same memory state)."""
+    cores = split_cores()
+    local_robot = robot_file(work, jpeg_quality=90)
+    server_cpu_ms: list[float] = []
+    local: list[float] = []
+    remote: list[float] = []
+    pairs: list[float] = []
+    networks: list[dict] = []
+    direct: list[float] = []
+    stages: dict[str, list[float]] = {}
+    robot_cpu: list[dict] = []
+    robot_cpu_local: list[dict] = []
+    server_cpu: list[float] = []
+    spans: dict[str, list[float]] = {}
+    control: list[dict] = []
+    cores_seen: list[dict] = []
+    for j in range(rounds):
+        order, robot_cores, server_cores = round_setup(j, cores)
+        pin(server.proc.pid, server_cores)  # every thread, those it started since included
+        robot = robot_file(work, ids.pop(), jpeg_quality=90)  # a fresh robot id: an empty memory, as a local run
+        got: dict[str, tuple[list[float], dict]] = {}
+        for side in order:
+            if side == "local":
+                got[side] = one_run(profile_cmd(source, steps, work / "runs", local_robot, build=build),
+                                    work / "runs", cores=robot_cores)
+                continue
+            cpu0 = cpu_s(server.proc.pid)
+            got[side] = one_run(profile_cmd(source, steps, work / "runs", robot, remote=server.endpoint),
+                                work / "runs", server.proc.pid, cores=robot_cores)
+            server_cpu_ms.append(1e3 * (cpu_s(server.proc.pid) - cpu0) / max(1, len(got[side][0]) + 1))
+        (ms_local, local_profile), (ms, profile) = got["local"], got["remote"]
+        local += ms_local
+        remote += ms
+        pairs += [r - lo for lo, r in zip(ms_local, ms, strict=False)]
+        robot_cpu_local += local_profile["robot_cpu_ms"]
+        robot_cpu += profile["robot_cpu_ms"]
+        cores_seen.append({"round": j, "first": order[0], **profile["cores_seen"]})
+        server_cpu += profile["server_cpu_ms"]
+        for k, v in profile["robot_spans_ms"].items():
+            spans.setdefault(k, []).extend(v)
+        control += profile["control_thread_cpu_ms"]
+        networks.append(profile["network"])
+        direct += profile["offload_ms"]
+        for stage in set(local_profile["stages"]) | set(profile["stages"]):
+            stages.setdefault(stage, [])
+            stages[stage].append([p["stages"].get(stage, {}).get("p50_ms", 0.0) for p in (local_profile, profile)])
+    net = networks[-1]
+    paired = paired_overhead(pairs, GOAL_OVERHEAD_MS)
+    return {
+        "steps": len(local), "rounds": rounds, "step_ms_p50_local": _p(local, 50), "step_ms_p95_local": _p(local, 95),
+        "step_ms_p50_remote": _p(remote, 50), "step_ms_p95_remote": _p(remote, 95),
+        # the goal's figure: the median of the per-pair wall-clock differences, with its CI and what the CI says
+        "offload_overhead_ms_p50": paired["median_ms"], "offload_overhead_paired": paired,
+        "offload_overhead_ms_p50_unpaired": _p(remote, 50) - _p(local, 50),  # p50 remote - p50 local (old figure)
+        # the split's own spans inside the remote step (encode, both legs, the server's decode, the reply's decode)
+        "offload_in_step_ms_p50": _p(direct, 50), "offload_in_step_ms_p95": _p(direct, 95),
+        "bytes_up_per_step": net["bytes_up"]["p50"], "bytes_down_per_step": net["bytes_down"]["p50"],
+        "network_ms_p50": {k: net[k]["p50"] for k in ("send_ms", "server_ms", "receive_ms", "rtt_ms")},
+        "network_ms_p95": {k: net[k]["p95"] for k in ("send_ms", "server_ms", "receive_ms", "rtt_ms")},
+        "stage_ms_p50_local_remote": {k: np.mean(v, axis=0).round(2).tolist() for k, v in stages.items()},
+        # the server's CPU time over each remote run (warm-up step included) per step: a mean, not a p50
+        "server_cpu_ms_per_step_mean": float(np.mean(server_cpu_ms)),
+        "server_cpu_share_of_one_core": float(np.mean(server_cpu_ms)) / max(1e-9, _p(remote, 50)),
+        "cores": ({"halves": [sorted(cores[0]), sorted(cores[1])],
+                   "rule": "robot on the first half, server on the second; swapped every other pair of rounds"}
+                  if cores else "one core: not split"),
+        "cores_seen_at_step_0": cores_seen,  # per round, the threads' affinity as the kernel had it, per process
+        **cpu_split(robot_cpu, robot_cpu_local, server_cpu, control, encode_cpu_ms(source), _p(remote, 50)),
+        "robot_spans_ms_p50": {k: _p(v, 50) for k, v in spans.items()},  # wall, for comparison
+    }
+
+
+def bench_build(preset: str, plan: dict[str, tuple[int, int]], work: Path, sources: dict[str, str]) -> dict:
+    """Every source of `sources` on build `preset` against one server (started on the second half of the cores, so
+    its sessions' thread pools are sized as a local run's on the first half): `plan[source]` = (steps, rounds)."""
     from tools.build_cache import cached_build
 
     build = cached_build(preset, "fp32")
-    local_robot = robot_file(work, jpeg_quality=90)
-    ids = [f"bench{i}" for i in range(len(sources) * rounds)]  # a fresh robot id (empty memory) per remote run,
-    out: dict[str, Any] = {}  # as each local run starts with an empty memory
+    ids = [f"bench{i}" for i in range(sum(plan[name][1] for name in sources))]
     cores = split_cores()
-    # the server on its half of the cores from its start (its sessions' threads sized to them), as each local run
-    # is on the robot's half: the networks get as many cores in both, so the difference is the split's own
+    out: dict[str, Any] = {}
     with ServeProcess(build, free_port(), work / f"mem-{preset}", ",".join(ids),
                       cores=cores[1] if cores else None) as server:
-        pin(server.proc.pid, cores[1] if cores else None)
         for name, source in sources.items():
-            server_cpu_ms: list[float] = []
-            local: list[float] = []
-            remote: list[float] = []
-            networks: list[dict] = []
-            direct: list[float] = []
-            stages: dict[str, list[float]] = {}
-            robot_cpu: list[float] = []
-            robot_cpu_local: list[float] = []
-            server_cpu: list[float] = []
-            spans: dict[str, list[float]] = {}
-            control: list[dict] = []
-            for _ in range(rounds):
-                robot = robot_file(work, ids.pop(), jpeg_quality=90)
-                ms, local_profile = one_run(profile_cmd(source, steps, work / "runs", local_robot, build=build),
-                                            work / "runs")
-                local += ms
-                robot_cpu_local += local_profile["robot_cpu_ms"]
-                pin(server.proc.pid, cores[1] if cores else None)  # threads it started since
-                cpu0 = cpu_s(server.proc.pid)
-                ms, profile = one_run(profile_cmd(source, steps, work / "runs", robot, remote=server.endpoint),
-                                      work / "runs", server.proc.pid)
-                robot_cpu += profile["robot_cpu_ms"]
-                cores_seen = profile["cores_seen"]
-                server_cpu += profile["server_cpu_ms"]
-                for k, v in profile["robot_spans_ms"].items():
-                    spans.setdefault(k, []).extend(v)
-                control += profile["control_thread_cpu_ms"]
-                server_cpu_ms.append(1e3 * (cpu_s(server.proc.pid) - cpu0) / max(1, len(ms) + 1))
-                remote += ms
-                networks.append(profile["network"])
-                direct += profile["offload_ms"]
-                for stage in set(local_profile["stages"]) | set(profile["stages"]):
-                    stages.setdefault(stage, [])
-                    stages[stage].append([p["stages"].get(stage, {}).get("p50_ms", 0.0)
-                                          for p in (local_profile, profile)])
-            net = networks[-1]
-            out[name] = {
-                "steps": len(local), "step_ms_p50_local": _p(local, 50), "step_ms_p95_local": _p(local, 95),
-                "step_ms_p50_remote": _p(remote, 50), "step_ms_p95_remote": _p(remote, 95),
-                "offload_overhead_ms_p50": _p(remote, 50) - _p(local, 50),
-                "offload_in_step_ms_p50": _p(direct, 50), "offload_in_step_ms_p95": _p(direct, 95),
-                "bytes_up_per_step": net["bytes_up"]["p50"], "bytes_down_per_step": net["bytes_down"]["p50"],
-                "network_ms_p50": {k: net[k]["p50"] for k in ("send_ms", "server_ms", "receive_ms", "rtt_ms")},
-                "network_ms_p95": {k: net[k]["p95"] for k in ("send_ms", "server_ms", "receive_ms", "rtt_ms")},
-                "stage_ms_p50_local_remote": {k: np.mean(v, axis=0).round(2).tolist() for k, v in stages.items()},
-                # the server's CPU time over each remote run (warm-up step included) per step: a mean, not a p50
-                "server_cpu_ms_per_step_mean": float(np.mean(server_cpu_ms)),
-                "server_cpu_share_of_one_core": float(np.mean(server_cpu_ms)) / max(1e-9, _p(remote, 50)),
-                "cores": {"robot": sorted(cores[0]), "server": sorted(cores[1])} if cores else "one core: not split",
-                "cores_seen_at_step_0": cores_seen,  # the threads' affinity as the kernel had it, per process
-                **cpu_split(robot_cpu, robot_cpu_local, server_cpu, control, encode_cpu_ms(source), _p(remote, 50)),
-                "robot_spans_ms_p50": {k: _p(v, 50) for k, v in spans.items()},  # wall, for comparison
-            }
-            r = out[name]
+            steps, rounds = plan[name]
+            out[name] = r = bench_source(server, build, source, steps, rounds, work, ids)
+            ci = r["offload_overhead_paired"]["ci95_ms"]
             print(f"{preset} {name}: step p50 local {r['step_ms_p50_local']:.0f} ms, remote "
-                  f"{r['step_ms_p50_remote']:.0f} ms, overhead {r['offload_overhead_ms_p50']:.1f} ms (in-step "
-                  f"{r['offload_in_step_ms_p50']:.1f} ms), up "
+                  f"{r['step_ms_p50_remote']:.0f} ms, overhead {r['offload_overhead_ms_p50']:.1f} ms (95% CI "
+                  f"[{ci[0]:.1f}, {ci[1]:.1f}], {r['offload_overhead_paired']['pairs']} pairs; in-step "
+                  f"{r['offload_in_step_ms_p50']:.1f} ms), robot CPU {r['robot_cpu_ms']['p50']:.1f} ms/step, up "
                   f"{r['bytes_up_per_step'] / 1e3:.0f} kB, down {r['bytes_down_per_step'] / 1e3:.1f} kB", flush=True)
     return out
-
-
-def cpu_split(robot_cpu: list[float], robot_cpu_local: list[float], server_cpu: list[float], control: list[dict],
-              encode_ms: list[float], step_ms_p50: float) -> dict:
-    """Each process's CPU time per step (p50/p95, ms and as a share of one core at the remote step's p50), and the
-    robot's split: its control thread's parts (`decide`: the encode's packing, the wait, the reply's decode;
-    `gate`; `record`; what else the step ran), the frame encode (JPEG + zstd depth, made on
-    the reader thread: measured here on the same frames) and the rest of the other threads (Zenoh's transport, the
-    reader's frame decode). The monitor runs only while a base drives, so not in a dry run: bench-loop's
-    `monitor_cpu_ms_*` measures it."""
-    def stat(values: list[float]) -> dict:
-        return {"p50": _p(values, 50), "p95": _p(values, 95),
-                "share_of_one_core_p50": _p(values, 50) / max(1e-9, step_ms_p50)}
-
-    n = min(len(robot_cpu), len(control))
-    rows = control[:n]
-    split = {k: stat([r.get(k, 0.0) for r in rows]) for k in ("decide", "gate", "record")}
-    split["control_other"] = stat([r["step"] - r["decide"] - r.get("gate", 0.0) - r.get("record", 0.0) for r in rows])
-    split["frame_encode"] = stat(encode_ms)
-    other = [robot_cpu[i] - rows[i]["step"] for i in range(n)]
-    split["transport_and_other_threads"] = stat([max(0.0, o - _p(encode_ms, 50)) for o in other])
-    split["monitor"] = "not run: a dry run has no base (bench-loop's full variant measures it)"
-    return {"robot_cpu_ms": stat(robot_cpu), "robot_cpu_ms_local": stat(robot_cpu_local),
-            "server_cpu_ms": stat(server_cpu), "robot_cpu_split_ms": split,
-            "robot_other_threads_cpu_ms": stat(other)}
 
 
 def encode_cpu_ms(source: str, quality: int = 90, frames: int = 8) -> list[float]:
@@ -296,80 +313,19 @@ def bench_real_frame(repeats: int = 5) -> dict:
     return out
 
 
-def _robot_proc(cmd: list[str]) -> tuple[subprocess.Popen, list[str], threading.Event]:
-    """A robot process whose stdout is followed; the event is set once it has printed its third step."""
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    lines: list[str] = []
-    third = threading.Event()
-
-    def pump() -> None:
-        for line in proc.stdout:
-            lines.append(line)
-            if line.startswith("step   2"):
-                third.set()
-        third.set()
-
-    threading.Thread(target=pump, daemon=True).start()
-    return proc, lines, third
-
-
-def _last_profile(runs: Path) -> dict:
-    run = max(runs.iterdir(), key=lambda p: p.stat().st_mtime)
-    return json.loads((run / "profile.json").read_text())
-
-
-def bench_faults(work: Path) -> dict:
-    """Kill the server after the robot's third step: time to halted:server_lost; then kill and restart it."""
-    from tools.build_cache import cached_build
-
-    build = cached_build("tiny", "fp32")
-    out: dict[str, Any] = {"server_lost_s": SERVER_LOST_S}
-    runs = work / "fault-runs"
-    robot = robot_file(work, server_lost_s=SERVER_LOST_S)
-    server = ServeProcess(build, free_port(), work / "mem-faults", "bench").wait_ready()
-    proc, _, third = _robot_proc(profile_cmd(str(FIXTURE), 30, runs, robot, remote=server.endpoint))
-    third.wait(600)
-    killed_wall = time.time()
-    server.proc.send_signal(signal.SIGKILL)
-    server.stop()
-    proc.wait(600)
-    network = _last_profile(runs)["network"]
-    out["server_lost_to_halt_ms"] = (network["halted_wall_s"] - killed_wall) * 1e3
-    out["kill_to_lost_detected_ms"] = (network["lost_wall_s"] - killed_wall) * 1e3
-    out["goal_server_lost_to_halt_ms"] = SERVER_LOST_S * 1e3 + 100
-
-    robot = robot_file(work, server_lost_s=300.0)
-    port = free_port()
-    server = ServeProcess(build, port, work / "mem-faults", "bench").wait_ready()
-    proc, _, third = _robot_proc(profile_cmd(str(FIXTURE), 5, runs, robot, remote=server.endpoint))
-    third.wait(600)
-    server.proc.send_signal(signal.SIGKILL)
-    server.stop()
-    server = ServeProcess(build, port, work / "mem-faults", "bench").wait_ready()
-    proc.wait(600)
-    server.stop()
-    network = _last_profile(runs)["network"]
-    out["reconnect_s"] = network["reconnects_s"][0]
-    out["reconnect_after_ready_s"] = network["reconnected_wall_s"][0] - server.ready_wall_s
-    print(f"faults: server lost -> halted {out['server_lost_to_halt_ms']:.0f} ms (bound {SERVER_LOST_S * 1e3:.0f} ms)"
-          f", reconnect {out['reconnect_s']:.2f} s ({out['reconnect_after_ready_s']:.2f} s after the restarted "
-          "server was ready)", flush=True)
-    return out
-
-
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--builds", default="tiny,demo", help="comma-separated presets")
     parser.add_argument("--steps", type=int, default=None,
-                        help="timed steps per profile run, after one warm-up (default: tiny 8, demo 3)")
+                        help="timed steps per profile run, after one warm-up (default: PLAN, per build and source)")
     parser.add_argument("--rounds", type=int, default=None,
-                        help="local/remote pairs per build and source (default: tiny 3, demo 1)")
+                        help="local/remote rounds per build and source (default: PLAN; demo 640x480: 6 of 6 steps)")
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args(argv)
     run = BenchRun.start()
-    results: dict[str, Any] = {"transport": "zenoh peer-to-peer, tcp/127.0.0.1",
-                               "goal_offload_overhead_ms_p50": 15.0, "goal_bytes_up_per_step": 300_000,
+    results: dict[str, Any] = {"transport": "zenoh peer-to-peer, tcp/127.0.0.1, shared memory off",
+                               "goal_offload_overhead_ms_p50": GOAL_OVERHEAD_MS, "goal_bytes_up_per_step": 300_000,
                                "builds": {}}
     with tempfile.TemporaryDirectory(prefix="bench-offload-") as tmp:
         work = Path(tmp)
@@ -377,20 +333,25 @@ def main(argv: list[str] | None = None) -> int:
         results["sources"] = {"static_320x240": "tests/data/static (TUM folder)",
                               "sim_640x480": f"sim static scenario, {SIM_FRAMES} frames recorded to MCAP once per run"}
         for preset in [b.strip() for b in args.builds.split(",") if b.strip()]:
-            steps, rounds = PLAN.get(preset, (6, 2))
-            results["builds"][preset] = bench_build(preset, args.steps or steps, args.rounds or rounds, work,
-                                                     sources)
+            plan = {name: (args.steps or steps, args.rounds or rounds)
+                    for name, (steps, rounds) in PLAN.get(preset, {n: (6, 4) for n in sources}).items()}
+            results["builds"][preset] = bench_build(preset, plan, work, sources)
         goals: dict[str, float] = {}
         for preset, per_source in results["builds"].items():
             key = f"offload_overhead_ms_p50_{preset}_640x480"
             results[key] = per_source["sim_640x480"]["offload_overhead_ms_p50"]
-            goals[key] = 15.0
+            goals[key] = GOAL_OVERHEAD_MS
+            paired = per_source["sim_640x480"]["offload_overhead_paired"]
+            results[f"offload_overhead_ms_p50_ci95_{preset}_640x480"] = paired["ci95_ms"]
+            results[f"offload_overhead_verdict_{preset}_640x480"] = paired["verdict"]
             key = f"robot_cpu_ms_p50_{preset}_640x480"
             results[key] = per_source["sim_640x480"]["robot_cpu_ms"]["p50"]
             goals[key] = 30.0
         results["goals"] = goals
         results["goal_kinds"] = {k: "at_most" for k in goals}
         results["real_d435_640x480"] = bench_real_frame()
+        from bench.offload_faults import bench_faults
+
         results["faults"] = bench_faults(work)
     run.write(args.out, results, CODE_PATHS)
     print(f"wrote {args.out}")

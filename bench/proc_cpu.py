@@ -4,6 +4,7 @@ pinning the robot and the server to different cores so the overhead measured is 
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 
@@ -55,3 +56,22 @@ def cpu_s(pid: int) -> float:
     """User + system CPU seconds of process `pid` so far (all its threads)."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+TRANSPORT_THREAD = re.compile(r"^(net|rx|tx|app|acc)-\d+$|^Watchdog")  # Zenoh's runtime threads (Rust, named)
+
+
+def cpu_ns_by_thread_group(pid: int) -> dict[str, float]:
+    """CPU ns so far of process `pid`'s live threads in three groups: `control` (the main thread: the loop's
+    control thread), `transport` (Zenoh's named runtime threads) and `other` (Python's other threads: the frame
+    reader, which decodes and encodes frames, the recorder's ROS views)."""
+    out = {"control": 0.0, "transport": 0.0, "other": 0.0}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            ns = int((task / "schedstat").read_text().split()[0])
+            name = (task / "comm").read_text().strip()
+        except (FileNotFoundError, ProcessLookupError, IndexError):
+            continue
+        group = "control" if task.name == str(pid) else "transport" if TRANSPORT_THREAD.match(name) else "other"
+        out[group] += ns
+    return out
