@@ -148,13 +148,17 @@ NOT_MET: dict[str, tuple[str, str]] = {
         "see-through test) or the local map maintained on the monitor's thread so a decision only reads it"),
     "loop.gate_ms_p95_demo_full": ("as for tiny", "as for tiny"),
     "offload.offload_overhead_ms_p50_demo_640x480": (
-        "3 timed steps of a 1.65 s demo step (the demo LLM on a CPU core): the remote - local difference is within "
-        "the local runs' own spread (`builds.demo.sim_640x480.step_ms_p95_local` - `step_ms_p50_local`), while the "
-        "split's own spans are a few ms (`offload_in_step_ms_p50`)",
-        "more demo steps per run (minutes of bench time each), or the demo's decoder on the server's GPU"),
+        "a demo step is 1.6 s of models on one CPU core, whose run-to-run spread is tens of ms idle and hundreds under "
+        "load: the figure is the median of paired remote - local steps (same frames, alternating order, swapped "
+        "cores) and `offload_overhead_verdict_demo_640x480` says whether its 95 % CI "
+        "(`offload_overhead_ms_p50_ci95_demo_640x480`) is within 15 ms; the split's own spans are a few ms "
+        "(`offload_in_step_ms_p50`)",
+        "more pairs (`--rounds`) on an idle machine until the CI is within 15 ms, or the demo's decoder on the "
+        "server's GPU"),
     "offload.robot_cpu_ms_p50_demo_640x480": (
         "the demo policy moves, so the robot's gate runs every step (`robot_cpu_split_ms.gate`, the largest part); the "
-        "tiny policy mostly stops, so its gate never runs", "the gate within its own goal (loop.gate_ms_p95_*)"),
+        "tiny policy mostly stops, so its gate never runs", "the gate within its own goal (loop.gate_ms_p95_*); "
+        "`robot_cpu_ms_p50_without_gate` is the rest"),
     "loop_viz_web_p95_delta": (
         "on the tiny build a step takes about 40 ms, so the view's logging thread draws every step and competes with "
         "the control thread for the interpreter and the two cores (the demo build's 1 s steps show no difference: "
