@@ -13,6 +13,7 @@ The loop is stop-and-go, so while the robot waits for an answer the base is at r
 from __future__ import annotations
 
 import logging
+import queue
 import time
 import uuid
 from typing import Any
@@ -30,7 +31,8 @@ from runtime.remote.settings import RemoteConfig
 from runtime.remote.transport import describe, hello_key, open_session, step_key
 
 log = logging.getLogger(__name__)
-RETRY_PAUSE_S = 0.05  # between attempts while the server is away (a closed channel returns at once)
+RETRY_PAUSE_S = 0.05  # between attempts while the server is away (a query without a server ends at once)
+QUERY_END_GRACE_S = 1.0  # past its timeout, how long to wait for a query's end before taking it as no answer
 
 
 class RemoteStepProvider:
@@ -65,13 +67,19 @@ class RemoteStepProvider:
         """One query: ("ok", message), ("stale", reason) or ("none", reason). Raises on a refusal or a mismatch."""
         import zenoh
 
-        replies = self.session.get(key, payload=payload, timeout=timeout_s,
-                                   consolidation=zenoh.ConsolidationMode.NONE)
+        # the replies come through a callback into a queue, and the end of the query (every answer in, or the
+        # timeout) as None: a blocking queue get sleeps, where the channel's recv() wakes every few ms (~0.5 ms of
+        # CPU a second of waiting, 1 ms a demo step)
+        replies: queue.SimpleQueue = queue.SimpleQueue()
+        self.session.get(key, zenoh.handlers.Callback(replies.put, lambda: replies.put(None), indirect=False),
+                         payload=payload, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE)
         outcome: tuple[str, Any] = ("none", "no answer")
         while True:
             try:
-                reply = replies.recv()
-            except zenoh.ZError:  # the channel closed: every answer (or none) is in
+                reply = replies.get(timeout=timeout_s + QUERY_END_GRACE_S)
+            except queue.Empty:  # the query's end never came (the session closed under it): as no answer
+                return outcome
+            if reply is None:  # the query ended: every answer (or none) is in
                 return outcome
             if reply.ok is None:
                 outcome = ("none", f"no answer ({reply.err.payload.to_string()})")
