@@ -78,8 +78,8 @@ FIGURES = [
     ("safety", "popup_stop.latency_ms.max", "pop-up obstacle: first frame showing it -> zero command, max", "ms"),
     ("safety", "popup_stop.margin_m.min", "pop-up obstacle: distance left at rest, min", "m"),
     ("safety", "camera_loss_stop_ms.max", "camera silent during a motion -> zero command, max", "ms"),
-    ("offload", "builds.tiny.sim_640x480.offload_overhead_ms_p50", "offload: remote - local step p50, tiny, 640x480",
-     "ms"),
+    ("offload", "builds.tiny.sim_640x480.offload_overhead_ms_p50",
+     "offload: remote - local step, median of paired steps, tiny, 640x480", "ms"),
     ("offload", "builds.tiny.sim_640x480.offload_in_step_ms_p50", "offload: split's own spans per step p50, tiny, "
      "640x480", "ms"),
     ("offload", "real_d435_640x480.jpeg90.bytes_up_per_step", "offload: bytes up per real D435 640x480 frame", "B"),
