@@ -185,7 +185,7 @@ def bench_source(server: ServeProcess, build: Path, source: str, steps: int, rou
     server_cpu_ms: list[float] = []
     local: list[float] = []
     remote: list[float] = []
-    pairs: list[float] = []
+    pairs: list[list[float]] = []  # per round
     networks: list[dict] = []
     direct: list[float] = []
     stages: dict[str, list[float]] = {}
@@ -195,6 +195,7 @@ def bench_source(server: ServeProcess, build: Path, source: str, steps: int, rou
     spans: dict[str, list[float]] = {}
     control: list[dict] = []
     cores_seen: list[dict] = []
+    by_round: list[dict] = []  # every pair, for a look at drift, order and core effects
     for j in range(rounds):
         order, robot_cores, server_cores = round_setup(j, cores)
         pin(server.proc.pid, server_cores)  # every thread, those it started since included
@@ -212,7 +213,11 @@ def bench_source(server: ServeProcess, build: Path, source: str, steps: int, rou
         (ms_local, local_profile), (ms, profile) = got["local"], got["remote"]
         local += ms_local
         remote += ms
-        pairs += [r - lo for lo, r in zip(ms_local, ms, strict=False)]
+        diffs = [r - lo for lo, r in zip(ms_local, ms, strict=False)]
+        pairs.append(diffs)
+        by_round.append({"round": j, "first": order[0], "robot_cores": sorted(robot_cores or []),
+                         "remote_minus_local_ms": [round(d, 2) for d in diffs],
+                         "local_ms": [round(v, 1) for v in ms_local], "remote_ms": [round(v, 1) for v in ms]})
         robot_cpu_local += local_profile["robot_cpu_ms"]
         robot_cpu += profile["robot_cpu_ms"]
         cores_seen.append({"round": j, "first": order[0], **profile["cores_seen"]})
@@ -227,6 +232,7 @@ def bench_source(server: ServeProcess, build: Path, source: str, steps: int, rou
             stages[stage].append([p["stages"].get(stage, {}).get("p50_ms", 0.0) for p in (local_profile, profile)])
     net = networks[-1]
     paired = paired_overhead(pairs, GOAL_OVERHEAD_MS)
+    paired["by_round"] = by_round
     return {
         "steps": len(local), "rounds": rounds, "step_ms_p50_local": _p(local, 50), "step_ms_p95_local": _p(local, 95),
         "step_ms_p50_remote": _p(remote, 50), "step_ms_p95_remote": _p(remote, 95),

@@ -5,8 +5,10 @@ A step's wall time is mostly the models' (1.6 s for the demo build on one CPU co
 shared machine is tens of ms, so the difference of two p50s over a few steps says little. The bench pairs each remote
 step with the local step of the same index over the same frames (same memory state, same prompt, so the same model
 work), alternating which side runs first and which core each side gets, and takes the median of the per-pair
-differences; its 95 % confidence interval is the distribution-free one of order statistics (the binomial ranks
-around the median; it assumes only that the pairs' differences are independent draws around one median).
+differences. Its 95 % confidence interval is the wider of two: the distribution-free one of order statistics (the
+binomial ranks around the median; it assumes the pairs' differences are independent draws around one median) and a
+bootstrap that resamples whole rounds (the pairs of one round share its load and drift: under load a round's first
+run is often the slow one, so pairs of a round are alike).
 """
 
 from __future__ import annotations
@@ -37,21 +39,43 @@ def median_ci(values: list[float], confidence: float = 0.95) -> tuple[float, flo
     return float(ordered[k - 1]), float(ordered[n - k]), 1.0 - 2.0 * tail
 
 
-def paired_overhead(pairs: list[float], goal_ms: float, confidence: float = 0.95) -> dict:
-    """The goal's figure (median of the per-pair remote - local step ms) with its CI and what the CI says."""
+def round_bootstrap_ci(rounds: list[list[float]], confidence: float = 0.95, resamples: int = 2000,
+                       seed: int = 0) -> tuple[float, float]:
+    """Percentile CI of the median of the pooled pairs, resampling whole rounds (pairs of one round share its load
+    and drift, so they are not independent draws); (nan, nan) with fewer than 3 rounds."""
+    rounds = [r for r in rounds if r]
+    if len(rounds) < 3:
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    picks = rng.integers(0, len(rounds), size=(resamples, len(rounds)))
+    medians = [float(np.median(np.concatenate([rounds[i] for i in pick]))) for pick in picks]
+    alpha = (1.0 - confidence) / 2.0
+    return float(np.quantile(medians, alpha)), float(np.quantile(medians, 1.0 - alpha))
+
+
+def paired_overhead(rounds: list[list[float]], goal_ms: float, confidence: float = 0.95) -> dict:
+    """The goal's figure (median of the per-pair remote - local step ms, `rounds` = each round's pairs) with two CIs
+    of it: the order-statistic one (pairs independent) and the round bootstrap (pairs of a round alike); the verdict
+    takes the wider span of the two."""
+    pairs = [d for r in rounds for d in r]
     lo, hi, coverage = median_ci(pairs, confidence)
+    blo, bhi = round_bootstrap_ci(rounds, confidence)
     median = _p(pairs, 50)
+    span_lo = lo if math.isnan(blo) else min(lo, blo)
+    span_hi = hi if math.isnan(bhi) else max(hi, bhi)
+    ci = f"the {confidence:.0%} CI [{span_lo:.1f}, {span_hi:.1f}] ms of the median"
     if math.isnan(lo):
         verdict = f"too few pairs ({len(pairs)}) for a {confidence:.0%} interval"
-    elif hi <= goal_ms:
-        verdict = f"met: the {confidence:.0%} CI [{lo:.1f}, {hi:.1f}] ms of the median is within {goal_ms:g} ms"
-    elif lo > goal_ms:
-        verdict = f"missed: the {confidence:.0%} CI [{lo:.1f}, {hi:.1f}] ms of the median is above {goal_ms:g} ms"
+    elif span_hi <= goal_ms:
+        verdict = f"met: {ci} is within {goal_ms:g} ms"
+    elif span_lo > goal_ms:
+        verdict = f"missed: {ci} is above {goal_ms:g} ms"
     else:
-        verdict = (f"not shown: the {confidence:.0%} CI [{lo:.1f}, {hi:.1f}] ms of the median straddles {goal_ms:g} ms "
-                   "(more pairs or a quieter machine would decide it)")
-    return {"pairs": len(pairs), "median_ms": median, "ci95_ms": [lo, hi], "ci_coverage": coverage,
-            "iqr_ms": [_p(pairs, 25), _p(pairs, 75)], "p95_ms": _p(pairs, 95), "verdict": verdict}
+        verdict = f"not shown: {ci} straddles {goal_ms:g} ms (more rounds or a quieter machine would decide it)"
+    return {"pairs": len(pairs), "rounds": len(rounds), "median_ms": median, "ci95_ms": [span_lo, span_hi],
+            "ci95_ms_order_statistic": [lo, hi], "ci_coverage_order_statistic": coverage,
+            "ci95_ms_round_bootstrap": [blo, bhi], "iqr_ms": [_p(pairs, 25), _p(pairs, 75)], "p95_ms": _p(pairs, 95),
+            "verdict": verdict}
 
 
 def stat(values: list[float], step_ms_p50: float) -> dict:
