@@ -12,7 +12,7 @@ from runtime.errors import ConfigError
 from runtime.frames import Frame
 from runtime.safety.config import SafetyConfig
 from runtime.safety.footprint import Footprint
-from runtime.safety.gate import ObstacleGate
+from runtime.safety.gate import ObstacleGate, shortened_turn
 
 # camera 1.0 m above the base origin, looking forward: optical z = base x, optical x = -base y, optical y = -base z
 T_BASE_CAM = np.array([[0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 1.0], [0, 0, 0, 1]], dtype=float)
@@ -136,3 +136,14 @@ def test_robot_file_body_and_safety_keys_are_range_checked_with_the_file_named()
         robot_config_from_dict({"camera": {"max_invalid_depth_frames": 0}}, where="r.toml")
     with pytest.raises(ConfigError, match=r"\[safety\] has unknown key\(s\) \['robot_width_m'\]"):
         robot_config_from_dict({"safety": {"robot_width_m": 0.6}}, where="r.toml")  # the old key: moved to [body]
+
+
+def test_shortened_turn_stops_at_the_last_whole_step_before_the_blocked_sample():
+    # blocked at 40 deg: the last sample before it is 38 deg, 2 whole 15-degree steps of it are allowed
+    allowed, what = shortened_turn(math.radians(90), math.radians(40), math.radians(15))
+    assert math.degrees(allowed) == pytest.approx(30.0)
+    assert what == "turn shortened +90 -> +30 deg"
+    allowed, what = shortened_turn(math.radians(-90), math.radians(-40))  # no step: the last sample, sign kept
+    assert math.degrees(allowed) == pytest.approx(-38.0)
+    assert what == "turn shortened -90 -> -38 deg"
+    assert shortened_turn(math.radians(90), math.radians(2), math.radians(15)) == (0.0, "turn refused")

@@ -158,12 +158,7 @@ class ObstacleGate:
                 break
         if blocked_at is None:
             return GateDecision("turn", angle_rad, angle_rad, None, "")
-        safe = max(0.0, abs(blocked_at) - TURN_SAMPLE_RAD)
-        if self.turn_step_rad > 0:
-            safe = math.floor(safe / self.turn_step_rad + 1e-6) * self.turn_step_rad
-        allowed = math.copysign(min(safe, abs(angle_rad)), angle_rad) if safe > 0 else 0.0
-        what = (f"turn shortened {math.degrees(angle_rad):+.0f} -> {math.degrees(allowed):+.0f} deg" if allowed
-                else "turn refused")
+        allowed, what = shortened_turn(angle_rad, blocked_at, self.turn_step_rad)
         why = f"obstacle inside the turn's swept circle (r {r:.2f} m) at {math.degrees(blocked_at):+.0f} deg: {what}"
         return GateDecision("turn", angle_rad, allowed, None, why)
 
@@ -215,6 +210,19 @@ class ObstacleGate:
         ahead = x - f.front_m
         inside = (ahead > -f.length_m) & (ahead <= reach_m) & (y <= f.left_m + m) & (y >= -f.right_m - m)
         return np.maximum(ahead[inside], 0.0)
+
+
+def shortened_turn(angle_rad: float, blocked_at_rad: float, turn_step_rad: float = 0.0) -> tuple[float, str]:
+    """A turn of `angle_rad` whose sample at `blocked_at_rad` is blocked: the turn allowed (the last sample before
+    it, rounded down to whole `turn_step_rad` when > 0; the sign of `angle_rad`, 0.0 when nothing is left) and what
+    happened to it ("turn shortened +90 -> +40 deg" or "turn refused"). Every turn check stops a turn so."""
+    safe = max(0.0, abs(blocked_at_rad) - TURN_SAMPLE_RAD)
+    if turn_step_rad > 0:
+        safe = math.floor(safe / turn_step_rad + 1e-6) * turn_step_rad
+    allowed = math.copysign(min(safe, abs(angle_rad)), angle_rad) if safe > 0 else 0.0
+    what = (f"turn shortened {math.degrees(angle_rad):+.0f} -> {math.degrees(allowed):+.0f} deg" if allowed
+            else "turn refused")
+    return allowed, what
 
 
 def _within(pts_world: np.ndarray, centre: np.ndarray, radius_m: float) -> np.ndarray:

@@ -17,7 +17,14 @@ import math
 import numpy as np
 
 from runtime.frames import Frame
-from runtime.safety.gate import TURN_SAMPLE_RAD, GateDecision, ObstacleGate, coarser_points, depth_points_base
+from runtime.safety.gate import (
+    TURN_SAMPLE_RAD,
+    GateDecision,
+    ObstacleGate,
+    coarser_points,
+    depth_points_base,
+    shortened_turn,
+)
 
 _OFFSET = 1 << 30
 SAMPLE_M = 0.05
@@ -102,12 +109,7 @@ def check_turn_observed(gate: ObstacleGate, angle_rad: float, observed: Observed
             break
     if blocked_at is None:
         return GateDecision("turn", angle_rad, angle_rad, None, "")
-    safe = max(0.0, abs(blocked_at) - TURN_SAMPLE_RAD)
-    if gate.turn_step_rad > 0:
-        safe = math.floor(safe / gate.turn_step_rad + 1e-6) * gate.turn_step_rad
-    allowed = math.copysign(min(safe, abs(angle_rad)), angle_rad) if safe > 0 else 0.0
-    what = (f"turn shortened {math.degrees(angle_rad):+.0f} -> {math.degrees(allowed):+.0f} deg" if allowed
-            else "turn refused")
+    allowed, what = shortened_turn(angle_rad, blocked_at, gate.turn_step_rad)
     why = (f"unobserved space in the turn's sweep at {math.degrees(blocked_at):+.0f} deg (no frame has shown that "
            f"floor; [safety] accept_unobserved_turns = true if it is kept clear): {what}")
     return GateDecision("turn", angle_rad, allowed, None, why)
