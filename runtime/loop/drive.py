@@ -14,6 +14,12 @@ the odometry frame (`ScanObstacleMap`, fed by every scan the monitor sees while 
 the whole circle. A stale or failed lidar refuses the motion. Without a lidar, a turn is also stopped short of floor no
 frame has shown (`runtime/safety/observed.py`) unless `[safety] accept_unobserved_turns` is set.
 
+The checks of one decision need the decision frame's depth points, and the gate's local map and observed floor with
+that frame in. `prepare(frame)` makes them on the gate's worker thread while the networks decide on the same frame
+(nothing changes the maps meanwhile: they change in `plan`, and by the monitor's frames during a motion); `plan`
+joins that work and makes the maps it made the maps' (`commit`, made again if a map did change since), so the
+decisions are those of making them in the plan. A frame whose action is a stop changes no map, as before.
+
 A monitor stop latches the bridge; it is no fault of the base, so the driver `reset()`s it and the loop decides again
 on a fresh frame. Gate reasons and interventions go into the step record.
 """
@@ -23,6 +29,8 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -30,12 +38,25 @@ import numpy as np
 from runtime.frames import Frame
 from runtime.safety.collision_monitor import STOP_KINDS, CollisionMonitor
 from runtime.safety.gate import GateDecision, ObstacleGate, depth_points_grid
-from runtime.safety.local_map import LocalObstacleMap
+from runtime.safety.local_map import LocalObstacleMap, MapFrame, MapState
 from runtime.safety.observed import ObservedFloor, check_turn_observed
 from runtime.safety.scan_map import ScanObstacleMap, T_from_pose
 from runtime.sensors.lidar.scan import LidarError
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class FrameWork:
+    """What the checks of one decision need from its frame alone (`Driver.frame_work`)."""
+
+    grid: tuple[np.ndarray, np.ndarray]  # depth_points_grid at the gate's stride
+    depth_xy: np.ndarray  # the gate's depth evidence
+    local_map: MapFrame | None  # the frame's part of the local map (None: no pose)
+    local_state: MapState | None  # the local map with that part (committed if the map did not change since)
+    observed: tuple[np.ndarray, np.ndarray] | None  # its part of the observed floor (None: not observing, no pose)
+    observed_state: tuple[int, np.ndarray] | None  # the observed floor with it
+    cpu_s: float  # the CPU time it took, on the thread that made it
 
 
 class Driver:
@@ -57,6 +78,44 @@ class Driver:
             monitor.on_scan = self._add_scan
         # no lidar, turns not accepted into the unseen, and a base that moves (a dry run needs no map of what was seen)
         self.observing = base is not None and self.lidar is None and not gate.config.accept_unobserved_turns
+        self._pool: ThreadPoolExecutor | None = None  # the gate's worker: one frame's work ahead of its plan
+        self._ahead: tuple[Frame, Future] | None = None
+        self.ahead_cpu_s = 0.0  # the worker's CPU time for the last plan's frame (0 when made in the plan)
+
+    def frame_work(self, frame: Frame) -> FrameWork:
+        """The decision frame's depth points (deprojected once for all), depth evidence and map parts."""
+        t0 = time.thread_time()
+        g = self.gate
+        grid = depth_points_grid(frame, g.T_base_cam, g.config.pixel_stride)
+        part = self.local_map.frame_part(frame, grid[0], eager=True)
+        state = None if part is None else self.local_map.applied(part)
+        observed = self.observed.frame_part(frame, grid) if self.observing else None
+        observed_state = None if observed is None else self.observed.applied(observed)
+        return FrameWork(grid, g.depth_obstacles(grid[0]), part, state, observed, observed_state,
+                         time.thread_time() - t0)
+
+    def prepare(self, frame: Frame) -> None:
+        """Start `frame_work(frame)` on the gate's worker thread (while the networks decide on `frame`); a `plan` on
+        the same frame joins it. It reads no map, so a frame whose plan never comes changes nothing."""
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="gate-ahead")
+        self._ahead = (frame, self._pool.submit(self.frame_work, frame))
+
+    def _work_for(self, frame: Frame) -> FrameWork:
+        ahead, self._ahead = self._ahead, None
+        if ahead is not None and ahead[0] is frame:
+            work = ahead[1].result()  # its error, if any, raises here, as if made in the plan
+            self.ahead_cpu_s = work.cpu_s
+            return work
+        self.ahead_cpu_s = 0.0
+        return self.frame_work(frame)
+
+    def close(self) -> None:
+        """Stop the gate's worker thread (after the work queued on it)."""
+        self._ahead = None
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
 
     def _add_moving_frame(self, pose_of: Callable[[Frame], Frame]) -> Callable[[Frame], None]:
         def add(frame: Frame) -> None:
@@ -103,21 +162,20 @@ class Driver:
     def plan(self, turn_rad: float, forward_m: float, frame: Frame) -> tuple[float, float, list[str]]:
         """Gate the whole action on the decision's frame: (allowed turn, allowed forward, reasons)."""
         reasons = []
-        # deprojected once for the local map, the gate and the observed floor
-        grid = depth_points_grid(frame, self.gate.T_base_cam, self.gate.config.pixel_stride)
-        depth_base = grid[0]
-        self.local_map.add(frame, depth_base)
+        work = self._work_for(frame)  # made ahead by `prepare`, or now
+        if work.local_map is not None and not self.local_map.commit(work.local_state):
+            self.local_map.apply(work.local_map)  # the map changed since the work was made: once more on it
         try:
             lidar = self.lidar_points()
         except LidarError as exc:
             return 0.0, 0.0, [f"motion refused: {exc}"]
-        ev = self.gate.evidence(frame, self.memory_points(), frame.T_world_base, lidar, depth_base,
-                                forward_m=forward_m)
+        ev = self.gate.evidence(frame, self.memory_points(), frame.T_world_base, lidar, work.grid[0],
+                                forward_m=forward_m, depth_xy=work.depth_xy)
         turn = self.gate.check_turn(turn_rad, frame, evidence=ev)
         if turn.reason:
             reasons.append(turn.reason)
-        if self.observing and frame.T_world_base is not None:
-            self.observed.add(frame, grid)
+        if self.observing and work.observed is not None and not self.observed.commit(work.observed_state):
+            self.observed.apply(work.observed)
         if self.observing and abs(turn.allowed) > 1e-9 and frame.T_world_base is not None:
             unseen = check_turn_observed(self.gate, turn.allowed, self.observed, frame.T_world_base)
             if unseen.reason:
@@ -148,10 +206,11 @@ class Driver:
                     reasons.append("forward refused: no frame after the turn")
                     forward = 0.0
                 else:
-                    self.local_map.add(fresh)
+                    depth_base = depth_points_grid(fresh, self.gate.T_base_cam, self.gate.config.pixel_stride)[0]
+                    self.local_map.add(fresh, depth_base)  # deprojected once for the map and the gate
                     try:
                         ev = self.gate.evidence(fresh, self.memory_points(), fresh.T_world_base, self.lidar_points(),
-                                                forward_m=forward)
+                                                depth_base, forward_m=forward)
                         again = self.gate.check_forward(forward, fresh, evidence=ev)
                     except LidarError as exc:
                         again = GateDecision("forward", forward, 0.0, None, f"forward refused: {exc}")

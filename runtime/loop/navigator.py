@@ -162,7 +162,7 @@ class Navigator:
         self._result: EpisodeResult | None = None
         # per step, the control thread's CPU time (ms): decide (a remote run: encode glue, the wait, the reply's
         # decode), gate, record and the whole step (not the frame read before it); other threads (readers, Zenoh, the
-        # monitor) are not in it
+        # monitor) are not in it, except `gate_ahead`: the gate's worker thread's on the step's frame
         self.cpu_ms: list[dict[str, float]] = []
         self._cpu: dict[str, float] = {}
         self._rest_since_s: float | None = None
@@ -230,6 +230,7 @@ class Navigator:
         """Decide and act on one frame."""
         t0 = time.perf_counter()
         timer = self.timer
+        self.driver.prepare(frame)  # the gate's work on this frame, on its worker while the networks decide
         cpu = self._cpu = {"decide": -time.thread_time()}  # this thread's CPU per part (ms), into `cpu_ms`
         decided = self.provider.decide(frame, self.instruction, index, timer)
         cpu["decide"] += time.thread_time()
@@ -256,6 +257,7 @@ class Navigator:
             with timer.stage("safety_gate"):
                 plan = self.driver.plan(float(action.turn_rad), float(action.forward_m), frame)
             cpu["gate"] += time.thread_time()
+            cpu["gate_ahead"] = self.driver.ahead_cpu_s  # the gate's worker thread, on this frame
             with timer.stage("motion"):
                 self.driver.execute(plan, record)
             if self.dry_run:
@@ -291,6 +293,7 @@ class Navigator:
         try:
             self._episode(result, max_steps, stop_on_action)
         finally:
+            self.driver.close()
             self.close_views()  # the queued ROS views go into the recording before it is closed, on error too
         return result
 

@@ -90,12 +90,16 @@ class ObstacleGate:
 
     def evidence(self, frame: Frame | None, memory_points_world: np.ndarray | None = None,
                  T_world_base: np.ndarray | None = None, lidar_points_base: np.ndarray | None = None,
-                 depth_base: np.ndarray | None = None, forward_m: float | None = None) -> Evidence:
+                 depth_base: np.ndarray | None = None, forward_m: float | None = None,
+                 depth_xy: np.ndarray | None = None) -> Evidence:
         """Obstacle points around the robot now, from `frame`'s depth, the memory (world points) and the lidar.
         `depth_base`: `depth_points_base(frame)` where the caller made it already. `forward_m`: the longest forward
         these points will be checked for; memory points farther from the base than any check of a turn or of that
-        forward can reach (`reach_radius_m`) are left out before the transform (a memory holds up to 1e6)."""
-        if depth_base is not None:
+        forward can reach (`reach_radius_m`) are left out before the transform (a memory holds up to 1e6).
+        `depth_xy`: `depth_obstacles(depth_base)` where the caller made it already (ahead, on another thread)."""
+        if depth_xy is not None:
+            depth = None
+        elif depth_base is not None:
             depth = depth_base
         else:
             depth = self.depth_points_base(frame) if frame is not None else np.zeros((0, 3))
@@ -107,7 +111,13 @@ class ObstacleGate:
                 pts = pts[_within(pts, np.asarray(T_world_base)[:3, 3], self.reach_radius_m(forward_m))]
             memory = pts.astype(np.float64) @ T_base_world[:3, :3].T + T_base_world[:3, 3]
         lidar = np.zeros((0, 3)) if lidar_points_base is None else np.asarray(lidar_points_base, dtype=np.float64)
-        return Evidence(self._obstacles(depth), self._obstacles(memory), self._obstacles(lidar.reshape(-1, 3)))
+        depth_xy = self._obstacles(depth) if depth_xy is None else depth_xy
+        return Evidence(depth_xy, self._obstacles(memory), self._obstacles(lidar.reshape(-1, 3)))
+
+    def depth_obstacles(self, depth_base: np.ndarray) -> np.ndarray:
+        """`Evidence.depth` of base-frame depth points: (x, y) of those between the floor clearance and the body's
+        height, outside the body now."""
+        return self._obstacles(depth_base)
 
     def reach_radius_m(self, forward_m: float) -> float:
         """The farthest (3D) any check reaches from the base origin: the turn's swept circle or the corner of the

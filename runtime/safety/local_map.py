@@ -19,6 +19,7 @@ an object seen on the way in after a second or two of driving, just when it is b
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -54,6 +55,37 @@ def _merge(keys: np.ndarray, seen_s: np.ndarray, new: np.ndarray, stamp_s: float
     return np.insert(keys, at[fresh], new[fresh]), np.insert(seen_s, at[fresh], stamp_s)
 
 
+def _nearest_depth(depth_m: np.ndarray) -> np.ndarray:
+    """The nearest valid depth in a 5x5 window around each pixel (inf: none): a thin post's voxel that projects a
+    pixel beside the post onto the wall behind it is not taken as seen through. Beyond the image's edge is unknown,
+    like a hole (OpenCV's default border for erode is FLT_MAX, a finite depth: holes along a Kinect's edge would clear
+    what they hide)."""
+    depth = np.where(depth_m > 0, depth_m, np.float32(np.inf)).astype(np.float32)
+    return cv2.erode(depth, np.ones((5, 5), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=np.inf)
+
+
+@dataclass(frozen=True)
+class MapFrame:
+    """One frame's contribution to a `LocalObstacleMap` (`frame_part`): its packed voxel keys (sorted, unique), its
+    capture time and pose, and where made ahead, its see-through depth image (`_nearest_depth`)."""
+
+    frame: Frame
+    stamp_s: float
+    T_world_base: np.ndarray
+    new: np.ndarray
+    nearest_m: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class MapState:
+    """A `LocalObstacleMap`'s contents after one more frame (`applied`), and the map's version it was made from."""
+
+    version: int
+    keys: np.ndarray
+    seen_s: np.ndarray
+    newest_s: float
+
+
 class LocalObstacleMap:
     """World-frame obstacle voxels seen in the last `keep_s` seconds within `radius_m` of the robot."""
 
@@ -65,6 +97,7 @@ class LocalObstacleMap:
         self._keys = np.zeros(0, np.int64)  # packed voxel index, sorted and unique
         self._seen_s = np.zeros(0, np.float64)  # capture time each voxel was last seen
         self._newest_s = -math.inf
+        self.version = 0  # one more at every change (`commit`)
 
     def __len__(self) -> int:
         return int(self._keys.size)
@@ -73,8 +106,16 @@ class LocalObstacleMap:
         """Add `frame`'s obstacle points (it needs `T_world_base`); returns how many voxels it showed.
         `depth_base`: the frame's depth points in the base frame where the caller has them (`depth_points_base`
         with this map's `T_base_cam` and stride), so the gate and the map deproject a frame once."""
+        part = self.frame_part(frame, depth_base)
+        return 0 if part is None else self.apply(part)
+
+    def frame_part(self, frame: Frame, depth_base: np.ndarray | None = None,
+                   eager: bool = False) -> MapFrame | None:
+        """What `frame` brings to the map, from the frame alone (None without a pose or a finite stamp): it reads
+        no kept voxel, so it can be made on another thread ahead of the `apply` that changes the map. `eager`: make
+        the see-through test's depth image now too (otherwise `apply` makes it when a kept voxel needs it)."""
         if frame.T_world_base is None or not math.isfinite(frame.stamp_s):
-            return 0
+            return None
         pts = depth_base if depth_base is not None else depth_points_base(frame, self.T_base_cam,
                                                                           self.config.pixel_stride)
         keep = (pts[:, 2] > self.config.floor_clearance_m) & (pts[:, 2] < self.footprint.height_m)
@@ -82,22 +123,43 @@ class LocalObstacleMap:
         T = np.asarray(frame.T_world_base, dtype=np.float64)
         world = pts[keep] @ T[:3, :3].T + T[:3, 3]
         new = np.unique(_pack(np.floor(world / self.voxel_m)))
-        stamp = float(frame.stamp_s)
-        self._newest_s = max(self._newest_s, stamp)
-        if self._keys.size:
-            see_through = self._seen_through(frame, T)
-            self._keys, self._seen_s = self._keys[~see_through], self._seen_s[~see_through]
-        keys, seen = _merge(self._keys, self._seen_s, new, stamp)
-        live = seen >= self._newest_s - self.keep_s
+        return MapFrame(frame, float(frame.stamp_s), T, new, _nearest_depth(frame.depth_m) if eager else None)
+
+    def apply(self, part: MapFrame) -> int:
+        """Change the map by one frame's `frame_part`: clear what it sees through, add its voxels, drop the old and
+        the far ones; returns how many voxels it showed. Parts must be applied in the order of their frames."""
+        self.commit(self.applied(part))
+        return int(part.new.size)
+
+    def applied(self, part: MapFrame) -> MapState:
+        """The map `apply(part)` would make, without changing this one (so it can be made on another thread while
+        nothing else changes the map, and `commit`ted later)."""
+        version, keys, seen_s, newest_s = self.version, self._keys, self._seen_s, self._newest_s
+        stamp, T, new = part.stamp_s, part.T_world_base, part.new
+        newest_s = max(newest_s, stamp)
+        if keys.size:
+            see_through = self._seen_through(part, keys)
+            keys, seen_s = keys[~see_through], seen_s[~see_through]
+        keys, seen = _merge(keys, seen_s, new, stamp)
+        live = seen >= newest_s - self.keep_s
         centres = (_unpack(keys) + 0.5) * self.voxel_m
         live &= np.hypot(centres[:, 0] - T[0, 3], centres[:, 1] - T[1, 3]) <= self.radius_m
-        self._keys, self._seen_s = keys[live], seen[live]
-        return int(new.size)
+        return MapState(version, keys[live], seen[live], newest_s)
 
-    def _seen_through(self, frame: Frame, T_world_base: np.ndarray) -> np.ndarray:
-        """Mask of kept voxels that `frame` shows free space at: in the image, in front of its valid depth."""
-        T_cam_world = np.linalg.inv(T_world_base @ self.T_base_cam)
-        p = self.points_world().astype(np.float64) @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
+    def commit(self, state: MapState) -> bool:
+        """Make `state` (from `applied`) the map's; False (nothing changed) when the map changed since it was made."""
+        if state.version != self.version:
+            return False
+        self._keys, self._seen_s, self._newest_s = state.keys, state.seen_s, state.newest_s
+        self.version += 1  # after the arrays: a reader that saw the old version sees its arrays or a new version
+        return True
+
+    def _seen_through(self, part: MapFrame, keys: np.ndarray) -> np.ndarray:
+        """Mask of the voxels `keys` that the part's frame shows free space at: in the image, in front of its valid
+        depth."""
+        frame = part.frame
+        T_cam_world = np.linalg.inv(part.T_world_base @ self.T_base_cam)
+        p = self._centres(keys).astype(np.float64) @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
         z = p[:, 2]
         out = np.zeros(len(p), bool)
         front = z > 0.05
@@ -109,11 +171,7 @@ class LocalObstacleMap:
         inside = front & (u >= 0) & (u < frame.width) & (v >= 0) & (v < frame.height)
         if not inside.any():
             return out
-        # the nearest valid depth in a 5x5 window: a thin post's voxel that projects a pixel beside the post onto the
-        # wall behind it is not taken as seen through. Beyond the image's edge is unknown, like a hole (OpenCV's
-        # default border for erode is FLT_MAX, a finite depth: holes along a Kinect's edge would clear what they hide)
-        depth = np.where(frame.depth_m > 0, frame.depth_m, np.float32(np.inf)).astype(np.float32)
-        nearest = cv2.erode(depth, np.ones((5, 5), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=np.inf)
+        nearest = part.nearest_m if part.nearest_m is not None else _nearest_depth(frame.depth_m)
         measured = nearest[v[inside], u[inside]].astype(np.float64)
         zi = z[inside]
         finite = np.isfinite(measured)  # a hole (inf) shows nothing: never free space
@@ -124,4 +182,7 @@ class LocalObstacleMap:
 
     def points_world(self) -> np.ndarray:
         """The centres of all kept voxels, Nx3 world frame."""
-        return ((_unpack(self._keys) + 0.5) * self.voxel_m).astype(np.float32)
+        return self._centres(self._keys)
+
+    def _centres(self, keys: np.ndarray) -> np.ndarray:
+        return ((_unpack(keys) + 0.5) * self.voxel_m).astype(np.float32)

@@ -42,26 +42,58 @@ class ObservedFloor:
     def __init__(self, gate: ObstacleGate, cell_m: float = 0.1, radius_m: float = 5.0) -> None:
         self.gate, self.cell_m, self.radius_m = gate, cell_m, radius_m
         self._keys = np.zeros(0, np.int64)
+        self.version = 0  # one more at every change (`commit`)
 
     def __len__(self) -> int:
         return int(self._keys.size)
 
     def _merge(self, xy_world: np.ndarray, centre_xy: np.ndarray) -> None:
-        keys = np.unique(_pack(np.floor(xy_world / self.cell_m)))
-        at = np.searchsorted(self._keys, keys)  # two sorted arrays: their union by a search and an insert, O(n)
-        found = at < self._keys.size
-        found[found] = self._keys[at[found]] == keys[found]
-        merged = np.insert(self._keys, at[~found], keys[~found])
+        """The cells of world (x, y) points into the map; cells farther than `radius_m` from `centre_xy` are
+        dropped."""
+        self._merge_keys(self._keys_of(xy_world), centre_xy)
+
+    def _keys_of(self, xy_world: np.ndarray) -> np.ndarray:
+        return np.unique(_pack(np.floor(xy_world / self.cell_m)))
+
+    def _merge_keys(self, keys: np.ndarray, centre_xy: np.ndarray) -> None:
+        """Sorted unique cell `keys` into the map; cells farther than `radius_m` from `centre_xy` are dropped."""
+        self.commit(self.applied((keys, centre_xy)))
+
+    def applied(self, part: tuple[np.ndarray, np.ndarray]) -> tuple[int, np.ndarray]:
+        """(this map's version, the cells `apply(part)` would make), without changing the map (so it can be made on
+        another thread while nothing else changes it, and `commit`ted later)."""
+        version, kept = self.version, self._keys
+        keys, centre_xy = part
+        at = np.searchsorted(kept, keys)  # two sorted arrays: their union by a search and an insert, O(n)
+        found = at < kept.size
+        found[found] = kept[at[found]] == keys[found]
+        merged = np.insert(kept, at[~found], keys[~found])
         cells = np.stack([(merged >> 32) - _OFFSET, (merged & 0xFFFFFFFF) - _OFFSET], axis=1)
         centres = (cells + 0.5) * self.cell_m
-        self._keys = merged[np.hypot(*(centres - centre_xy).T) <= self.radius_m]
+        return version, merged[np.hypot(*(centres - centre_xy).T) <= self.radius_m]
+
+    def commit(self, state: tuple[int, np.ndarray]) -> bool:
+        """Make `state` (from `applied`) the map's; False (nothing changed) when the map changed since."""
+        if state[0] != self.version:
+            return False
+        self._keys = state[1]
+        self.version += 1
+        return True
 
     def add(self, frame: Frame, depth_grid: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """The cells `frame`'s depth points fall in (it needs `T_world_base`), and the body's cells at its pose.
         `depth_grid`: `depth_points_grid(frame)` at the gate's stride where the caller made it (every other of its
         points in each direction are this map's, so the frame is not deprojected again)."""
+        part = self.frame_part(frame, depth_grid)
+        if part is not None:
+            self.apply(part)
+
+    def frame_part(self, frame: Frame, depth_grid: tuple[np.ndarray, np.ndarray] | None = None,
+                   ) -> tuple[np.ndarray, np.ndarray] | None:
+        """What `add` puts in, from the frame alone (no map state, so made on another thread ahead of `apply`):
+        (sorted unique cell keys, the robot's world (x, y)); None without a pose."""
         if frame.T_world_base is None:
-            return
+            return None
         g = self.gate
         if depth_grid is not None:
             pts = coarser_points(*depth_grid, 2)
@@ -70,7 +102,12 @@ class ObservedFloor:
         pts = pts[(pts[:, 2] < g.footprint.height_m) & (np.hypot(pts[:, 0], pts[:, 1]) <= self.radius_m)]
         T = np.asarray(frame.T_world_base, dtype=np.float64)
         world = pts[:, :2] @ T[:2, :2].T + T[:2, 3]
-        self._merge(np.concatenate([world, self._body_world(T)]), T[:2, 3])
+        xy = np.concatenate([world, self._body_world(T)])
+        return self._keys_of(xy), T[:2, 3]
+
+    def apply(self, part: tuple[np.ndarray, np.ndarray]) -> None:
+        """One frame's `frame_part` into the map (in the order of the frames)."""
+        self._merge_keys(*part)
 
     def _body_world(self, T_world_base: np.ndarray) -> np.ndarray:
         body = _body_samples(self.gate, 0.0)
