@@ -281,9 +281,11 @@ def run_from_args(args: argparse.Namespace, mode: str, stop_on_action: bool = Tr
                 run = RunFolder(args.runs_dir, name=mode)  # once the source is open: a failed start leaves no folder
                 recorder = None
                 if not args.no_record:
+                    from runtime.sources.mcap_background import BackgroundMcapWriter
                     from runtime.sources.mcap_recording import McapWriter
 
-                    recorder = McapWriter(run.recording, T_base_cam=T_base_cam)
+                    # written on its own thread: a step hands its writes over and never waits for the disk
+                    recorder = BackgroundMcapWriter(McapWriter(run.recording, T_base_cam=T_base_cam))
                     stack.callback(recorder.close)
                 gate = ObstacleGate(T_base_cam, robot.body, robot.safety, MOVE_STEP_M, TURN_STEP_RAD)
                 monitor = None

@@ -94,11 +94,12 @@ class McapWriter:
         with self._lock:
             self._w.add_message(self._channel(topic, schema), log_time=ns, data=data, publish_time=ns)
 
-    def write_json(self, topic: str, stamp_s: float, record: dict) -> None:
-        """Log a JSON object on `topic` at `stamp_s` (motion commands, base feedback, loop events)."""
+    def write_json(self, topic: str, stamp_s: float, record: dict | bytes) -> None:
+        """Log a JSON object (or its encoding) on `topic` at `stamp_s` (motion commands, base feedback, loop events)."""
         if self._closed:
             raise RecordingError(f"{self.path}: writer is closed")
-        self._put(topic, None, to_ns(stamp_s), json.dumps(record, default=_json_default).encode())
+        data = record if isinstance(record, bytes) else json.dumps(record, default=_json_default).encode()
+        self._put(topic, None, to_ns(stamp_s), data)
 
     def write_cdr(self, topic: str, schema_name: str, schema_text: str, stamp_ns: int, data: bytes) -> None:
         """Log a CDR-encoded ROS 2 message of a schema beyond ros2_msgs' (tf, clouds, markers: `ros_views`)."""
