@@ -187,10 +187,12 @@ def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path |
         source = stack.enter_context(ReadAhead(open_recording(FIXTURE), prepare=prepare))
         recorder = None
         if variant in RECORDING:
+            from runtime.sources.mcap_background import BackgroundMcapWriter
             from runtime.sources.mcap_recording import McapWriter
 
             folder = Path(stack.enter_context(tempfile.TemporaryDirectory(dir=workdir)))
-            recorder = McapWriter(folder / "recording.mcap", T_base_cam=robot.extrinsic.T_base_cam())
+            recorder = BackgroundMcapWriter(McapWriter(folder / "recording.mcap",
+                                                       T_base_cam=robot.extrinsic.T_base_cam()))
             stack.callback(recorder.close)
         gate = ObstacleGate(robot.extrinsic.T_base_cam(), step_m=0.25)
         base = monitor = pose_of = None
@@ -250,6 +252,11 @@ def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path |
         "gate_cpu_ms_p95": _pct([c["gate"] for c in nav.cpu_ms[1:] if "gate" in c], 95),
         "record_cpu_ms_p50": _pct([c["record"] for c in nav.cpu_ms[1:] if "record" in c], 50),
         "record_cpu_ms_p95": _pct([c["record"] for c in nav.cpu_ms[1:] if "record" in c], 95),
+        # off the control thread: the gate's worker on each gated frame, the recorder's writer thread per step
+        "gate_ahead_cpu_ms_p50": _pct([c["gate_ahead"] for c in nav.cpu_ms[1:] if "gate_ahead" in c], 50),
+        "gate_ahead_cpu_ms_p95": _pct([c["gate_ahead"] for c in nav.cpu_ms[1:] if "gate_ahead" in c], 95),
+        **({"recorder_thread_cpu_ms_per_step": recorder.write_cpu_s * 1e3 / (steps + 1),
+            "recorder_dropped": sum(recorder.dropped.values())} if recorder is not None else {}),
     }
 
 
@@ -302,8 +309,11 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['overhead_ms_p50']:.1f} (p95 {r['overhead_ms_p95']:.1f}) ms ({r['overhead_share_p50']:.1%}) "
                   f"[{time.perf_counter() - t0:.0f} s]", flush=True)
             if r["gate_cpu_ms_p50"]:
-                print(f"  gate CPU p50 {r['gate_cpu_ms_p50']:.2f} (p95 {r['gate_cpu_ms_p95']:.2f}) ms, recorder CPU "
-                      f"p50 {r['record_cpu_ms_p50']:.2f} (p95 {r['record_cpu_ms_p95']:.2f}) ms", flush=True)
+                print(f"  gate CPU p50 {r['gate_cpu_ms_p50']:.2f} (p95 {r['gate_cpu_ms_p95']:.2f}) ms (its worker "
+                      f"ahead p50 {r['gate_ahead_cpu_ms_p50']:.2f}), recorder CPU p50 {r['record_cpu_ms_p50']:.2f} "
+                      f"(p95 {r['record_cpu_ms_p95']:.2f}) ms (its thread "
+                      f"{r.get('recorder_thread_cpu_ms_per_step', 0.0):.2f} per step, {r.get('recorder_dropped', 0)} "
+                      "dropped)", flush=True)
             if "motions" in r:
                 print(f"  monitored motions {r['motions']} ({r['monitor_stops']} monitor stops), motion p50 "
                       f"{r['motion_ms_p50']:.0f} ms, monitor thread CPU p50 {r['monitor_cpu_ms_p50']:.1f} (p95 "
