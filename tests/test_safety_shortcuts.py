@@ -110,3 +110,14 @@ def test_memory_points_beyond_every_check_are_left_out_without_changing_a_decisi
         a, b = gate.check_turn(turn, None, evidence=full), gate.check_turn(turn, None, evidence=cut)
         assert (a.allowed, a.reason) == (b.allowed, b.reason), trial
     assert changed_by_memory > 10  # the memory points did decide some of these
+
+
+def test_unobserved_by_binary_search_answers_as_isin_did() -> None:
+    robot = load_robot_config("sim")
+    floor = ObservedFloor(ObstacleGate(robot.extrinsic.T_base_cam()))
+    rng = np.random.default_rng(1)
+    for trial in range(50):
+        floor._keys = np.unique(_pack(rng.integers(-40, 40, (int(rng.integers(0, 400)), 2))))
+        xy = rng.uniform(-4.5, 4.5, (int(rng.integers(0, 300)), 2))
+        want = ~np.isin(_pack(np.floor(xy / floor.cell_m)), floor._keys)
+        np.testing.assert_array_equal(floor.unobserved(xy), want, err_msg=f"trial {trial}")

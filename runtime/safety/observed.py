@@ -114,9 +114,13 @@ class ObservedFloor:
         return body @ T_world_base[:2, :2].T + T_world_base[:2, 3]
 
     def unobserved(self, xy_world: np.ndarray) -> np.ndarray:
-        """Mask of world (x, y) points whose cell no frame has shown."""
+        """Mask of world (x, y) points whose cell no frame has shown. The kept keys are sorted: a binary search
+        each (a turn check asks this for every sample heading: `np.isin` sorted both sides every time)."""
         keys = _pack(np.floor(np.asarray(xy_world) / self.cell_m))
-        return ~np.isin(keys, self._keys)
+        at = np.searchsorted(self._keys, keys)
+        found = at < self._keys.size
+        found[found] = self._keys[at[found]] == keys[found]
+        return ~found
 
 
 def _body_samples(gate: ObstacleGate, margin_m: float) -> np.ndarray:
