@@ -8,7 +8,14 @@ from pathlib import Path
 import numpy as np
 
 from runtime.config.robot import load_robot_config
-from runtime.safety.gate import ObstacleGate, coarser_points, depth_points_base, depth_points_grid
+from runtime.safety.gate import (
+    TURN_SAMPLE_RAD,
+    ObstacleGate,
+    coarser_points,
+    depth_points_base,
+    depth_points_grid,
+    shortened_turn,
+)
 from runtime.safety.local_map import _merge
 from runtime.safety.observed import ObservedFloor, _pack
 from runtime.sources import open_recording
@@ -121,3 +128,50 @@ def test_unobserved_by_binary_search_answers_as_isin_did() -> None:
         xy = rng.uniform(-4.5, 4.5, (int(rng.integers(0, 300)), 2))
         want = ~np.isin(_pack(np.floor(xy / floor.cell_m)), floor._keys)
         np.testing.assert_array_equal(floor.unobserved(xy), want, err_msg=f"trial {trial}")
+
+
+def _looped_blocked_at(gate: ObstacleGate, angle_rad: float, ev) -> float | None:
+    """The turn check's former loop: one heading at a time, the first whose turned body holds enough evidence."""
+    import math
+
+    c, m = gate.config, gate.config.side_margin_m
+    n = max(1, math.ceil(abs(angle_rad) / TURN_SAMPLE_RAD))
+    for phi in np.linspace(0.0, angle_rad, n + 1)[1:]:
+        co, si = math.cos(phi), math.sin(phi)
+        counts = []
+        for xy in (ev.depth, ev.memory, ev.lidar):
+            rotated = np.stack([co * xy[:, 0] + si * xy[:, 1], -si * xy[:, 0] + co * xy[:, 1]], axis=1)
+            counts.append(int(gate.footprint.inside(rotated, m).sum()))
+        if counts[0] >= c.min_depth_points or counts[1] >= c.min_memory_points or counts[2] >= c.min_lidar_points:
+            return float(phi)
+    return None
+
+
+def test_turn_check_of_all_headings_at_once_stops_where_the_loop_did() -> None:
+    import math
+
+    from runtime.safety.gate import Evidence
+
+    robot = load_robot_config("sim")
+    gate = ObstacleGate(robot.extrinsic.T_base_cam(), robot.body, robot.safety, turn_step_rad=math.radians(15))
+    f = gate.footprint
+    r = math.hypot(max(f.front_m, f.rear_m) + 0.05, max(f.left_m, f.right_m) + 0.05)
+    rng = np.random.default_rng(2)
+    blocked = 0
+    for trial in range(120):
+        def ring(k: int):
+            a, d = rng.uniform(-math.pi, math.pi, k), rng.uniform(0.6 * r, 1.2 * r, k)
+            xy = np.stack([d * np.cos(a), d * np.sin(a)], axis=1)
+            return xy[~f.inside(xy)]  # the gate's evidence is outside the body now
+        ev = Evidence(ring(int(rng.integers(0, 60))), ring(int(rng.integers(0, 6))), ring(int(rng.integers(0, 6))))
+        angle = float(rng.uniform(-math.pi, math.pi))
+        want = _looped_blocked_at(gate, angle, ev)
+        got = gate.check_turn(angle, None, evidence=ev)
+        if want is None:
+            assert got.allowed == angle and not got.reason, f"trial {trial}"
+            continue
+        blocked += 1
+        allowed, what = shortened_turn(angle, want, gate.turn_step_rad)
+        assert got.allowed == allowed and got.reason.endswith(what), f"trial {trial}"
+        assert f"at {math.degrees(want):+.0f} deg" in got.reason, f"trial {trial}"
+    assert 20 < blocked < 110  # both kinds of turn were tried

@@ -136,13 +136,6 @@ class ObstacleGate:
         xy = pts[keep, :2]
         return xy[~self.footprint.inside(xy)]
 
-    def _occupied(self, ev: Evidence, depth_mask: np.ndarray, memory_mask: np.ndarray) -> bool:
-        c = self.config
-        return int(depth_mask.sum()) >= c.min_depth_points or int(memory_mask.sum()) >= c.min_memory_points
-
-    def _occupied_lidar(self, lidar_mask: np.ndarray) -> bool:
-        return int(lidar_mask.sum()) >= self.config.min_lidar_points
-
     # --- the turn ------------------------------------------------------------------------------------------------
     def check_turn(self, angle_rad: float, frame: Frame | None, memory_points_world: np.ndarray | None = None,
                    T_world_base: np.ndarray | None = None, evidence: Evidence | None = None) -> GateDecision:
@@ -160,22 +153,25 @@ class ObstacleGate:
                 and len(near_l) < c.min_lidar_points):
             return GateDecision("turn", angle_rad, angle_rad, None, "")
         n = max(1, math.ceil(abs(angle_rad) / TURN_SAMPLE_RAD))
-        blocked_at = None
-        for phi in np.linspace(0.0, angle_rad, n + 1)[1:]:
-            if (self._occupied(ev, self._inside_at(near_d, phi), self._inside_at(near_m, phi))
-                    or self._occupied_lidar(self._inside_at(near_l, phi))):
-                blocked_at = float(phi)
-                break
+        phis = np.linspace(0.0, angle_rad, n + 1)[1:]
+        occupied = ((self._inside_at(near_d, phis).sum(axis=1) >= c.min_depth_points)
+                    | (self._inside_at(near_m, phis).sum(axis=1) >= c.min_memory_points)
+                    | (self._inside_at(near_l, phis).sum(axis=1) >= c.min_lidar_points))
+        blocked_at = float(phis[np.argmax(occupied)]) if occupied.any() else None
         if blocked_at is None:
             return GateDecision("turn", angle_rad, angle_rad, None, "")
         allowed, what = shortened_turn(angle_rad, blocked_at, self.turn_step_rad)
         why = f"obstacle inside the turn's swept circle (r {r:.2f} m) at {math.degrees(blocked_at):+.0f} deg: {what}"
         return GateDecision("turn", angle_rad, allowed, None, why)
 
-    def _inside_at(self, xy: np.ndarray, phi: float) -> np.ndarray:
-        c, s = math.cos(phi), math.sin(phi)
-        rotated = np.stack([c * xy[:, 0] + s * xy[:, 1], -s * xy[:, 0] + c * xy[:, 1]], axis=1)  # into the turned body
-        return self.footprint.inside(rotated, self.config.side_margin_m)
+    def _inside_at(self, xy: np.ndarray, phis: np.ndarray) -> np.ndarray:
+        """[len(phis), len(xy)] mask: which points are inside the grown body turned by each of `phis`. All headings
+        in one pass (each point's arithmetic as one heading at a time did it: the same products and sums)."""
+        c = np.array([math.cos(p) for p in phis])[:, None]
+        s = np.array([math.sin(p) for p in phis])[:, None]
+        x, y = xy[None, :, 0], xy[None, :, 1]
+        rotated = np.stack([(c * x + s * y).ravel(), (-s * x + c * y).ravel()], axis=1)  # into the turned body
+        return self.footprint.inside(rotated, self.config.side_margin_m).reshape(len(phis), len(xy))
 
     # --- the forward part ----------------------------------------------------------------------------------------
     def check_forward(self, distance_m: float, frame: Frame | None, memory_points_world: np.ndarray | None = None,
