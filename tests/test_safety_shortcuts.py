@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from runtime.config.robot import load_robot_config
 from runtime.safety.gate import (
@@ -147,10 +148,14 @@ def _looped_blocked_at(gate: ObstacleGate, angle_rad: float, ev) -> float | None
     return None
 
 
-def test_turn_check_of_all_headings_at_once_stops_where_the_loop_did() -> None:
+@pytest.mark.parametrize("block", [1 << 18, 150])  # one pass for all headings, or a few headings per pass
+def test_turn_check_of_all_headings_at_once_stops_where_the_loop_did(block, monkeypatch) -> None:
     import math
 
+    from runtime.safety import gate as gate_module
     from runtime.safety.gate import Evidence
+
+    monkeypatch.setattr(gate_module, "TURN_BLOCK", block)
 
     robot = load_robot_config("sim")
     gate = ObstacleGate(robot.extrinsic.T_base_cam(), robot.body, robot.safety, turn_step_rad=math.radians(15))

@@ -33,6 +33,7 @@ from runtime.safety.footprint import Footprint
 
 ROUNDING_SLACK_M = 0.005  # the bridge's distance tolerance absorbs depth quantisation
 TURN_SAMPLE_RAD = math.radians(2.0)
+TURN_BLOCK = 1 << 18  # point-headings tested in one pass of a turn check (a few MB of temporaries)
 REACH_SLACK_M = 0.05  # beyond float32 rounding of world points far from the origin
 
 
@@ -154,10 +155,17 @@ class ObstacleGate:
             return GateDecision("turn", angle_rad, angle_rad, None, "")
         n = max(1, math.ceil(abs(angle_rad) / TURN_SAMPLE_RAD))
         phis = np.linspace(0.0, angle_rad, n + 1)[1:]
-        occupied = ((self._inside_at(near_d, phis).sum(axis=1) >= c.min_depth_points)
-                    | (self._inside_at(near_m, phis).sum(axis=1) >= c.min_memory_points)
-                    | (self._inside_at(near_l, phis).sum(axis=1) >= c.min_lidar_points))
-        blocked_at = float(phis[np.argmax(occupied)]) if occupied.any() else None
+        blocked_at = None
+        # headings per pass: bounded memory
+        block = max(1, TURN_BLOCK // max(1, len(near_d) + len(near_m) + len(near_l)))
+        for lo in range(0, n, block):
+            some = phis[lo : lo + block]
+            occupied = ((self._inside_at(near_d, some).sum(axis=1) >= c.min_depth_points)
+                        | (self._inside_at(near_m, some).sum(axis=1) >= c.min_memory_points)
+                        | (self._inside_at(near_l, some).sum(axis=1) >= c.min_lidar_points))
+            if occupied.any():
+                blocked_at = float(some[np.argmax(occupied)])
+                break
         if blocked_at is None:
             return GateDecision("turn", angle_rad, angle_rad, None, "")
         allowed, what = shortened_turn(angle_rad, blocked_at, self.turn_step_rad)
