@@ -166,6 +166,7 @@ class Navigator:
         self.cpu_ms: list[dict[str, float]] = []
         self._cpu: dict[str, float] = {}
         self._rest_since_s: float | None = None
+        self._gated_last = True  # the last decision was gated: make the gate's work ahead on the next frame
         self.driver = Driver(gate, None if self.dry_run else base, monitor, self._memory_points, self._read_after,
                              pose_of)
 
@@ -230,7 +231,11 @@ class Navigator:
         """Decide and act on one frame."""
         t0 = time.perf_counter()
         timer = self.timer
-        self.driver.prepare(frame)  # the gate's work on this frame, on its worker while the networks decide
+        # the gate's work on this frame on its worker while the networks decide; after a step that was not gated
+        # (a stop) the plan makes it itself, so a policy that stops wastes no CPU on it
+        if self._gated_last:
+            self.driver.prepare(frame)
+        self._gated_last = False
         cpu = self._cpu = {"decide": -time.thread_time()}  # this thread's CPU per part (ms), into `cpu_ms`
         decided = self.provider.decide(frame, self.instruction, index, timer)
         cpu["decide"] += time.thread_time()
@@ -253,6 +258,7 @@ class Navigator:
             record.note = (f"LLM call exceeded its bound ({decided.policy.get('llm_ms', 0):.0f} ms); the decision was "
                            "discarded and the base held at rest")
         elif not action.stop:
+            self._gated_last = True
             cpu["gate"] = -time.thread_time()
             with timer.stage("safety_gate"):
                 plan = self.driver.plan(float(action.turn_rad), float(action.forward_m), frame)
