@@ -53,10 +53,23 @@ class FrameWork:
     grid: tuple[np.ndarray, np.ndarray]  # depth_points_grid at the gate's stride
     depth_xy: np.ndarray  # the gate's depth evidence
     local_map: MapFrame | None  # the frame's part of the local map (None: no pose)
-    local_state: MapState | None  # the local map with that part (committed if the map did not change since)
+    local_state: MapState | None  # the local map with that part (None: the map changed while it was made)
     observed: tuple[np.ndarray, np.ndarray] | None  # its part of the observed floor (None: not observing, no pose)
     observed_state: tuple[int, np.ndarray] | None  # the observed floor with it
     cpu_s: float  # the CPU time it took, on the thread that made it
+
+
+def _applied(kept: Any, part: Any) -> Any:
+    """`kept.applied(part)` (a local map or observed floor), or None when the map changed while it was made (a
+    monitor frame placed late): the plan then applies the part itself."""
+    version = kept.version
+    try:
+        state = kept.applied(part)
+    except Exception:
+        if kept.version != version:  # its arrays changed under it
+            return None
+        raise
+    return state if kept.version == version else None
 
 
 class Driver:
@@ -88,15 +101,15 @@ class Driver:
         g = self.gate
         grid = depth_points_grid(frame, g.T_base_cam, g.config.pixel_stride)
         part = self.local_map.frame_part(frame, grid[0], eager=True)
-        state = None if part is None else self.local_map.applied(part)
+        state = None if part is None else _applied(self.local_map, part)
         observed = self.observed.frame_part(frame, grid) if self.observing else None
-        observed_state = None if observed is None else self.observed.applied(observed)
+        observed_state = None if observed is None else _applied(self.observed, observed)
         return FrameWork(grid, g.depth_obstacles(grid[0]), part, state, observed, observed_state,
                          time.thread_time() - t0)
 
     def prepare(self, frame: Frame) -> None:
         """Start `frame_work(frame)` on the gate's worker thread (while the networks decide on `frame`); a `plan` on
-        the same frame joins it. It reads no map, so a frame whose plan never comes changes nothing."""
+        the same frame joins it. It changes no map, so a frame whose plan never comes changes nothing."""
         if self._pool is None:
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="gate-ahead")
         self._ahead = (frame, self._pool.submit(self.frame_work, frame))
@@ -163,7 +176,7 @@ class Driver:
         """Gate the whole action on the decision's frame: (allowed turn, allowed forward, reasons)."""
         reasons = []
         work = self._work_for(frame)  # made ahead by `prepare`, or now
-        if work.local_map is not None and not self.local_map.commit(work.local_state):
+        if work.local_map is not None and (work.local_state is None or not self.local_map.commit(work.local_state)):
             self.local_map.apply(work.local_map)  # the map changed since the work was made: once more on it
         try:
             lidar = self.lidar_points()
@@ -174,7 +187,8 @@ class Driver:
         turn = self.gate.check_turn(turn_rad, frame, evidence=ev)
         if turn.reason:
             reasons.append(turn.reason)
-        if self.observing and work.observed is not None and not self.observed.commit(work.observed_state):
+        if self.observing and work.observed is not None and (work.observed_state is None
+                                                             or not self.observed.commit(work.observed_state)):
             self.observed.apply(work.observed)
         if self.observing and abs(turn.allowed) > 1e-9 and frame.T_world_base is not None:
             unseen = check_turn_observed(self.gate, turn.allowed, self.observed, frame.T_world_base)
