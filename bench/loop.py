@@ -22,6 +22,9 @@ the gate's local map, as live) and may stop the base. The time the step waits fo
 motion, the reset after a monitor stop included) is subtracted like the networks' (`motion_ms_*`); what the monitor
 costs is what remains on the control path (its threads' start and join, the local map it fed, the status record)
 and its reader thread's CPU time per step (`monitor_cpu_ms_*`, off the control path, while the base drives).
+Two more threads work off the control path, as on a robot: the gate's worker makes the decision frame's part of the
+gate while the networks run (`gate_ahead_cpu_ms_*`, beside the control thread's `gate_cpu_ms_*`), and the recorder
+writes the MCAP on its own thread (`recorder_thread_cpu_ms_per_step`, `recorder_dropped`).
 Goals (`goals`, each the figure of the same key, at most): the `full` variant's overhead p95 <= 15 ms and
 its `safety_gate` stage (the gate with its local map) p95 <= 3 ms, per build. Two more answer whether making the CLIP
 input and the cell geometry ahead of the step (the "prepare ahead" chain) pays: `loaded` and `loaded_no_prepare` run
