@@ -162,10 +162,11 @@ class Navigator:
         self._result: EpisodeResult | None = None
         # per step, the control thread's CPU time (ms): decide (a remote run: encode glue, the wait, the reply's
         # decode), gate, record and the whole step (not the frame read before it); other threads (readers, Zenoh, the
-        # monitor) are not in it
+        # monitor) are not in it, except `gate_ahead`: the gate's worker thread's on the step's frame
         self.cpu_ms: list[dict[str, float]] = []
         self._cpu: dict[str, float] = {}
         self._rest_since_s: float | None = None
+        self._gated_last = True  # the last decision was gated: make the gate's work ahead on the next frame
         self.driver = Driver(gate, None if self.dry_run else base, monitor, self._memory_points, self._read_after,
                              pose_of)
 
@@ -230,6 +231,11 @@ class Navigator:
         """Decide and act on one frame."""
         t0 = time.perf_counter()
         timer = self.timer
+        # the gate's work on this frame on its worker while the networks decide; after a step that was not gated
+        # (a stop) the plan makes it itself, so a policy that stops wastes no CPU on it
+        if self._gated_last:
+            self.driver.prepare(frame)
+        self._gated_last = False
         cpu = self._cpu = {"decide": -time.thread_time()}  # this thread's CPU per part (ms), into `cpu_ms`
         decided = self.provider.decide(frame, self.instruction, index, timer)
         cpu["decide"] += time.thread_time()
@@ -252,10 +258,12 @@ class Navigator:
             record.note = (f"LLM call exceeded its bound ({decided.policy.get('llm_ms', 0):.0f} ms); the decision was "
                            "discarded and the base held at rest")
         elif not action.stop:
+            self._gated_last = True
             cpu["gate"] = -time.thread_time()
             with timer.stage("safety_gate"):
                 plan = self.driver.plan(float(action.turn_rad), float(action.forward_m), frame)
             cpu["gate"] += time.thread_time()
+            cpu["gate_ahead"] = self.driver.ahead_cpu_s  # the gate's worker thread, on this frame
             with timer.stage("motion"):
                 self.driver.execute(plan, record)
             if self.dry_run:
@@ -291,6 +299,7 @@ class Navigator:
         try:
             self._episode(result, max_steps, stop_on_action)
         finally:
+            self.driver.close()
             self.close_views()  # the queued ROS views go into the recording before it is closed, on error too
         return result
 

@@ -33,6 +33,7 @@ from runtime.safety.footprint import Footprint
 
 ROUNDING_SLACK_M = 0.005  # the bridge's distance tolerance absorbs depth quantisation
 TURN_SAMPLE_RAD = math.radians(2.0)
+TURN_BLOCK = 1 << 18  # point-headings tested in one pass of a turn check (a few MB of temporaries)
 REACH_SLACK_M = 0.05  # beyond float32 rounding of world points far from the origin
 
 
@@ -90,12 +91,16 @@ class ObstacleGate:
 
     def evidence(self, frame: Frame | None, memory_points_world: np.ndarray | None = None,
                  T_world_base: np.ndarray | None = None, lidar_points_base: np.ndarray | None = None,
-                 depth_base: np.ndarray | None = None, forward_m: float | None = None) -> Evidence:
+                 depth_base: np.ndarray | None = None, forward_m: float | None = None,
+                 depth_xy: np.ndarray | None = None) -> Evidence:
         """Obstacle points around the robot now, from `frame`'s depth, the memory (world points) and the lidar.
         `depth_base`: `depth_points_base(frame)` where the caller made it already. `forward_m`: the longest forward
         these points will be checked for; memory points farther from the base than any check of a turn or of that
-        forward can reach (`reach_radius_m`) are left out before the transform (a memory holds up to 1e6)."""
-        if depth_base is not None:
+        forward can reach (`reach_radius_m`) are left out before the transform (a memory holds up to 1e6).
+        `depth_xy`: `depth_obstacles(depth_base)` where the caller made it already (ahead, on another thread)."""
+        if depth_xy is not None:
+            depth = None
+        elif depth_base is not None:
             depth = depth_base
         else:
             depth = self.depth_points_base(frame) if frame is not None else np.zeros((0, 3))
@@ -107,7 +112,13 @@ class ObstacleGate:
                 pts = pts[_within(pts, np.asarray(T_world_base)[:3, 3], self.reach_radius_m(forward_m))]
             memory = pts.astype(np.float64) @ T_base_world[:3, :3].T + T_base_world[:3, 3]
         lidar = np.zeros((0, 3)) if lidar_points_base is None else np.asarray(lidar_points_base, dtype=np.float64)
-        return Evidence(self._obstacles(depth), self._obstacles(memory), self._obstacles(lidar.reshape(-1, 3)))
+        depth_xy = self._obstacles(depth) if depth_xy is None else depth_xy
+        return Evidence(depth_xy, self._obstacles(memory), self._obstacles(lidar.reshape(-1, 3)))
+
+    def depth_obstacles(self, depth_base: np.ndarray) -> np.ndarray:
+        """`Evidence.depth` of base-frame depth points: (x, y) of those between the floor clearance and the body's
+        height, outside the body now."""
+        return self._obstacles(depth_base)
 
     def reach_radius_m(self, forward_m: float) -> float:
         """The farthest (3D) any check reaches from the base origin: the turn's swept circle or the corner of the
@@ -126,13 +137,6 @@ class ObstacleGate:
         xy = pts[keep, :2]
         return xy[~self.footprint.inside(xy)]
 
-    def _occupied(self, ev: Evidence, depth_mask: np.ndarray, memory_mask: np.ndarray) -> bool:
-        c = self.config
-        return int(depth_mask.sum()) >= c.min_depth_points or int(memory_mask.sum()) >= c.min_memory_points
-
-    def _occupied_lidar(self, lidar_mask: np.ndarray) -> bool:
-        return int(lidar_mask.sum()) >= self.config.min_lidar_points
-
     # --- the turn ------------------------------------------------------------------------------------------------
     def check_turn(self, angle_rad: float, frame: Frame | None, memory_points_world: np.ndarray | None = None,
                    T_world_base: np.ndarray | None = None, evidence: Evidence | None = None) -> GateDecision:
@@ -150,27 +154,32 @@ class ObstacleGate:
                 and len(near_l) < c.min_lidar_points):
             return GateDecision("turn", angle_rad, angle_rad, None, "")
         n = max(1, math.ceil(abs(angle_rad) / TURN_SAMPLE_RAD))
+        phis = np.linspace(0.0, angle_rad, n + 1)[1:]
         blocked_at = None
-        for phi in np.linspace(0.0, angle_rad, n + 1)[1:]:
-            if (self._occupied(ev, self._inside_at(near_d, phi), self._inside_at(near_m, phi))
-                    or self._occupied_lidar(self._inside_at(near_l, phi))):
-                blocked_at = float(phi)
+        # headings per pass: bounded memory
+        block = max(1, TURN_BLOCK // max(1, len(near_d) + len(near_m) + len(near_l)))
+        for lo in range(0, n, block):
+            some = phis[lo : lo + block]
+            occupied = ((self._inside_at(near_d, some).sum(axis=1) >= c.min_depth_points)
+                        | (self._inside_at(near_m, some).sum(axis=1) >= c.min_memory_points)
+                        | (self._inside_at(near_l, some).sum(axis=1) >= c.min_lidar_points))
+            if occupied.any():
+                blocked_at = float(some[np.argmax(occupied)])
                 break
         if blocked_at is None:
             return GateDecision("turn", angle_rad, angle_rad, None, "")
-        safe = max(0.0, abs(blocked_at) - TURN_SAMPLE_RAD)
-        if self.turn_step_rad > 0:
-            safe = math.floor(safe / self.turn_step_rad + 1e-6) * self.turn_step_rad
-        allowed = math.copysign(min(safe, abs(angle_rad)), angle_rad) if safe > 0 else 0.0
-        what = (f"turn shortened {math.degrees(angle_rad):+.0f} -> {math.degrees(allowed):+.0f} deg" if allowed
-                else "turn refused")
+        allowed, what = shortened_turn(angle_rad, blocked_at, self.turn_step_rad)
         why = f"obstacle inside the turn's swept circle (r {r:.2f} m) at {math.degrees(blocked_at):+.0f} deg: {what}"
         return GateDecision("turn", angle_rad, allowed, None, why)
 
-    def _inside_at(self, xy: np.ndarray, phi: float) -> np.ndarray:
-        c, s = math.cos(phi), math.sin(phi)
-        rotated = np.stack([c * xy[:, 0] + s * xy[:, 1], -s * xy[:, 0] + c * xy[:, 1]], axis=1)  # into the turned body
-        return self.footprint.inside(rotated, self.config.side_margin_m)
+    def _inside_at(self, xy: np.ndarray, phis: np.ndarray) -> np.ndarray:
+        """[len(phis), len(xy)] mask: which points are inside the grown body turned by each of `phis`. All headings
+        in one pass (each point's arithmetic as one heading at a time did it: the same products and sums)."""
+        c = np.array([math.cos(p) for p in phis])[:, None]
+        s = np.array([math.sin(p) for p in phis])[:, None]
+        x, y = xy[None, :, 0], xy[None, :, 1]
+        rotated = np.stack([(c * x + s * y).ravel(), (-s * x + c * y).ravel()], axis=1)  # into the turned body
+        return self.footprint.inside(rotated, self.config.side_margin_m).reshape(len(phis), len(xy))
 
     # --- the forward part ----------------------------------------------------------------------------------------
     def check_forward(self, distance_m: float, frame: Frame | None, memory_points_world: np.ndarray | None = None,
@@ -215,6 +224,19 @@ class ObstacleGate:
         ahead = x - f.front_m
         inside = (ahead > -f.length_m) & (ahead <= reach_m) & (y <= f.left_m + m) & (y >= -f.right_m - m)
         return np.maximum(ahead[inside], 0.0)
+
+
+def shortened_turn(angle_rad: float, blocked_at_rad: float, turn_step_rad: float = 0.0) -> tuple[float, str]:
+    """A turn of `angle_rad` whose sample at `blocked_at_rad` is blocked: the turn allowed (the last sample before
+    it, rounded down to whole `turn_step_rad` when > 0; the sign of `angle_rad`, 0.0 when nothing is left) and what
+    happened to it ("turn shortened +90 -> +40 deg" or "turn refused"). Every turn check stops a turn so."""
+    safe = max(0.0, abs(blocked_at_rad) - TURN_SAMPLE_RAD)
+    if turn_step_rad > 0:
+        safe = math.floor(safe / turn_step_rad + 1e-6) * turn_step_rad
+    allowed = math.copysign(min(safe, abs(angle_rad)), angle_rad) if safe > 0 else 0.0
+    what = (f"turn shortened {math.degrees(angle_rad):+.0f} -> {math.degrees(allowed):+.0f} deg" if allowed
+            else "turn refused")
+    return allowed, what
 
 
 def _within(pts_world: np.ndarray, centre: np.ndarray, radius_m: float) -> np.ndarray:
