@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from runtime.memory.index import Gathered, VoxelIndex, split_records, voxel_codes
+from runtime.memory.index import NO_RECORDS, Gathered, VoxelIndex, split_records, voxel_codes
 from runtime.memory.store import PatchStore
 
 
@@ -37,13 +37,13 @@ def superseded_in_index(
     removing the slots needs no second gather). `index_codes`: the index's codes of `new_positions`, if known."""
     none = np.zeros(0, np.int64)
     if new_positions.shape[0] == 0 or store.n_alive == 0:
-        return none, ([], np.zeros((0, 4), np.int32)), np.zeros(0, bool)
+        return none, NO_RECORDS, np.zeros(0, bool)
     new_codes = voxel_codes(np.floor(new_positions / voxel_m))
     wanted, n_new = np.unique(new_codes, return_counts=True)
     if index_codes is None:
         index_codes = index.codes_of(new_positions)
     gathered = index.gather_records(np.unique(index_codes))
-    cand, cand_pos = split_records(gathered[1])
+    cand, cand_pos = split_records(gathered[2])
     keep = np.ones(cand.size, bool)
     if cand.size == 0:
         return none, gathered, keep

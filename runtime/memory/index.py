@@ -37,20 +37,34 @@ def _records(slots: np.ndarray, positions: np.ndarray) -> np.ndarray:
     return rec
 
 
+def _rows(rec: np.ndarray) -> np.ndarray:
+    """[n] 16-byte items viewing C-contiguous [n,4] int32 records: numpy gathers, scatters and masks rows of a 1-D
+    array several times faster than rows of a 2-D one (the same bytes are copied)."""
+    return np.ascontiguousarray(rec).view("V16").reshape(-1)
+
+
 def split_records(rec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(slots int64 [n], positions float32 [n,3] C-contiguous) of records."""
     return rec[:, 3].astype(np.int64), np.ascontiguousarray(rec.view(np.float32)[:, :3])
 
 
-class _Bucket:
-    """The slots of one voxel and a copy of their positions (contiguous, so culling reads no scattered rows), as
-    int32 records (`_records`): one concatenation gathers both, one slice assignment writes both back."""
+class _BucketView:
+    """One voxel's slab of the pool, as the old per-bucket object read it (tests, soak bench): `rec` [capacity,4],
+    `n` live rows. A view: valid until the index next inserts."""
 
-    __slots__ = ("rec", "n")
+    __slots__ = ("_index", "_id")
 
-    def __init__(self) -> None:
-        self.rec = np.zeros((16, 4), dtype=np.int32)
-        self.n = 0
+    def __init__(self, index: VoxelIndex, bucket_id: int) -> None:
+        self._index, self._id = index, bucket_id
+
+    @property
+    def n(self) -> int:
+        return int(self._index._n[self._id])
+
+    @property
+    def rec(self) -> np.ndarray:
+        ix, i = self._index, self._id
+        return ix._pool[ix._start[i] : ix._start[i] + ix._cap[i]]
 
     @property
     def slots(self) -> np.ndarray:
@@ -62,40 +76,79 @@ class _Bucket:
         """The position columns (float32 view [capacity,3])."""
         return self.rec.view(np.float32)[:, :3]
 
-    def extend(self, new: np.ndarray, positions: np.ndarray) -> None:
-        self.extend_records(_records(np.asarray(new), np.asarray(positions, np.float32)))
-
-    def extend_records(self, rec: np.ndarray) -> None:
-        need = self.n + rec.shape[0]
-        if need > self.rec.shape[0]:
-            grown = np.zeros((max(need, 2 * self.rec.shape[0]), 4), dtype=np.int32)
-            grown[: self.n] = self.rec[: self.n]
-            self.rec = grown
-        self.rec[self.n : need] = rec
-        self.n = need
-
     def view(self) -> np.ndarray:
         """The live slots (int64 copy)."""
         return self.rec[: self.n, 3].astype(np.int64)
 
     def keep(self, mask: np.ndarray) -> None:
-        kept = self.rec[: self.n][mask]
-        self.rec[: kept.shape[0]] = kept
-        self.n = kept.shape[0]
+        rec = self.rec
+        kept = rec[: self.n][mask]
+        rec[: kept.shape[0]] = kept
+        self._index._n[self._id] = kept.shape[0]
 
 
-Gathered = tuple[list[tuple[int, _Bucket]], np.ndarray]  # (code, bucket) pairs and their records, in that order
+# the buckets of a gather: their codes (list), their ids (int64 array), and all their records, in that order
+Gathered = tuple[list[int], np.ndarray, np.ndarray]
+NO_RECORDS: Gathered = ([], np.zeros(0, np.int64), np.zeros((0, 4), np.int32))
+
+
+def _spans(starts: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """Concatenated ranges [starts[i], starts[i] + sizes[i]) as one index array (CSR-style gather / scatter)."""
+    total = int(sizes.sum())
+    return np.repeat(starts - (np.cumsum(sizes) - sizes), sizes) + np.arange(total)
 
 
 class VoxelIndex:
-    """Voxel hash over the store's slots."""
+    """Voxel hash over the store's slots: `code -> bucket id` (a dict, whose order is the saved order), and every
+    bucket a slab of one record pool (`_start`, `_cap`, `_n` per id), so a frame's buckets are gathered, filtered and
+    appended to with a few array operations over all of them at once, not one numpy call per bucket."""
 
     def __init__(self, voxel_m: float = 1.0) -> None:
         self.voxel_m = float(voxel_m)
-        self.buckets: dict[int, _Bucket] = {}
+        self._ids: dict[int, int] = {}
+        self._pool = np.zeros((1024, 4), np.int32)
+        self._top = 0  # pool rows [0, _top) belong (or belonged) to slabs
+        self._start = np.zeros(64, np.int64)
+        self._cap = np.zeros(64, np.int64)
+        self._n = np.zeros(64, np.int64)
+        self._free_ids: list[int] = []
+        self._next_id = 0  # ids [0, _next_id) have been handed out
+
+    @property
+    def buckets(self) -> dict[int, _BucketView]:
+        """code -> view of its bucket, in the index's order (for reading; the update paths do not use it)."""
+        return {c: _BucketView(self, i) for c, i in self._ids.items()}
 
     def codes_of(self, positions: np.ndarray) -> np.ndarray:
         return voxel_codes(np.floor(positions / self.voxel_m))
+
+    def _new_ids(self, k: int) -> list[int]:
+        free = self._free_ids
+        out = [free.pop() for _ in range(min(k, len(free)))]
+        if len(out) < k:
+            first, need = self._n.size, k - len(out)
+            if self._next_id + need > first:
+                grow = max(first, need)
+                self._start, self._cap, self._n = (np.concatenate([a, np.zeros(grow, np.int64)])
+                                                   for a in (self._start, self._cap, self._n))
+            out += range(self._next_id, self._next_id + need)
+            self._next_id += need
+        return out
+
+    def _reserve(self, rows: int) -> None:
+        """Room for `rows` more pool rows at `_top`: compacts the live slabs (dropping the dead ones), grows if still
+        short."""
+        if self._top + rows <= self._pool.shape[0]:
+            return
+        ids = np.fromiter(self._ids.values(), np.int64, len(self._ids))
+        caps = self._cap[ids]
+        size = max(2 * (int(caps.sum()) + rows), 1024)
+        pool = np.zeros((size, 4), np.int32)
+        new_start = np.cumsum(caps) - caps
+        ns = self._n[ids]
+        _rows(pool)[_spans(new_start, ns)] = _rows(self._pool).take(_spans(self._start[ids], ns))
+        self._pool, self._top = pool, int(caps.sum())
+        self._start[ids] = new_start
 
     def insert(self, slots: np.ndarray, codes: np.ndarray, positions: np.ndarray) -> None:
         """Add slots (with their positions [n,3], the store's) under their voxel codes."""
@@ -105,57 +158,63 @@ class VoxelIndex:
             raise ValueError(f"slot {int(slots.max())} does not fit the index's int32 records")
         order = np.argsort(codes, kind="stable")
         sc = codes[order]
-        rec = _records(slots[order], np.asarray(positions, np.float32)[order])
-        cuts = np.flatnonzero(np.diff(sc)) + 1
-        starts = np.concatenate([[0], cuts]).tolist()
-        ends = np.concatenate([cuts, [sc.size]]).tolist()
-        buckets = self.buckets
-        for code, a, b in zip(sc[starts].tolist(), starts, ends, strict=True):
-            bucket = buckets.get(code)
-            if bucket is None:
-                bucket = buckets[code] = _Bucket()
-            n = bucket.n
-            if n + b - a > bucket.rec.shape[0]:
-                bucket.extend_records(rec[a:b])
-            else:  # `extend_records` inlined: one slice write per bucket (a frame touches ~100)
-                bucket.rec[n : n + b - a] = rec[a:b]
-                bucket.n = n + b - a
+        rec = _records(slots[order], np.take(np.asarray(positions, np.float32), order, axis=0))
+        first = np.flatnonzero(np.r_[True, sc[1:] != sc[:-1]])
+        counts = np.diff(np.r_[first, sc.size])
+        ucodes = sc[first].tolist()
+        table = self._ids
+        got = [table.get(c, -1) for c in ucodes]
+        missing = [j for j, i in enumerate(got) if i < 0]
+        if missing:
+            for j, i in zip(missing, self._new_ids(len(missing)), strict=True):
+                got[j] = table[ucodes[j]] = i
+                self._cap[i] = self._n[i] = 0
+        ids = np.asarray(got, np.int64)
+        n = self._n[ids]
+        need = n + counts
+        cap = self._cap[ids]
+        over = np.flatnonzero(need > cap)
+        if over.size:  # new slabs at the pool's top for the buckets that outgrow theirs (their records moved)
+            grown = np.maximum(np.maximum(need[over], 2 * cap[over]), 16)
+            self._reserve(int(grown.sum()))
+            oid = ids[over]
+            new_start = self._top + np.cumsum(grown) - grown
+            rows = _rows(self._pool)
+            rows[_spans(new_start, n[over])] = rows.take(_spans(self._start[oid], n[over]))
+            self._start[oid], self._cap[oid] = new_start, grown
+            self._top += int(grown.sum())
+        _rows(self._pool)[_spans(self._start[ids] + n, counts)] = _rows(rec)
+        self._n[ids] = need
 
     def remove_dead(self, codes: np.ndarray, alive: np.ndarray) -> None:
-        """Filter the buckets `codes` down to the slots still alive (call right after releasing slots).
-
-        Every touched bucket is read in one gather and filtered in one mask; only the write-back is per bucket."""
-        buckets = self.buckets
-        found = [(c, b) for c in np.unique(codes).tolist() if (b := buckets.get(c)) is not None]
-        for c in [c for c, b in found if b.n == 0]:
-            del buckets[c]
-        found = [(c, b) for c, b in found if b.n]
-        if not found:
-            return
-        rec = np.concatenate([b.rec[: b.n] for _, b in found])
-        self.keep_gathered((found, rec), alive[rec[:, 3]])
+        """Filter the buckets `codes` down to the slots still alive (call right after releasing slots), in one
+        gather and one mask."""
+        gathered = self.gather_records(np.unique(codes))
+        if gathered[0]:
+            self.keep_gathered(gathered, alive[gathered[2][:, 3]])
 
     def keep_gathered(self, gathered: Gathered, keep: np.ndarray) -> None:
         """Keep only the records where `keep` is True in the buckets of `gathered` (from `gather_records`, no
         insertion since); a bucket left empty is deleted, one that keeps everything is not rewritten."""
-        found, rec = gathered
-        if not found:
+        codes, ids, rec = gathered
+        if not codes:
             return
-        sizes = np.fromiter((b.n for _, b in found), np.int64, len(found))
+        sizes = self._n[ids]
         ends = np.cumsum(sizes)
         kept_before = np.concatenate([[0], np.cumsum(keep)])
-        lo, hi = kept_before[ends - sizes].tolist(), kept_before[ends].tolist()
-        kept_rec = rec[keep]
-        buckets = self.buckets
-        for (code, b), n, a, z in zip(found, sizes.tolist(), lo, hi, strict=True):
-            k = z - a
-            if k == n:
-                continue
-            if k == 0:
-                del buckets[code]
-                continue
-            b.rec[:k] = kept_rec[a:z]
-            b.n = k
+        lo = kept_before[ends - sizes]
+        k = kept_before[ends] - lo
+        changed = k != sizes
+        empty = k == 0
+        if not changed.any() and not empty.any():
+            return
+        write = changed & ~empty
+        dst = _spans(self._start[ids[write]], k[write])
+        _rows(self._pool)[dst] = _rows(rec)[keep & np.repeat(write, sizes)]
+        self._n[ids] = k
+        for j in np.flatnonzero(empty).tolist():
+            del self._ids[codes[j]]
+            self._free_ids.append(int(ids[j]))
 
     def frustum_voxels(
         self, T_mem_cam: np.ndarray, K: np.ndarray, width: int, height: int, far_m: float, margin_px: float = 0.5
@@ -179,11 +238,11 @@ class VoxelIndex:
         lo = np.floor(pts.min(axis=0) / v).astype(np.int64)
         hi = np.floor(pts.max(axis=0) / v).astype(np.int64)
         n_box = int(np.prod(hi - lo + 1))
-        if n_box <= len(self.buckets):
+        if n_box <= len(self._ids):
             axes = [np.arange(lo[i], hi[i] + 1) for i in range(3)]
             ijk = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
         else:
-            ijk = decode_voxel_codes(np.fromiter(self.buckets.keys(), np.int64, len(self.buckets)))
+            ijk = decode_voxel_codes(np.fromiter(self._ids.keys(), np.int64, len(self._ids)))
             ijk = ijk[np.all((ijk >= lo) & (ijk <= hi), axis=1)]
         centres_cam = ((ijk + 0.5) * v - t) @ R  # world -> camera
         # inward plane normals in the camera frame: near (z > 0), far (z < far), and the four side planes
@@ -205,27 +264,35 @@ class VoxelIndex:
 
     def gather_records(self, codes: np.ndarray) -> Gathered:
         """The buckets of the given (distinct) voxels that exist, and all their records (for `keep_gathered`)."""
-        buckets = self.buckets
-        found = [(c, b) for c in codes.tolist() if (b := buckets.get(c)) is not None]
-        if not found:
-            return found, np.zeros((0, 4), np.int32)
-        return found, np.concatenate([b.rec[: b.n] for _, b in found])
+        get = self._ids.get
+        ids = np.array([get(c, -1) for c in codes.tolist()], np.int64)
+        hit = ids >= 0
+        if not hit.any():
+            return NO_RECORDS
+        ids = ids[hit]
+        rec = np.take(self._pool, _spans(self._start[ids], self._n[ids]), axis=0)
+        return np.asarray(codes)[hit].tolist(), ids, rec
 
     def gather_with_positions(self, codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """All slots of the given voxels and their positions [n,3] float32, read from the buckets' own copies."""
-        return split_records(self.gather_records(codes)[1])
+        return split_records(self.gather_records(codes)[2])
 
     def n_entries(self) -> int:
-        return sum(b.n for b in self.buckets.values())
+        return int(self._n[self._live_ids()].sum())
 
     def nbytes(self) -> int:
-        return sum(b.rec.nbytes for b in self.buckets.values())
+        """Bytes held: the record pool (live slabs, their headroom and dead slabs until the next compaction)."""
+        return int(self._pool.nbytes + 3 * self._n.nbytes)
+
+    def _live_ids(self) -> np.ndarray:
+        return np.fromiter(self._ids.values(), np.int64, len(self._ids))
 
     # persistence: the bucket content order matters only for speed, but keep it for bit-exact replays
     def state(self) -> dict[str, np.ndarray]:
-        codes = np.array(list(self.buckets.keys()), dtype=np.int64)
-        sizes = np.array([b.n for b in self.buckets.values()], dtype=np.int64)
-        flat = np.concatenate([b.view() for b in self.buckets.values()]) if self.buckets else np.zeros(0, np.int64)
+        codes = np.array(list(self._ids.keys()), dtype=np.int64)
+        ids = self._live_ids()
+        sizes = self._n[ids].copy()
+        flat = self._pool[_spans(self._start[ids], sizes), 3].astype(np.int64)
         return {"index.codes": codes, "index.sizes": sizes, "index.slots": flat,
                 "index.voxel_m": np.array([self.voxel_m])}
 
@@ -233,11 +300,15 @@ class VoxelIndex:
     def from_state(cls, st: dict[str, np.ndarray], positions: np.ndarray) -> VoxelIndex:
         """Rebuild from `state()` arrays; `positions` is the store's position buffer (bucket copies are not saved)."""
         self = cls(float(st["index.voxel_m"][0]))
-        offs = np.cumsum(np.concatenate([[0], st["index.sizes"]])).astype(np.int64)
+        sizes = st["index.sizes"].astype(np.int64)
         flat = st["index.slots"].astype(np.int64)
-        for i, code in enumerate(st["index.codes"].tolist()):
-            b = _Bucket()
-            part = flat[offs[i] : offs[i + 1]]
-            b.extend(part, positions[part])
-            self.buckets[int(code)] = b
+        ids = self._new_ids(sizes.size)
+        for code, i in zip(st["index.codes"].tolist(), ids, strict=True):
+            self._ids[int(code)] = i
+        caps = np.maximum(sizes, 16)
+        self._reserve(int(caps.sum()))
+        at = np.asarray(ids, np.int64)
+        self._start[at], self._cap[at], self._n[at] = np.cumsum(caps) - caps, caps, sizes
+        self._top = int(caps.sum())
+        self._pool[_spans(self._start[at], sizes)] = _records(flat, positions[flat])
         return self

@@ -26,7 +26,7 @@ from runtime.memory.cull import GATHER_MARGIN_PX, frustum_cull_mask
 from runtime.memory.density import superseded_in_index
 from runtime.memory.frame_geometry import grid_for, prepare_frame_geometry, prepared_frame_geometry
 from runtime.memory.grid import CellGeometry, GridTransform, cell_geometry, memory_pose
-from runtime.memory.index import VoxelIndex, split_records
+from runtime.memory.index import NO_RECORDS, VoxelIndex, split_records
 from runtime.memory.instances import centres_of, decide_merges, encode_point_sets
 from runtime.memory.layers import RowTable
 from runtime.memory.networks import MemoryNetworks
@@ -167,8 +167,8 @@ class Memory(PointUpkeep, MemorySnapshot):
                 )
             )
         else:
-            gathered = ([], np.zeros((0, 4), np.int32))
-        cand, cand_pos = split_records(gathered[1])
+            gathered = NO_RECORDS
+        cand, cand_pos = split_records(gathered[2])
         prof = self.compat
         hit = frustum_cull_mask(
             cand_pos, T, frame.K, frame.depth_m, far_m=cfg.cull_far_m, noise_m=cfg.cull_noise_m, near_m=cfg.cull_near_m,
