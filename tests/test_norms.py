@@ -27,3 +27,16 @@ def test_row_norms_are_bit_identical_to_linalg_norm(dtype, width: int) -> None:
 
 def test_row_norms_of_an_empty_array() -> None:
     assert row_norms(np.zeros((0, 3), np.float32)).shape == (0,)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_row_norms_of_three_columns_add_as_the_reduction_does_at_every_length(dtype) -> None:
+    """The column-wise sum of the 3-wide case against numpy's reduction, at lengths where numpy's loops change
+    (unrolled blocks, SIMD remainders), on a column block of a wider array and on a contiguous one."""
+    rng = np.random.default_rng(7)
+    for n in [*range(1, 70), 127, 128, 129, 1000, 4097, 8191, 8192, 8193]:
+        wide = np.empty((n, 7), dtype)
+        wide[:, :3] = rng.standard_normal((n, 3)) * rng.choice([1e-3, 1.0, 1e3], (n, 3))
+        for x in (wide[:, :3], np.ascontiguousarray(wide[:, :3])):
+            want = np.sqrt(np.add.reduce(x * x, axis=1))
+            np.testing.assert_array_equal(row_norms(x).view(np.uint8), want.view(np.uint8), err_msg=f"n {n}")

@@ -68,7 +68,7 @@ def frustum_cull_mask(
     cand = np.flatnonzero(in_depth)
     if cand.size == 0:
         return out
-    p = points_mem[cand]
+    p = np.take(points_mem, cand, axis=0)  # = points_mem[cand]; numpy takes small rows faster than it indexes them
     zc = z[cand]
     h, w = depth_m.shape
     if trunc_pixels:  # torch: (fx * Xc / Zc + cx).to(int64) with cx = W/2, float32 throughout

@@ -29,7 +29,7 @@ def centres_of(store: PatchStore, sets: list[np.ndarray]) -> np.ndarray:
     sizes = np.fromiter((s.size for s in sets), dtype=np.int64, count=len(sets))
     if sizes.size == 0 or not sizes.all():
         return np.stack([centre_of(store, s) for s in sets]) if sets else np.zeros((0, 3), np.float32)
-    p = store.positions[np.concatenate(sets)].astype(np.float64)
+    p = np.take(store.positions, np.concatenate(sets), axis=0).astype(np.float64)  # take: small rows, faster
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     return (np.add.reduceat(p, starts, axis=0) / sizes[:, None]).astype(np.float32)
 
@@ -98,7 +98,7 @@ def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray
     # every set's points at once, in set order, then laid into padded rows with one gather. Each column is
     # written in place by its ufunc (fewer numpy calls: each one is slow right after a network run)
     slots = np.concatenate(sets) if b > 1 else sets[0]
-    p = store.positions[slots]
+    p = np.take(store.positions, slots, axis=0)  # = positions[slots] (take is faster on small rows)
     codes = np.empty((slots.size, 7), np.float32)
     rel = np.subtract(p, np.repeat(centres, sizes, axis=0), out=codes[:, :3])
     codes[:, 3] = row_norms(p if norm_of_world_position else rel)
@@ -125,7 +125,8 @@ def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray
             to_float32_into(rows, feats[i, : s.size], checked=True)
     feats[~mask] = 0.0
     pos = np.zeros((b, n_max, 7), np.float32)
-    pos[mask] = codes
+    pos.reshape(-1).view("V28")[mask.reshape(-1)] = codes.reshape(-1).view("V28")  # = pos[mask] = codes, as
+    # 28-byte items (numpy masks rows of a 1-D array several times faster than short rows of a 2-D one)
     return feats, pos, mask
 
 

@@ -206,7 +206,7 @@ class Memory(PointUpkeep, MemorySnapshot):
         flat_labels = labels.reshape(-1)
         keep = np.flatnonzero(geom.valid & (flat_labels >= 0))
         t = self._lap("insert", t)
-        new_positions = geom.points_mem[keep]
+        new_positions = np.take(geom.points_mem, keep, axis=0)  # = points_mem[keep] (faster on small rows)
         codes = self.index.codes_of(new_positions)  # = the codes of the stored copies (the same float32 values)
         if cfg.max_points_per_voxel is not None:
             replaced, gathered, kept = superseded_in_index(self.store, self.index, new_positions, cfg.density_voxel_m,
@@ -252,7 +252,8 @@ class Memory(PointUpkeep, MemorySnapshot):
         sets = [ordered[bounds[g] : bounds[g + 1]] for g in range(uniq.size)]
         stats.segments = len(sets)
         t = self._lap("grouping", t)
-        bg = background_of(self.store.positions[ordered], np.diff(bounds), dz, cam_z_world, self.config.floor_z_m)
+        bg = background_of(np.take(self.store.positions, ordered, axis=0), np.diff(bounds), dz, cam_z_world,
+                           self.config.floor_z_m)
         for g in np.flatnonzero(bg).tolist():
             self.store.background[sets[g]] = True
             stats.background_points += int(sets[g].size)

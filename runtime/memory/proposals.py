@@ -95,7 +95,7 @@ class ProposalIndex:
     def _nearest(table: RowTable, q: np.ndarray, cand: np.ndarray, k_eff: int) -> np.ndarray:
         """The k_eff candidates (rows, -1 = none) nearest each query: float64 squared distance, then row id."""
         safe = np.maximum(cand, 0)
-        diff = table.positions[safe].astype(np.float64) - q[:, None, :]
+        diff = np.take(table.positions, safe, axis=0).astype(np.float64) - q[:, None, :]  # take: faster than [safe]
         d2 = np.where(cand >= 0, np.einsum("gcj,gcj->gc", diff, diff), np.inf)
         order = np.lexsort((cand, d2), axis=1)[:, :k_eff]
         return np.take_along_axis(cand, order, axis=1)
