@@ -115,15 +115,19 @@ def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray
         starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
         at = np.where(mask, starts[:, None] + np.arange(n_max)[None, :], starts[:, None])
         feats = _gather_float32(store, slots[at].reshape(-1), scratch).reshape(b, n_max, store.feature_dim)
-    else:  # set by set: the pads are neither gathered nor cast, and each set's float16 rows stay in cache
+        feats[~mask] = 0.0
+    else:  # set by set: the pads are not gathered, and each set's float16 rows stay in cache
         half, out = buf
         feats = out.reshape(b, n_max, store.feature_dim)
         source = store.features
+        row = half[:n_max]  # one padded row in float16: the set's points, then zeros; cast whole, pads included
+        dirty = n_max  # row[dirty:] is known to be zero (nothing yet)
         for i, s in enumerate(sets):  # half and out are C-contiguous [rows, D]: so are these slices
-            rows = half[: s.size]
-            source.take(s, axis=0, out=rows, mode="clip")
-            to_float32_into(rows, feats[i, : s.size], checked=True)
-    feats[~mask] = 0.0
+            source.take(s, axis=0, out=row[: s.size], mode="clip")
+            if dirty > s.size:
+                row[s.size : dirty] = 0  # what a longer set left there (sets come longest first: rarely much)
+            dirty = s.size
+            to_float32_into(row, feats[i], checked=True)
     pos = np.zeros((b, n_max, 7), np.float32)
     pos.reshape(-1).view("V28")[mask.reshape(-1)] = codes.reshape(-1).view("V28")  # = pos[mask] = codes, as
     # 28-byte items (numpy masks rows of a 1-D array several times faster than short rows of a 2-D one)
