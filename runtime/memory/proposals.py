@@ -97,5 +97,10 @@ class ProposalIndex:
         safe = np.maximum(cand, 0)
         diff = np.take(table.positions, safe, axis=0).astype(np.float64) - q[:, None, :]  # take: faster than [safe]
         d2 = np.where(cand >= 0, np.einsum("gcj,gcj->gc", diff, diff), np.inf)
+        if cand.shape[1] > 4 * k_eff:  # the k_eff nearest by a partition; sorted only among themselves
+            part = np.argpartition(d2, k_eff - 1, axis=1)[:, :k_eff]
+            kth = np.take_along_axis(d2, part, axis=1).max(axis=1)
+            if ((d2 <= kth[:, None]).sum(axis=1) == k_eff).all():  # no tie at the k-th distance: the same set
+                cand, d2 = np.take_along_axis(cand, part, axis=1), np.take_along_axis(d2, part, axis=1)
         order = np.lexsort((cand, d2), axis=1)[:, :k_eff]
         return np.take_along_axis(cand, order, axis=1)
