@@ -62,14 +62,16 @@ def _wall_round(p: np.ndarray, seg: np.ndarray, sizes: np.ndarray, offsets: np.n
     with np.errstate(invalid="ignore", divide="ignore"):
         nx, ny = -dy / length, dx / length
     ref = glob[..., 0]
-    # residual of every point to every hypothesis of its own set: [H, N]
-    px, py = x[ref].T[:, seg], y[ref].T[:, seg]
-    inl = np.abs((x[None] - px) * nx.T[:, seg] + (y[None] - py) * ny.T[:, seg]) < test.plane_tol_m
-    counts = np.add.reduceat(inl, starts, axis=1).T.astype(np.int64)  # [S, H]
+    # residual of every point to every hypothesis of its own set: [N, H], each point's row gathered from its set's
+    # [S, H] rows (whole-row takes: gathering columns of a transposed array cost ten times more)
+    px, py = np.take(x[ref], seg, axis=0), np.take(y[ref], seg, axis=0)
+    inl = np.abs((x[:, None] - px) * np.take(nx, seg, axis=0) + (y[:, None] - py) * np.take(ny, seg, axis=0))
+    inl = inl < test.plane_tol_m
+    counts = np.add.reduceat(inl, starts, axis=0).astype(np.int64)  # [S, H]
     counts[~usable] = -1
     best = counts.argmax(axis=1)  # the first of the largest, as a strict "more inliers" scan keeps
     best_n = counts[np.arange(sizes.size), best]
-    on = inl[best[seg], np.arange(seg.size)]
+    on = inl[np.arange(seg.size), best[seg]]
     q = np.where(on[:, None], p, np.nan)
     with np.errstate(invalid="ignore"):
         hi = np.fmax.reduceat(q, starts, axis=0)
