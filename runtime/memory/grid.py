@@ -196,7 +196,9 @@ def block_medians(depth_m: np.ndarray, cells: np.ndarray, n: int, col_edges: np.
     rows = r0[:, None] + np.arange(bh)[None, :]
     cols = c0[:, None] + np.arange(bw)[None, :]
     ok = ((rows < r1[:, None])[:, :, None] & (cols < c1[:, None])[:, None, :])
-    block = depth_m[np.minimum(rows, r1[:, None] - 1)[:, :, None], np.minimum(cols, c1[:, None] - 1)[:, None, :]]
+    at = (np.minimum(rows, r1[:, None] - 1)[:, :, None] * depth_m.shape[1]
+          + np.minimum(cols, c1[:, None] - 1)[:, None, :])
+    block = np.ascontiguousarray(depth_m).reshape(-1).take(at)  # = depth_m[rows, cols]; a flat take is faster
     ok &= block > 0
     vals = np.sort(np.where(ok, block, np.inf).reshape(cells.size, -1), axis=1)
     count = ok.reshape(cells.size, -1).sum(axis=1)

@@ -256,7 +256,7 @@ class VoxelIndex:
         reach = 0.5 * v * np.abs(normals @ R.T).sum(axis=1)
         dist = centres_cam @ normals.T + offsets
         keep = np.all(dist >= -reach, axis=1)
-        return voxel_codes(ijk[keep])
+        return voxel_codes(ijk)[keep]  # = voxel_codes(ijk[keep]): a 1-D mask is faster than one over [n,3] rows
 
     def gather(self, codes: np.ndarray) -> np.ndarray:
         """All slots of the given voxels."""
