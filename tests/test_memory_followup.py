@@ -129,6 +129,25 @@ def test_proposals_equal_brute_force_through_creates_deletes_moves_and_rebuilds(
     assert index.rebuilds < 30
 
 
+def test_proposals_equal_brute_force_while_many_rows_changed_since_the_tree():
+    """Most rows moved since the tree was built (the paper profile re-encodes dozens a frame): every live row is
+    ranked directly then, and the answer is still the brute-force one, at k above and below the changed share."""
+    rng = np.random.default_rng(5)
+    table = RowTable(4)
+    index = ProposalIndex(min_rebuild=10_000, rebuild_fraction=10.0)  # never rebuilt after the first query
+    for _ in range(400):
+        table.create(np.zeros(4), rng.uniform(-10, 10, 3), np.zeros(0, np.int64), 0)
+    q = rng.uniform(-11, 11, (9, 3))
+    np.testing.assert_array_equal(index.query(table, q, 2), _brute_knn(table, q, 2))
+    for _step in range(6):
+        moved = rng.choice(np.flatnonzero(table.alive), size=25, replace=False).tolist()
+        table.positions[moved] += rng.normal(0, 2, (len(moved), 3)).astype(np.float32)
+        table.mark_moved(moved)
+        for k in (1, 2, 7):
+            np.testing.assert_array_equal(index.query(table, q, k), _brute_knn(table, q, k))
+    assert index.rebuilds == 1 and len(index._dirty) * 10 > len(table)  # the direct ranking answered the last ones
+
+
 @pytest.mark.parametrize("brute_force_below", [0, 30])
 def test_proposals_equal_brute_force_with_tied_distances_as_the_map_grows(brute_force_below):
     """Several rows at the same place: the tree alone picks among them arbitrarily; the answer must still be the

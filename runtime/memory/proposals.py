@@ -4,7 +4,8 @@ Rebuilding a tree over every instance on every frame makes the instance step gro
 is built over a snapshot of the instance centres and reused; rows created, deleted or moved since (the table's
 `changed` set) are left out of the tree's answers and searched by brute force at their current positions. The
 tree is rebuilt once that set outgrows `rebuild_fraction` of the snapshot (amortised O(log N) per query). Up to
-`brute_force_below` live rows every row is ranked directly (the tree's bookkeeping costs more than that).
+`brute_force_below` live rows, or while the changed rows exceed a tenth of the live ones
+(`BRUTE_FORCE_DIRTY_SHARE`), every row is ranked directly (the tree's bookkeeping costs more than that).
 Candidates from both parts are ranked by the same float64 squared distance, ties broken by row id, so the answer
 equals a brute-force K-NN over all live instances.
 """
@@ -15,6 +16,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from runtime.memory.layers import RowTable
+
+# ranking every live row (a partition over G x N distances) costs about as much as the tree's answer once the rows
+# changed since the last rebuild exceed 1/10 of the live rows (9 queries over 560 rows, measured: ~120 us either way
+# at 60 changed rows; the tree's answer grows by ~1.3 us per changed row, 180 us at 130)
+BRUTE_FORCE_DIRTY_SHARE = 10
 
 
 class ProposalIndex:
@@ -52,7 +58,9 @@ class ProposalIndex:
         if k_eff == 0 or g == 0:
             return np.zeros((g, k_eff), np.int64)
         q = np.asarray(points, np.float64)
-        if n_live <= self.brute_force_below:  # a small map: ranking every live row is cheaper than the tree
+        # a small map, or one where the rows changed since the tree was built are a large share of it (the tree is
+        # then asked for k + that many neighbours, and those rows ranked on top): ranking every live row is cheaper
+        if n_live <= self.brute_force_below or BRUTE_FORCE_DIRTY_SHARE * len(self._dirty) > n_live:
             return self._nearest(table, q, np.broadcast_to(np.flatnonzero(table.alive), (g, n_live)), k_eff)
         dirty = np.fromiter(self._dirty, np.int64, len(self._dirty))
         dirty_live = np.sort(dirty[table.alive[dirty]])
