@@ -56,8 +56,11 @@ def superseded_in_index(
     room = np.maximum(0, max_per_voxel - n_new[at])  # old points a voxel may keep beside the new ones
     order = np.lexsort((-cand, -store.seq[cand], old_codes))  # per voxel, newest first (later slot first on a tie)
     codes_sorted = old_codes[order]
-    starts = np.flatnonzero(np.r_[True, codes_sorted[1:] != codes_sorted[:-1]])
-    rank = np.arange(codes_sorted.size) - np.repeat(starts, np.diff(np.r_[starts, codes_sorted.size]))
+    new_run = np.empty(codes_sorted.size, bool)
+    new_run[0] = True
+    np.not_equal(codes_sorted[1:], codes_sorted[:-1], out=new_run[1:])
+    starts = np.flatnonzero(new_run)
+    rank = np.arange(codes_sorted.size) - np.repeat(starts, np.diff(starts, append=codes_sorted.size))
     drop = order[rank >= room[order]]
     keep[shared[drop]] = False
     return np.sort(cand[drop]), gathered, keep

@@ -159,8 +159,11 @@ class VoxelIndex:
         order = np.argsort(codes, kind="stable")
         sc = codes[order]
         rec = _records(slots[order], np.take(np.asarray(positions, np.float32), order, axis=0))
-        first = np.flatnonzero(np.r_[True, sc[1:] != sc[:-1]])
-        counts = np.diff(np.r_[first, sc.size])
+        new_run = np.empty(sc.size, bool)  # where a bucket's run starts (np.r_ costs more than the rest here)
+        new_run[0] = True
+        np.not_equal(sc[1:], sc[:-1], out=new_run[1:])
+        first = np.flatnonzero(new_run)
+        counts = np.diff(first, append=sc.size)
         ucodes = sc[first].tolist()
         table = self._ids
         got = [table.get(c, -1) for c in ucodes]
