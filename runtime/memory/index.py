@@ -59,10 +59,12 @@ class _BucketView:
 
     @property
     def n(self) -> int:
+        """Live records in the bucket."""
         return int(self._index._n[self._id])
 
     @property
     def rec(self) -> np.ndarray:
+        """The bucket's slab of the pool ([capacity,4] int32 view)."""
         ix, i = self._index, self._id
         return ix._pool[ix._start[i] : ix._start[i] + ix._cap[i]]
 
@@ -81,6 +83,7 @@ class _BucketView:
         return self.rec[: self.n, 3].astype(np.int64)
 
     def keep(self, mask: np.ndarray) -> None:
+        """Keep the live records where `mask` is True (in order)."""
         rec = self.rec
         kept = rec[: self.n][mask]
         rec[: kept.shape[0]] = kept
@@ -123,6 +126,7 @@ class VoxelIndex:
         return voxel_codes(np.floor(positions / self.voxel_m))
 
     def _new_ids(self, k: int) -> list[int]:
+        """k bucket ids: freed ones first, then fresh ones (the per-id arrays grow as needed)."""
         free = self._free_ids
         out = [free.pop() for _ in range(min(k, len(free)))]
         if len(out) < k:
@@ -288,6 +292,7 @@ class VoxelIndex:
         return int(self._pool.nbytes + 3 * self._n.nbytes)
 
     def _live_ids(self) -> np.ndarray:
+        """The ids of the existing buckets, in the index's order."""
         return np.fromiter(self._ids.values(), np.int64, len(self._ids))
 
     # persistence: the bucket content order matters only for speed, but keep it for bit-exact replays
