@@ -115,6 +115,7 @@ class VoxelIndex:
         self._cap = np.zeros(64, np.int64)
         self._n = np.zeros(64, np.int64)
         self._free_ids: list[int] = []
+        self._free_slabs: dict[int, list[int]] = {}  # rows -> starts of dead slabs of that size (reused first)
         self._next_id = 0  # ids [0, _next_id) have been handed out
 
     @property
@@ -152,6 +153,7 @@ class VoxelIndex:
         ns = self._n[ids]
         _rows(pool)[_spans(new_start, ns)] = _rows(self._pool).take(_spans(self._start[ids], ns))
         self._pool, self._top = pool, int(caps.sum())
+        self._free_slabs = {}
         self._start[ids] = new_start
 
     def insert(self, slots: np.ndarray, codes: np.ndarray, positions: np.ndarray) -> None:
@@ -181,15 +183,25 @@ class VoxelIndex:
         need = n + counts
         cap = self._cap[ids]
         over = np.flatnonzero(need > cap)
-        if over.size:  # new slabs at the pool's top for the buckets that outgrow theirs (their records moved)
-            grown = np.maximum(np.maximum(need[over], 2 * cap[over]), 16)
-            self._reserve(int(grown.sum()))
+        if over.size:  # new slabs (power-of-two rows) for the buckets that outgrow theirs: a freed one, else at the top
+            grown = [1 << (max(int(x), 16) - 1).bit_length() for x in np.maximum(need[over], 2 * cap[over]).tolist()]
+            self._reserve(sum(grown))  # first: a compaction drops the free slabs
             oid = ids[over]
-            new_start = self._top + np.cumsum(grown) - grown
+            old_start, old_cap = self._start[oid].tolist(), cap[over].tolist()
+            new_start = []
+            for g in grown:
+                free = self._free_slabs.get(g)
+                if free:
+                    new_start.append(free.pop())
+                else:
+                    new_start.append(self._top)
+                    self._top += g
             rows = _rows(self._pool)
-            rows[_spans(new_start, n[over])] = rows.take(_spans(self._start[oid], n[over]))
+            rows[_spans(np.asarray(new_start, np.int64), n[over])] = rows.take(_spans(self._start[oid], n[over]))
             self._start[oid], self._cap[oid] = new_start, grown
-            self._top += int(grown.sum())
+            for a, c in zip(old_start, old_cap, strict=True):
+                if c:
+                    self._free_slabs.setdefault(c, []).append(a)
         _rows(self._pool)[_spans(self._start[ids] + n, counts)] = _rows(rec)
         self._n[ids] = need
 
@@ -221,7 +233,9 @@ class VoxelIndex:
         self._n[ids] = k
         for j in np.flatnonzero(empty).tolist():
             del self._ids[codes[j]]
-            self._free_ids.append(int(ids[j]))
+            i = int(ids[j])
+            self._free_ids.append(i)
+            self._free_slabs.setdefault(int(self._cap[i]), []).append(int(self._start[i]))
 
     def frustum_voxels(
         self, T_mem_cam: np.ndarray, K: np.ndarray, width: int, height: int, far_m: float, margin_px: float = 0.5
