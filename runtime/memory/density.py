@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from runtime.memory.index import Gathered, VoxelIndex, split_records, voxel_codes
+from runtime.memory.index import NO_RECORDS, Gathered, VoxelIndex, split_records, voxel_codes
 from runtime.memory.store import PatchStore
 
 
@@ -37,13 +37,13 @@ def superseded_in_index(
     removing the slots needs no second gather). `index_codes`: the index's codes of `new_positions`, if known."""
     none = np.zeros(0, np.int64)
     if new_positions.shape[0] == 0 or store.n_alive == 0:
-        return none, ([], np.zeros((0, 4), np.int32)), np.zeros(0, bool)
+        return none, NO_RECORDS, np.zeros(0, bool)
     new_codes = voxel_codes(np.floor(new_positions / voxel_m))
     wanted, n_new = np.unique(new_codes, return_counts=True)
     if index_codes is None:
         index_codes = index.codes_of(new_positions)
     gathered = index.gather_records(np.unique(index_codes))
-    cand, cand_pos = split_records(gathered[1])
+    cand, cand_pos = split_records(gathered[2])
     keep = np.ones(cand.size, bool)
     if cand.size == 0:
         return none, gathered, keep
@@ -56,8 +56,11 @@ def superseded_in_index(
     room = np.maximum(0, max_per_voxel - n_new[at])  # old points a voxel may keep beside the new ones
     order = np.lexsort((-cand, -store.seq[cand], old_codes))  # per voxel, newest first (later slot first on a tie)
     codes_sorted = old_codes[order]
-    starts = np.flatnonzero(np.r_[True, codes_sorted[1:] != codes_sorted[:-1]])
-    rank = np.arange(codes_sorted.size) - np.repeat(starts, np.diff(np.r_[starts, codes_sorted.size]))
+    new_run = np.empty(codes_sorted.size, bool)
+    new_run[0] = True
+    np.not_equal(codes_sorted[1:], codes_sorted[:-1], out=new_run[1:])
+    starts = np.flatnonzero(new_run)
+    rank = np.arange(codes_sorted.size) - np.repeat(starts, np.diff(starts, append=codes_sorted.size))
     drop = order[rank >= room[order]]
     keep[shared[drop]] = False
     return np.sort(cand[drop]), gathered, keep

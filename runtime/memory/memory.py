@@ -26,7 +26,7 @@ from runtime.memory.cull import GATHER_MARGIN_PX, frustum_cull_mask
 from runtime.memory.density import superseded_in_index
 from runtime.memory.frame_geometry import grid_for, prepare_frame_geometry, prepared_frame_geometry
 from runtime.memory.grid import CellGeometry, GridTransform, cell_geometry, memory_pose
-from runtime.memory.index import VoxelIndex, split_records
+from runtime.memory.index import NO_RECORDS, VoxelIndex, split_records
 from runtime.memory.instances import centres_of, decide_merges, encode_point_sets
 from runtime.memory.layers import RowTable
 from runtime.memory.networks import MemoryNetworks
@@ -167,8 +167,8 @@ class Memory(PointUpkeep, MemorySnapshot):
                 )
             )
         else:
-            gathered = ([], np.zeros((0, 4), np.int32))
-        cand, cand_pos = split_records(gathered[1])
+            gathered = NO_RECORDS
+        cand, cand_pos = split_records(gathered[2])
         prof = self.compat
         hit = frustum_cull_mask(
             cand_pos, T, frame.K, frame.depth_m, far_m=cfg.cull_far_m, noise_m=cfg.cull_noise_m, near_m=cfg.cull_near_m,
@@ -206,7 +206,7 @@ class Memory(PointUpkeep, MemorySnapshot):
         flat_labels = labels.reshape(-1)
         keep = np.flatnonzero(geom.valid & (flat_labels >= 0))
         t = self._lap("insert", t)
-        new_positions = geom.points_mem[keep]
+        new_positions = np.take(geom.points_mem, keep, axis=0)  # = points_mem[keep] (faster on small rows)
         codes = self.index.codes_of(new_positions)  # = the codes of the stored copies (the same float32 values)
         if cfg.max_points_per_voxel is not None:
             replaced, gathered, kept = superseded_in_index(self.store, self.index, new_positions, cfg.density_voxel_m,
@@ -252,7 +252,8 @@ class Memory(PointUpkeep, MemorySnapshot):
         sets = [ordered[bounds[g] : bounds[g + 1]] for g in range(uniq.size)]
         stats.segments = len(sets)
         t = self._lap("grouping", t)
-        bg = background_of(self.store.positions[ordered], np.diff(bounds), dz, cam_z_world, self.config.floor_z_m)
+        bg = background_of(np.take(self.store.positions, ordered, axis=0), np.diff(bounds), dz, cam_z_world,
+                           self.config.floor_z_m)
         for g in np.flatnonzero(bg).tolist():
             self.store.background[sets[g]] = True
             stats.background_points += int(sets[g].size)
