@@ -122,51 +122,39 @@ GOALS: tuple[Goal, ...] = (
 # goal id -> (why it is not met, what would close it). Only goals a committed JSON misses may be listed.
 NOT_MET: dict[str, tuple[str, str]] = {
     "memory.update_ms_p50_at_1e5_paper": (
-        "the paper profile re-encodes every partly culled instance each update (`reencode` is the largest stage): the "
-        "bench's instances are volumes of random points, so a view cuts into about 47 of them, whose ~6,500 float16 "
-        "feature rows are gathered and cast to float32 for the encoder every update (memory bandwidth, about 1.5 ms "
-        "of CPU here); the committed figure predates the bench's warm-up map and the reused encoder buffers "
-        "(`profiles.paper.map_100000.stages_ms_p50`)",
-        "a bench scene of surfaces seen from poses with instances as the memory makes them (kept beside this stress "
-        "scene), or an instance encoder that takes float16 features (no cast)"),
+        "the paper profile re-encodes every partly culled instance each update (`reencode` is the largest stage, "
+        "`profiles.paper.map_100000.stages_ms_p50`): the bench's instances are volumes of random points, so a view "
+        "cuts into about 47 of them, whose ~6,500 float16 feature rows are gathered and cast to float32 for the "
+        "encoder every update, close to what memory bandwidth allows; and the figure drifts with the VM: the same "
+        "commit's p50 differed up to twofold between runs minutes apart on the idle machine (page faults on memory "
+        "glibc returned to the kernel: raising glibc's MALLOC_MMAP_THRESHOLD_ and MALLOC_TRIM_THRESHOLD_ lowered it "
+        "in two paired runs)",
+        "an instance encoder that takes float16 features (no cast), the runtime's allocator kept from returning its "
+        "arenas (mallopt at start, measured over repeated process runs), and a bench that interleaves the maps' "
+        "updates so the VM's drift falls on all of them alike"),
     "memory.like_for_like_ratio_at_1e5_paper": (
         "the paper cull culls more points than the reference's and computes a median depth per hole cell; insert and "
-        "density then touch more cells (`profiles.paper.map_100000.cull_insert_density_ms_p50`); the committed "
-        "figure predates the warm-up map and the index's gathered-bucket removal",
-        "the idle rerun with the warm-up; then the index's per-bucket writes (about 100 buckets a frame) as one "
-        "array"),
-    "loop.overhead_ms_p95_tiny_full": (
-        "with the gate, the recorder and the collision monitor on, the gate's p95 (local map add, evidence, plan) and "
-        "the recorder's MCAP writes (`builds.tiny.full.overhead_by_stage_ms_p95`) exceed the 15 ms budget together",
-        "the gate within its 3 ms goal (below) and the recorder's per-step writes moved to its own thread as the "
-        "ROS views already are"),
+        "density then touch more cells (`profiles.paper.map_100000.cull_insert_density_ms_p50`); the reference "
+        "profile's own ratio is met in the same run",
+        "as for the paper update: the allocator kept and the maps interleaved; then the hole cells' median on the "
+        "cells the view changed"),
+    "memory.update_p95_over_p50_at_1e6_paper": (
+        "1.53 against 1.5: the 1e6 map's p95 holds the updates whose re-encode meets the most partly culled "
+        "instances (`profiles.paper.map_1000000.stages_ms_p95`), and the VM's drift between updates",
+        "the re-encode's cost per update bounded (instances re-encoded in a fixed budget, the rest next update)"),
+    "memory.outside_scaling_paper": (
+        "the ratio of two maps timed one after the other (the 1e5 map with 1e6 points outside the view over the 1e5 "
+        "map alone), so the VM's drift between them lands in it: the same near map's stages take longer in the "
+        "second (`profiles.paper.map_100000_plus_1000000_outside.stages_ms_p50`); the reference's is met",
+        "the two maps' updates interleaved in one loop, so the ratio compares updates made in the same seconds"),
     "loop.overhead_ms_p95_demo_full": (
-        "as for tiny: the safety gate is the largest stage at p95 (`builds.demo.full.overhead_by_stage_ms_p95`), "
-        "then the recorder and the decoder's non-network time", "as for tiny"),
-    "loop.gate_ms_p95_tiny_full": (
-        "the gate adds every decision frame to its local map (see-through projection of the kept voxels, key "
-        "packing) and the observed floor, then builds the evidence and plans the turn and the corridor; the monitor's "
-        "frames make the local map larger", "a smaller local map (voxel centres stored, a radius cut before the "
-        "see-through test) or the local map maintained on the monitor's thread so a decision only reads it"),
-    "loop.gate_ms_p95_demo_full": ("as for tiny", "as for tiny"),
-    "offload.offload_overhead_ms_p50_demo_640x480": (
-        "a demo step is 1.6 s of models on one CPU core, whose run-to-run spread is tens of ms idle and hundreds under "
-        "load: the figure is the median of paired remote - local steps (same frames, alternating order, swapped "
-        "cores) and `offload_overhead_verdict_demo_640x480` says whether its 95 % CI "
-        "(`offload_overhead_ms_p50_ci95_demo_640x480`) is within 15 ms; the split's own spans are a few ms "
-        "(`offload_in_step_ms_p50`)",
-        "more pairs (`--rounds`) on an idle machine until the CI is within 15 ms, or the demo's decoder on the "
-        "server's GPU"),
-    "offload.robot_cpu_ms_p50_demo_640x480": (
-        "the demo policy moves, so the robot's gate runs every step (`robot_cpu_split_ms.gate`, the largest part); the "
-        "tiny policy mostly stops, so its gate never runs", "the gate within its own goal (loop.gate_ms_p95_*); "
-        "`robot_cpu_ms_p50_without_gate` is the rest"),
-    "loop_viz_web_p95_delta": (
-        "on the tiny build a step takes about 40 ms, so the view's logging thread draws every step and competes with "
-        "the control thread for the interpreter and the two cores (the demo build's 1 s steps show no difference: "
-        "`builds.demo.viz_web.viz_overhead_p95_delta_ms`)",
-        "a cap on the view's drawing rate (a few Hz, the rest counted as dropped) or drawing in the rerun child "
-        "process from the queued arrays"),
+        "the gate and the recorder are within budget now (`builds.demo.full.overhead_by_stage_ms_p95`: safety_gate, "
+        "record); the largest part left is the demo decoder's host work between its onnxruntime calls (`decode` "
+        "there): the plain variant, with no gate and no recorder, is itself over 15 ms "
+        "(`builds.demo.plain.overhead_ms_p95`)",
+        "the decoder's per-token host work cut (its KV cache kept in onnxruntime's bound buffers, the constrained "
+        "vocabulary's masks made once per trie node); that is runtime/policy, so the export and policy benches rerun "
+        "with it"),
 }
 
 
