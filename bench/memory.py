@@ -176,42 +176,71 @@ def robot_config(map_points: int):
     return replace(cfg, max_points=cap, initial_capacity=map_points + 60 * 576)
 
 
-def run_ours(profile: str, near: int, far: int, frames, area: float = 1.0) -> tuple[dict, np.ndarray]:
-    cfg = robot_config(near + far)
-    mem = Memory(StubNetworks(), profile, cfg)
-    near_pts = prefill(mem, near, far, area)
-    per, cpu, stages = [], [], {k: [] for k in STAGES}
-    # the points inside the culling frustum of the first frames, in the prefilled map (brute force, before the timed
-    # loop: run between timed updates, its whole-map temporaries evicted the caches and made the next updates slow)
-    live = np.flatnonzero(mem.store.alive)
-    far = np.full((H, W), 1e9, np.float32)
-    in_view = [int(frustum_cull_mask(mem.store.positions[live], f.T_world_cam, K, far).sum()) for f, _, _ in frames[:5]]
-    del live, far
-    gc.collect()
-    for frame, feats, labels in frames:
+class MapRun:
+    """One prefilled memory and the timings of its updates (`step` per frame, `result` at the end)."""
+
+    def __init__(self, profile: str, near: int, far: int, frames, area: float = 1.0) -> None:
+        cfg = robot_config(near + far)
+        self.mem = Memory(StubNetworks(), profile, cfg)
+        self.near_pts = prefill(self.mem, near, far, area)
+        self.per: list[float] = []
+        self.cpu: list[float] = []
+        self.stages: dict[str, list[float]] = {k: [] for k in STAGES}
+        # the points inside the culling frustum of the first frames, in the prefilled map (brute force, before the
+        # timed loop: run between timed updates, its whole-map temporaries evicted the caches and made the next
+        # updates slow)
+        live = np.flatnonzero(self.mem.store.alive)
+        depth = np.full((H, W), 1e9, np.float32)
+        self.in_view = [int(frustum_cull_mask(self.mem.store.positions[live], f.T_world_cam, K, depth).sum())
+                        for f, _, _ in frames[:5]]
+        del live, depth
+        gc.collect()
+
+    def step(self, frame, feats, labels) -> None:
         c = time.process_time()
         t = time.perf_counter()
-        stats = mem.update(frame, feats, labels)
-        per.append(1e3 * (time.perf_counter() - t))
-        cpu.append(1e3 * (time.process_time() - c))
+        stats = self.mem.update(frame, feats, labels)
+        self.per.append(1e3 * (time.perf_counter() - t))
+        self.cpu.append(1e3 * (time.process_time() - c))
         for k in STAGES:
-            stages[k].append(stats.stage_ms.get(k, 0.0))
-    w = slice(3, None)
-    loss = np.sum([stages[k] for k in LOSS_STAGES], axis=0)
-    out = {
-        "stored_points": int(mem.store.n_alive),
-        "update_ms_p50": pct(per[w], 50), "update_ms_p95": pct(per[w], 95),
-        "update_cpu_ms_p50": pct(cpu[w], 50), "update_cpu_ms_p95": pct(cpu[w], 95),
-        "cull_insert_density_ms_p50": pct(loss[w], 50), "cull_insert_density_ms_p95": pct(loss[w], 95),
-        "stages_ms_p50": {k: pct(v[w], 50) for k, v in stages.items()},
-        "stages_ms_p95": {k: pct(v[w], 95) for k, v in stages.items()},
-        "points_in_view_mean": float(np.mean(in_view)),
-        "bytes_per_point": float(mem.store.nbytes_per_slot() + mem.index.nbytes() / max(1, mem.store.n_alive)),
-    }
-    out["cull_ns_per_point_in_view"] = 1e6 * out["stages_ms_p50"]["cull"] / max(1.0, out["points_in_view_mean"])
-    del mem
-    gc.collect()
-    return out, near_pts
+            self.stages[k].append(stats.stage_ms.get(k, 0.0))
+
+    def result(self) -> dict:
+        """The figures of this map (the first 3 updates left out); drops the memory."""
+        per, cpu, stages, mem = self.per, self.cpu, self.stages, self.mem
+        w = slice(3, None)
+        loss = np.sum([stages[k] for k in LOSS_STAGES], axis=0)
+        out = {
+            "stored_points": int(mem.store.n_alive),
+            "update_ms_p50": pct(per[w], 50), "update_ms_p95": pct(per[w], 95),
+            "update_cpu_ms_p50": pct(cpu[w], 50), "update_cpu_ms_p95": pct(cpu[w], 95),
+            "cull_insert_density_ms_p50": pct(loss[w], 50), "cull_insert_density_ms_p95": pct(loss[w], 95),
+            "stages_ms_p50": {k: pct(v[w], 50) for k, v in stages.items()},
+            "stages_ms_p95": {k: pct(v[w], 95) for k, v in stages.items()},
+            "points_in_view_mean": float(np.mean(self.in_view)),
+            "bytes_per_point": float(mem.store.nbytes_per_slot() + mem.index.nbytes() / max(1, mem.store.n_alive)),
+        }
+        out["cull_ns_per_point_in_view"] = 1e6 * out["stages_ms_p50"]["cull"] / max(1.0, out["points_in_view_mean"])
+        del self.mem, mem
+        gc.collect()
+        return out
+
+
+def run_ours(profile: str, near: int, far: int, frames, area: float = 1.0) -> tuple[dict, np.ndarray]:
+    """One map's updates over `frames`, alone; returns its figures and its near points."""
+    run = MapRun(profile, near, far, frames, area)
+    for frame, feats, labels in frames:
+        run.step(frame, feats, labels)
+    return run.result(), run.near_pts
+
+
+def run_interleaved(runs: list[MapRun], frames) -> list[dict]:
+    """The maps' updates interleaved frame by frame (frame i of every map, then frame i + 1), the map that goes first
+    alternating, so the VM's drift and each map's cache pollution of the next fall on all of them alike."""
+    for i, (frame, feats, labels) in enumerate(frames):
+        for run in (runs if i % 2 == 0 else runs[::-1]):
+            run.step(frame, feats, labels)
+    return [r.result() for r in runs]
 
 
 def run_public(stored: np.ndarray, frames) -> dict:
@@ -267,7 +296,11 @@ def main(argv: list[str] | None = None) -> int:
         runs: dict = {}
         base, stored = run_ours(profile, small, 0, frames)
         runs[f"map_{small}"] = base
-        runs[f"map_{small}_plus_{10 * small}_outside"], _ = run_ours(profile, small, 10 * small, frames)
+        # the two maps whose ratio is `outside_scaling`, updated in the same seconds (run_interleaved): the map alone
+        # again, beside the map with the points outside
+        pair = [MapRun(profile, small, 0, frames), MapRun(profile, small, 10 * small, frames)]
+        runs[f"map_{small}_interleaved"], runs[f"map_{small}_plus_{10 * small}_outside"] = run_interleaved(pair, frames)
+        del pair
         runs[f"map_{large}"], _ = run_ours(profile, large, 0, frames, area=large / small)
         public = run_public(stored, frames)
         runs["public_cull_append"] = public
@@ -287,7 +320,8 @@ def main(argv: list[str] | None = None) -> int:
         goals[key], kinds[key] = 10.0, "at_least"
         res[f"whole_update_ratio_at_{tags[small]}_{profile}"] = public["cull_append_ms_p50"] / base["update_ms_p50"]
         key = f"outside_scaling_{profile}"
-        res[key] = runs[f"map_{small}_plus_{10 * small}_outside"]["update_ms_p50"] / base["update_ms_p50"]
+        res[key] = (runs[f"map_{small}_plus_{10 * small}_outside"]["update_ms_p50"]
+                    / runs[f"map_{small}_interleaved"]["update_ms_p50"])
         goals[key], kinds[key] = 1.5, "at_most"
     res["bytes_per_point"] = res["profiles"]["reference"][f"map_{large}"]["bytes_per_point"]
     res["goals"] = goals

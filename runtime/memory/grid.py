@@ -190,22 +190,33 @@ def block_medians(depth_m: np.ndarray, cells: np.ndarray, n: int, col_edges: np.
                   ) -> np.ndarray:
     """`np.median` of the valid (> 0) pixels of each cell's block (0 where none), all cells in one pass: blocks
     padded to the largest with +inf, sorted, the middle one or two taken (the same float as `np.median`)."""
-    r, c = np.divmod(cells, n)
-    r0, r1, c0, c1 = row_edges[r], row_edges[r + 1], col_edges[c], col_edges[c + 1]
-    bh, bw = int((r1 - r0).max()), int((c1 - c0).max())
-    rows = r0[:, None] + np.arange(bh)[None, :]
-    cols = c0[:, None] + np.arange(bw)[None, :]
-    ok = ((rows < r1[:, None])[:, :, None] & (cols < c1[:, None])[:, None, :])
-    at = (np.minimum(rows, r1[:, None] - 1)[:, :, None] * depth_m.shape[1]
-          + np.minimum(cols, c1[:, None] - 1)[:, None, :])
-    block = np.ascontiguousarray(depth_m).reshape(-1).take(at)  # = depth_m[rows, cols]; a flat take is faster
-    ok &= block > 0
-    vals = np.sort(np.where(ok, block, np.inf).reshape(cells.size, -1), axis=1)
-    count = ok.reshape(cells.size, -1).sum(axis=1)
+    at_all, inside = _cell_blocks(n, tuple(col_edges.tolist()), tuple(row_edges.tolist()), depth_m.shape[1])
+    block = np.ascontiguousarray(depth_m).reshape(-1).take(at_all[cells])  # = depth_m[rows, cols] per cell
+    ok = inside[cells] & (block > 0)
+    vals = np.sort(np.where(ok, block, np.inf), axis=1)
+    count = ok.sum(axis=1)
     at = np.arange(cells.size)
     lo, hi = vals[at, np.maximum(count - 1, 0) // 2], vals[at, np.minimum(count // 2, vals.shape[1] - 1)]
     med = (lo + hi) / vals.dtype.type(2)
     return np.where(count > 0, med, 0.0).astype(np.float32)
+
+
+@lru_cache(maxsize=8)
+def _cell_blocks(n: int, col_edges: tuple[int, ...], row_edges: tuple[int, ...], width: int
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Per cell (row-major), the flat pixel indices of its block padded to the largest ([n*n, bh*bw], the cell's
+    last row / column repeated) and which of them lie in the cell: fixed for a grid, so made once (the per-frame
+    index arithmetic was most of `block_medians`' time)."""
+    cols_e, rows_e = np.asarray(col_edges, np.int64), np.asarray(row_edges, np.int64)
+    cells = np.arange(n * n)
+    r, c = np.divmod(cells, n)
+    r0, r1, c0, c1 = rows_e[r], rows_e[r + 1], cols_e[c], cols_e[c + 1]
+    bh, bw = int((r1 - r0).max()), int((c1 - c0).max())
+    rows = r0[:, None] + np.arange(bh)[None, :]
+    cols = c0[:, None] + np.arange(bw)[None, :]
+    ok = (rows < r1[:, None])[:, :, None] & (cols < c1[:, None])[:, None, :]
+    at = np.minimum(rows, r1[:, None] - 1)[:, :, None] * width + np.minimum(cols, c1[:, None] - 1)[:, None, :]
+    return _frozen(at.reshape(n * n, -1)), _frozen(ok.reshape(n * n, -1))
 
 
 @lru_cache(maxsize=8)
