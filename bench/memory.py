@@ -24,6 +24,16 @@ imports, first calls into numpy / OpenCV / SciPy): in an idle run without it, th
 slower than the same map with 1e6 points added far away that ran right after it (`outside_scaling_paper` 0.79), in
 every stage alike. The scene, sizes, poses and what is timed are the same with or without it.
 
+Interleaved pair (`outside_scaling_*`): the ratio of the 1e5 map with 1e6 points 1 km outside the view over the 1e5
+map alone was taken from two maps timed one after the other, so the VM's drift between them landed in it (the paper
+profile's 1.62 had every stage of the second map slower alike, `background` and `grouping` included, which never see
+the far points). The two maps are now built first and updated frame by frame in one loop (frame i of both, the map
+that goes first alternating, so each map's cache footprint falls on the other alike and a frame's depth summary is
+computed by either first half the time): `profiles.*.map_<n>_interleaved` and `map_<n>_plus_<10n>_outside` are that
+pair, same frames, same statistic (p50 of updates 3..49). `map_<n>` is still the map alone, run by itself before them:
+the update and like-for-like figures come from it, as before. Interleaving makes both maps of the pair slower than a map
+alone (each one's updates evict the other's data from the caches): the pair gives the ratio, not the update time.
+
 Each goal in `goals` names the figure of the same key; `goal_kinds` says whether the figure must be at most or at
 least the goal.
 """

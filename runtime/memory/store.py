@@ -124,10 +124,8 @@ class PatchStore:
         self.voxel[slots] = -1
         self.n_alive -= slots.size
         need = self.n_free + slots.size
-        if need > self._free.size:  # grown by half at least: a copy per release was ~0.3 ms of each paper update
-            grown = np.zeros(max(need, self._free.size + self._free.size // 2), np.int64)
-            grown[: self.n_free] = self._free[: self.n_free]
-            self._free = grown
+        if need > self._free.size:
+            self._free = np.concatenate([self._free[: self.n_free], np.zeros(need - self.n_free, np.int64)])
         # push highest first so the lowest freed slot ends on top of the stack
         self._free[self.n_free : need] = np.sort(slots)[::-1]
         self.n_free = need
