@@ -7,6 +7,10 @@ once, on a probe of edge values, and numpy is used instead.
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import cv2
 import numpy as np
 
@@ -78,3 +82,30 @@ def to_float32_into(a: np.ndarray, out: np.ndarray, checked: bool = False) -> np
     if got is not out and not np.shares_memory(got, out):  # an OpenCV that reallocated: copy its result
         np.copyto(out, got)
     return out
+
+
+_serial_lock = threading.Lock()
+_serial_depth = 0
+_serial_saved = 0
+
+
+@contextmanager
+def serial_casts() -> Iterator[None]:
+    """Run OpenCV single-threaded inside (its thread count restored after; nested and concurrent uses nest).
+
+    For many small casts in a row (the instance encoder's per-set rows, ~36 of [<=192, 768] per update): OpenCV
+    splits each one over its thread pool, whose workers then spin-wait between calls, so every cast cost more CPU
+    than one thread doing it (the paper bench's update took ~0.4 ms more CPU, no less wall time)."""
+    global _serial_depth, _serial_saved
+    with _serial_lock:
+        if _serial_depth == 0:
+            _serial_saved = cv2.getNumThreads()
+            cv2.setNumThreads(1)
+        _serial_depth += 1
+    try:
+        yield
+    finally:
+        with _serial_lock:
+            _serial_depth -= 1
+            if _serial_depth == 0:
+                cv2.setNumThreads(_serial_saved)

@@ -70,3 +70,42 @@ def test_cast_into_a_wrong_buffer_says_what_it_needs() -> None:
         to_float32_into(h, np.zeros((4, 9), np.float32))
     with pytest.raises(ValueError, match="C-contiguous"):
         to_float32_into(h, np.zeros((4, 16), np.float32)[:, ::2])
+
+
+def test_serial_casts_run_opencv_on_one_thread_and_restore_its_count() -> None:
+    import threading
+
+    import cv2
+
+    from runtime.half import serial_casts, to_float32_into
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        h = np.arange(4 * 768, dtype=np.float32).reshape(4, 768).astype(np.float16)
+        out = np.empty((4, 768), np.float32)
+        with serial_casts():
+            assert cv2.getNumThreads() == 1
+            with serial_casts():  # nested: still one thread, and the outer exit restores
+                to_float32_into(h, out, checked=True)
+            assert cv2.getNumThreads() == 1
+        _bits_equal(out, h.astype(np.float32))
+        assert cv2.getNumThreads() == 2
+        with pytest.raises(RuntimeError), serial_casts():
+            raise RuntimeError("a failed cast")
+        assert cv2.getNumThreads() == 2, "an exception inside must not leave OpenCV single-threaded"
+        # two threads entering and leaving in any order never leave OpenCV single-threaded afterwards
+        inside = threading.Barrier(2)
+
+        def work() -> None:
+            with serial_casts():
+                inside.wait(timeout=10)
+
+        threads = [threading.Thread(target=work) for _ in range(2)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=10)
+        assert cv2.getNumThreads() == 2
+    finally:
+        cv2.setNumThreads(before)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from runtime.half import to_float32, to_float32_into
+from runtime.half import serial_casts, to_float32, to_float32_into
 from runtime.memory.layers import RowTable
 from runtime.memory.networks import MemoryNetworks
 from runtime.memory.proposals import ProposalIndex
@@ -155,7 +155,8 @@ def encode_point_sets(
     sizes = np.fromiter((s.size for s in sets), dtype=np.int64, count=len(sets))
     out = np.empty((len(sets), store.feature_dim), np.float32)
     for idx in (call for cls in size_classes(sizes) for call in bounded_calls(sizes, cls)):
-        batch = _padded_batch(store, [sets[i] for i in idx], centres[idx], norm_of_world_position, scratch)
+        with serial_casts():  # many small casts: one thread does them for less CPU (runtime.half)
+            batch = _padded_batch(store, [sets[i] for i in idx], centres[idx], norm_of_world_position, scratch)
         emb = np.asarray(networks.encode_instances(*batch), dtype=np.float32)
         if emb.shape != (idx.size, store.feature_dim):
             raise ValueError(f"instance encoder returned {emb.shape}, expected {(idx.size, store.feature_dim)}")
