@@ -296,6 +296,8 @@ def main(argv: list[str] | None = None) -> int:
     res: dict = {"frames": len(frames), "quick": args.quick, "profiles": {},
                  "config": "scout_mini_d435i [memory] bounds, max_points raised to the map size; background on",
                  "warm_up": f"one untimed {PROFILES[0]} map of {small} points, 10 frames, before the timed maps",
+                 "outside_pair": f"outside_scaling: map_{small}_interleaved and map_{small}_plus_{10 * small}_outside "
+                                 f"updated frame by frame in one loop (the first alternating); map_{small} runs alone",
                  "public_cull_append_covers": "cull + append only (every stored row tested, arrays concatenated per "
                                               "step); like_for_like_ratio divides it by our cull + insert + density "
                                               "(+ evict); whole_update_ratio by our whole update (instances, zones)"}
