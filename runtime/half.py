@@ -94,8 +94,8 @@ def serial_casts() -> Iterator[None]:
     """Run OpenCV single-threaded inside (its thread count restored after; nested and concurrent uses nest).
 
     For many small casts in a row (the instance encoder's per-set rows, ~36 of [<=192, 768] per update): OpenCV
-    splits each one over its thread pool, whose workers then spin-wait between calls, so every cast cost more CPU
-    than one thread doing it (the paper bench's update took ~0.4 ms more CPU, no less wall time)."""
+    splits each one over its thread pool, whose worker then spin-waits between calls: 0.5-0.7 ms of CPU per update
+    of the paper bench, for no wall time saved on a [191, 768] cast (10-12 us either way)."""
     global _serial_depth, _serial_saved
     with _serial_lock:
         if _serial_depth == 0:
