@@ -2,14 +2,16 @@
 
 Run: `.venv/bin/python -m bench.memory` (or `make bench-memory`) -> bench/results/memory.json.
 The memory runs with the Scout Mini file's `[memory]` bounds (density bound on; `max_points` raised to the map's size,
-so a map of 1e6 points can exist: eviction is measured by bench-soak_capped), background handling on, in the `paper`
-and the `reference` profile. Networks are stubbed with constant-time functions, so the numbers are the memory's own
-work; each update's stages (cull, insert, density, evict, background, grouping, proposals, merges, reencode, zones)
-are reported as p50 / p95, and `update_cpu_p95_over_p50_*` gives the tail in CPU time beside the wall-clock one (a
-preempted update is slow on the wall clock only). The maps are filled at the density the bound allows (random points,
-at most `max_points_per_voxel` per voxel; the 1e6 map covers ten times the floor area of the 1e5 one), cut into
-compact instances of 192 points. Random volumes are harder than a depth camera's surfaces: each view cuts through ~30
-instances, which the `paper` profile re-encodes from all their remaining points (its largest stage).
+so a map of 1e6 points can exist: eviction is measured by bench-soak_capped), background handling on, in the `paper` and
+the `reference` profile. Networks are stubbed with constant-time functions, so the numbers are the memory's own work;
+the stub's instance encoder takes its features in float16, as a current build's does (the memory hands over its stored
+rows; a build exported before float16 inputs costs a host cast per padded batch more); each update's stages (cull,
+insert, density, evict, background, grouping, proposals, merges, reencode, zones) are reported as p50 / p95, and
+`update_cpu_p95_over_p50_*` gives the tail in CPU time beside the wall-clock one (a preempted update is slow on the wall
+clock only). The maps are filled at the density the bound allows (random points, at most `max_points_per_voxel` per
+voxel; the 1e6 map covers ten times the floor area of the 1e5 one), cut into compact instances of 192 points. Random
+volumes are harder than a depth camera's surfaces: each view cuts through ~30 instances, which the `paper` profile
+re-encodes from all their remaining points (its largest stage).
 
 Like-for-like baseline (`public_cull_append`): what the public code does per frame for culling and storing
 (reference §2.3, §3: every stored row projected, sentinels included; culled rows overwritten with sentinels; every
@@ -72,9 +74,12 @@ LOSS_STAGES = ("cull", "insert", "density", "evict")  # what the public code's c
 
 
 class StubNetworks:
-    """Constant-time networks: fixed outputs, the discriminator always says "new instance"."""
+    """Constant-time networks: fixed outputs, the discriminator always says "new instance". The instance features
+    go in float16, as a current build's instance encoder takes them (its graph casts them; builds exported before
+    float16 inputs took float32, for which the memory casts every padded batch on the host first)."""
 
     feature_dim = D
+    instance_feature_dtype = np.float16
 
     def __init__(self) -> None:
         self._row = np.zeros(D, np.float32)

@@ -27,9 +27,9 @@ def artifact_specs(m: Models, preset: Preset, rng: np.random.Generator) -> list[
     d = preset.feature_dim
     specs = []
 
-    def enc_cases(pos_dim: int) -> list[dict]:
-        return [{"features": _rand(rng, b, n, d), "pos_features": _rand(rng, b, n, pos_dim), "mask": _mask(rng, b, n)}
-                for b, n in ((3, 50), (5, 17), (1, 200))]
+    def enc_cases(pos_dim: int, features_dtype: type) -> list[dict]:
+        return [{"features": _rand(rng, b, n, d).astype(features_dtype), "pos_features": _rand(rng, b, n, pos_dim),
+                 "mask": _mask(rng, b, n)} for b, n in ((3, 50), (5, 17), (1, 200))]
 
     img = lambda b: _rand(rng, b, 3, 336, 336)  # noqa: E731
     clip_b = (1, 2) if preset.name != "paper" else (1,)
@@ -37,11 +37,15 @@ def artifact_specs(m: Models, preset: Preset, rng: np.random.Generator) -> list[
                       outputs=["patch_features_ln_post", "patch_features_no_ln"],
                       dyn={"pixel_values": {0: "batch"}}, sample=[img(2)], cases=[{"pixel_values": img(b)}
                                                                                     for b in clip_b]))
-    for name, wrapper, pos_dim in (("instance_encoder", InstanceEncoder, 7), ("zone_encoder", ZoneEncoder, 4)):
+    # the instance encoder takes the memory's stored float16 rows (its graph casts them first); the zone encoder
+    # takes instance features, which the memory keeps in float32
+    for name, wrapper, pos_dim, fdt in (("instance_encoder", InstanceEncoder, 7, np.float16),
+                                        ("zone_encoder", ZoneEncoder, 4, np.float32)):
+        cases = enc_cases(pos_dim, fdt)
         specs.append(dict(name=name, module=wrapper(m.memory), source="memory",
                           inputs=["features", "pos_features", "mask"], outputs=["embedding"],
                           dyn={k: {0: "batch", 1: "points"} for k in ("features", "pos_features", "mask")},
-                          sample=list(enc_cases(pos_dim)[0].values()), cases=enc_cases(pos_dim)))
+                          sample=list(cases[0].values()), cases=cases))
     disc_cases = [{"old_features": _rand(rng, p, d), "new_features": _rand(rng, p, d), "delta": _rand(rng, p, 3)}
                   for p in (1, 6, 40)]
     specs.append(dict(name="merge_discriminator", module=MergeDiscriminator(m.memory), source="memory",

@@ -72,14 +72,16 @@ class Dynam3DMemoryNets(nn.Module):
 
 
 class InstanceEncoder(nn.Module):
-    """Export wrapper: the instance encoder as a module with the ONNX contract's three inputs."""
+    """Export wrapper: the instance encoder as a module with the ONNX contract's three inputs. `features` is cast to
+    float32 first, so a graph exported from a float16 sample takes the memory's stored float16 rows as they are (the
+    cast is the graph's first op; the weights and the rest are as with a float32 input)."""
 
     def __init__(self, nets: Dynam3DMemoryNets) -> None:
         super().__init__()
         self.nets = nets
 
     def forward(self, features: torch.Tensor, pos_features: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        return self.nets.encode_instances(features, pos_features, mask)
+        return self.nets.encode_instances(features.float(), pos_features, mask)
 
 
 class ZoneEncoder(InstanceEncoder):

@@ -6,7 +6,7 @@ import numpy as np
 
 from runtime.half import serial_casts, to_float32, to_float32_into
 from runtime.memory.layers import RowTable
-from runtime.memory.networks import MemoryNetworks
+from runtime.memory.networks import MemoryNetworks, instance_feature_dtype
 from runtime.memory.proposals import ProposalIndex
 from runtime.memory.scratch import EncodeScratch
 from runtime.memory.store import PatchStore
@@ -89,10 +89,42 @@ def _gather_float32(store: PatchStore, rows: np.ndarray, scratch: EncodeScratch 
     return to_float32_into(half, out)
 
 
+def _gather_half(store: PatchStore, rows: np.ndarray, scratch: EncodeScratch | None) -> np.ndarray:
+    """`store.features[rows]` (float16, as stored), into `scratch`'s float16 buffer when given and it fits."""
+    out = None if scratch is None else scratch.half(rows.size, store.feature_dim)
+    return store.features.take(rows, axis=0, out=out, mode="clip")  # "clip": unbuffered; every row is in range
+
+
+def _padded_half(store: PatchStore, sets: list[np.ndarray], slots: np.ndarray, mask: np.ndarray,
+                 scratch: EncodeScratch | None) -> np.ndarray:
+    """[B, N, D] float16 features of `sets` (their points concatenated in `slots`), each padded with zeros to the
+    mask's N, gathered from the store into `scratch`'s float16 buffer when given and it fits: short sets in one
+    gather of every padded row, longer ones set by set (their pads are not gathered)."""
+    (b, n_max), d = mask.shape, store.feature_dim
+    buf = None if scratch is None else scratch.half(b * n_max, d)
+    flat = np.empty((b * n_max, d), np.float16) if buf is None else buf
+    feats = flat.reshape(b, n_max, d)
+    if n_max < PER_SET_ROWS:
+        lengths = mask.sum(axis=1)
+        starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+        at = np.where(mask, starts[:, None] + np.arange(n_max)[None, :], starts[:, None])
+        store.features.take(slots[at].reshape(-1), axis=0, out=flat, mode="clip")  # every row is in range
+        feats[~mask] = 0
+        return feats
+    source = store.features
+    for i, s in enumerate(sets):  # feats[i] is C-contiguous [n_max, D]: so are these slices
+        source.take(s, axis=0, out=feats[i, : s.size], mode="clip")
+        feats[i, s.size :] = 0
+    return feats
+
+
 def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray, norm_of_world_position: bool,
-                  scratch: EncodeScratch | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """features [B,N,D], per-point codes [B,N,7] and mask [B,N] of point sets padded to the longest. With
-    `scratch`, the features are a view of its buffers, valid until the next batch."""
+                  scratch: EncodeScratch | None = None,
+                  dtype: type | np.dtype = np.float32) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """features [B,N,D] in `dtype` (float32, or float16 = the stored rows as they are), per-point codes [B,N,7] and
+    mask [B,N] of point sets padded to the longest. With `scratch`, the features are a view of its buffers, valid
+    until the next batch."""
+    half_out = np.dtype(dtype) == np.float16
     sizes = [s.size for s in sets]
     b, n_max = len(sets), max(sizes)
     # every set's points at once, in set order, then laid into padded rows with one gather. Each column is
@@ -107,11 +139,14 @@ def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray
     np.cos(th, out=codes[:, 5])
     codes[:, 6] = store.scale[slots]
     if b == 1:  # one set needs no padding: the gathered rows are the batch (often a large re-encoded instance)
-        return _gather_float32(store, slots, scratch)[None], codes[None], np.ones((1, n_max), bool)
+        gather = _gather_half if half_out else _gather_float32
+        return gather(store, slots, scratch)[None], codes[None], np.ones((1, n_max), bool)
     lengths = np.asarray(sizes, np.int64)
     mask = np.arange(n_max)[None, :] < lengths[:, None]
-    buf = None if scratch is None or n_max < PER_SET_ROWS else scratch.rows(b * n_max, store.feature_dim)
-    if buf is None:  # one gather of every padded row in float16 (pads repeat a set's first point), one fast cast
+    buf = None if scratch is None or n_max < PER_SET_ROWS or half_out else scratch.rows(b * n_max, store.feature_dim)
+    if half_out:
+        feats = _padded_half(store, sets, slots, mask, scratch)
+    elif buf is None:  # one gather of every padded row in float16 (pads repeat a set's first point), one fast cast
         starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
         at = np.where(mask, starts[:, None] + np.arange(n_max)[None, :], starts[:, None])
         feats = _gather_float32(store, slots[at].reshape(-1), scratch).reshape(b, n_max, store.feature_dim)
@@ -145,18 +180,20 @@ def encode_point_sets(
 ) -> np.ndarray:
     """Instance-encoder embeddings [len(sets), D] of point sets, one padded, masked call per size class
     (reference §4.2: the public code encodes each set alone, unpadded; a masked key changes nothing).
-    `scratch` holds the batches' feature buffers between calls (fresh arrays without it).
+    `scratch` holds the batches' feature buffers between calls (fresh arrays without it). The features go in the
+    dtype the networks take (`instance_feature_dtype`): float16 ones get the stored rows without a cast.
 
     Per point e_i = [p_i - c (3), ||p_i|| (or ||p_i - c||), sin theta_i, cos theta_i, s_i].
     """
     if not sets:
         return np.zeros((0, store.feature_dim), np.float32)
     sets = [_subsample(s, cap) for s in sets]
+    dtype = instance_feature_dtype(networks)
     sizes = np.fromiter((s.size for s in sets), dtype=np.int64, count=len(sets))
     out = np.empty((len(sets), store.feature_dim), np.float32)
     for idx in (call for cls in size_classes(sizes) for call in bounded_calls(sizes, cls)):
         with serial_casts():  # many small casts: one thread does them for less CPU (runtime.half)
-            batch = _padded_batch(store, [sets[i] for i in idx], centres[idx], norm_of_world_position, scratch)
+            batch = _padded_batch(store, [sets[i] for i in idx], centres[idx], norm_of_world_position, scratch, dtype)
         emb = np.asarray(networks.encode_instances(*batch), dtype=np.float32)
         if emb.shape != (idx.size, store.feature_dim):
             raise ValueError(f"instance encoder returned {emb.shape}, expected {(idx.size, store.feature_dim)}")

@@ -29,7 +29,7 @@ from runtime.memory.grid import CellGeometry, GridTransform, cell_geometry, memo
 from runtime.memory.index import NO_RECORDS, VoxelIndex, split_records
 from runtime.memory.instances import centres_of, decide_merges, encode_point_sets
 from runtime.memory.layers import RowTable
-from runtime.memory.networks import MemoryNetworks
+from runtime.memory.networks import MemoryNetworks, instance_feature_dtype
 from runtime.memory.proposals import ProposalIndex
 from runtime.memory.readout import Readout, UpdateStats, agent_frame
 from runtime.memory.scratch import EncodeScratch
@@ -89,7 +89,8 @@ class Memory(PointUpkeep, MemorySnapshot):
         if cap is None:
             return
         d = self.config.feature_dim
-        self.networks.encode_instances(np.zeros((1, cap, d), np.float32), np.zeros((1, cap, 7), np.float32),
+        self.networks.encode_instances(np.zeros((1, cap, d), instance_feature_dtype(self.networks)),
+                                       np.zeros((1, cap, 7), np.float32),
                                        np.ones((1, cap), bool))
 
     # ------------------------------------------------------------------------------------------ update

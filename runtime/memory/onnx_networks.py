@@ -1,5 +1,9 @@
 """`OnnxMemoryNetworks`: `MemoryNetworks` over the ORT sessions of a build (artifacts instance_encoder, zone_encoder,
 merge_discriminator). Its fingerprint is the artifacts' sha256, so saved maps are tied to the weights.
+
+The instance encoder's `features` dtype is read from its session: builds exported since the memory hands over its
+float16 rows take tensor(float16) (the graph casts them to float32 first); older builds take tensor(float) and are
+fed float32 as before.
 """
 
 from __future__ import annotations
@@ -12,6 +16,19 @@ import numpy as np
 from runtime.errors import ConfigError
 
 ARTIFACTS = ("instance_encoder", "zone_encoder", "merge_discriminator")
+_FEATURE_TYPES = {"tensor(float)": np.dtype(np.float32), "tensor(float16)": np.dtype(np.float16)}
+
+
+def _input_dtype(session: Any, name: str) -> np.dtype:
+    """The numpy dtype of the session's input `name` (float32 or float16); ConfigError for any other type."""
+    for inp in session.get_inputs():
+        if inp.name == name:
+            dt = _FEATURE_TYPES.get(inp.type)
+            if dt is None:
+                raise ConfigError(f"instance_encoder input {name!r} is {inp.type}, not tensor(float) or "
+                                  "tensor(float16); re-export the build")
+            return dt
+    raise ConfigError(f"instance_encoder has no input {name!r}; re-export the build with the memory networks")
 
 
 class OnnxMemoryNetworks:
@@ -24,6 +41,7 @@ class OnnxMemoryNetworks:
         self.sessions = sessions
         self.feature_dim = int(feature_dim)
         self._fingerprint = fingerprint or "unhashed-sessions"
+        self.instance_feature_dtype = _input_dtype(sessions["instance_encoder"], "features")
 
     @classmethod
     def from_build(cls, build: Any, factory: Any = None) -> OnnxMemoryNetworks:
@@ -50,7 +68,7 @@ class OnnxMemoryNetworks:
         return np.asarray(self.sessions[name].run(None, feeds)[0], dtype=np.float32)
 
     def encode_instances(self, features: np.ndarray, pos_features: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        return self._run("instance_encoder", _set_feeds(features, pos_features, mask))
+        return self._run("instance_encoder", _set_feeds(features, pos_features, mask, self.instance_feature_dtype))
 
     def encode_zones(self, features: np.ndarray, pos_features: np.ndarray, mask: np.ndarray) -> np.ndarray:
         return self._run("zone_encoder", _set_feeds(features, pos_features, mask))
@@ -66,9 +84,10 @@ class OnnxMemoryNetworks:
         )
 
 
-def _set_feeds(features: np.ndarray, pos_features: np.ndarray, mask: np.ndarray) -> dict[str, np.ndarray]:
+def _set_feeds(features: np.ndarray, pos_features: np.ndarray, mask: np.ndarray,
+               feature_dtype: type | np.dtype = np.float32) -> dict[str, np.ndarray]:
     return {
-        "features": np.ascontiguousarray(features, np.float32),
+        "features": np.ascontiguousarray(features, feature_dtype),
         "pos_features": np.ascontiguousarray(pos_features, np.float32),
         "mask": np.ascontiguousarray(mask, bool),
     }

@@ -4,7 +4,8 @@ Each update gathers the float16 features of the re-encoded and the new instances
 and casts them to float32 for the encoder. Fresh arrays of that size are served by fresh pages from the kernel on
 most calls (the allocator returns large blocks to it), and faulting them in cost as much as the gather and the cast
 together; the buffers here are allocated once and reused. A buffer is only ever handed to one encoder call at a
-time, and its contents are dead once the call returns (`encode_point_sets` copies the embeddings out).
+time, and its contents are dead once the call returns (`encode_point_sets` copies the embeddings out). An encoder
+that takes float16 features gets the float16 buffer itself (`half`): no float32 buffer is made for it.
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ DEFAULT_MAX_BYTES = 64 << 20  # above this a batch uses fresh arrays (a rare, la
 
 
 class EncodeScratch:
-    """Grow-only row buffers: `rows(n, d)` -> (float16 [n,d], float32 [n,d]) views, or None above `max_bytes`."""
+    """Grow-only row buffers: `rows(n, d)` -> (float16 [n,d], float32 [n,d]) views, `half(n, d)` -> the float16
+    one alone; None above `max_bytes`."""
 
     def __init__(self, max_bytes: int = DEFAULT_MAX_BYTES) -> None:
         if max_bytes <= 0:
@@ -26,14 +28,27 @@ class EncodeScratch:
 
     def rows(self, n: int, d: int) -> tuple[np.ndarray, np.ndarray] | None:
         """Buffers of n rows of d values (contents undefined), or None when they would exceed `max_bytes`."""
-        per_row = 6 * d  # float16 + float32
-        if n * per_row > self.max_bytes:
+        if n * 6 * d > self.max_bytes:  # float16 + float32
             return None
-        if self._f16.shape[1] != d or self._f16.shape[0] < n:
-            cap = min(max(n, 2 * self._f16.shape[0] if self._f16.shape[1] == d else n), self.max_bytes // per_row)
-            self._f16 = np.empty((cap, d), np.float16)
-            self._f32 = np.empty((cap, d), np.float32)
+        self._f16 = _grown(self._f16, n, d, self.max_bytes // (6 * d))
+        self._f32 = _grown(self._f32, n, d, self.max_bytes // (6 * d))
         return self._f16[:n], self._f32[:n]
+
+    def half(self, n: int, d: int) -> np.ndarray | None:
+        """A float16 buffer of n rows of d values (contents undefined), or None when it would exceed `max_bytes`."""
+        if n * 2 * d > self.max_bytes:
+            return None
+        self._f16 = _grown(self._f16, n, d, self.max_bytes // (2 * d))
+        return self._f16[:n]
 
     def nbytes(self) -> int:
         return self._f16.nbytes + self._f32.nbytes
+
+
+def _grown(buf: np.ndarray, n: int, d: int, max_rows: int) -> np.ndarray:
+    """`buf` when it holds n rows of d values, else a new one of its dtype: twice its rows, at least n, at most
+    `max_rows` (fresh when d changes)."""
+    if buf.shape[1] == d and buf.shape[0] >= n:
+        return buf
+    cap = min(max(n, 2 * buf.shape[0] if buf.shape[1] == d else n), max_rows)
+    return np.empty((cap, d), buf.dtype)
