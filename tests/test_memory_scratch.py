@@ -40,6 +40,68 @@ def test_batches_from_the_scratch_equal_fresh_ones(sizes: list[int]) -> None:
         assert not reused[0][~reused[2]].any(), "pads must be zero"
 
 
+@pytest.mark.parametrize("sizes", [[3, 5, 2], [70, 100, 64], [130], [90, 8]])
+def test_float16_batches_are_the_float32_ones_uncast(sizes: list[int]) -> None:
+    """For an encoder that takes float16 features the batch is the stored rows as they are: cast on the host they
+    are the float32 batch's bits; codes and mask the same; pads zero; twice into the same float16 buffer."""
+    store = _store()
+    rng = np.random.default_rng(2)
+    scratch = EncodeScratch()
+    for _ in range(2):
+        sets = [rng.choice(600, s, replace=False) for s in sizes]
+        centres = np.stack([store.positions[s].mean(axis=0) for s in sets]).astype(np.float32)
+        ref = _padded_batch(store, sets, centres, True)
+        for sc in (None, scratch):
+            got = _padded_batch(store, sets, centres, True, sc, np.float16)
+            assert got[0].dtype == np.float16 and got[0].shape == ref[0].shape
+            np.testing.assert_array_equal(got[0].astype(np.float32).view(np.uint32), ref[0].view(np.uint32))
+            for a, b in zip(ref[1:], got[1:], strict=True):
+                np.testing.assert_array_equal(a, b)
+            assert not got[0][~got[2]].any(), "pads must be zero"
+    assert scratch._f32.size == 0, "a float16 encoder needs no float32 buffer"
+
+
+def test_memory_state_is_the_same_whichever_dtype_the_encoder_takes() -> None:
+    """The recorded fixture through the Scout's bounds, both profiles: networks that take float16 features leave
+    the same state as the same networks taking float32 (their outputs are the same: the features are float16
+    values either way)."""
+    from runtime.config.robot import load_robot_config
+    from runtime.memory import Memory
+    from runtime.sources.tum import TumFolder
+    from tests.memory_state_hash import DATA, DIM, SensitiveNetworks, state_hash
+    from tests.test_memory_support import cell_labels, onehot_features
+
+    class HalfInput(SensitiveNetworks):
+        instance_feature_dtype = np.float16
+
+        def encode_instances(self, features, pos_features, mask):
+            assert features.dtype == np.float16
+            return super().encode_instances(features, pos_features, mask)
+
+    cfg = load_robot_config("scout_mini_d435i").memory.memory_config(DIM)
+    frames = list(TumFolder(DATA / "dynamic"))
+    for profile in ("paper", "reference"):
+        got = []
+        for nets in (SensitiveNetworks(DIM), HalfInput(DIM)):
+            mem = Memory(nets, profile, cfg)
+            for f in frames:
+                labels = cell_labels(f)
+                mem.update(f, onehot_features(labels, DIM), labels)
+            got.append(state_hash(mem))
+        assert got[0] == got[1], profile
+
+
+def test_an_encoder_dtype_other_than_float16_or_float32_is_refused() -> None:
+    from runtime.memory.networks import instance_feature_dtype
+
+    class Odd:
+        instance_feature_dtype = np.float64
+
+    with pytest.raises(ValueError, match="float16 or float32"):
+        instance_feature_dtype(Odd())
+    assert instance_feature_dtype(object()) == np.float32
+
+
 def test_a_batch_above_the_scratch_bound_gets_fresh_arrays() -> None:
     scratch = EncodeScratch(max_bytes=6 * 16 * 10)  # 10 rows of 16 values
     assert scratch.rows(11, 16) is None

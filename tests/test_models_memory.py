@@ -108,17 +108,66 @@ def test_onnx_matches_torch_at_three_sizes(nets, tmp_path: Path, which: str) -> 
 
         def make(b, n):
             mask = np.arange(n)[None] < rng.integers(1, n + 1, size=b)[:, None]
-            return [rng.standard_normal((b, n, W)), rng.standard_normal((b, n, pos)), mask]
-    sample = [torch.from_numpy(np.asarray(a, np.float32 if a.dtype != bool else bool)) for a in make(*sizes[1])]
+            # the instance encoder takes the memory's float16 rows: the same float16 values go to torch and ORT
+            f = rng.standard_normal((b, n, W)).astype(np.float16 if which == "instance" else np.float32)
+            return [f, rng.standard_normal((b, n, pos)), mask]
+    as_input = lambda a: a if a.dtype in (bool, np.float16) else np.asarray(a, np.float32)  # noqa: E731
+    sample = [torch.from_numpy(as_input(a)) for a in make(*sizes[1])]
     path = export_module(mod, tuple(sample), tmp_path / f"{which}.onnx", names, out, dyn)
     sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    want = "tensor(float16)" if which == "instance" else "tensor(float)"
+    assert sess.get_inputs()[0].type == want
     for size in sizes:
-        arrays = [np.asarray(a, np.float32) if a.dtype != bool else a for a in make(*size)]
+        arrays = [as_input(a) for a in make(*size)]
         with torch.no_grad():
             ref = mod(*[torch.from_numpy(a) for a in arrays]).numpy()
         got = sess.run(None, dict(zip(names, arrays)))[0]
         assert got.shape == ref.shape == ((size[0], W) if which != "discriminator" else (size[0], 2))
         np.testing.assert_allclose(got, ref, atol=2e-5, rtol=1e-4)
+
+
+def test_a_build_with_a_float32_instance_input_still_runs_and_gives_the_same_memory(nets, tmp_path: Path) -> None:
+    """Builds exported before the float16 input (a float32 `features`) keep working: OnnxMemoryNetworks reads each
+    graph's input type, feeds the old one float32, and the memory after the same frames is the same as with the
+    float16-input graph of the same weights (the cast inside the graph gives the same floats as the host's)."""
+    from runtime.memory import Memory, MemoryConfig
+    from runtime.memory.onnx_networks import OnnxMemoryNetworks
+    from tests.memory_state_hash import state_hash
+    from tests.test_memory_support import cell_labels, make_frame, pose_looking, room_boxes
+
+    rng = np.random.default_rng(3)
+    names = ["features", "pos_features", "mask"]
+    dyn = {k: {0: "batch", 1: "points"} for k in names}
+
+    def sample(dtype, pos):
+        return (torch.from_numpy(rng.standard_normal((2, 9, W)).astype(dtype)),
+                torch.from_numpy(rng.standard_normal((2, 9, pos)).astype(np.float32)), torch.ones(2, 9, dtype=bool))
+
+    def session(mod, args, name, inputs, out, axes):
+        path = export_module(mod, args, tmp_path / f"{name}.onnx", inputs, out, axes)
+        return ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+
+    shared = {"zone_encoder": session(ZoneEncoder(nets), sample(np.float32, 4), "zone", names, ["embedding"], dyn),
+              "merge_discriminator": session(
+                  MergeDiscriminator(nets), tuple(torch.randn(3, s) for s in (W, W, 3)), "disc",
+                  ["old_features", "new_features", "delta"], ["logits"],
+                  {k: {0: "pairs"} for k in ("old_features", "new_features", "delta")})}
+    hashes, dtypes = [], []
+    for dtype in (np.float32, np.float16):
+        enc = session(InstanceEncoder(nets), sample(dtype, 7), f"instance_{np.dtype(dtype).name}", names,
+                      ["embedding"], dyn)
+        onnx_nets = OnnxMemoryNetworks({"instance_encoder": enc, **shared}, W)
+        dtypes.append(onnx_nets.instance_feature_dtype)
+        mem = Memory(onnx_nets, "paper", MemoryConfig(feature_dim=W, max_points_per_encoding=64))
+        mem.warm_up()
+        frame_rng = np.random.default_rng(0)
+        for i in range(3):
+            frame = make_frame(room_boxes(), pose_looking(0, 0, 1.0, yaw=0.6 * i + 0.8, pitch_down=0.3), i)
+            mem.update(frame, frame_rng.standard_normal((576, W)).astype(np.float16), cell_labels(frame))
+        assert len(mem.instances) >= 1
+        hashes.append(state_hash(mem))
+    assert dtypes == [np.float32, np.float16]
+    assert hashes[0] == hashes[1]
 
 
 def test_wrong_shape_and_missing_key_are_refused(ckpt, tmp_path: Path) -> None:
