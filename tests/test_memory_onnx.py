@@ -83,3 +83,23 @@ def test_warm_up_runs_the_largest_capped_call_once_and_stores_nothing(tiny_build
     nets.shapes.clear()
     Memory(nets, build.compat, MemoryConfig(feature_dim=d)).warm_up()  # no cap: no largest call to make
     assert nets.shapes == []
+
+
+def test_an_instance_encoder_whose_features_are_not_float_is_refused(tmp_path):
+    """A graph whose `features` input is neither tensor(float) nor tensor(float16) (a hand-made or foreign file) is
+    refused when the networks are made, naming the input and the fix, not at the first update."""
+    import onnx
+    import onnxruntime as ort
+    import pytest
+    from onnx import TensorProto, helper
+
+    from runtime.errors import ConfigError
+
+    graph = helper.make_graph([helper.make_node("Identity", ["features"], ["embedding"])], "odd",
+                              [helper.make_tensor_value_info("features", TensorProto.INT64, [1, 4])],
+                              [helper.make_tensor_value_info("embedding", TensorProto.INT64, [1, 4])])
+    path = tmp_path / "odd.onnx"
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)]), str(path))
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    with pytest.raises(ConfigError, match=r"instance_encoder input 'features' is tensor\(int64\).*re-export the build"):
+        OnnxMemoryNetworks({"instance_encoder": sess, "zone_encoder": sess, "merge_discriminator": sess}, 4)
