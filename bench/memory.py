@@ -2,14 +2,16 @@
 
 Run: `.venv/bin/python -m bench.memory` (or `make bench-memory`) -> bench/results/memory.json.
 The memory runs with the Scout Mini file's `[memory]` bounds (density bound on; `max_points` raised to the map's size,
-so a map of 1e6 points can exist: eviction is measured by bench-soak_capped), background handling on, in the `paper`
-and the `reference` profile. Networks are stubbed with constant-time functions, so the numbers are the memory's own
-work; each update's stages (cull, insert, density, evict, background, grouping, proposals, merges, reencode, zones)
-are reported as p50 / p95, and `update_cpu_p95_over_p50_*` gives the tail in CPU time beside the wall-clock one (a
-preempted update is slow on the wall clock only). The maps are filled at the density the bound allows (random points,
-at most `max_points_per_voxel` per voxel; the 1e6 map covers ten times the floor area of the 1e5 one), cut into
-compact instances of 192 points. Random volumes are harder than a depth camera's surfaces: each view cuts through ~30
-instances, which the `paper` profile re-encodes from all their remaining points (its largest stage).
+so a map of 1e6 points can exist: eviction is measured by bench-soak_capped), background handling on, in the `paper` and
+the `reference` profile. Networks are stubbed with constant-time functions, so the numbers are the memory's own work;
+the stub's instance encoder takes its features in float16, as a current build's does (the memory hands over its stored
+rows; a build exported before float16 inputs costs a host cast per padded batch more); each update's stages (cull,
+insert, density, evict, background, grouping, proposals, merges, reencode, zones) are reported as p50 / p95, and
+`update_cpu_p95_over_p50_*` gives the tail in CPU time beside the wall-clock one (a preempted update is slow on the wall
+clock only). The maps are filled at the density the bound allows (random points, at most `max_points_per_voxel` per
+voxel; the 1e6 map covers ten times the floor area of the 1e5 one), cut into compact instances of 192 points. Random
+volumes are harder than a depth camera's surfaces: each view cuts through ~30 instances, which the `paper` profile
+re-encodes from all their remaining points (its largest stage).
 
 Like-for-like baseline (`public_cull_append`): what the public code does per frame for culling and storing
 (reference §2.3, §3: every stored row projected, sentinels included; culled rows overwritten with sentinels; every
@@ -23,6 +25,16 @@ so the first timed map does not pay the process's warm-up (first-touch page faul
 imports, first calls into numpy / OpenCV / SciPy): in an idle run without it, the first map (paper, 1e5) was 1.3x
 slower than the same map with 1e6 points added far away that ran right after it (`outside_scaling_paper` 0.79), in
 every stage alike. The scene, sizes, poses and what is timed are the same with or without it.
+
+Interleaved pair (`outside_scaling_*`): the ratio of the 1e5 map with 1e6 points 1 km outside the view over the 1e5
+map alone was taken from two maps timed one after the other, so the VM's drift between them landed in it (the paper
+profile's 1.62 had every stage of the second map slower alike, `background` and `grouping` included, which never see
+the far points). The two maps are now built first and updated frame by frame in one loop (frame i of both, the map
+that goes first alternating, so each map's cache footprint falls on the other alike and a frame's depth summary is
+computed by either first half the time): `profiles.*.map_<n>_interleaved` and `map_<n>_plus_<10n>_outside` are that
+pair, same frames, same statistic (p50 of updates 3..49). `map_<n>` is still the map alone, run by itself before them:
+the update and like-for-like figures come from it, as before. Interleaving makes both maps of the pair slower than a map
+alone (each one's updates evict the other's data from the caches): the pair gives the ratio, not the update time.
 
 Each goal in `goals` names the figure of the same key; `goal_kinds` says whether the figure must be at most or at
 least the goal.
@@ -62,9 +74,12 @@ LOSS_STAGES = ("cull", "insert", "density", "evict")  # what the public code's c
 
 
 class StubNetworks:
-    """Constant-time networks: fixed outputs, the discriminator always says "new instance"."""
+    """Constant-time networks: fixed outputs, the discriminator always says "new instance". The instance features
+    go in float16, as a current build's instance encoder takes them (its graph casts them; builds exported before
+    float16 inputs took float32, for which the memory casts every padded batch on the host first)."""
 
     feature_dim = D
+    instance_feature_dtype = np.float16
 
     def __init__(self) -> None:
         self._row = np.zeros(D, np.float32)
@@ -176,42 +191,71 @@ def robot_config(map_points: int):
     return replace(cfg, max_points=cap, initial_capacity=map_points + 60 * 576)
 
 
-def run_ours(profile: str, near: int, far: int, frames, area: float = 1.0) -> tuple[dict, np.ndarray]:
-    cfg = robot_config(near + far)
-    mem = Memory(StubNetworks(), profile, cfg)
-    near_pts = prefill(mem, near, far, area)
-    per, cpu, stages = [], [], {k: [] for k in STAGES}
-    # the points inside the culling frustum of the first frames, in the prefilled map (brute force, before the timed
-    # loop: run between timed updates, its whole-map temporaries evicted the caches and made the next updates slow)
-    live = np.flatnonzero(mem.store.alive)
-    far = np.full((H, W), 1e9, np.float32)
-    in_view = [int(frustum_cull_mask(mem.store.positions[live], f.T_world_cam, K, far).sum()) for f, _, _ in frames[:5]]
-    del live, far
-    gc.collect()
-    for frame, feats, labels in frames:
+class MapRun:
+    """One prefilled memory and the timings of its updates (`step` per frame, `result` at the end)."""
+
+    def __init__(self, profile: str, near: int, far: int, frames, area: float = 1.0) -> None:
+        cfg = robot_config(near + far)
+        self.mem = Memory(StubNetworks(), profile, cfg)
+        self.near_pts = prefill(self.mem, near, far, area)
+        self.per: list[float] = []
+        self.cpu: list[float] = []
+        self.stages: dict[str, list[float]] = {k: [] for k in STAGES}
+        # the points inside the culling frustum of the first frames, in the prefilled map (brute force, before the
+        # timed loop: run between timed updates, its whole-map temporaries evicted the caches and made the next
+        # updates slow)
+        live = np.flatnonzero(self.mem.store.alive)
+        depth = np.full((H, W), 1e9, np.float32)
+        self.in_view = [int(frustum_cull_mask(self.mem.store.positions[live], f.T_world_cam, K, depth).sum())
+                        for f, _, _ in frames[:5]]
+        del live, depth
+        gc.collect()
+
+    def step(self, frame, feats, labels) -> None:
         c = time.process_time()
         t = time.perf_counter()
-        stats = mem.update(frame, feats, labels)
-        per.append(1e3 * (time.perf_counter() - t))
-        cpu.append(1e3 * (time.process_time() - c))
+        stats = self.mem.update(frame, feats, labels)
+        self.per.append(1e3 * (time.perf_counter() - t))
+        self.cpu.append(1e3 * (time.process_time() - c))
         for k in STAGES:
-            stages[k].append(stats.stage_ms.get(k, 0.0))
-    w = slice(3, None)
-    loss = np.sum([stages[k] for k in LOSS_STAGES], axis=0)
-    out = {
-        "stored_points": int(mem.store.n_alive),
-        "update_ms_p50": pct(per[w], 50), "update_ms_p95": pct(per[w], 95),
-        "update_cpu_ms_p50": pct(cpu[w], 50), "update_cpu_ms_p95": pct(cpu[w], 95),
-        "cull_insert_density_ms_p50": pct(loss[w], 50), "cull_insert_density_ms_p95": pct(loss[w], 95),
-        "stages_ms_p50": {k: pct(v[w], 50) for k, v in stages.items()},
-        "stages_ms_p95": {k: pct(v[w], 95) for k, v in stages.items()},
-        "points_in_view_mean": float(np.mean(in_view)),
-        "bytes_per_point": float(mem.store.nbytes_per_slot() + mem.index.nbytes() / max(1, mem.store.n_alive)),
-    }
-    out["cull_ns_per_point_in_view"] = 1e6 * out["stages_ms_p50"]["cull"] / max(1.0, out["points_in_view_mean"])
-    del mem
-    gc.collect()
-    return out, near_pts
+            self.stages[k].append(stats.stage_ms.get(k, 0.0))
+
+    def result(self) -> dict:
+        """The figures of this map (the first 3 updates left out); drops the memory."""
+        per, cpu, stages, mem = self.per, self.cpu, self.stages, self.mem
+        w = slice(3, None)
+        loss = np.sum([stages[k] for k in LOSS_STAGES], axis=0)
+        out = {
+            "stored_points": int(mem.store.n_alive),
+            "update_ms_p50": pct(per[w], 50), "update_ms_p95": pct(per[w], 95),
+            "update_cpu_ms_p50": pct(cpu[w], 50), "update_cpu_ms_p95": pct(cpu[w], 95),
+            "cull_insert_density_ms_p50": pct(loss[w], 50), "cull_insert_density_ms_p95": pct(loss[w], 95),
+            "stages_ms_p50": {k: pct(v[w], 50) for k, v in stages.items()},
+            "stages_ms_p95": {k: pct(v[w], 95) for k, v in stages.items()},
+            "points_in_view_mean": float(np.mean(self.in_view)),
+            "bytes_per_point": float(mem.store.nbytes_per_slot() + mem.index.nbytes() / max(1, mem.store.n_alive)),
+        }
+        out["cull_ns_per_point_in_view"] = 1e6 * out["stages_ms_p50"]["cull"] / max(1.0, out["points_in_view_mean"])
+        del self.mem, mem
+        gc.collect()
+        return out
+
+
+def run_ours(profile: str, near: int, far: int, frames, area: float = 1.0) -> tuple[dict, np.ndarray]:
+    """One map's updates over `frames`, alone; returns its figures and its near points."""
+    run = MapRun(profile, near, far, frames, area)
+    for frame, feats, labels in frames:
+        run.step(frame, feats, labels)
+    return run.result(), run.near_pts
+
+
+def run_interleaved(runs: list[MapRun], frames) -> list[dict]:
+    """The maps' updates interleaved frame by frame (frame i of every map, then frame i + 1), the map that goes first
+    alternating, so the VM's drift and each map's cache pollution of the next fall on all of them alike."""
+    for i, (frame, feats, labels) in enumerate(frames):
+        for run in (runs if i % 2 == 0 else runs[::-1]):
+            run.step(frame, feats, labels)
+    return [r.result() for r in runs]
 
 
 def run_public(stored: np.ndarray, frames) -> dict:
@@ -257,6 +301,8 @@ def main(argv: list[str] | None = None) -> int:
     res: dict = {"frames": len(frames), "quick": args.quick, "profiles": {},
                  "config": "scout_mini_d435i [memory] bounds, max_points raised to the map size; background on",
                  "warm_up": f"one untimed {PROFILES[0]} map of {small} points, 10 frames, before the timed maps",
+                 "outside_pair": f"outside_scaling: map_{small}_interleaved and map_{small}_plus_{10 * small}_outside "
+                                 f"updated frame by frame in one loop (the first alternating); map_{small} runs alone",
                  "public_cull_append_covers": "cull + append only (every stored row tested, arrays concatenated per "
                                               "step); like_for_like_ratio divides it by our cull + insert + density "
                                               "(+ evict); whole_update_ratio by our whole update (instances, zones)"}
@@ -267,7 +313,11 @@ def main(argv: list[str] | None = None) -> int:
         runs: dict = {}
         base, stored = run_ours(profile, small, 0, frames)
         runs[f"map_{small}"] = base
-        runs[f"map_{small}_plus_{10 * small}_outside"], _ = run_ours(profile, small, 10 * small, frames)
+        # the two maps whose ratio is `outside_scaling`, updated in the same seconds (run_interleaved): the map alone
+        # again, beside the map with the points outside
+        pair = [MapRun(profile, small, 0, frames), MapRun(profile, small, 10 * small, frames)]
+        runs[f"map_{small}_interleaved"], runs[f"map_{small}_plus_{10 * small}_outside"] = run_interleaved(pair, frames)
+        del pair
         runs[f"map_{large}"], _ = run_ours(profile, large, 0, frames, area=large / small)
         public = run_public(stored, frames)
         runs["public_cull_append"] = public
@@ -287,7 +337,8 @@ def main(argv: list[str] | None = None) -> int:
         goals[key], kinds[key] = 10.0, "at_least"
         res[f"whole_update_ratio_at_{tags[small]}_{profile}"] = public["cull_append_ms_p50"] / base["update_ms_p50"]
         key = f"outside_scaling_{profile}"
-        res[key] = runs[f"map_{small}_plus_{10 * small}_outside"]["update_ms_p50"] / base["update_ms_p50"]
+        res[key] = (runs[f"map_{small}_plus_{10 * small}_outside"]["update_ms_p50"]
+                    / runs[f"map_{small}_interleaved"]["update_ms_p50"])
         goals[key], kinds[key] = 1.5, "at_most"
     res["bytes_per_point"] = res["profiles"]["reference"][f"map_{large}"]["bytes_per_point"]
     res["goals"] = goals
