@@ -1,7 +1,8 @@
-"""The device-resident decoder (`OrtDecoder`: IOBinding, KV cache in pre-allocated buffer sets, logits copied out
-only) against the previous driver (`ValuesDecoder`, run_with_ort_values) on the same sessions: identical logits and
-identical greedy sequences, through buffer growth, snapshots and restores (issue 20). The demo build (real SmolLM2
-weights) is the acceptance case."""
+"""The two decoder drivers on the same sessions: the device-resident one (`OrtDecoder`: IOBinding, KV cache in
+pre-allocated buffer sets, logits copied out only; what CUDA runs) against the host values one (`ValuesDecoder`,
+run_with_ort_values; what the CPU runs): identical logits and identical greedy sequences, through buffer growth,
+snapshots and restores, and the choice between them by provider. The demo build (real SmolLM2 weights) is the
+acceptance case."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import pytest
 from runtime.artifacts.manifest import load_build
 from runtime.artifacts.sessions import SessionFactory
 from runtime.errors import ConfigError
-from runtime.policy.decoder import OrtDecoder, ValuesDecoder
+from runtime.policy.decoder import OrtDecoder, ValuesDecoder, driver_for, open_decoder
 from runtime.policy.generate import constrained, greedy
 from runtime.policy.policy import Policy, PolicyConfig, StepStats
 from tests.test_policy_tiny import random_input
@@ -32,7 +33,18 @@ def tiny(tiny_build):
     return build, sessions, Policy(build, sessions, PolicyConfig())
 
 
-def test_same_logits_as_the_previous_decoder_through_growth(tiny) -> None:
+def test_the_driver_is_chosen_by_the_provider(tiny) -> None:
+    """CUDA keeps the cache in device memory (IOBinding); a host memory provider feeds the presents back as values,
+    and that is what the policy runs on the CPU."""
+    build, sessions, policy = tiny
+    assert driver_for("CUDAExecutionProvider") is OrtDecoder
+    assert driver_for("CPUExecutionProvider") is ValuesDecoder
+    assert type(policy.decoder) is ValuesDecoder
+    dec = open_decoder(sessions.session("decoder"), build.decoder, reserve_tokens=8)
+    assert type(dec) is ValuesDecoder and dec.session is sessions.session("decoder")
+
+
+def test_both_drivers_give_the_same_logits_through_growth(tiny) -> None:
     build, sessions, policy = tiny
     sess = sessions.session("decoder")
     new = OrtDecoder(sess, build.decoder, reserve_tokens=8)  # every prompt outgrows the buffers: sets are replaced

@@ -1,14 +1,23 @@
 """The LLM decoder over plain onnxruntime: one prefill on `inputs_embeds`, then decode calls with the KV cache.
 
-`OrtDecoder` is what the policy runs: IOBinding with the KV cache and the embeddings on the provider's device, only
-the last position's logits copied to the host. `ValuesDecoder` is the previous driver, kept as its parity reference.
+Two drivers of the same graph, chosen by the session's first provider in one place (`open_decoder`, what the
+policy calls):
+
+* `ValuesDecoder` where the provider keeps tensors in host memory (the CPU): the presents of one call are fed back
+  as the next call's pasts as ORT-owned values (`run_with_ort_values`), so the KV cache never round-trips through
+  numpy and each call hands ORT one dict. Rebinding every past/present slot of the graph (2 x 2 x layers IOBinding
+  calls, their shapes change every call) costs more host time per call than that, and on host memory the buffers
+  it saves copying are the same ones (docs/gpu.md has the figures).
+* `OrtDecoder` where the provider has device memory (CUDA): IOBinding with the KV cache and the embeddings on the
+  device, only the last position's logits copied to the host; `run_with_ort_values` would copy the whole cache to
+  the host and back every call.
+
+Both give the same logits on the CPU (tests/test_policy_device_decoder.py).
 
 Contract (the build manifest's `decoder` artifact, checked by runtime/artifacts/manifest.py): `inputs_embeds
 [1,S,H]`, `attention_mask [1,P+S] int64`, `position_ids [1,S] int64`, `past_key_values.{i}.key/.value [1,kvh,P,hd]`
 -> `logits [1,1,V]` (the last input position only: greedy and constrained decoding read nothing else),
-`present.{i}.key/.value [1,kvh,P+S,hd]` (concat layout). The presents of one call are fed back as the next call's
-pasts as ORT-owned values (`run_with_ort_values`), so the KV cache never round-trips through numpy; that call also
-costs less Python time per call than rebinding the ~60 IOBinding slots did (`make bench-loop` shows the split).
+`present.{i}.key/.value [1,kvh,P+S,hd]` (concat layout).
 """
 
 from __future__ import annotations
@@ -22,6 +31,7 @@ import onnxruntime as ort
 from runtime.errors import ConfigError
 
 _FLOAT = {"tensor(float)": np.float32, "tensor(float16)": np.float16}
+_DEVICES = {"CUDAExecutionProvider": "cuda"}  # every other provider the decoder may run on keeps tensors in host memory
 
 
 def _ort_value(a: np.ndarray, dtype: type | None = None) -> ort.OrtValue:
@@ -31,8 +41,9 @@ def _ort_value(a: np.ndarray, dtype: type | None = None) -> ort.OrtValue:
 
 class ValuesDecoder:
     """Stateful driver of the decoder graph for one generation: `prefill(embeds)`, then `step(embeds)`; the presents
-    come back as CPU values (`run_with_ort_values`): on a GPU provider the whole cache would cross to the host and back
-    every call. The reference `OrtDecoder` is checked against; drives bench/policy.py's format-1 comparison."""
+    come back as CPU values (`run_with_ort_values`) and are fed back as the next call's pasts. The driver for host
+    memory providers (`open_decoder`); on a GPU provider the whole cache would cross to the host and back every
+    call. Also drives bench/policy.py's format-1 comparison and bench/gpu.py's host baseline."""
 
     def __init__(self, session: ort.InferenceSession, decoder: dict) -> None:
         self.session = session
@@ -138,8 +149,6 @@ class ValuesDecoder:
 
 
 
-_DEVICES = {"CUDAExecutionProvider": "cuda"}  # every other provider the decoder may run on keeps tensors in host memory
-
 
 class KvSnapshot:
     """The cache after some call: which buffer set holds it and its length. While a snapshot lives its set is
@@ -166,7 +175,8 @@ class _KvSet:
 
 
 class OrtDecoder(ValuesDecoder):
-    """The decoder with its state on the provider's device (IOBinding), the same code on CPU and CUDA.
+    """The decoder with its state on the provider's device (IOBinding): the driver for CUDA (`open_decoder`); it
+    runs on the CPU too (host memory as the "device"), where the parity tests check it against `ValuesDecoder`.
 
     The concat-layout graph reads `past [1,kvh,P,hd]` and writes `present [1,kvh,P+S,hd]`, so the cache lives in
     buffer sets bound by pointer: each call reads one set and writes another (ping-pong), neither ever crossing to
@@ -260,3 +270,17 @@ class OrtDecoder(ValuesDecoder):
         if self._read is None:
             raise ConfigError("decoder.step() before prefill()")
         return self._run(embeds)
+
+
+def driver_for(provider: str) -> type[ValuesDecoder]:
+    """The decoder driver for a session whose first provider is `provider`: `OrtDecoder` (IOBinding, the KV cache
+    kept in device memory) for a provider with device memory, `ValuesDecoder` (presents fed back as host values,
+    less host time per call) for one that keeps tensors in host memory."""
+    return OrtDecoder if provider in _DEVICES else ValuesDecoder
+
+
+def open_decoder(session: ort.InferenceSession, decoder: dict, reserve_tokens: int | None = None) -> ValuesDecoder:
+    """The driver `driver_for` picks for `session`, over the manifest's `decoder` facts; `reserve_tokens` sizes
+    `OrtDecoder`'s pre-allocated buffers (a host values driver allocates nothing ahead)."""
+    cls = driver_for(session.get_providers()[0])
+    return OrtDecoder(session, decoder, reserve_tokens) if cls is OrtDecoder else cls(session, decoder)

@@ -1,4 +1,5 @@
-"""Greedy generation over `OrtDecoder`: unconstrained (reference parity) or constrained by the action trie.
+"""Greedy generation over a decoder driver (runtime/policy/decoder.py): unconstrained (reference parity) or
+constrained by the action trie.
 
 Constrained decoding (onnx-export.md §9): at a trie node with several children the next token is the argmax of the
 logits restricted to those children; at a node with one child the token is appended without a model call; the
@@ -13,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from runtime.policy.decoder import OrtDecoder
+from runtime.policy.decoder import ValuesDecoder
 from runtime.policy.grammar import TokenTrie
 
 
@@ -31,7 +32,7 @@ class Generation:
     step_logits: list[np.ndarray] = field(default_factory=list)  # logits that chose each token (keep_prompt_logits)
 
 
-def _prefill(decoder: OrtDecoder, prompt_embeds: np.ndarray, prefix: tuple | None) -> np.ndarray:
+def _prefill(decoder: ValuesDecoder, prompt_embeds: np.ndarray, prefix: tuple | None) -> np.ndarray:
     """Logits `[V]` of the last prompt position (the decoder returns only that one, on a 1-long axis); with `prefix`
     (a snapshot after the first P positions), only the rest of the prompt is run. The call that produces the prompt's
     logits counts as the prefill."""
@@ -67,8 +68,8 @@ class TokenEmbeds:
                 self._rows[key] = rows
         return rows
 
-    def value(self, decoder: OrtDecoder, ids: list[int]):
-        """The run's rows as the decoder's input value (`OrtDecoder.embeds_value`), kept like the rows."""
+    def value(self, decoder: ValuesDecoder, ids: list[int]):
+        """The run's rows as the decoder's input value (`embeds_value` of its driver), kept like the rows."""
         key = tuple(ids)
         value = self._values.get(key)
         if value is None:
@@ -78,7 +79,7 @@ class TokenEmbeds:
         return value
 
 
-def greedy(decoder: OrtDecoder, embed_table: np.ndarray, prompt_embeds: np.ndarray, max_new_tokens: int,
+def greedy(decoder: ValuesDecoder, embed_table: np.ndarray, prompt_embeds: np.ndarray, max_new_tokens: int,
            stop_ids: set[int], keep_prompt_logits: bool = False, prefix: tuple | None = None) -> Generation:
     """Unconstrained greedy decoding (the reference's `generate(do_sample=False)`): stop at a stop id or the cap."""
     t0 = time.perf_counter()
@@ -100,7 +101,7 @@ def greedy(decoder: OrtDecoder, embed_table: np.ndarray, prompt_embeds: np.ndarr
     return Generation(out, prefill_ms, decode_ms, decoder.calls - 1, 0, decoder.call_ms[1:], first, kept)
 
 
-def constrained(decoder: OrtDecoder, embed_table: np.ndarray, prompt_embeds: np.ndarray, trie: TokenTrie,
+def constrained(decoder: ValuesDecoder, embed_table: np.ndarray, prompt_embeds: np.ndarray, trie: TokenTrie,
                 keep_prompt_logits: bool = False, prefix: tuple | None = None,
                 token_embeds: TokenEmbeds | None = None) -> Generation:
     """Greedy decoding restricted to the trie, with fast-forward of forced tokens and early stop. `token_embeds`

@@ -18,7 +18,7 @@ import numpy as np
 from runtime.artifacts.npy import NpyArtifactError, load_npy
 from runtime.errors import ConfigError
 from runtime.policy.actions import DEFAULT_STEP_LIMIT, Action, apply_step_limit, is_grammatical, try_parse_action
-from runtime.policy.decoder import OrtDecoder
+from runtime.policy.decoder import open_decoder
 from runtime.policy.generate import Generation, TokenEmbeds, constrained, greedy
 from runtime.policy.grammar import ActionGrammar, TokenTrie
 from runtime.policy.prompt import (
@@ -154,7 +154,7 @@ class Policy:
             raise ConfigError(f"{path}: shape {list(self.embed_table.shape)}, the build's LLM needs "
                               f"[vocabulary, {build.hidden_size}]; re-export the build")
         self.tokens = TokenEncoder(sessions, build.hidden_size, build.feature_dim)
-        self.decoder = OrtDecoder(sessions.session("decoder"), self.decoder_info)
+        self.decoder = open_decoder(sessions.session("decoder"), self.decoder_info)  # the driver for its provider
         self.token_embeds = TokenEmbeds(self.embed_table, self.decoder.embed_dtype)  # rows of the trie's token runs
         self.history = ActionHistory(self.config.history_length)
         self.watchdog = StallWatchdog(self.config.stall_bound_s, on_stall)
