@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import importlib.util
+import shutil
+import signal
+import subprocess
+import sys
+import threading
 from pathlib import Path
 
 import pytest
@@ -47,6 +53,74 @@ def tiny_build() -> Path:
 def demo_build() -> Path:
     """The `demo` build (real SmolLM2-135M LLM, small random encoders) at fp32; its tests are in the slow tier."""
     return _cached_build("demo")
+
+
+# The demo build (its export takes minutes) is made ahead in a background process at nice 19 while the tests before
+# its first use run: the suite keeps about one of the two cores busy, so a fresh clone's export takes the idle one.
+# `demo_build` still goes through `cached_build`, which waits on the entry's lock for that export and then verifies
+# it as ever; with a warm cache the background process only verifies. (The tiny builds are first used within seconds
+# of the start, so they are exported where they are asked for.)
+NICE = ["nice", "-n", "19"] if shutil.which("nice") else []
+PREFETCH = {"demo_build": ("demo", "fp32")}  # fixture -> (preset, quant), exported in this order
+
+
+class _Prefetch:
+    """The background `tools.build_cache` process of `PREFETCH`'s builds the collected tests use (one at a time)."""
+
+    def __init__(self, builds: list[tuple[str, str]]) -> None:
+        self.builds, self.proc, self.stopped = builds, None, False
+        self.lock = threading.Lock()
+        self.thread = threading.Thread(target=self._run, name="build-prefetch", daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        log = REPO / "build" / "test-cache-prefetch.log"
+        log.parent.mkdir(parents=True, exist_ok=True)
+        with open(log, "w") as out:
+            for preset, quant in self.builds:
+                with self.lock:
+                    if self.stopped:
+                        return
+                    self.proc = subprocess.Popen([*NICE, sys.executable, "-m", "tools.build_cache", preset, quant],
+                                                 cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
+                                                 stdin=subprocess.DEVNULL)
+                self.proc.wait()  # a failed export is the fixture's to report: it exports again in the foreground
+
+    def stop(self) -> None:
+        """At the session's end: an export still running (its tests deselected or interrupted) gets SIGINT, which
+        removes its partial folder, as Ctrl-C on `dynam3d export` does."""
+        with self.lock:
+            self.stopped = True
+            proc = self.proc
+        if proc is not None and proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        self.thread.join(5)
+
+
+_prefetch: _Prefetch | None = None
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """Start `_Prefetch` for the builds the collected tests use, where this install can export (not a robot one)."""
+    global _prefetch
+    if session.config.option.collectonly or any(importlib.util.find_spec(m) is None for m in EXPORT_MODULES):
+        return
+    used = set().union(*(getattr(item, "fixturenames", ()) for item in session.items)) if session.items else set()
+    builds = [build for name, build in PREFETCH.items() if name in used]
+    if builds:
+        _prefetch = _Prefetch(builds)
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    global _prefetch
+    if _prefetch is not None:
+        _prefetch.stop()
+        _prefetch = None
 
 
 # Whole files in the slow tier: closed-loop sim episodes, two-process (Zenoh, firmware) runs and real-time bridge
