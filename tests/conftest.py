@@ -32,11 +32,11 @@ def real_d435_bag() -> Path:
 EXPORT_MODULES = ("torch", "transformers", "onnx", "onnxscript")
 
 
-def _cached_build(preset: str) -> Path:
+def _cached_build(preset: str, quant: str = "fp32") -> Path:
     from tools.build_cache import cached_build
 
     try:
-        return cached_build(preset, "fp32")
+        return cached_build(preset, quant)
     except ModuleNotFoundError as exc:
         if exc.name in EXPORT_MODULES:
             pytest.skip(f"no verified {preset} build in build/test-cache and no [export] extra to export one")
@@ -55,13 +55,19 @@ def demo_build() -> Path:
     return _cached_build("demo")
 
 
-# The demo build (its export takes minutes) is made ahead in a background process at nice 19 while the tests before
-# its first use run: the suite keeps about one of the two cores busy, so a fresh clone's export takes the idle one.
-# `demo_build` still goes through `cached_build`, which waits on the entry's lock for that export and then verifies
-# it as ever; with a warm cache the background process only verifies. (The tiny builds are first used within seconds
-# of the start, so they are exported where they are asked for.)
+@pytest.fixture(scope="session")
+def tiny_fp16_build() -> Path:
+    """The `tiny` build at fp16 (the CPU provider's fp16 recipes), exported from scratch on first use."""
+    return _cached_build("tiny", "fp16")
+
+
+# The builds only a few files use (the demo build's export alone takes minutes) are made ahead in one background
+# process at nice 19, and those files run last (`pytest_collection_modifyitems`): a fresh clone's suite keeps about one
+# of the two cores busy, so the exports take the idle one while the other tests run. The fixtures still go through
+# `cached_build`, which waits on the entry's lock for that export and then verifies the build as ever; with a warm
+# cache the background process only verifies. (`tiny_build` is used from the first files on: made where asked for.)
 NICE = ["nice", "-n", "19"] if shutil.which("nice") else []
-PREFETCH = {"demo_build": ("demo", "fp32")}  # fixture -> (preset, quant), exported in this order
+PREFETCH = {"tiny_fp16_build": ("tiny", "fp16"), "demo_build": ("demo", "fp32")}  # fixture -> build, in this order
 
 
 class _Prefetch:
@@ -136,7 +142,14 @@ SLOW_FILES = frozenset({
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Tests that need the demo build (its export alone takes minutes) or live in `SLOW_FILES` are `slow`:
-    `pytest -m "not slow"` leaves them out."""
+    `pytest -m "not slow"` leaves them out. The files with a test that uses a `PREFETCH` build run last, each file
+    whole and in its own order (their module fixtures are made once), so its background export has the time of the
+    rest of the suite."""
+    late = set()
     for item in items:
-        if "demo_build" in getattr(item, "fixturenames", ()) or item.path.name in SLOW_FILES:
+        names = getattr(item, "fixturenames", ())
+        if "demo_build" in names or item.path.name in SLOW_FILES:
             item.add_marker(pytest.mark.slow)
+        if any(name in PREFETCH for name in names):
+            late.add(item.path)
+    items.sort(key=lambda item: item.path in late)  # stable: every other order is kept

@@ -11,10 +11,8 @@ import pytest
 from bench import gpu
 
 
-def test_bench_gpu_runs_tiny_on_cpu(tmp_path: Path) -> None:
-    from tools.build_cache import cached_build
-
-    build = cached_build("tiny", "fp16")
+def test_bench_gpu_runs_tiny_on_cpu(tiny_fp16_build: Path, tmp_path: Path) -> None:
+    build = tiny_fp16_build
     out = tmp_path / "gpu-cpu-check.json"
     assert gpu.main(["--preset", "tiny", "--layers", "2", "--quants", "fp16", "--build", f"fp16={build}",
                      "--providers", "cpu", "--steps", "1", "--repeats", "1", "--prefill-tokens", "40",

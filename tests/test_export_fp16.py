@@ -17,10 +17,8 @@ from tests.test_policy_tiny import random_input
 
 
 @pytest.fixture(scope="module")
-def fp16_build() -> Path:
-    from tools.build_cache import cached_build
-
-    return cached_build("tiny", "fp16")
+def fp16_build(tiny_fp16_build: Path) -> Path:
+    return tiny_fp16_build
 
 
 def test_fp16_build_records_recipes_and_parity(fp16_build: Path) -> None:
