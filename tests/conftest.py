@@ -61,13 +61,16 @@ def tiny_fp16_build() -> Path:
     return _cached_build("tiny", "fp16")
 
 
-# The builds only a few files use (the demo build's export alone takes minutes) are made ahead in one background
-# process at nice 19, and those files run last (`pytest_collection_modifyitems`): a fresh clone's suite keeps about one
-# of the two cores busy, so the exports take the idle one while the other tests run. The fixtures still go through
-# `cached_build`, which waits on the entry's lock for that export and then verifies the build as ever; with a warm
-# cache the background process only verifies. (`tiny_build` is used from the first files on: made where asked for.)
+# The builds a fresh clone (or a change to the export code) has to export are made ahead in one background process at
+# nice 19: the suite keeps about one of the two cores busy, so the exports take the idle one while the tests run. The
+# fixtures still go through `cached_build`, which waits on the entry's lock for that export and then verifies the build
+# as ever. An entry whose stamp matches the export code is left to its fixture (nothing runs in the background).
+# The files with a test that uses a build in `RUN_LAST` (only a few files; the demo build's export alone takes
+# minutes) run after all the others, so its export has the time of the rest of the suite; `tiny_build` is used
+# from the first files on and is simply made ahead of them.
 NICE = ["nice", "-n", "19"] if shutil.which("nice") else []
-PREFETCH = {"tiny_fp16_build": ("tiny", "fp16"), "demo_build": ("demo", "fp32")}  # fixture -> build, in this order
+PREFETCH = {"tiny_build": ("tiny", "fp32"), "tiny_fp16_build": ("tiny", "fp16"), "demo_build": ("demo", "fp32")}
+RUN_LAST = frozenset({"tiny_fp16_build", "demo_build"})
 
 
 class _Prefetch:
@@ -112,12 +115,15 @@ _prefetch: _Prefetch | None = None
 
 
 def pytest_collection_finish(session: pytest.Session) -> None:
-    """Start `_Prefetch` for the builds the collected tests use, where this install can export (not a robot one)."""
+    """Start `_Prefetch` for the builds the collected tests use and the cache lacks (or has from other export code),
+    where this install can export (not a robot install)."""
     global _prefetch
     if session.config.option.collectonly or any(importlib.util.find_spec(m) is None for m in EXPORT_MODULES):
         return
+    from tools.build_cache import stamp_matches
+
     used = set().union(*(getattr(item, "fixturenames", ()) for item in session.items)) if session.items else set()
-    builds = [build for name, build in PREFETCH.items() if name in used]
+    builds = [build for name, build in PREFETCH.items() if name in used and not stamp_matches(*build)]
     if builds:
         _prefetch = _Prefetch(builds)
 
@@ -142,7 +148,7 @@ SLOW_FILES = frozenset({
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Tests that need the demo build (its export alone takes minutes) or live in `SLOW_FILES` are `slow`:
-    `pytest -m "not slow"` leaves them out. The files with a test that uses a `PREFETCH` build run last, each file
+    `pytest -m "not slow"` leaves them out. The files with a test that uses a `RUN_LAST` build run last, each file
     whole and in its own order (their module fixtures are made once), so its background export has the time of the
     rest of the suite."""
     late = set()
@@ -150,6 +156,6 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         names = getattr(item, "fixturenames", ())
         if "demo_build" in names or item.path.name in SLOW_FILES:
             item.add_marker(pytest.mark.slow)
-        if any(name in PREFETCH for name in names):
+        if any(name in RUN_LAST for name in names):
             late.add(item.path)
     items.sort(key=lambda item: item.path in late)  # stable: every other order is kept

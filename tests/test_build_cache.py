@@ -33,3 +33,14 @@ def test_fingerprint_follows_every_export_folder_and_nothing_else(tmp_path: Path
 def test_the_suite_s_tiny_build_carries_the_current_fingerprint(tiny_build: Path) -> None:
     stamp = tiny_build.parent / f"{tiny_build.name}.export-code.sha256"
     assert stamp.read_text().strip() == export_code_fingerprint()
+
+
+def test_stamp_matches_only_an_entry_stamped_by_the_current_export_code(tiny_build: Path, tmp_path: Path) -> None:
+    from tools.build_cache import stamp_matches
+
+    assert stamp_matches("tiny", "fp32", cache_dir=tiny_build.parent)
+    assert not stamp_matches("tiny", "fp32", cache_dir=tmp_path)  # no entry at all
+    (tmp_path / "tiny-fp32.export-code.sha256").write_text("0" * 64 + "\n")  # left by other export code
+    assert not stamp_matches("tiny", "fp32", cache_dir=tmp_path)
+    (tmp_path / "tiny-fp32.export-code.sha256").write_text(export_code_fingerprint() + "\n")
+    assert stamp_matches("tiny", "fp32", cache_dir=tmp_path)

@@ -47,6 +47,13 @@ def _locked(out: Path) -> Iterator[None]:
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
+def stamp_matches(preset: str, quant: str = "fp32", cache_dir: Path = CACHE_DIR) -> bool:
+    """Whether the cached `preset`/`quant` entry was exported by the current export code (its stamp alone, in
+    milliseconds: `cached_build` still verifies the files before use)."""
+    stamp = _fingerprint_path(Path(cache_dir) / f"{preset}-{quant}")
+    return stamp.exists() and stamp.read_text().strip() == export_code_fingerprint()
+
+
 def cached_build(preset: str, quant: str = "fp32", cache_dir: Path = CACHE_DIR) -> Path:
     """Path of a verified `preset`/`quant` build, exporting it on first use or when the export code changed."""
     out = Path(cache_dir) / f"{preset}-{quant}"
