@@ -96,13 +96,16 @@ class _Prefetch:
                 self.proc.wait()  # a failed export is the fixture's to report: it exports again in the foreground
 
     def stop(self) -> None:
-        """At the session's end: an export still running (its tests deselected or interrupted) gets SIGINT, which
-        removes its partial folder, as Ctrl-C on `dynam3d export` does."""
+        """At the session's end: a process whose builds are all made is let exit; an export still running (its tests
+        deselected or interrupted) gets SIGINT, which removes its partial folder, as Ctrl-C on `dynam3d export` does."""
+        from tools.build_cache import stamp_matches
+
         with self.lock:
             self.stopped = True
             proc = self.proc
         if proc is not None and proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
+            if not all(stamp_matches(*build) for build in self.builds):
+                proc.send_signal(signal.SIGINT)
             try:
                 proc.wait(60)
             except subprocess.TimeoutExpired:
