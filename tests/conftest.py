@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import importlib.util
+import shutil
+import signal
+import subprocess
+import sys
+import threading
 from pathlib import Path
 
 import pytest
@@ -26,11 +32,11 @@ def real_d435_bag() -> Path:
 EXPORT_MODULES = ("torch", "transformers", "onnx", "onnxscript")
 
 
-def _cached_build(preset: str) -> Path:
+def _cached_build(preset: str, quant: str = "fp32") -> Path:
     from tools.build_cache import cached_build
 
     try:
-        return cached_build(preset, "fp32")
+        return cached_build(preset, quant)
     except ModuleNotFoundError as exc:
         if exc.name in EXPORT_MODULES:
             pytest.skip(f"no verified {preset} build in build/test-cache and no [export] extra to export one")
@@ -49,6 +55,89 @@ def demo_build() -> Path:
     return _cached_build("demo")
 
 
+@pytest.fixture(scope="session")
+def tiny_fp16_build() -> Path:
+    """The `tiny` build at fp16 (the CPU provider's fp16 recipes), exported from scratch on first use."""
+    return _cached_build("tiny", "fp16")
+
+
+# The builds a fresh clone (or a change to the export code) has to export are made ahead in one background process at
+# nice 19: the suite keeps about one of the two cores busy, so the exports take the idle one while the tests run. The
+# fixtures still go through `cached_build`, which waits on the entry's lock for that export and then verifies the build
+# as ever. An entry whose stamp matches the export code is left to its fixture (nothing runs in the background).
+# The files with a test that uses a build in `RUN_LAST` (only a few files; the demo build's export alone takes
+# minutes) run after all the others, so its export has the time of the rest of the suite; `tiny_build` is used
+# from the first files on and is simply made ahead of them.
+NICE = ["nice", "-n", "19"] if shutil.which("nice") else []
+PREFETCH = {"tiny_build": ("tiny", "fp32"), "tiny_fp16_build": ("tiny", "fp16"), "demo_build": ("demo", "fp32")}
+RUN_LAST = frozenset({"tiny_fp16_build", "demo_build"})
+
+
+class _Prefetch:
+    """The background `tools.build_cache` process of `PREFETCH`'s builds the collected tests use (one at a time)."""
+
+    def __init__(self, builds: list[tuple[str, str]]) -> None:
+        self.builds, self.proc, self.stopped = builds, None, False
+        self.lock = threading.Lock()
+        self.thread = threading.Thread(target=self._run, name="build-prefetch", daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        log = REPO / "build" / "test-cache-prefetch.log"
+        log.parent.mkdir(parents=True, exist_ok=True)
+        with open(log, "w") as out:
+            for preset, quant in self.builds:
+                with self.lock:
+                    if self.stopped:
+                        return
+                    self.proc = subprocess.Popen([*NICE, sys.executable, "-m", "tools.build_cache", preset, quant],
+                                                 cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
+                                                 stdin=subprocess.DEVNULL)
+                self.proc.wait()  # a failed export is the fixture's to report: it exports again in the foreground
+
+    def stop(self) -> None:
+        """At the session's end: a process whose builds are all made is let exit; an export still running (its tests
+        deselected or interrupted) gets SIGINT, which removes its partial folder, as Ctrl-C on `dynam3d export` does."""
+        from tools.build_cache import stamp_matches
+
+        with self.lock:
+            self.stopped = True
+            proc = self.proc
+        if proc is not None and proc.poll() is None:
+            if not all(stamp_matches(*build) for build in self.builds):
+                proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        self.thread.join(5)
+
+
+_prefetch: _Prefetch | None = None
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """Start `_Prefetch` for the builds the collected tests use and the cache lacks (or has from other export code),
+    where this install can export (not a robot install)."""
+    global _prefetch
+    if session.config.option.collectonly or any(importlib.util.find_spec(m) is None for m in EXPORT_MODULES):
+        return
+    from tools.build_cache import stamp_matches
+
+    used = set().union(*(getattr(item, "fixturenames", ()) for item in session.items)) if session.items else set()
+    builds = [build for name, build in PREFETCH.items() if name in used and not stamp_matches(*build)]
+    if builds:
+        _prefetch = _Prefetch(builds)
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    global _prefetch
+    if _prefetch is not None:
+        _prefetch.stop()
+        _prefetch = None
+
+
 # Whole files in the slow tier: closed-loop sim episodes, two-process (Zenoh, firmware) runs and real-time bridge
 # timing, and whole-build exports at other precisions. They are the heart of the safety checks and CI runs them all;
 # the fast tier is for the edit-test loop.
@@ -62,7 +151,14 @@ SLOW_FILES = frozenset({
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Tests that need the demo build (its export alone takes minutes) or live in `SLOW_FILES` are `slow`:
-    `pytest -m "not slow"` leaves them out."""
+    `pytest -m "not slow"` leaves them out. The files with a test that uses a `RUN_LAST` build run last, each file
+    whole and in its own order (their module fixtures are made once), so its background export has the time of the
+    rest of the suite."""
+    late = set()
     for item in items:
-        if "demo_build" in getattr(item, "fixturenames", ()) or item.path.name in SLOW_FILES:
+        names = getattr(item, "fixturenames", ())
+        if "demo_build" in names or item.path.name in SLOW_FILES:
             item.add_marker(pytest.mark.slow)
+        if any(name in RUN_LAST for name in names):
+            late.add(item.path)
+    items.sort(key=lambda item: item.path in late)  # stable: every other order is kept
