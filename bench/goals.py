@@ -121,40 +121,23 @@ GOALS: tuple[Goal, ...] = (
 
 # goal id -> (why it is not met, what would close it). Only goals a committed JSON misses may be listed.
 NOT_MET: dict[str, tuple[str, str]] = {
-    "memory.update_ms_p50_at_1e5_paper": (
-        "the paper profile re-encodes every partly culled instance each update (`reencode` is the largest stage, "
-        "`profiles.paper.map_100000.stages_ms_p50`): the bench's instances are volumes of random points, so a view "
-        "cuts into about 47 of them, whose ~6,500 float16 feature rows are gathered and cast to float32 for the "
-        "encoder every update, close to what memory bandwidth allows; and the figure drifts with the VM: the same "
-        "commit's p50 differed up to twofold between runs minutes apart on the idle machine (page faults on memory "
-        "glibc returned to the kernel: raising glibc's MALLOC_MMAP_THRESHOLD_ and MALLOC_TRIM_THRESHOLD_ lowered it "
-        "in two paired runs)",
-        "an instance encoder that takes float16 features (no cast), the runtime's allocator kept from returning its "
-        "arenas (mallopt at start, measured over repeated process runs), and a bench that interleaves the maps' "
-        "updates so the VM's drift falls on all of them alike"),
     "memory.like_for_like_ratio_at_1e5_paper": (
-        "the paper cull culls more points than the reference's and computes a median depth per hole cell; insert and "
-        "density then touch more cells (`profiles.paper.map_100000.cull_insert_density_ms_p50`); the reference "
-        "profile's own ratio is met in the same run",
-        "as for the paper update: the allocator kept and the maps interleaved; then the hole cells' median on the "
-        "cells the view changed"),
-    "memory.update_p95_over_p50_at_1e6_paper": (
-        "1.53 against 1.5: the 1e6 map's p95 holds the updates whose re-encode meets the most partly culled "
-        "instances (`profiles.paper.map_1000000.stages_ms_p95`), and the VM's drift between updates",
-        "the re-encode's cost per update bounded (instances re-encoded in a fixed budget, the rest next update)"),
-    "memory.outside_scaling_paper": (
-        "the ratio of two maps timed one after the other (the 1e5 map with 1e6 points outside the view over the 1e5 "
-        "map alone), so the VM's drift between them lands in it: the same near map's stages take longer in the "
-        "second (`profiles.paper.map_100000_plus_1000000_outside.stages_ms_p50`); the reference's is met",
-        "the two maps' updates interleaved in one loop, so the ratio compares updates made in the same seconds"),
-    "loop.overhead_ms_p95_demo_full": (
-        "the gate and the recorder are within budget now (`builds.demo.full.overhead_by_stage_ms_p95`: safety_gate, "
-        "record); the largest part left is the demo decoder's host work between its onnxruntime calls (`decode` "
-        "there): the plain variant, with no gate and no recorder, is itself over 15 ms "
-        "(`builds.demo.plain.overhead_ms_p95`)",
-        "the decoder's per-token host work cut (its KV cache kept in onnxruntime's bound buffers, the constrained "
-        "vocabulary's masks made once per trie node); that is runtime/policy, so the export and policy benches rerun "
-        "with it"),
+        "our cull + insert + density bound got faster with everything else on this machine, and so did the public "
+        "code's cull + append it is divided into (`profiles.paper.public_cull_append.cull_append_ms_p50`), so the "
+        "ratio stays just under 10x; the paper profile does more of this work than the reference profile, whose "
+        "ratio is met in the same run: it culls more points and stores each cell at its median depth, so the density "
+        "bound supersedes more points (`profiles.paper.map_100000.stages_ms_p50`: cull, insert, density)",
+        "fewer passes over the points the density bound supersedes and the cells the view changed, in the paper "
+        "profile's insert and density stages; measured as paired runs, since the ratio moves by about a tenth "
+        "between runs"),
+    "loop_viz_web_p95_delta": (
+        "the tiny build's step got cheaper this round (`builds.tiny.viz_web.plain_overhead_ms_p95`) while the web "
+        "view's cost on the steps it draws did not (`builds.tiny.viz_web.overhead_ms_p95`, about as before): at its "
+        "4 Hz cap it draws about one tiny step in four, the drawing process runs beside the loop on the same two "
+        "cores, and over the row's 40 steps the p95 is set by two drawn steps; the demo build's delta is met "
+        "(`builds.demo.viz_web.viz_overhead_p95_delta_ms`)",
+        "the drawing's CPU per drawn step cut (`builds.tiny.viz_web.beside_cpu_ms_per_step`), and the tiny row run "
+        "over enough steps, paired with the plain ones, that its p95 is not two steps"),
 }
 
 

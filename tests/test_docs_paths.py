@@ -33,6 +33,9 @@ FIGURES_ALLOWED = {
     ("docs/robustness.md", "338 s"): "the duration of that uncapped soak (history)",
     ("docs/robustness.md", "161.2 ms"): "a probe run before the arena fix (history)",
     ("docs/robustness.md", "180 ms"): "a probe run before the scratch fix (history)",
+    **{("docs/memory-update.md", f): "paired A/B runs under load while the change was made (not a bench run); "
+                                     "the idle bench-memory run is the committed JSON"
+       for f in ("5.92 ms", "5.78 ms", "8.89 ms")},
     **{("docs/performance.md", f): "earlier runs of a bench, at the commits the text names (history; their JSON "
                                    "was replaced by later reruns)"
        for f in ("159.8 ms", "68.6 ms", "101.8 ms", "4.13 x", "7.33 x", "23.7 ms", "329 ms", "2341 ms", "2028 ms",
