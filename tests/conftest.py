@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import os
 import shutil
 import signal
 import subprocess
@@ -69,6 +70,19 @@ def tiny_fp16_build() -> Path:
 # minutes) run after all the others, so its export has the time of the rest of the suite; `tiny_build` is used
 # from the first files on and is simply made ahead of them.
 NICE = ["nice", "-n", "19"] if shutil.which("nice") else []
+
+
+def _idle_priority() -> None:
+    """In the prefetch process, before the export starts: Linux's idle scheduling class, so the export only runs when
+    no test thread wants the core (nice 19 still takes slices from a busy test; a late control tick of a real-time
+    bridge test turned a 45 degree turn 1.4 degrees too far once). Elsewhere nice 19 alone."""
+    if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_IDLE"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        except OSError:
+            pass
+
+
 PREFETCH = {"tiny_build": ("tiny", "fp32"), "tiny_fp16_build": ("tiny", "fp16"), "demo_build": ("demo", "fp32")}
 RUN_LAST = frozenset({"tiny_fp16_build", "demo_build"})
 
@@ -92,7 +106,7 @@ class _Prefetch:
                         return
                     self.proc = subprocess.Popen([*NICE, sys.executable, "-m", "tools.build_cache", preset, quant],
                                                  cwd=REPO, stdout=out, stderr=subprocess.STDOUT,
-                                                 stdin=subprocess.DEVNULL)
+                                                 stdin=subprocess.DEVNULL, preexec_fn=_idle_priority)
                 self.proc.wait()  # a failed export is the fixture's to report: it exports again in the foreground
 
     def stop(self) -> None:
@@ -149,11 +163,19 @@ SLOW_FILES = frozenset({
 })
 
 
+# The bridge's real-time files: control loops with tick deadlines and link timeouts against a sim base on threads.
+REALTIME_FILES = frozenset({
+    "test_bridge_faults.py", "test_bridge_freeze.py", "test_bridge_guard.py", "test_bridge_heading.py",
+    "test_bridge_link.py", "test_bridge_motion.py", "test_bridge_speed_cap.py",
+})
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Tests that need the demo build (its export alone takes minutes) or live in `SLOW_FILES` are `slow`:
     `pytest -m "not slow"` leaves them out. The files with a test that uses a `RUN_LAST` build run last, each file
     whole and in its own order (their module fixtures are made once), so its background export has the time of the
-    rest of the suite."""
+    rest of the suite; the real-time bridge files (`REALTIME_FILES`) run after them, when every background export
+    has ended (those files' fixtures waited for it), so no export shares the cores with their control loops."""
     late = set()
     for item in items:
         names = getattr(item, "fixturenames", ())
@@ -161,4 +183,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.slow)
         if any(name in RUN_LAST for name in names):
             late.add(item.path)
-    items.sort(key=lambda item: item.path in late)  # stable: every other order is kept
+
+    def place(item: pytest.Item) -> int:
+        return 2 if item.path.name in REALTIME_FILES else 1 if item.path in late else 0
+
+    items.sort(key=place)  # stable: every other order is kept
