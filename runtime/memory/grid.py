@@ -193,7 +193,9 @@ def block_medians(depth_m: np.ndarray, cells: np.ndarray, n: int, col_edges: np.
     at_all, inside = _cell_blocks(n, tuple(col_edges.tolist()), tuple(row_edges.tolist()), depth_m.shape[1])
     block = np.ascontiguousarray(depth_m).reshape(-1).take(at_all[cells])  # = depth_m[rows, cols] per cell
     ok = inside[cells] & (block > 0)
-    vals = np.sort(np.where(ok, block, np.inf), axis=1)
+    block[~ok] = np.inf  # in place: `take` made a fresh array, no second one is needed
+    block.sort(axis=1)
+    vals = block
     count = ok.sum(axis=1)
     at = np.arange(cells.size)
     lo, hi = vals[at, np.maximum(count - 1, 0) // 2], vals[at, np.minimum(count // 2, vals.shape[1] - 1)]
