@@ -19,7 +19,6 @@ from runtime.compat import CompatProfile, get_compat
 from runtime.errors import ConfigError, FrameError
 from runtime.frames.frame import Frame
 from runtime.geometry.crop import CropGeometry
-from runtime.half import to_float16
 from runtime.memory.background import background_of
 from runtime.memory.config import MemoryConfig
 from runtime.memory.cull import GATHER_MARGIN_PX, frustum_cull_mask
@@ -222,9 +221,8 @@ class Memory(PointUpkeep, MemorySnapshot):
                 stats.evicted = int(evicted.size)
                 dirty_cells |= self._remove_points(evicted, stats, stale)
             t = self._lap("evict", t)
-        slots = self.store.insert(
-            new_positions, geom.theta[keep], geom.scale_m[keep], to_float16(feats[keep]), seq=self.frame_count,
-        )
+        slots = self.store.insert(new_positions, geom.theta[keep], geom.scale_m[keep], feats, seq=self.frame_count,
+                                  feature_rows=keep)  # = to_float16(feats[keep]), written into the slots directly
         self.store.voxel[slots] = codes
         self.index.insert(slots, codes, new_positions)
         stats.inserted = int(slots.size)

@@ -11,6 +11,8 @@ from collections import deque
 
 import numpy as np
 
+from runtime.half import to_float16
+
 _GROWTH = 2.0
 
 # (array name, dtype, trailing shape or None for feature_dim, fill value)
@@ -80,8 +82,12 @@ class PatchStore:
         scale: np.ndarray,
         features: np.ndarray,
         seq: int,
+        feature_rows: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Write n points into fresh slots and record them as one age batch; returns the slots."""
+        """Write n points into fresh slots and record them as one age batch; returns the slots.
+
+        `feature_rows`: the points' features are `features[feature_rows]` (float16), copied straight from `features`
+        into the slots (no [n,D] temporary: at 768 wide a frame's rows are most of the insert's bytes)."""
         n = positions.shape[0]
         slots = self.allocate(n)
         at: np.ndarray | slice = slots
@@ -90,7 +96,13 @@ class PatchStore:
         self.positions[at] = positions
         self.theta[at] = theta
         self.scale[at] = scale
-        self.features[at] = features
+        if feature_rows is None:
+            self.features[at] = features
+        elif isinstance(at, slice) and features.dtype == self.features.dtype:
+            # mode="clip": the rows are valid indices, and "raise" would buffer the output
+            np.take(features, feature_rows, axis=0, out=self.features[at], mode="clip")
+        else:
+            self.features[at] = to_float16(np.take(features, feature_rows, axis=0))
         self.instance[at] = -1
         self.background[at] = False
         self.seq[at] = seq
