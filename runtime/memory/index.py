@@ -8,6 +8,9 @@ projected: the cost grows with the points near the view, not with the size of th
 
 from __future__ import annotations
 
+from functools import lru_cache
+from itertools import repeat
+
 import numpy as np
 
 _BITS = 21
@@ -99,6 +102,27 @@ def _spans(starts: np.ndarray, sizes: np.ndarray) -> np.ndarray:
     """Concatenated ranges [starts[i], starts[i] + sizes[i]) as one index array (CSR-style gather / scatter)."""
     total = int(sizes.sum())
     return np.repeat(starts - (np.cumsum(sizes) - sizes), sizes) + np.arange(total)
+
+
+@lru_cache(maxsize=8)
+def _frustum_in_camera(fx: float, fy: float, cx: float, cy: float, width: int, height: int, far_m: float,
+                       margin_px: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The culling frustum in the camera frame: its apex and far corners [5,3], the inward normals of its planes
+    [6,3] (near z > 0, far z < far, the four sides) and their offsets [6]. Fixed for a camera and depth range, so
+    made once, not per frame."""
+    m, wr, hb = margin_px, width - 1 + margin_px, height - 1 + margin_px
+    corners_px = np.array([[-m, -m], [wr, -m], [-m, hb], [wr, hb]])
+    xn = (corners_px[:, 0] - cx) / fx
+    yn = (corners_px[:, 1] - cy) / fy
+    far_cam = np.stack([xn * far_m, yn * far_m, np.full(4, far_m)], axis=1)
+    pts_cam = np.vstack([np.zeros((1, 3)), far_cam])
+    x0, x1 = xn[0], xn[1]
+    y0, y1 = yn[0], yn[2]
+    normals = np.array([[0, 0, 1], [0, 0, -1], [1, 0, -x0], [-1, 0, x1], [0, 1, -y0], [0, -1, y1]], dtype=np.float64)
+    offsets = np.array([0.0, far_m, 0, 0, 0, 0])
+    for a in (pts_cam, normals, offsets):
+        a.setflags(write=False)
+    return pts_cam, normals, offsets
 
 
 class VoxelIndex:
@@ -247,12 +271,8 @@ class VoxelIndex:
         pixel `-margin_px` to `width - 1 + margin_px`: 0.5 for nearest-pixel culling, 1.5 for the reference's
         truncation toward zero after its +0.5 px principal-point shift (cull.GATHER_MARGIN_PX).
         """
-        m, wr, hb = margin_px, width - 1 + margin_px, height - 1 + margin_px
-        corners_px = np.array([[-m, -m], [wr, -m], [-m, hb], [wr, hb]])
-        xn = (corners_px[:, 0] - K[0, 2]) / K[0, 0]
-        yn = (corners_px[:, 1] - K[1, 2]) / K[1, 1]
-        far_cam = np.stack([xn * far_m, yn * far_m, np.full(4, far_m)], axis=1)
-        pts_cam = np.vstack([np.zeros((1, 3)), far_cam])
+        pts_cam, normals, offsets = _frustum_in_camera(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]),
+                                                       width, height, float(far_m), float(margin_px))
         R, t = T_mem_cam[:3, :3], T_mem_cam[:3, 3]
         pts = pts_cam @ R.T + t
         v = self.voxel_m
@@ -266,13 +286,6 @@ class VoxelIndex:
             ijk = decode_voxel_codes(np.fromiter(self._ids.keys(), np.int64, len(self._ids)))
             ijk = ijk[np.all((ijk >= lo) & (ijk <= hi), axis=1)]
         centres_cam = ((ijk + 0.5) * v - t) @ R  # world -> camera
-        # inward plane normals in the camera frame: near (z > 0), far (z < far), and the four side planes
-        x0, x1 = xn[0], xn[1]
-        y0, y1 = yn[0], yn[2]
-        normals = np.array(
-            [[0, 0, 1], [0, 0, -1], [1, 0, -x0], [-1, 0, x1], [0, 1, -y0], [0, -1, y1]], dtype=np.float64
-        )
-        offsets = np.array([0.0, far_m, 0, 0, 0, 0])
         # half-extent of the (rotated) voxel box along each plane normal: v/2 * sum_i |n . R^T e_i|
         reach = 0.5 * v * np.abs(normals @ R.T).sum(axis=1)
         dist = centres_cam @ normals.T + offsets
@@ -285,8 +298,7 @@ class VoxelIndex:
 
     def gather_records(self, codes: np.ndarray) -> Gathered:
         """The buckets of the given (distinct) voxels that exist, and all their records (for `keep_gathered`)."""
-        get = self._ids.get
-        ids = np.array([get(c, -1) for c in codes.tolist()], np.int64)
+        ids = np.fromiter(map(self._ids.get, codes.tolist(), repeat(-1)), np.int64, len(codes))  # -1: no bucket
         hit = ids >= 0
         if not hit.any():
             return NO_RECORDS
