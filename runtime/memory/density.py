@@ -31,18 +31,19 @@ def superseded(
 
 def superseded_in_index(
     store: PatchStore, index: VoxelIndex, new_positions: np.ndarray, voxel_m: float, max_per_voxel: int,
-    index_codes: np.ndarray | None = None,
+    index_codes: np.ndarray | None = None, index_voxels: np.ndarray | None = None,
 ) -> tuple[np.ndarray, Gathered, np.ndarray]:
     """`superseded`, with the index records it read and the mask of those kept (for `VoxelIndex.keep_gathered`, so
-    removing the slots needs no second gather). `index_codes`: the index's codes of `new_positions`, if known."""
+    removing the slots needs no second gather). `index_codes`: the index's codes of `new_positions`, if known;
+    `index_voxels`: their distinct values, sorted (= `np.unique(index_codes)`), if known."""
     none = np.zeros(0, np.int64)
     if new_positions.shape[0] == 0 or store.n_alive == 0:
         return none, NO_RECORDS, np.zeros(0, bool)
     new_codes = voxel_codes(np.floor(new_positions / voxel_m))
     wanted, n_new = np.unique(new_codes, return_counts=True)
-    if index_codes is None:
-        index_codes = index.codes_of(new_positions)
-    gathered = index.gather_records(np.unique(index_codes))
+    if index_voxels is None:
+        index_voxels = np.unique(index.codes_of(new_positions) if index_codes is None else index_codes)
+    gathered = index.gather_records(index_voxels)
     cand, cand_pos = split_records(gathered[2])
     keep = np.ones(cand.size, bool)
     if cand.size == 0:

@@ -180,13 +180,16 @@ class VoxelIndex:
         self._free_slabs = {}
         self._start[ids] = new_start
 
-    def insert(self, slots: np.ndarray, codes: np.ndarray, positions: np.ndarray) -> None:
-        """Add slots (with their positions [n,3], the store's) under their voxel codes."""
+    def insert(self, slots: np.ndarray, codes: np.ndarray, positions: np.ndarray, order: np.ndarray | None = None
+               ) -> None:
+        """Add slots (with their positions [n,3], the store's) under their voxel codes. `order`: the stable argsort
+        of `codes`, where the caller has it already."""
         if slots.size == 0:
             return
         if int(slots.max()) > _MAX_SLOT:
             raise ValueError(f"slot {int(slots.max())} does not fit the index's int32 records")
-        order = np.argsort(codes, kind="stable")
+        if order is None:
+            order = np.argsort(codes, kind="stable")
         sc = codes[order]
         rec = _records(slots[order], np.take(np.asarray(positions, np.float32), order, axis=0))
         new_run = np.empty(sc.size, bool)  # where a bucket's run starts (np.r_ costs more than the rest here)

@@ -208,9 +208,12 @@ class Memory(PointUpkeep, MemorySnapshot):
         t = self._lap("insert", t)
         new_positions = np.take(geom.points_mem, keep, axis=0)  # = points_mem[keep] (faster on small rows)
         codes = self.index.codes_of(new_positions)  # = the codes of the stored copies (the same float32 values)
+        order = np.argsort(codes, kind="stable")  # one sort for the density bound's voxels and the index's insert
         if cfg.max_points_per_voxel is not None:
+            sc = codes[order]
+            voxels = sc[np.flatnonzero(np.concatenate(([True], sc[1:] != sc[:-1])))] if sc.size else sc
             replaced, gathered, kept = superseded_in_index(self.store, self.index, new_positions, cfg.density_voxel_m,
-                                                           cfg.max_points_per_voxel, codes)
+                                                           cfg.max_points_per_voxel, codes, voxels)
             stats.replaced = int(replaced.size)
             dirty_cells |= self._remove_points(replaced, stats, stale, (gathered, kept))
             t = self._lap("density", t)
@@ -224,7 +227,7 @@ class Memory(PointUpkeep, MemorySnapshot):
         slots = self.store.insert(new_positions, geom.theta[keep], geom.scale_m[keep], feats, seq=self.frame_count,
                                   feature_rows=keep)  # = to_float16(feats[keep]), written into the slots directly
         self.store.voxel[slots] = codes
-        self.index.insert(slots, codes, new_positions)
+        self.index.insert(slots, codes, new_positions, order)
         stats.inserted = int(slots.size)
         self._lap("insert", t)
         return slots, flat_labels, keep, geom
