@@ -248,6 +248,12 @@ def cell_geometry(
     theta_rel = np.mod(theta - heading, TWO_PI)
     scale = d * grid.cell_width_px / K[0, 0]
     z = np.float32(0.0)
+    if valid.all():  # the usual frame (holes filled by block medians): nothing to zero, casts only
+        f32 = np.float32
+        return CellGeometry(
+            valid=valid, depth_m=d.astype(f32), points_cam=pc.astype(f32), points_mem=pm.astype(f32),
+            theta=theta.astype(f32), theta_rel=theta_rel.astype(f32), scale_m=scale.astype(f32), heading=heading,
+        )
     return CellGeometry(
         valid=valid,
         depth_m=d.astype(np.float32),
