@@ -121,23 +121,30 @@ GOALS: tuple[Goal, ...] = (
 
 # goal id -> (why it is not met, what would close it). Only goals a committed JSON misses may be listed.
 NOT_MET: dict[str, tuple[str, str]] = {
+    "memory.update_ms_p50_at_1e5_paper": (
+        "the VM's speed drifts between runs minutes apart by more than the distance to the goal: every stage of "
+        "this run is slower alike, the public code's cull + append included, and the same commit's two idle reruns "
+        "right after gave 4.28 and 3.99 ms (docs/history/memory-4a71cd1-rerun1.json, -rerun2.json); the commit "
+        "before the last memory change gave 3.90 ms (docs/history/memory-32ea319.json) and, rerun, 6.26 and 4.0 ms "
+        "(memory-32ea319-rerun1.json, -rerun2.json)",
+        "a bench whose figure holds against the drift: the timed maps run in several interleaved rounds and the "
+        "median round reported; then the re-encode's float16 gather (its largest stage) cut further"),
     "memory.like_for_like_ratio_at_1e5_paper": (
-        "our cull + insert + density bound got faster with everything else on this machine, and so did the public "
-        "code's cull + append it is divided into (`profiles.paper.public_cull_append.cull_append_ms_p50`), so the "
-        "ratio stays just under 10x; the paper profile does more of this work than the reference profile, whose "
-        "ratio is met in the same run: it culls more points and stores each cell at its median depth, so the density "
-        "bound supersedes more points (`profiles.paper.map_100000.stages_ms_p50`: cull, insert, density)",
-        "fewer passes over the points the density bound supersedes and the cells the view changed, in the paper "
-        "profile's insert and density stages; measured as paired runs, since the ratio moves by about a tenth "
-        "between runs"),
-    "loop_viz_web_p95_delta": (
-        "the tiny build's step got cheaper this round (`builds.tiny.viz_web.plain_overhead_ms_p95`) while the web "
-        "view's cost on the steps it draws did not (`builds.tiny.viz_web.overhead_ms_p95`, about as before): at its "
-        "4 Hz cap it draws about one tiny step in four, the drawing process runs beside the loop on the same two "
-        "cores, and over the row's 40 steps the p95 is set by two drawn steps; the demo build's delta is met "
-        "(`builds.demo.viz_web.viz_overhead_p95_delta_ms`)",
-        "the drawing's CPU per drawn step cut (`builds.tiny.viz_web.beside_cpu_ms_per_step`), and the tiny row run "
-        "over enough steps, paired with the plain ones, that its p95 is not two steps"),
+        "our paper-profile cull + insert + density bound and the public code's cull + append both drift with the VM, "
+        "not alike: this run gives 8.19x, the reruns of the same commit 8.62x and 8.98x "
+        "(docs/history/memory-4a71cd1-rerun1.json, -rerun2.json), the commit before the last memory change 9.57x; "
+        "the paper profile does more of this work than the reference, whose ratio is met (it culls more points and "
+        "stores each cell at its median depth, so the density bound supersedes more points: "
+        "`profiles.paper.map_100000.stages_ms_p50` cull, insert, density)",
+        "the two sides timed interleaved frame by frame in one loop, as the outside-scaling pair is, so the ratio "
+        "compares the same seconds; the cull's and the density bound's overlapping bucket gathers made one"),
+    "soak_update_p99_ratio": (
+        "the last 1k frames' p99 (`update_ms_p99.last_1k`) came in a slower phase of the VM than the first 1k: the "
+        "memory is bounded (`rss_mb.ratio` met) and the same bench at the commit before the last memory change gave "
+        "1.025 (docs/history/soak-32ea319.json); the only change since is the paper cull, insert and density bound "
+        "(the same state, 6 % less time in paired runs), the profile the soak's tiny build runs",
+        "a drift control in the soak: a fixed reference workload timed beside the updates in every 1k-frame window, "
+        "so a slower machine is told from a slower update"),
 }
 
 
