@@ -4,6 +4,8 @@ zone centres of one `reduceat` against each zone's mean."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 import pytest
 
@@ -22,16 +24,20 @@ def _store(n: int = 600, d: int = 16, seed: int = 0) -> PatchStore:
     return store
 
 
+def _two_rounds(seed: int, sizes: list[int]) -> Iterator[tuple[PatchStore, EncodeScratch, list, np.ndarray]]:
+    """One store and one scratch, and two rounds of random member sets of the given sizes with their centres (the
+    second round into the same buffers must not see the first's rows)."""
+    store, rng, scratch = _store(), np.random.default_rng(seed), EncodeScratch()
+    for _ in range(2):
+        sets = [rng.choice(600, s, replace=False) for s in sizes]
+        yield store, scratch, sets, np.stack([store.positions[s].mean(axis=0) for s in sets]).astype(np.float32)
+
+
 @pytest.mark.parametrize("sizes", [[3, 5, 2], [70, 100, 64], [130], [90, 8]])
 def test_batches_from_the_scratch_equal_fresh_ones(sizes: list[int]) -> None:
     """Small sets (one padded gather), sets from 64 points (set by set) and a single set, twice in a row into
     the same buffers (the second call must not see the first's rows): the same bits as without a scratch."""
-    store = _store()
-    rng = np.random.default_rng(1)
-    scratch = EncodeScratch()
-    for _ in range(2):
-        sets = [rng.choice(600, s, replace=False) for s in sizes]
-        centres = np.stack([store.positions[s].mean(axis=0) for s in sets]).astype(np.float32)
+    for store, scratch, sets, centres in _two_rounds(1, sizes):
         fresh = _padded_batch(store, sets, centres, True)
         reused = _padded_batch(store, sets, centres, True, scratch)
         for a, b in zip(fresh, reused, strict=True):
@@ -44,12 +50,7 @@ def test_batches_from_the_scratch_equal_fresh_ones(sizes: list[int]) -> None:
 def test_float16_batches_are_the_float32_ones_uncast(sizes: list[int]) -> None:
     """For an encoder that takes float16 features the batch is the stored rows as they are: cast on the host they
     are the float32 batch's bits; codes and mask the same; pads zero; twice into the same float16 buffer."""
-    store = _store()
-    rng = np.random.default_rng(2)
-    scratch = EncodeScratch()
-    for _ in range(2):
-        sets = [rng.choice(600, s, replace=False) for s in sizes]
-        centres = np.stack([store.positions[s].mean(axis=0) for s in sets]).astype(np.float32)
+    for store, scratch, sets, centres in _two_rounds(2, sizes):
         ref = _padded_batch(store, sets, centres, True)
         for sc in (None, scratch):
             got = _padded_batch(store, sets, centres, True, sc, np.float16)
