@@ -36,6 +36,19 @@ pair, same frames, same statistic (p50 of updates 3..49). `map_<n>` is still the
 the update and like-for-like figures come from it, as before. Interleaving makes both maps of the pair slower than a map
 alone (each one's updates evict the other's data from the caches): the pair gives the ratio, not the update time.
 
+Rounds and the paired baseline (`map_<n>`, `public_cull_append`, `rounds_<n>`): this VM's throughput drifts by up to
+1.5-2x between phases seconds to minutes apart (CPU time alike: noisy neighbours, not steal), so one map timed once
+landed wherever the phase was, and its like-for-like ratio divided two figures taken a second apart. The 1e5 map and
+the public baseline now run in `ROUNDS` rounds spread over the profile's part of the run (one before the outside
+pair, one between it and the 1e6 map, one after); each round is a fresh prefilled map (the same points, frames and
+seed every round) and a fresh public state, updated in blocks of `BLOCK` frames that alternate between the two sides
+(which side goes first alternating from block to block), so both sides of the ratio share the same seconds. The first
+update of every block is left out on both sides (it follows the other side's block, whose data evicted the caches:
+the public side moves the whole ~150 MB feature array per frame), as are a map's first 3 updates. `map_<n>` and
+`public_cull_append` are the median round (by our update p50); `rounds_<n>` lists every round's figures, and the
+like-for-like ratio is the median of the rounds' ratios, each taken within its round. Targets, frames, map sizes and
+what is timed are the same as a single run's.
+
 Each goal in `goals` names the figure of the same key; `goal_kinds` says whether the figure must be at most or at
 least the goal.
 """
@@ -71,6 +84,9 @@ CODE_PATHS = ("bench/memory.py", "runtime/memory", "runtime/geometry", "runtime/
 PROFILES = ("paper", "reference")
 STAGES = ("cull", "insert", "density", "evict", "background", "grouping", "proposals", "merges", "reencode", "zones")
 LOSS_STAGES = ("cull", "insert", "density", "evict")  # what the public code's cull + append does
+ROUNDS = 3  # rounds of the 1e5 map + public baseline per profile (module docstring: rounds and the paired baseline)
+BLOCK = 10  # frames per block of one side before the other side's block
+WARM_UPDATES = 3  # a map's first updates, left out of every statistic
 
 
 class StubNetworks:
@@ -220,18 +236,23 @@ class MapRun:
         for k in STAGES:
             self.stages[k].append(stats.stage_ms.get(k, 0.0))
 
-    def result(self) -> dict:
-        """The figures of this map (the first 3 updates left out); drops the memory."""
+    def result(self, timed: np.ndarray | None = None) -> dict:
+        """The figures of this map over the updates `timed` (default: all but the first `WARM_UPDATES`); drops the
+        memory."""
         per, cpu, stages, mem = self.per, self.cpu, self.stages, self.mem
-        w = slice(3, None)
+        w = slice(WARM_UPDATES, None) if timed is None else timed
         loss = np.sum([stages[k] for k in LOSS_STAGES], axis=0)
+        per, cpu = np.asarray(per)[w], np.asarray(cpu)[w]
+        stages = {k: np.asarray(v)[w] for k, v in stages.items()}
+        loss = loss[w]
         out = {
             "stored_points": int(mem.store.n_alive),
-            "update_ms_p50": pct(per[w], 50), "update_ms_p95": pct(per[w], 95),
-            "update_cpu_ms_p50": pct(cpu[w], 50), "update_cpu_ms_p95": pct(cpu[w], 95),
-            "cull_insert_density_ms_p50": pct(loss[w], 50), "cull_insert_density_ms_p95": pct(loss[w], 95),
-            "stages_ms_p50": {k: pct(v[w], 50) for k, v in stages.items()},
-            "stages_ms_p95": {k: pct(v[w], 95) for k, v in stages.items()},
+            "updates_timed": int(per.size),
+            "update_ms_p50": pct(per, 50), "update_ms_p95": pct(per, 95),
+            "update_cpu_ms_p50": pct(cpu, 50), "update_cpu_ms_p95": pct(cpu, 95),
+            "cull_insert_density_ms_p50": pct(loss, 50), "cull_insert_density_ms_p95": pct(loss, 95),
+            "stages_ms_p50": {k: pct(v, 50) for k, v in stages.items()},
+            "stages_ms_p95": {k: pct(v, 95) for k, v in stages.items()},
             "points_in_view_mean": float(np.mean(self.in_view)),
             "bytes_per_point": float(mem.store.nbytes_per_slot() + mem.index.nbytes() / max(1, mem.store.n_alive)),
         }
@@ -258,35 +279,110 @@ def run_interleaved(runs: list[MapRun], frames) -> list[dict]:
     return [r.result() for r in runs]
 
 
-def run_public(stored: np.ndarray, frames) -> dict:
+class PublicRun:
     """The public code's cull + append per frame (reference §2.3, §3), in numpy: every stored row projected
     (sentinels included) with the reference profile's culling rules, culled rows overwritten with sentinels, every
-    array concatenated with the frame's rows."""
-    prof = get_compat("reference")
-    n = stored.shape[0]
-    pos = stored.copy()
-    fts = np.zeros((n, D), np.float16)
-    theta = np.zeros(n, np.float32)
-    scale = np.zeros(n, np.float32)
-    per = []
-    for frame, feats, _ in frames:
+    array concatenated with the frame's rows. `step` per frame, `result` at the end."""
+
+    def __init__(self, stored: np.ndarray) -> None:
+        self.prof = get_compat("reference")
+        n = stored.shape[0]
+        self.pos = stored.copy()
+        self.fts = np.zeros((n, D), np.float16)
+        self.theta = np.zeros(n, np.float32)
+        self.scale = np.zeros(n, np.float32)
+        self.per: list[float] = []
+
+    def step(self, frame, feats, _labels=None) -> None:
+        prof = self.prof
         t = time.perf_counter()
         T = frame.T_world_cam
         depth = fill_depth_holes(frame.depth_m)  # preprocess_depth over the whole image (reference §1.2 step 4)
-        hit = frustum_cull_mask(pos, T, K, depth, trunc_pixels=prof.cull_trunc_pixels,
+        hit = frustum_cull_mask(self.pos, T, K, depth, trunc_pixels=prof.cull_trunc_pixels,
                                 far_inclusive=prof.cull_far_inclusive, fill_holes=prof.cull_fill_holes)
-        pos[hit] = -10000.0
-        fts[hit] = 0
-        theta[hit] = 0
-        scale[hit] = 0
+        self.pos[hit] = -10000.0
+        self.fts[hit] = 0
+        self.theta[hit] = 0
+        self.scale[hit] = 0
         new = np.zeros((576, 3), np.float32) + T[:3, 3].astype(np.float32)
-        pos = np.concatenate([pos, new])
-        fts = np.concatenate([fts, feats])
-        theta = np.concatenate([theta, np.zeros(576, np.float32)])
-        scale = np.concatenate([scale, np.zeros(576, np.float32)])
-        per.append(1e3 * (time.perf_counter() - t))
-    return {"cull_append_ms_p50": pct(per[3:], 50), "cull_append_ms_p95": pct(per[3:], 95),
-            "stored_rows": int(pos.shape[0])}
+        self.pos = np.concatenate([self.pos, new])
+        self.fts = np.concatenate([self.fts, feats])
+        self.theta = np.concatenate([self.theta, np.zeros(576, np.float32)])
+        self.scale = np.concatenate([self.scale, np.zeros(576, np.float32)])
+        self.per.append(1e3 * (time.perf_counter() - t))
+
+    def result(self, timed: np.ndarray | None = None) -> dict:
+        per = np.asarray(self.per)[slice(WARM_UPDATES, None) if timed is None else timed]
+        out = {"cull_append_ms_p50": pct(per, 50), "cull_append_ms_p95": pct(per, 95),
+               "stored_rows": int(self.pos.shape[0]), "updates_timed": int(per.size)}
+        del self.pos, self.fts, self.theta, self.scale
+        gc.collect()
+        return out
+
+
+def timed_updates(n_frames: int, block: int = BLOCK) -> np.ndarray:
+    """Indices of the updates a blocked run times: all but a map's first `WARM_UPDATES` and each block's first."""
+    keep = np.ones(n_frames, bool)
+    keep[:WARM_UPDATES] = False
+    keep[::block] = False
+    return np.flatnonzero(keep)
+
+
+def run_paired(profile: str, near: int, frames, block: int = BLOCK) -> tuple[dict, dict]:
+    """One round: a fresh prefilled map and a fresh public state on the same points, updated in alternating blocks
+    of `block` frames (the side that goes first alternating per block); returns (ours, public) over the same
+    `timed_updates`, and the round's like-for-like ratio in ours."""
+    ours = MapRun(profile, near, 0, frames)
+    public = PublicRun(ours.near_pts)
+    for b, lo in enumerate(range(0, len(frames), block)):
+        sides = (ours, public) if b % 2 == 0 else (public, ours)
+        for side in sides:
+            for frame, feats, labels in frames[lo : lo + block]:
+                side.step(frame, feats, labels)
+    timed = timed_updates(len(frames), block)
+    mine, theirs = ours.result(timed), public.result(timed)
+    mine["like_for_like_ratio"] = theirs["cull_append_ms_p50"] / mine["cull_insert_density_ms_p50"]
+    mine["whole_update_ratio"] = theirs["cull_append_ms_p50"] / mine["update_ms_p50"]
+    return mine, theirs
+
+
+def median_round(rounds: list[tuple[dict, dict]]) -> tuple[dict, dict]:
+    """The round whose update p50 is the median of the rounds' (an odd number of rounds: one of them)."""
+    order = sorted(range(len(rounds)), key=lambda i: rounds[i][0]["update_ms_p50"])
+    return rounds[order[len(order) // 2]]
+
+
+def profile_runs(profile: str, small: int, large: int, frames) -> tuple[dict, list[tuple[dict, dict]]]:
+    """One profile's maps: `ROUNDS` paired rounds of the small map with the public baseline, spread over the
+    profile's part of the run (before the outside pair, between it and the large map, after it), the outside pair and
+    the large map. Returns the maps' figures (the median round as `map_<small>` and `public_cull_append`, every
+    round in `rounds_<small>`) and the rounds."""
+    runs: dict = {}
+
+    def outside_pair() -> None:
+        # the two maps whose ratio is `outside_scaling`, updated in the same seconds (run_interleaved): the map alone
+        # again, beside the map with the points outside
+        pair = [MapRun(profile, small, 0, frames), MapRun(profile, small, 10 * small, frames)]
+        runs[f"map_{small}_interleaved"], runs[f"map_{small}_plus_{10 * small}_outside"] = run_interleaved(pair, frames)
+
+    def large_map() -> None:
+        runs[f"map_{large}"], _ = run_ours(profile, large, 0, frames, area=large / small)
+
+    between = (outside_pair, large_map)
+    rounds = []
+    for i in range(ROUNDS):
+        rounds.append(run_paired(profile, small, frames))
+        if i < len(between):
+            between[i]()
+    for job in between[ROUNDS:]:
+        job()
+    runs[f"map_{small}"], runs["public_cull_append"] = median_round(rounds)
+    runs[f"rounds_{small}"] = [
+        {"update_ms_p50": o["update_ms_p50"], "update_ms_p95": o["update_ms_p95"],
+         "cull_insert_density_ms_p50": o["cull_insert_density_ms_p50"],
+         "public_cull_append_ms_p50": q["cull_append_ms_p50"], "like_for_like_ratio": o["like_for_like_ratio"],
+         "whole_update_ratio": o["whole_update_ratio"]} for o, q in rounds]
+    return runs, rounds
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -302,7 +398,11 @@ def main(argv: list[str] | None = None) -> int:
                  "config": "scout_mini_d435i [memory] bounds, max_points raised to the map size; background on",
                  "warm_up": f"one untimed {PROFILES[0]} map of {small} points, 10 frames, before the timed maps",
                  "outside_pair": f"outside_scaling: map_{small}_interleaved and map_{small}_plus_{10 * small}_outside "
-                                 f"updated frame by frame in one loop (the first alternating); map_{small} runs alone",
+                                 f"updated frame by frame in one loop (the first alternating)",
+                 "rounds": f"map_{small} and public_cull_append: the median of {ROUNDS} rounds (by our update p50), "
+                           f"each a fresh map and public state updated in alternating blocks of {BLOCK} frames, the "
+                           f"first update of each block left out on both sides; the like-for-like and whole-update "
+                           f"ratios are the median of the rounds' own ratios (rounds_{small})",
                  "public_cull_append_covers": "cull + append only (every stored row tested, arrays concatenated per "
                                               "step); like_for_like_ratio divides it by our cull + insert + density "
                                               "(+ evict); whole_update_ratio by our whole update (instances, zones)"}
@@ -310,17 +410,7 @@ def main(argv: list[str] | None = None) -> int:
     kinds: dict[str, str] = {}
     run_ours(PROFILES[0], small, 0, frames[:10])  # warm-up, untimed (module docstring)
     for profile in PROFILES:
-        runs: dict = {}
-        base, stored = run_ours(profile, small, 0, frames)
-        runs[f"map_{small}"] = base
-        # the two maps whose ratio is `outside_scaling`, updated in the same seconds (run_interleaved): the map alone
-        # again, beside the map with the points outside
-        pair = [MapRun(profile, small, 0, frames), MapRun(profile, small, 10 * small, frames)]
-        runs[f"map_{small}_interleaved"], runs[f"map_{small}_plus_{10 * small}_outside"] = run_interleaved(pair, frames)
-        del pair
-        runs[f"map_{large}"], _ = run_ours(profile, large, 0, frames, area=large / small)
-        public = run_public(stored, frames)
-        runs["public_cull_append"] = public
+        runs, rounds = profile_runs(profile, small, large, frames)
         res["profiles"][profile] = runs
         for n in (small, large):
             r = runs[f"map_{n}"]
@@ -333,9 +423,10 @@ def main(argv: list[str] | None = None) -> int:
             # the same ratio in CPU time (no goal): under load it tells the update's own tail from preemption
             res[f"update_cpu_p95_over_p50_at_{tags[n]}_{profile}"] = r["update_cpu_ms_p95"] / r["update_cpu_ms_p50"]
         key = f"like_for_like_ratio_at_{tags[small]}_{profile}"
-        res[key] = public["cull_append_ms_p50"] / base["cull_insert_density_ms_p50"]
+        res[key] = float(np.median([o["like_for_like_ratio"] for o, _ in rounds]))
         goals[key], kinds[key] = 10.0, "at_least"
-        res[f"whole_update_ratio_at_{tags[small]}_{profile}"] = public["cull_append_ms_p50"] / base["update_ms_p50"]
+        res[f"whole_update_ratio_at_{tags[small]}_{profile}"] = float(np.median([o["whole_update_ratio"]
+                                                                                 for o, _ in rounds]))
         key = f"outside_scaling_{profile}"
         res[key] = (runs[f"map_{small}_plus_{10 * small}_outside"]["update_ms_p50"]
                     / runs[f"map_{small}_interleaved"]["update_ms_p50"])
