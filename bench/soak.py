@@ -17,23 +17,26 @@ compares the 1,000 frames after the bound was reached with the last.
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import math
 import os
 import tempfile
 import time
+from collections import deque
 from pathlib import Path
 
 import numpy as np
 
 from bench.common import BenchRun, cpu_snapshot, others_share
+from bench.soak_paired import paired_windows, ratio_p99, stage_breakdown, state, stats_ms, timed_update
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "bench" / "results"
 WINDOW = 1000
-CODE_PATHS = ("bench/soak.py", "runtime/memory", "runtime/geometry", "runtime/frames", "runtime/sources",
-              "runtime/poses", "runtime/perception", "runtime/config")
+CODE_PATHS = ("bench/soak.py", "bench/soak_paired.py", "runtime/memory", "runtime/geometry", "runtime/frames",
+              "runtime/sources", "runtime/poses", "runtime/perception", "runtime/config")
 
 
 def _rss_mb() -> float:
@@ -79,19 +82,24 @@ def _fixture_frames(perception) -> list[tuple]:
     return out
 
 
-def _window(values: list[float], first: bool) -> list[float]:
-    return values[:WINDOW] if first else values[-WINDOW:]
+def _window(values: list, first: bool, window: int = WINDOW) -> list:
+    return values[:window] if first else values[-window:]
 
 
-def _stats(ms: list[float]) -> dict:
-    a = np.asarray(ms)
-    return {"p50": float(np.percentile(a, 50)), "p95": float(np.percentile(a, 95)), "p99": float(np.percentile(a, 99))}
+def _soak_frame(fixtures: list[tuple], k: int, stamp_s: float) -> tuple:
+    """Soak frame k: fixture frame k mod lap under lap k // lap's drift, at `stamp_s`; (frame, features, segments)."""
+    lap, j = divmod(k, len(fixtures))
+    _, base, feats, segs = fixtures[j]
+    frame = copy.copy(base)
+    frame.T_world_cam = _drift(lap) @ base.T_world_cam
+    frame.T_world_base = None
+    frame.stamp_s = stamp_s
+    frame.index = k
+    return frame, feats, segs
 
 
 def run(frames: int, save_every: int, time_limit_s: float, max_points: int | None = None,
-        density_bound: bool = True) -> dict:
-    import copy
-
+        density_bound: bool = True, window: int = WINDOW) -> dict:
     from runtime.artifacts.manifest import load_build
     from runtime.artifacts.sessions import SessionFactory
     from runtime.compat import get_compat
@@ -115,27 +123,27 @@ def run(frames: int, save_every: int, time_limit_s: float, max_points: int | Non
     with Perception(sessions, profile, overlap=False) as perception:
         fixtures = _fixture_frames(perception)
     update_ms: list[float] = []
+    first_stages: list[dict] = []  # per-stage times of the first window, and of the last (a bounded deque: the
+    last_stages: deque[dict] = deque(maxlen=window)  # soak's own bookkeeping must not grow with the frames)
+    first_state: dict | None = None
     rss: list[float] = []
     fds: list[int] = []
     series: list[dict] = []
     saves: list[dict] = []
+    stamps: list[float] = []
     start = cpu_snapshot()
     t_start = time.perf_counter()
     stamp = 0.0
     with tempfile.TemporaryDirectory(prefix="soak-") as tmp:
         target = Path(tmp) / "map.d3m"
         for k in range(frames):
-            lap, j = divmod(k, len(fixtures))
-            _, base, feats, segs = fixtures[j]
-            frame = copy.copy(base)
-            frame.T_world_cam = _drift(lap) @ base.T_world_cam
-            frame.T_world_base = None
             stamp += 0.1
-            frame.stamp_s = stamp
-            frame.index = k
-            t0 = time.perf_counter()
-            memory.update(frame, feats, segs)
-            update_ms.append((time.perf_counter() - t0) * 1e3)
+            stamps.append(stamp)
+            ms, st = timed_update(memory, *_soak_frame(fixtures, k, stamp))
+            update_ms.append(ms)
+            (first_stages if k < window else last_stages).append(st)
+            if k == window - 1:
+                first_state = state(memory)
             rss.append(_rss_mb())
             fds.append(_open_fds())
             if k % 50 == 0 or k == frames - 1:
@@ -155,37 +163,56 @@ def run(frames: int, save_every: int, time_limit_s: float, max_points: int | Non
                 print(f"{k + 1} frames: {memory.store.n_alive} points, {len(memory.instances)} instances, "
                       f"rss {rss[-1]:.0f} MB, update p99 (last 1k) {np.percentile(update_ms[-1000:], 99):.1f} ms "
                       f"[{time.perf_counter() - t_start:.0f} s]", flush=True)
+    wall_s = time.perf_counter() - t_start
+    others = others_share(start)
+    if first_state is None:  # fewer frames than a window: the first window is all of them
+        first_state = state(memory)
+    if len(update_ms) <= window:  # the windows overlap: the last window's stages are the first's
+        last_stages = deque(first_stages, maxlen=window)
+
+    def fresh_memory() -> Memory:
+        fresh = Memory(memory.networks, memory.compat, memory.config)
+        fresh.warm_up()
+        return fresh
+
+    print(f"paired replay: frames 0..{min(window, len(update_ms)) - 1} in a fresh memory beside "
+          f"{len(update_ms)}.. of the lived one", flush=True)
+    paired = paired_windows(memory, fresh_memory, lambda k, s: _soak_frame(fixtures, k, s), stamps, window,
+                            first_state)
     done = len(update_ms)
-    first_u, last_u = _stats(_window(update_ms, True)), _stats(_window(update_ms, False))
-    rss_first, rss_last = float(np.mean(_window(rss, True))), float(np.mean(_window(rss, False)))
+    first_u, last_u = stats_ms(_window(update_ms, True, window)), stats_ms(_window(update_ms, False, window))
+    rss_first, rss_last = float(np.mean(_window(rss, True, window))), float(np.mean(_window(rss, False, window)))
     return {
         "frames": done,
         "frames_requested": frames,
+        "window_frames": window,
         "fixture_frames_per_lap": len(fixtures),
         "bounds": {"max_points": config.max_points, "max_points_per_encoding": config.max_points_per_encoding,
                    "max_points_per_voxel": config.max_points_per_voxel, "density_voxel_m": config.density_voxel_m},
         "rss_mb": {"first_1k": round(rss_first, 1), "last_1k": round(rss_last, 1),
                    "ratio": round(rss_last / rss_first, 3)},
-        "rss_minus_map_mb": _minus_map(series, done),
-        "update_ms_p99": {"first_1k": round(first_u["p99"], 2), "last_1k": round(last_u["p99"], 2),
-                          "ratio": round(last_u["p99"] / first_u["p99"], 3)},
-        "update_ms_first_1k": first_u,
-        "update_ms_last_1k": last_u,
+        "rss_minus_map_mb": _minus_map(series, done, window),
+        "update_ms_p99": paired["p99"],
+        "update_ms_paired": {k: v for k, v in paired.items() if k != "p99"},
+        "update_ms_p99_sequential": ratio_p99(first_u, last_u),
+        "update_ms_sequential": {"first_1k": first_u, "last_1k": last_u,
+                                 "stage_ms": {"first_1k": stage_breakdown(first_stages),
+                                              "last_1k": stage_breakdown(list(last_stages))}},
         "open_fds": {"first": fds[0], "last": fds[-1], "max": max(fds)},
         "series": series,
         "saves": saves,
-        "others_cpu_share": round(others_share(start), 3),
-        "wall_s": round(time.perf_counter() - t_start, 1),
+        "others_cpu_share": round(others, 3),
+        "wall_s": round(wall_s, 1),
         "_update_ms": update_ms,
         "_rss": rss,
     }
 
 
-def _minus_map(series: list[dict], frames: int) -> dict:
+def _minus_map(series: list[dict], frames: int, window: int = WINDOW) -> dict:
     """RSS minus the map's own bytes (`_map_mb`), first vs last 1,000 frames from the 50-frame samples: what grows
     besides the map itself (a leak, the allocator, ORT's caches)."""
-    first = [r["rss_mb"] - r["map_mb"] for r in series if r["frame"] < WINDOW]
-    last = [r["rss_mb"] - r["map_mb"] for r in series if r["frame"] >= frames - WINDOW]
+    first = [r["rss_mb"] - r["map_mb"] for r in series if r["frame"] < window]
+    last = [r["rss_mb"] - r["map_mb"] for r in series if r["frame"] >= frames - window]
     f, la = float(np.mean(first)), float(np.mean(last))
     return {"first_1k": round(f, 1), "last_1k": round(la, 1), "ratio": round(la / f, 3)}
 
@@ -193,7 +220,7 @@ def _minus_map(series: list[dict], frames: int) -> dict:
 def after_cap(series: list[dict], cap: int | None, update_ms: list[float]) -> dict | None:
     """RSS and update p99 once the map is full: the 1,000 frames after `points` first reaches 99% of `max_points`
     against the last 1,000 (RSS from the 50-frame samples). The first 1,000 frames of a soak include the map's growth
-    to its bound."""
+    to its bound. Both in time (sequential): the update p99 here is minutes apart and moves with the VM."""
     if not cap:
         return None
     full = next((r["frame"] for r in series if r["points"] >= 0.99 * cap), None)
@@ -207,8 +234,8 @@ def after_cap(series: list[dict], cap: int | None, update_ms: list[float]) -> di
     p99_last = float(np.percentile(update_ms[-WINDOW:], 99))
     return {"cap_reached_at_frame": full, "first_1k_after_cap": round(float(np.mean(first)), 1),
             "last_1k": round(float(np.mean(last)), 1), "ratio": round(float(np.mean(last) / np.mean(first)), 3),
-            "update_ms_p99": {"first_1k_after_cap": round(p99_first, 2), "last_1k": round(p99_last, 2),
-                              "ratio": round(p99_last / p99_first, 3)}}
+            "update_ms_p99_sequential": {"first_1k_after_cap": round(p99_first, 2), "last_1k": round(p99_last, 2),
+                                         "ratio": round(p99_last / p99_first, 3)}}
 
 
 def plot(res: dict, out: Path) -> None:
@@ -253,21 +280,35 @@ def main(argv: list[str] | None = None) -> int:
                     help="memory bound instead of the Scout file's 500,000 (a bound the map reaches early)")
     ap.add_argument("--no-density-bound", action="store_true",
                     help="drop the Scout file's max_points_per_voxel (soak the max_points bound alone)")
+    ap.add_argument("--window", type=int, default=WINDOW,
+                    help="frames in each compared window (first, last, and the paired replay)")
     ap.add_argument("--out", type=Path, default=RESULTS / "soak.json")
     args = ap.parse_args(argv)
     bench_run = BenchRun.start()
     if args.max_points is not None and args.max_points < 576:
         raise SystemExit("bench-soak: --max-points must be at least one frame of cells (576)")
-    res = run(args.frames, args.save_every, args.time_limit_s, args.max_points, not args.no_density_bound)
+    if args.window < 1:
+        raise SystemExit("bench-soak: --window must be at least 1 frame")
+    res = run(args.frames, args.save_every, args.time_limit_s, args.max_points, not args.no_density_bound,
+              args.window)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     plot(res, args.out.with_suffix(".png"))
     res["rss_mb_after_cap"] = after_cap(res["series"], res["bounds"]["max_points"], res["_update_ms"])
     res = {k: v for k, v in res.items() if not k.startswith("_")}
     res["goals"] = {"rss_ratio_max": 1.1, "update_p99_ratio_max": 1.2,
                     "rss_met": res["rss_mb"]["ratio"] <= 1.1, "update_p99_met": res["update_ms_p99"]["ratio"] <= 1.2}
-    res["baseline"] = "the run's own first 1,000 frames (same process, same map bounds)"
+    res["baseline"] = (
+        "update_ms_p99 (the goal): frames 0..999 replayed by a fresh memory (same networks, config and warm-up) "
+        "interleaved frame by frame with frames N..N+999 of the lived memory, the first alternating, in the same "
+        "seconds; update_ms_p99_sequential and update_ms_sequential: the run's own first and last 1,000 frames, "
+        "minutes apart (they move with the VM's speed); RSS: the run's own first and last 1,000 frames (same "
+        "process, same map bounds)")
     bench_run.write(args.out, res, CODE_PATHS)
-    print(json.dumps({k: res[k] for k in ("frames", "rss_mb", "update_ms_p99", "open_fds", "goals")}, indent=2))
+    shown = ("frames", "rss_mb", "update_ms_p99", "update_ms_p99_sequential", "open_fds", "goals")
+    print(json.dumps({k: res[k] for k in shown}, indent=2))
+    for kind in ("paired", "sequential"):
+        for w, stages in res[f"update_ms_{kind}"]["stage_ms"].items():
+            print(kind, w, " ".join(f"{k}={v['p50']:.2f}/{v['p99']:.2f}" for k, v in stages.items()))
     return 0
 
 
