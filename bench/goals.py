@@ -139,12 +139,12 @@ NOT_MET: dict[str, tuple[str, str]] = {
         "the two sides timed interleaved frame by frame in one loop, as the outside-scaling pair is, so the ratio "
         "compares the same seconds; the cull's and the density bound's overlapping bucket gathers made one"),
     "soak_update_p99_ratio": (
-        "the last 1k frames' p99 (`update_ms_p99.last_1k`) came in a slower phase of the VM than the first 1k: the "
-        "memory is bounded (`rss_mb.ratio` met) and the same bench at the commit before the last memory change gave "
-        "1.025 (docs/history/soak-32ea319.json); the only change since is the paper cull, insert and density bound "
-        "(the same state, 6 % less time in paired runs), the profile the soak's tiny build runs",
-        "a drift control in the soak: a fixed reference workload timed beside the updates in every 1k-frame window, "
-        "so a slower machine is told from a slower update"),
+        "the committed figure is the in-time ratio from before the paired measurement: the last 1k frames' p99 came "
+        "in a slower phase of the VM than the first 1k, minutes apart; the memory is bounded (`rss_mb.ratio` met) "
+        "and the same bench at the commit before the last memory change gave 1.025 (docs/history/soak-32ea319.json)",
+        "rerun `make bench-soak`: bench/soak.py now times the two windows paired in the same seconds (a fresh memory "
+        "replays frames 0..999 beside the lived memory's next 1,000, interleaved; docs/robustness.md, Soak); two "
+        "runs under load gave 1.13 and 1.17 paired beside 0.60 and 0.95 in time"),
 }
 
 

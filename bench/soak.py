@@ -5,10 +5,26 @@ room seen again slightly displaced and turned, as odometry drifts), so the memor
 and re-encoding. Perception runs once per fixture frame (its outputs are cached): what is soaked is the memory and
 its ONNX networks, not CLIP. Every `--save-every` frames the map is saved atomically (no temporary file may remain).
 
-Recorded: `frames`, `rss_mb` (first/last 1,000 frames), `update_ms_p50/p95/p99` (first/last 1,000), open file
-descriptors first/last, points/instances/zones over time, the saves, provenance. Goals: RSS last/first <= 1.1,
-update p99 last/first <= 1.2. The Scout file's bounds include the density bound (8 points per 0.25 m cube), which
-is what keeps the map of a room seen again and again at a steady size. Writes bench/results/soak.json and soak.png.
+Update times, paired (`update_ms_p99`, the goal: last/first <= 1.2). The soak's first and last 1,000 frames are
+minutes apart, and this VM's speed drifts by up to 2x between minutes, so an in-time ratio measures the machine as
+much as the memory. After the soak (or its time limit) a fresh `Memory` (the lived one's networks and sessions,
+profile and config, `warm_up()` as at start) replays frames 0..999 exactly as they were fed (same fixture frames,
+lap drift and stamps) while the lived memory goes on for 1,000 more frames (N..N+999, its laps and stamps
+continuing), interleaved frame by frame with the one that goes first alternating (bench/memory.py `run_interleaved`):
+both windows are timed in the same seconds. `update_ms_paired.replay_check` confirms the replay rebuilt the first
+window's map (counts and digests of points and instances). Interleaving costs each update the other map's cache
+pollution (two maps and two sets of scratch share the caches, the lived one's much larger), on both windows alike
+since the order alternates: paired times sit a little above a lone memory's, the ratio is what is compared. The ORT
+sessions, and their arenas, are shared and already grown by the soak in both windows. In `soak_capped` the paired
+first window is also frames 0..999 of a fresh map: it fills the 20,000-point bound at the same frame (~350) and
+evicts for the rest of the window, the same phase as the soak's own first window; `rss_mb_after_cap` stays in time.
+
+Recorded beside it, labelled: `update_ms_p99_sequential` and `update_ms_sequential` (the soak's own first/last 1,000
+frames, p50/p95/p99, in time), and per window (paired and sequential) `stage_ms`, each stage's p50/p99 from
+`UpdateStats.stage_ms`, so a slower window is told by stage. RSS (`rss_mb`, goal last/first <= 1.1) stays the in-time
+comparison: it does not drift with speed. Also open file descriptors first/last, points/instances/zones over time,
+the saves, provenance. The Scout file's bounds include the density bound (8 points per 0.25 m cube), which keeps
+the map of a room seen again and again at a steady size. Writes bench/results/soak.json and soak.png.
 `make bench-soak-capped` (`--max-points 20000 --no-density-bound`, written to soak_capped.json) soaks the other
 bound alone: the map reaches 20,000 points early and then lives on oldest-first eviction; `rss_mb_after_cap`
 compares the 1,000 frames after the bound was reached with the last.

@@ -90,8 +90,11 @@ FIGURES = [
     ("soak", "rss_minus_map_mb.ratio", "soak: RSS minus the map's own bytes, last 1k / first 1k frames", "x"),
     ("soak", "update_ms_p99.ratio", "soak: update p99 last 1k / first 1k frames (goal <= 1.2)", "x"),
     ("soak", "update_ms_p99.last_1k", "soak: update p99, last 1k frames", "ms"),
+    ("soak", "update_ms_p99_sequential.ratio", "soak: update p99 last 1k / first 1k frames, in time (no goal)", "x"),
     ("soak_capped", "rss_mb.ratio", "soak, max_points alone (20,000, no density bound): RSS last 1k / first 1k", "x"),
     ("soak_capped", "update_ms_p99.ratio", "soak, max_points alone: update p99 last 1k / first 1k", "x"),
+    ("soak_capped", "update_ms_p99_sequential.ratio", "soak, max_points alone: update p99 last 1k / first 1k, in time",
+     "x"),
 ]
 
 
