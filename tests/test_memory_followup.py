@@ -109,7 +109,7 @@ def _brute_knn(table: RowTable, q: np.ndarray, k: int) -> np.ndarray:
 def test_proposals_equal_brute_force_through_creates_deletes_moves_and_rebuilds():
     rng = np.random.default_rng(3)
     table = RowTable(4)
-    index = ProposalIndex(min_rebuild=20, rebuild_fraction=0.1)
+    index = ProposalIndex(min_rebuild=20, rebuild_fraction=0.1, brute_force_below=0)  # the tree from the start
     for _ in range(300):
         table.create(np.zeros(4), rng.uniform(-20, 20, 3), np.zeros(0, np.int64), 0)
     for _step in range(60):
@@ -134,7 +134,8 @@ def test_proposals_equal_brute_force_while_many_rows_changed_since_the_tree():
     ranked directly then, and the answer is still the brute-force one, at k above and below the changed share."""
     rng = np.random.default_rng(5)
     table = RowTable(4)
-    index = ProposalIndex(min_rebuild=10_000, rebuild_fraction=10.0)  # never rebuilt after the first query
+    # the tree from the start, never rebuilt after the first query
+    index = ProposalIndex(min_rebuild=10_000, rebuild_fraction=10.0, brute_force_below=0)
     for _ in range(400):
         table.create(np.zeros(4), rng.uniform(-10, 10, 3), np.zeros(0, np.int64), 0)
     q = rng.uniform(-11, 11, (9, 3))
