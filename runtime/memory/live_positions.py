@@ -143,16 +143,16 @@ class LivePositions:
         e += self.sq[:n]
         part = np.argpartition(e, m, axis=1)  # [:, :m] the m smallest, [:, m] the smallest of the rest
         cand = self.rows[part[:, :m]]
-        d2 = exact_d2(table, q, cand)
-        kth = np.partition(d2, k_eff - 1, axis=1)[:, k_eff - 1]
+        diff = np.take(table.positions, cand, axis=0).astype(np.float64) - q[:, None, :]
+        d2 = np.einsum("gcj,gcj->gc", diff, diff)  # as exact_d2 (every candidate is a live row)
+        order = np.lexsort((cand, d2), axis=1)  # [G, m]: a few dozen each, a sort is cheaper than partitions
+        kth = np.take_along_axis(d2, order[:, k_eff - 1 : k_eff], axis=1)[:, 0]
         qn2 = _col_sq(q.T)
-        p_max = np.sqrt(self.max_sq)
-        reach = kth - qn2 + _SLACK * (self.max_sq + 2.0 * np.sqrt(qn2) * p_max + qn2 + kth)
-        short = np.flatnonzero(np.take_along_axis(e, part[:, m : m + 1], axis=1)[:, 0] <= reach)
-        if short.size == 0:  # no row outside the candidates can be within the k-th exact distance
-            return rank(cand, d2, k_eff)
-        out = rank(cand, d2, k_eff)
-        for i in short.tolist():  # a tie or near-tie at the edge of the candidates: every row within reach
+        reach = kth - qn2 + _SLACK * (self.max_sq + 2.0 * np.sqrt(qn2 * self.max_sq) + qn2 + kth)
+        out = np.take_along_axis(cand, order[:, :k_eff], axis=1)
+        # a row outside the candidates within reach could be at the k-th exact distance or nearer: a tie or
+        # near-tie at the edge of the candidates; that query gets every row within reach
+        for i in np.flatnonzero(np.take_along_axis(e, part[:, m : m + 1], axis=1)[:, 0] <= reach).tolist():
             inside = self.rows[np.flatnonzero(e[i] <= reach[i])]
             if inside.size < k_eff:  # non-finite positions: rank them all, as a full brute force does
                 inside = self.rows[:n]
