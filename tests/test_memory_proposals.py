@@ -9,10 +9,19 @@ import itertools
 import numpy as np
 import pytest
 
+from runtime.memory import live_positions
 from runtime.memory.layers import RowTable
 from runtime.memory.proposals import ProposalIndex
 
 NO_MEMBERS = np.zeros(0, np.int64)
+
+
+@pytest.fixture(params=["ball", "every_row"])
+def ball(request, monkeypatch):
+    """Each test twice: ranking only the rows in the ball around the queries (from the second query on), and
+    every live row."""
+    monkeypatch.setattr(live_positions, "BALL_ABOVE", 0 if request.param == "ball" else 10**9)
+    return request.param
 
 
 def _reference(table: RowTable, q: np.ndarray, k: int) -> np.ndarray:
@@ -37,6 +46,12 @@ def _shell(centre: np.ndarray, a: float, b: float, c: float) -> np.ndarray:
     return centre + np.array(sorted(out))
 
 
+def _twice(index: ProposalIndex, table: RowTable, q: np.ndarray, k: int) -> np.ndarray:
+    """The second of two queries: the first sets the ball's radius, the second is ranked in the ball (when on)."""
+    index.query(table, q, k)
+    return index.query(table, q, k)
+
+
 def _assert_in_sync(index: ProposalIndex, table: RowTable) -> None:
     live = index.live
     rows = live.rows[: live.n]
@@ -45,7 +60,7 @@ def _assert_in_sync(index: ProposalIndex, table: RowTable) -> None:
 
 
 @pytest.mark.parametrize("k", [1, 2, 8])
-def test_rows_at_one_place_are_answered_by_row_id(k):
+def test_rows_at_one_place_are_answered_by_row_id(k, ball):
     """40 rows at one spot, 5 within 1 cm of it, 200 far ones: more tied rows than the prefilter keeps,
     so the lowest ids among them must come from rows it did not pick."""
     rng = np.random.default_rng(11)
@@ -57,7 +72,7 @@ def test_rows_at_one_place_are_answered_by_row_id(k):
     _add(table, rng.uniform(20, 40, (100, 3)))
     index = ProposalIndex()
     q = np.array([spot, spot + [0.3, 0.0, 0.0], [5.0, 5.0, 5.0]])
-    got = index.query(table, q, k)
+    got = _twice(index, table, q, k)
     np.testing.assert_array_equal(got, _reference(table, q, k))
     assert got[0].tolist() == tied[:k]  # at the spot itself: distance 0, the lowest ids of the tied rows
     assert index.rebuilds == 0  # answered by the brute force, no tree
@@ -65,7 +80,7 @@ def test_rows_at_one_place_are_answered_by_row_id(k):
 
 @pytest.mark.parametrize("offset_m", [0.0, 1e-9])
 @pytest.mark.parametrize("k", [2, 8])
-def test_ties_and_near_ties_far_from_the_origin(offset_m, k):
+def test_ties_and_near_ties_far_from_the_origin(offset_m, k, ball):
     """48 rows at one exact distance from a point ~1700 m from the origin (offset 0: exact ties, answered by row id)
     or at distances that differ by ~1e-12 m^2 (offset 1e-9 m: below the expanded form's rounding there, ~1e-9 m^2):
     the prefilter orders them arbitrarily; the answer must still be the full float64 ranking."""
@@ -79,13 +94,13 @@ def test_ties_and_near_ties_far_from_the_origin(offset_m, k):
     _add(table, centre + rng.uniform(-30, 30, (300, 3)))
     q = centre + np.array([[offset_m, offset_m / 3, -offset_m / 2]])
     want = _reference(table, q, k)
-    got = ProposalIndex().query(table, q, k)
+    got = _twice(ProposalIndex(), table, q, k)
     np.testing.assert_array_equal(got, want)
     d2 = ((table.positions[want[0]].astype(np.float64) - q) ** 2).sum(axis=1)
     assert np.ptp(d2) < 1e-9  # the case is what it says: all k answers within the prefilter's rounding
 
 
-def test_random_maps_far_from_the_origin_equal_the_full_ranking():
+def test_random_maps_far_from_the_origin_equal_the_full_ranking(ball):
     rng = np.random.default_rng(13)
     for trial in range(20):
         table = RowTable(4)
@@ -93,11 +108,11 @@ def test_random_maps_far_from_the_origin_equal_the_full_ranking():
         _add(table, origin + rng.uniform(-5, 5, (int(rng.integers(30, 900)), 3)))
         q = origin + rng.uniform(-6, 6, (9, 3))
         for k in (1, 2, 8):
-            np.testing.assert_array_equal(ProposalIndex().query(table, q, k), _reference(table, q, k),
+            np.testing.assert_array_equal(_twice(ProposalIndex(), table, q, k), _reference(table, q, k),
                                           err_msg=f"trial {trial} k {k}")
 
 
-def test_the_copy_follows_creates_deletes_moves_and_growth():
+def test_the_copy_follows_creates_deletes_moves_and_growth(ball):
     """Rows created, deleted (the last slot, most of the map, a row deleted and its id reused), created and deleted
     between two queries, moved; the table grows its capacity several times: every answer equals the full ranking
     and the copy holds exactly the live rows at their positions."""
@@ -132,7 +147,7 @@ def test_the_copy_follows_creates_deletes_moves_and_growth():
     assert table.capacity >= 256 and index.rebuilds == 0
 
 
-def test_a_new_table_is_copied_afresh():
+def test_a_new_table_is_copied_afresh(ball):
     rng = np.random.default_rng(15)
     index = ProposalIndex()
     first, second = RowTable(4), RowTable(4)
@@ -163,3 +178,36 @@ def test_the_tree_takes_over_on_a_large_map_and_leaves_when_it_shrinks():
     assert seen_tree[:6] == [False] * 6 and seen_tree[6:17] == [True] * 11  # 70..120, 80, 59, 61, 50, 59
     assert seen_tree[17:] == [False, True]  # 40: dropped; 70: a fresh tree
     assert index.rebuilds == 2
+
+
+def test_a_query_beyond_the_last_ball_is_ranked_over_every_row(monkeypatch):
+    """A dense cluster sets a small ball; then queries far from it (alone, and beside one in the cluster), whose
+    nearest rows are tens of metres away: their k-th distance in the ball exceeds its radius, so they are ranked
+    over every row, and every answer equals the full ranking."""
+    monkeypatch.setattr(live_positions, "BALL_ABOVE", 0)
+    rng = np.random.default_rng(17)
+    table = RowTable(4)
+    _add(table, rng.uniform(-1, 1, (600, 3)))
+    _add(table, rng.uniform(20, 80, (30, 3)) * rng.choice([-1, 1], (30, 3)))
+    index = ProposalIndex()
+    near = np.array([[0.1, 0.2, 0.0], [0.4, -0.3, 0.2]])
+    far = np.array([[60.0, -50.0, 10.0], [-40.0, 0.0, 0.0]])
+    for q in (near, far, near, np.vstack([near[:1], far[:1]]), near + 1.5, far):
+        for k in (1, 3):
+            np.testing.assert_array_equal(index.query(table, q, k), _reference(table, q, k))
+    assert 0.25 <= index.live.reach_m2 < np.inf  # the ball was on, its radius from the last answer
+
+
+def test_a_nearer_row_outside_the_ball_is_found(monkeypatch):
+    """Two queries 2 m apart after a ball of 0.5 m: the ball spans 1.5 m around their middle; the first query's
+    nearest row in it is 0.8 m away, beyond the ball's radius, and a nearer one (0.7 m) lies outside it: that query
+    is ranked over every row."""
+    monkeypatch.setattr(live_positions, "BALL_ABOVE", 0)
+    table = RowTable(4)
+    rng = np.random.default_rng(18)
+    _add(table, rng.uniform(-1, 1, (300, 3)))  # a dense cluster far from the queries: a small first ball
+    outside, inside, other = _add(table, np.array([[9.3, 0, 0], [10.8, 0, 0], [12.1, 0, 0]]))
+    index = ProposalIndex()
+    index.query(table, np.zeros((1, 3)), 1)
+    assert index.live.reach_m2 == 0.25
+    np.testing.assert_array_equal(index.query(table, np.array([[10.0, 0, 0], [12.0, 0, 0]]), 1), [[outside], [other]])

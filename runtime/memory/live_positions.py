@@ -21,6 +21,10 @@ _EPS = float(np.finfo(np.float64).eps)
 # the prefilter's error is below ~4 ulp of |p|^2 + 2|q||p| and the exact distance's ~6 ulp of itself (float64,
 # any summation order); 32 eps = 64 ulp of their sum leaves more than a factor 8 for the rounding of the bound
 _SLACK = 32.0 * _EPS
+# above this many live rows a query ranks only the rows in a ball around the frame's queries (one cheap pass over
+# every row instead of a [G,N] prefilter and partition): measured, docs/memory-update.md
+BALL_ABOVE = 2000
+MIN_REACH_M2 = 0.25  # the ball's squared radius is at least this, and 4x the last answer's largest k-th distance
 
 
 def _col_sq(xyz: np.ndarray) -> np.ndarray:
@@ -57,6 +61,9 @@ class LivePositions:
         # page faults than the arithmetic (0.3 ms against 0.05 at 9 x 5,400, measured)
         self._e = np.zeros(0, np.float64)
         self._term = np.zeros(0, np.float64)
+        self._acc = np.zeros(0, np.float64)  # the ball's pass: squared distances to the queries' mean, a term
+        self._tmp = np.zeros(0, np.float64)
+        self.reach_m2 = np.inf  # the ball's squared radius for the next query (inf: every row)
         self.sq = np.zeros(0, np.float64)
         self.rows = np.zeros(0, np.int64)  # by slot: its row
         self.slot = np.zeros(0, np.int64)  # by row: its slot, -1 = not live
@@ -73,6 +80,7 @@ class LivePositions:
         self.xyz[:, : self.n] = table.positions[rows].T
         self.sq[: self.n] = _col_sq(self.xyz[:, : self.n])
         self.max_sq = float(self.sq[: self.n].max(initial=0.0))
+        self.reach_m2 = np.inf
 
     def _alloc(self, cap: int) -> None:
         n = min(self.n, self.rows.size)
@@ -126,23 +134,70 @@ class LivePositions:
         self.slot[rows] = at
         self.n += rows.size
 
-    def nearest(self, table: RowTable, q: np.ndarray, k_eff: int, margin: int = 8) -> np.ndarray:
-        """[G, k_eff] live rows nearest each query (float64 [G,3]), nearest first, ties by lower row: exact."""
+    def nearest(self, table: RowTable, q: np.ndarray, k_eff: int) -> np.ndarray:
+        """[G, k_eff] live rows nearest each query (float64 [G,3]), nearest first, ties by lower row: exact.
+
+        On a large map only the rows in a ball around the queries are ranked, its radius from the last answer's
+        k-th distances: a query whose k-th distance in the ball exceeds the radius it was built for is ranked over
+        every row again (see `_ball`)."""
         n, g = self.n, q.shape[0]
+        out, kth, redo = np.zeros((g, k_eff), np.int64), np.full(g, np.inf), np.arange(g)
+        if n > BALL_ABOVE and np.isfinite(self.reach_m2):
+            sel = self._ball(q, self.reach_m2)
+            if sel.size >= k_eff:
+                out, kth = self._among(table, q, k_eff, self.xyz[:, sel], self.sq[sel], self.rows[sel])
+                redo = np.flatnonzero(~(kth <= self.reach_m2))  # (NaN-safe) the ball may miss a nearer row
+        if redo.size:
+            full = slice(0, n)
+            out[redo], kth[redo] = self._among(table, q[redo], k_eff, self.xyz[:, full], self.sq[full],
+                                               self.rows[full])
+        top = float(kth.max())
+        self.reach_m2 = max(4.0 * top, MIN_REACH_M2) if np.isfinite(top) else np.inf
+        return out
+
+    def _ball(self, q: np.ndarray, reach_m2: float) -> np.ndarray:
+        """Slots of the rows that can be within `reach_m2` (squared distance) of some query, rounding included.
+
+        A row within reach of query i is within sqrt(reach) + |q_i - c| of the queries' mean c: one pass over the
+        live rows (squared distance to c), not one per query. Ranking only these rows is exact for every query
+        whose k-th distance among them is within reach: then its k nearest rows, and any tied with them, are too."""
+        n = self.n
+        if self._acc.size < n:
+            self._acc, self._tmp = np.zeros(2 * n, np.float64), np.zeros(2 * n, np.float64)
+        acc, tmp = self._acc[:n], self._tmp[:n]
+        c = q.mean(axis=0)
+        h = float(np.sqrt(_col_sq((q - c).T).max()))
+        np.subtract(self.xyz[0, :n], c[0], out=acc)
+        acc *= acc
+        for j in (1, 2):
+            np.subtract(self.xyz[j, :n], c[j], out=tmp)
+            tmp *= tmp
+            acc += tmp
+        # the distances carry a relative error of a few ulp: 1e-9 covers it many times over
+        return np.flatnonzero(acc <= (np.sqrt(reach_m2) + h) ** 2 * (1.0 + 1e-9))
+
+    def _among(self, table: RowTable, q: np.ndarray, k_eff: int, xyz: np.ndarray, sq: np.ndarray, rows: np.ndarray,
+               margin: int = 8) -> tuple[np.ndarray, np.ndarray]:
+        """The k_eff nearest of `rows` (positions xyz [3,S], |xyz|^2 sq) to each query, and each query's k-th exact
+        squared distance; S >= k_eff."""
+        s, g = rows.size, q.shape[0]
         m = 2 * k_eff + margin  # prefilter candidates per query
-        if m >= n:  # every live row is a candidate
-            cand = np.broadcast_to(self.rows[:n], (g, n))
-            return rank(cand, exact_d2(table, q, cand), k_eff)
-        if self._e.size < g * n:
-            self._e, self._term = np.zeros(2 * g * n, np.float64), np.zeros(2 * g * n, np.float64)
-        e, term = self._e[: g * n].reshape(g, n), self._term[: g * n].reshape(g, n)
+        if m >= s:  # every row is a candidate
+            cand = np.broadcast_to(rows, (g, s))
+            d2 = exact_d2(table, q, cand)
+            order = np.lexsort((cand, d2), axis=1)
+            return np.take_along_axis(cand, order[:, :k_eff], axis=1), np.take_along_axis(
+                d2, order[:, k_eff - 1 : k_eff], axis=1)[:, 0]
+        if self._e.size < g * s:
+            self._e, self._term = np.zeros(2 * g * s, np.float64), np.zeros(2 * g * s, np.float64)
+        e, term = self._e[: g * s].reshape(g, s), self._term[: g * s].reshape(g, s)
         a = q * -2.0  # e = |p|^2 - 2 q.p = |p - q|^2 - |q|^2, to rounding
-        np.multiply(a[:, 0:1], self.xyz[0, :n], out=e)
-        e += np.multiply(a[:, 1:2], self.xyz[1, :n], out=term)
-        e += np.multiply(a[:, 2:3], self.xyz[2, :n], out=term)
-        e += self.sq[:n]
+        np.multiply(a[:, 0:1], xyz[0], out=e)
+        e += np.multiply(a[:, 1:2], xyz[1], out=term)
+        e += np.multiply(a[:, 2:3], xyz[2], out=term)
+        e += sq
         part = np.argpartition(e, m, axis=1)  # [:, :m] the m smallest, [:, m] the smallest of the rest
-        cand = self.rows[part[:, :m]]
+        cand = rows[part[:, :m]]
         diff = np.take(table.positions, cand, axis=0).astype(np.float64) - q[:, None, :]
         d2 = np.einsum("gcj,gcj->gc", diff, diff)  # as exact_d2 (every candidate is a live row)
         order = np.lexsort((cand, d2), axis=1)  # [G, m]: a few dozen each, a sort is cheaper than partitions
@@ -153,8 +208,10 @@ class LivePositions:
         # a row outside the candidates within reach could be at the k-th exact distance or nearer: a tie or
         # near-tie at the edge of the candidates; that query gets every row within reach
         for i in np.flatnonzero(np.take_along_axis(e, part[:, m : m + 1], axis=1)[:, 0] <= reach).tolist():
-            inside = self.rows[np.flatnonzero(e[i] <= reach[i])]
+            inside = rows[np.flatnonzero(e[i] <= reach[i])]
             if inside.size < k_eff:  # non-finite positions: rank them all, as a full brute force does
-                inside = self.rows[:n]
-            out[i] = rank(inside[None], exact_d2(table, q[i : i + 1], inside[None]), k_eff)[0]
-        return out
+                inside = rows
+            d2_i = exact_d2(table, q[i : i + 1], inside[None])
+            order_i = np.lexsort((inside[None], d2_i), axis=1)[0]
+            out[i], kth[i] = inside[order_i[:k_eff]], d2_i[0, order_i[k_eff - 1]]
+        return out, kth

@@ -27,7 +27,7 @@ from runtime.memory.live_positions import LivePositions, exact_d2, rank
 BRUTE_FORCE_DIRTY_SHARE = 10
 # below this many live rows the brute force is cheaper than the tree, rebuilds included (measured: see
 # docs/memory-update.md, "merge proposals without tree rebuilds")
-BRUTE_FORCE_BELOW = 20_000
+BRUTE_FORCE_BELOW = 100_000
 
 
 class ProposalIndex:
