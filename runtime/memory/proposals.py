@@ -1,10 +1,13 @@
 """`ProposalIndex`: exact K-nearest instance search for the merge proposals (reference §4.3 proposals).
 
-Up to `brute_force_below` live rows (thousands: a room-scale map), every live row is ranked over a contiguous
-float64 copy of the live centres (`LivePositions`, kept in step from the table's `changed` set) by a matrix-product
-prefilter whose candidates are re-ranked exactly. Its cost is flat from frame to frame; a KD-tree's is not: rebuilt
-when enough rows changed, it cost 2.4 ms at 5,400 rows against ~0.4 ms for the whole brute-force answer (9 queries),
-and the spikes fell on the update's p95.
+Up to `brute_force_below` live rows (100k: the Scout's 5e5-point bound keeps ~3k instances), every answer comes
+from a brute force over a contiguous float64 copy of the live centres (`LivePositions`, kept in step from the
+table's `changed` set): a matrix-product prefilter whose candidates are re-ranked exactly, over the rows in a ball
+around the frame's queries once the map has more than 2,000 of them. Its cost is flat from frame to frame; a
+KD-tree's is not. Measured (docs/memory-update.md, CPU time, under load): at 5,400 rows and ~50 moved a frame (the
+paper profile's re-encodes) the tree's answer cost 0.65 ms p50 / 1.8 ms p95, against 0.23 / 0.34 ms; at 100k rows
+5.0 / 9.2 ms against 0.43 / 0.59. Only a map that barely changes favours the tree (100k rows, creations only: 0.24
+ms against ~0.36), and then a rebuild costs 1.5 ms at 5,400 rows, 6.5 at 20k and 39 at 100k.
 
 Above that, a scipy cKDTree is built over a snapshot of the centres and reused; rows created, deleted or moved since
 (the changed set) are left out of the tree's answers and ranked with it at their current positions. The tree is
@@ -25,8 +28,7 @@ from runtime.memory.live_positions import LivePositions, exact_d2, rank
 # the tree's answer grows by ~1.3 us per changed row (9 queries); ranking every live row costs about as much once the
 # changed rows exceed 1/10 of the live rows
 BRUTE_FORCE_DIRTY_SHARE = 10
-# below this many live rows the brute force is cheaper than the tree, rebuilds included (measured: see
-# docs/memory-update.md, "merge proposals without tree rebuilds")
+# up to this many live rows, the brute force (docs/memory-update.md, "Merge proposals without tree rebuilds")
 BRUTE_FORCE_BELOW = 100_000
 
 
