@@ -4,11 +4,12 @@ The copy is kept in step from the rows the table reports changed (created, delet
 row, never a copy of the whole table per frame. Deleted rows leave by swapping the last rows into their slots, so
 the live rows stay packed at the front and a query touches no dead row.
 
-The K-NN ranks every live row by the expanded form `|p|^2 - 2 q.p` (three multiply-adds over [G,N] into a reused
-buffer, and a partition), which loses precision far from the origin; it is only a prefilter. Its candidates are
-re-ranked by the exact float64 squared difference, and the answer is certified: every row whose prefilter value is
-within a rigorous rounding bound of the exact k-th distance is a candidate (a query where one is not gets all such
-rows), so exact and near ties at the k-th place are resolved by row id as a full brute force does.
+The K-NN ranks the live rows (on a large map only those in a ball around the frame's queries, see `_ball`) by
+the expanded form `|p|^2 - 2 q.p` (three multiply-adds over [G,N] into a reused buffer, and a partition), which
+loses precision far from the origin; it is only a prefilter. Its candidates are re-ranked by the exact float64
+squared difference, and the answer is certified: every row whose prefilter value is within a rigorous rounding
+bound of the exact k-th distance is a candidate (a query where one is not gets all such rows), so exact and near
+ties at the k-th place are resolved by row id as a full brute force does.
 """
 
 from __future__ import annotations
