@@ -211,3 +211,25 @@ def test_a_nearer_row_outside_the_ball_is_found(monkeypatch):
     index.query(table, np.zeros((1, 3)), 1)
     assert index.live.reach_m2 == 0.25
     np.testing.assert_array_equal(index.query(table, np.array([[10.0, 0, 0], [12.0, 0, 0]]), 1), [[outside], [other]])
+
+
+def test_a_map_past_the_ball_threshold_through_frames_of_changes():
+    """The default thresholds on a map of 3,000 instances (the ball on, no tree), frames as the memory makes them:
+    segment centres a few metres apart, ~50 rows moved, some created and deleted; every answer equals the full
+    ranking and the ball answered."""
+    rng = np.random.default_rng(19)
+    table = RowTable(4)
+    _add(table, rng.uniform([0, 0, 0], [60, 60, 3], (3000, 3)))
+    index = ProposalIndex()
+    for step in range(25):
+        live = np.flatnonzero(table.alive)
+        moved = rng.choice(live, 50, replace=False)
+        table.positions[moved] += rng.normal(0, 0.3, (50, 3)).astype(np.float32)
+        table.mark_moved(moved.tolist())
+        for r in rng.choice(np.setdiff1d(live, moved), 3, replace=False).tolist():
+            table.delete(r)
+        _add(table, rng.uniform([0, 0, 0], [60, 60, 3], (4, 3)))
+        q = rng.uniform([5, 5, 0], [55, 55, 3]) + rng.normal(0, 1.5, (6, 3))
+        for k in (2, 8):
+            np.testing.assert_array_equal(index.query(table, q, k), _reference(table, q, k), err_msg=f"step {step}")
+    assert len(table) > live_positions.BALL_ABOVE and index.rebuilds == 0 and np.isfinite(index.live.reach_m2)
