@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from contextlib import nullcontext
+
 import numpy as np
 
 from runtime.half import serial_casts, to_float32, to_float32_into
@@ -95,19 +97,25 @@ def _gather_half(store: PatchStore, rows: np.ndarray, scratch: EncodeScratch | N
     return store.features.take(rows, axis=0, out=out, mode="clip")  # "clip": unbuffered; every row is in range
 
 
+def _pad_index(mask: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """[B, N] rows of a padded batch (`mask`, sets of `lengths`) in the sets' concatenation: each real row at its
+    point, each pad at its set's first point."""
+    n_max = mask.shape[1]
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    return np.where(mask, starts[:, None] + np.arange(n_max)[None, :], starts[:, None])
+
+
 def _padded_half(store: PatchStore, sets: list[np.ndarray], slots: np.ndarray, mask: np.ndarray,
-                 scratch: EncodeScratch | None) -> np.ndarray:
-    """[B, N, D] float16 features of `sets` (their points concatenated in `slots`), each padded with zeros to the
-    mask's N, gathered from the store into `scratch`'s float16 buffer when given and it fits: short sets in one
-    gather of every padded row, longer ones set by set (their pads are not gathered)."""
+                 lengths: np.ndarray, scratch: EncodeScratch | None) -> np.ndarray:
+    """[B, N, D] float16 features of `sets` (their points concatenated in `slots`, their `lengths`), each padded with
+    zeros to the mask's N, gathered from the store into `scratch`'s float16 buffer when given and it fits: short
+    sets in one gather of every padded row, longer ones set by set (their pads are not gathered)."""
     (b, n_max), d = mask.shape, store.feature_dim
     buf = None if scratch is None else scratch.half(b * n_max, d)
     flat = np.empty((b * n_max, d), np.float16) if buf is None else buf
     feats = flat.reshape(b, n_max, d)
     if n_max < PER_SET_ROWS:
-        lengths = mask.sum(axis=1)
-        starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-        at = np.where(mask, starts[:, None] + np.arange(n_max)[None, :], starts[:, None])
+        at = _pad_index(mask, lengths)
         store.features.take(slots[at].reshape(-1), axis=0, out=flat, mode="clip")  # every row is in range
         feats[~mask] = 0
         return feats
@@ -118,18 +126,11 @@ def _padded_half(store: PatchStore, sets: list[np.ndarray], slots: np.ndarray, m
     return feats
 
 
-def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray, norm_of_world_position: bool,
-                  scratch: EncodeScratch | None = None,
-                  dtype: type | np.dtype = np.float32) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """features [B,N,D] in `dtype` (float32, or float16 = the stored rows as they are), per-point codes [B,N,7] and
-    mask [B,N] of point sets padded to the longest. With `scratch`, the features are a view of its buffers, valid
-    until the next batch."""
-    half_out = np.dtype(dtype) == np.float16
-    sizes = [s.size for s in sets]
-    b, n_max = len(sets), max(sizes)
-    # every set's points at once, in set order, then laid into padded rows with one gather. Each column is
-    # written in place by its ufunc (fewer numpy calls: each one is slow right after a network run)
-    slots = np.concatenate(sets) if b > 1 else sets[0]
+def point_codes(store: PatchStore, slots: np.ndarray, centres: np.ndarray, sizes: np.ndarray,
+                norm_of_world_position: bool) -> np.ndarray:
+    """[len(slots), 7] per-point codes of point sets concatenated in `slots` (set i: `sizes[i]` points, centre
+    `centres[i]`). Each column is written in place by its ufunc (fewer numpy calls: each one is slow right after a
+    network run)."""
     p = np.take(store.positions, slots, axis=0)  # = positions[slots] (take is faster on small rows)
     codes = np.empty((slots.size, 7), np.float32)
     rel = np.subtract(p, np.repeat(centres, sizes, axis=0), out=codes[:, :3])
@@ -138,17 +139,37 @@ def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray
     np.sin(th, out=codes[:, 4])
     np.cos(th, out=codes[:, 5])
     codes[:, 6] = store.scale[slots]
+    return codes
+
+
+def _padded_batch(store: PatchStore, sets: list[np.ndarray], centres: np.ndarray, norm_of_world_position: bool,
+                  scratch: EncodeScratch | None = None,
+                  dtype: type | np.dtype = np.float32) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """features [B,N,D] in `dtype` (float32, or float16 = the stored rows as they are), per-point codes [B,N,7] and
+    mask [B,N] of point sets padded to the longest. With `scratch`, the features are a view of its buffers, valid
+    until the next batch."""
+    slots = np.concatenate(sets) if len(sets) > 1 else sets[0]
+    sizes = np.fromiter((s.size for s in sets), np.int64, len(sets))
+    codes = point_codes(store, slots, centres, sizes, norm_of_world_position)
+    return _batch_of(store, sets, slots, codes, scratch, dtype)
+
+
+def _batch_of(store: PatchStore, sets: list[np.ndarray], slots: np.ndarray, codes: np.ndarray,
+              scratch: EncodeScratch | None, dtype: type | np.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`_padded_batch` of sets whose points (`slots`, concatenated in set order) have their codes already."""
+    half_out = np.dtype(dtype) == np.float16
+    b = len(sets)
     if b == 1:  # one set needs no padding: the gathered rows are the batch (often a large re-encoded instance)
         gather = _gather_half if half_out else _gather_float32
-        return gather(store, slots, scratch)[None], codes[None], np.ones((1, n_max), bool)
-    lengths = np.asarray(sizes, np.int64)
+        return gather(store, slots, scratch)[None], codes[None], np.ones((1, slots.size), bool)
+    lengths = np.fromiter((s.size for s in sets), np.int64, b)
+    n_max = int(lengths.max())
     mask = np.arange(n_max)[None, :] < lengths[:, None]
     buf = None if scratch is None or n_max < PER_SET_ROWS or half_out else scratch.rows(b * n_max, store.feature_dim)
     if half_out:
-        feats = _padded_half(store, sets, slots, mask, scratch)
+        feats = _padded_half(store, sets, slots, mask, lengths, scratch)
     elif buf is None:  # one gather of every padded row in float16 (pads repeat a set's first point), one fast cast
-        starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
-        at = np.where(mask, starts[:, None] + np.arange(n_max)[None, :], starts[:, None])
+        at = _pad_index(mask, lengths)
         feats = _gather_float32(store, slots[at].reshape(-1), scratch).reshape(b, n_max, store.feature_dim)
         feats[~mask] = 0.0
     else:  # set by set: the pads are not gathered, and each set's float16 rows stay in cache
@@ -191,9 +212,19 @@ def encode_point_sets(
     dtype = instance_feature_dtype(networks)
     sizes = np.fromiter((s.size for s in sets), dtype=np.int64, count=len(sets))
     out = np.empty((len(sets), store.feature_dim), np.float32)
-    for idx in (call for cls in size_classes(sizes) for call in bounded_calls(sizes, cls)):
-        with serial_casts():  # many small casts: one thread does them for less CPU (runtime.half)
-            batch = _padded_batch(store, [sets[i] for i in idx], centres[idx], norm_of_world_position, scratch, dtype)
+    calls = [call for cls in size_classes(sizes) for call in bounded_calls(sizes, cls)]
+    # every call's points and codes in one gather, in call order; each call takes its slice of them
+    order = np.concatenate(calls) if len(calls) > 1 else calls[0]
+    ordered = [sets[i] for i in order.tolist()]
+    slots = np.concatenate(ordered) if len(ordered) > 1 else ordered[0]
+    codes = point_codes(store, slots, centres[order], sizes[order], norm_of_world_position)
+    casting = np.dtype(dtype) != np.float16
+    first, lo = 0, 0
+    for idx in calls:
+        last, hi = first + idx.size, lo + int(sizes[idx].sum())
+        with serial_casts() if casting else nullcontext():  # many small casts: one thread, less CPU (runtime.half)
+            batch = _batch_of(store, ordered[first:last], slots[lo:hi], codes[lo:hi], scratch, dtype)
+        first, lo = last, hi
         emb = np.asarray(networks.encode_instances(*batch), dtype=np.float32)
         if emb.shape != (idx.size, store.feature_dim):
             raise ValueError(f"instance encoder returned {emb.shape}, expected {(idx.size, store.feature_dim)}")
