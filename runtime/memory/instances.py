@@ -105,25 +105,19 @@ def _pad_index(mask: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     return np.where(mask, starts[:, None] + np.arange(n_max)[None, :], starts[:, None])
 
 
-def _padded_half(store: PatchStore, sets: list[np.ndarray], slots: np.ndarray, mask: np.ndarray,
-                 lengths: np.ndarray, scratch: EncodeScratch | None) -> np.ndarray:
-    """[B, N, D] float16 features of `sets` (their points concatenated in `slots`, their `lengths`), each padded with
-    zeros to the mask's N, gathered from the store into `scratch`'s float16 buffer when given and it fits: short
-    sets in one gather of every padded row, longer ones set by set (their pads are not gathered)."""
+def _padded_half(store: PatchStore, slots: np.ndarray, mask: np.ndarray, scratch: EncodeScratch | None
+                 ) -> np.ndarray:
+    """[B, N, D] float16 features of sets whose points are concatenated in `slots`, each padded with zeros to the
+    mask's N, gathered from the store into `scratch`'s float16 buffer when given and it fits: one gather of every
+    padded row, each pad reading the store's zero row (`PatchStore.features_and_zero_row`)."""
     (b, n_max), d = mask.shape, store.feature_dim
     buf = None if scratch is None else scratch.half(b * n_max, d)
     flat = np.empty((b * n_max, d), np.float16) if buf is None else buf
-    feats = flat.reshape(b, n_max, d)
-    if n_max < PER_SET_ROWS:
-        at = _pad_index(mask, lengths)
-        store.features.take(slots[at].reshape(-1), axis=0, out=flat, mode="clip")  # every row is in range
-        feats[~mask] = 0
-        return feats
-    source = store.features
-    for i, s in enumerate(sets):  # feats[i] is C-contiguous [n_max, D]: so are these slices
-        source.take(s, axis=0, out=feats[i, : s.size], mode="clip")
-        feats[i, s.size :] = 0
-    return feats
+    source, zero = store.features_and_zero_row()
+    at = np.full(b * n_max, zero, np.int64)
+    at[mask.reshape(-1)] = slots  # row-major: set by set, each set's points in order
+    source.take(at, axis=0, out=flat, mode="clip")  # "clip": unbuffered; every row is in range
+    return flat.reshape(b, n_max, d)
 
 
 def point_codes(store: PatchStore, slots: np.ndarray, centres: np.ndarray, sizes: np.ndarray,
@@ -167,7 +161,7 @@ def _batch_of(store: PatchStore, sets: list[np.ndarray], slots: np.ndarray, code
     mask = np.arange(n_max)[None, :] < lengths[:, None]
     buf = None if scratch is None or n_max < PER_SET_ROWS or half_out else scratch.rows(b * n_max, store.feature_dim)
     if half_out:
-        feats = _padded_half(store, sets, slots, mask, lengths, scratch)
+        feats = _padded_half(store, slots, mask, scratch)
     elif buf is None:  # one gather of every padded row in float16 (pads repeat a set's first point), one fast cast
         at = _pad_index(mask, lengths)
         feats = _gather_float32(store, slots[at].reshape(-1), scratch).reshape(b, n_max, store.feature_dim)

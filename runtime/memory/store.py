@@ -55,7 +55,11 @@ class PatchStore:
             # zero-filled fields come from calloc: the kernel maps the new tail lazily, so a doubled buffer's unused
             # half (the fp16 features are most of a slot) costs no resident memory until slots are written
             alloc = np.zeros if fill == 0 else np.empty
-            new = alloc((new_capacity, *shape), dtype=dtype)
+            if name == "features":  # one row more, never written (`features` views the first capacity): zeros
+                self._features_and_zero = np.zeros((new_capacity + 1, *shape), dtype=dtype)
+                new = self._features_and_zero[:new_capacity]
+            else:
+                new = alloc((new_capacity, *shape), dtype=dtype)
             new[:old] = arr[:old]
             if fill != 0:
                 new[old:] = fill
@@ -64,6 +68,11 @@ class PatchStore:
         self._free = np.concatenate([fresh, self._free[: self.n_free]])
         self.n_free = self._free.size
         self.capacity = new_capacity
+
+    def features_and_zero_row(self) -> tuple[np.ndarray, int]:
+        """(the feature rows and one more, that row's index): the extra row is all zeros, so one gather from this
+        array lays out slots' rows and zero pads together (the instance encoder's padded batches)."""
+        return self._features_and_zero, self.capacity
 
     def allocate(self, n: int) -> np.ndarray:
         """n free slots (lowest first), growing the buffers when the free list is short."""
