@@ -104,6 +104,46 @@ def test_size_classes_group_within_a_factor_of_two():
     assert [c.tolist() for c in size_classes(np.array([3, 3, 3]))] == [[0, 1, 2]]
 
 
+def _classes_set_by_set(sizes, ratio=SIZE_CLASS_RATIO, small=SMALL_SET_POINTS):
+    """The rule of `size_classes`, one set at a time: a set opens a new batch when the batch's largest has more
+    than `small` points and the set times `ratio` is below it."""
+    batches, top = [], 0
+    for i in np.argsort(-np.asarray(sizes), kind="stable").tolist():
+        if not batches or (top > small and sizes[i] * ratio < top):
+            batches.append([])
+            top = int(sizes[i])
+        batches[-1].append(i)
+    return batches
+
+
+def _calls_set_by_set(sizes, idx, max_pairs):
+    """The rule of `bounded_calls`, one set at a time: a call ends before the set that would take it past
+    `max_pairs` padded pairs (its length x (its largest + 1)^2)."""
+    out, start, top = [], 0, 0
+    for j, i in enumerate(idx.tolist()):
+        if j > start and (j - start + 1) * (top + 1) ** 2 > max_pairs:
+            out.append(idx[start:j].tolist())
+            start = j
+        if j == start:
+            top = int(sizes[i])
+    out.append(idx[start:].tolist())
+    return out
+
+
+def test_size_classes_and_bounded_calls_follow_their_rule_set_by_set():
+    rng = np.random.default_rng(7)
+    for trial in range(300):
+        n = int(rng.integers(1, 80))
+        hi = int(rng.choice([70, 300, 3000]))
+        sizes = rng.integers(1, hi, n) if trial % 3 else rng.choice([1, 32, 64, 65, 128, 129, 2048], n)
+        classes = size_classes(sizes)
+        assert [c.tolist() for c in classes] == _classes_set_by_set(sizes)
+        for cls in classes:
+            for max_pairs in (2049 * 2049, 100 * 100, 1):
+                got = [c.tolist() for c in bounded_calls(sizes, cls, max_pairs)]
+                assert got == _calls_set_by_set(sizes, cls, max_pairs)
+
+
 def test_dynamic_scene_moved_object_is_culled_discarded_and_found_at_new_place():
     boxes = room_boxes()
     nets = OracleNetworks(D)

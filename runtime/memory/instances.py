@@ -51,30 +51,33 @@ MAX_PAIRS_PER_CALL = 2049 * 2049
 def size_classes(sizes: np.ndarray, ratio: float = SIZE_CLASS_RATIO,
                  small: int = SMALL_SET_POINTS) -> list[np.ndarray]:
     """Indices of `sizes` grouped into encoder batches, largest first: a batch holds sizes within `ratio` of its
-    largest (or all sets when its largest has at most `small` points)."""
-    order = np.argsort(-np.asarray(sizes), kind="stable")
-    batches: list[list[int]] = []
-    top = 0
-    for i in order.tolist():
-        if not batches or (top > small and sizes[i] * ratio < top):
-            batches.append([])
-            top = int(sizes[i])
-        batches[-1].append(i)
-    return [np.asarray(b, dtype=np.int64) for b in batches]
+    largest (or all sets when its largest has at most `small` points). One search per batch, not a step per set."""
+    sizes = np.asarray(sizes)
+    order = np.argsort(-sizes, kind="stable")
+    desc = sizes[order]
+    neg_reach = -(desc * ratio)  # ascending: a set joins a batch of largest `top` while its size * ratio >= top
+    batches: list[np.ndarray] = []
+    lo, n = 0, desc.size
+    while lo < n:
+        top = desc[lo]
+        hi = n if top <= small else max(lo + 1, int(np.searchsorted(neg_reach, -top, side="right")))
+        batches.append(order[lo:hi])
+        lo = hi
+    return batches
 
 
 def bounded_calls(sizes: np.ndarray, idx: np.ndarray, max_pairs: int = MAX_PAIRS_PER_CALL) -> list[np.ndarray]:
     """`idx` (one size class, largest first) cut into consecutive calls of at most `max_pairs` padded point pairs
     (batch x (longest + 1)^2); a single set above the bound is a call of its own. Embeddings are the same bits."""
+    if idx.size == 0:
+        return [idx]
     out: list[np.ndarray] = []
-    start, top = 0, 0
-    for j, i in enumerate(idx.tolist()):
-        if j > start and (j - start + 1) * (top + 1) ** 2 > max_pairs:
-            out.append(idx[start:j])
-            start = j
-        if j == start:
-            top = int(sizes[i])
-    out.append(idx[start:])
+    start, n = 0, idx.size
+    while start < n:
+        top = int(sizes[idx[start]])
+        stop = start + max(1, max_pairs // (top + 1) ** 2)  # the longest is the call's first set
+        out.append(idx[start:stop])
+        start = stop
     return out
 
 
