@@ -64,9 +64,16 @@ def _wall_round(p: np.ndarray, seg: np.ndarray, sizes: np.ndarray, offsets: np.n
     ref = glob[..., 0]
     # residual of every point to every hypothesis of its own set: [N, H], each point's row gathered from its set's
     # [S, H] rows (whole-row takes: gathering columns of a transposed array cost ten times more)
-    px, py = np.take(x[ref], seg, axis=0), np.take(y[ref], seg, axis=0)
-    inl = np.abs((x[:, None] - px) * np.take(nx, seg, axis=0) + (y[:, None] - py) * np.take(ny, seg, axis=0))
-    inl = inl < test.plane_tol_m
+    # |(x - px) nx + (y - py) ny|, the same operations in the same order, each written over its operand (no
+    # [N, H] float64 temporary per step)
+    res = np.take(x[ref], seg, axis=0)
+    np.subtract(x[:, None], res, out=res)
+    res *= np.take(nx, seg, axis=0)
+    along_y = np.take(y[ref], seg, axis=0)
+    np.subtract(y[:, None], along_y, out=along_y)
+    along_y *= np.take(ny, seg, axis=0)
+    res += along_y
+    inl = np.abs(res, out=res) < test.plane_tol_m
     counts = np.add.reduceat(inl, starts, axis=0).astype(np.int64)  # [S, H]
     counts[~usable] = -1
     best = counts.argmax(axis=1)  # the first of the largest, as a strict "more inliers" scan keeps
