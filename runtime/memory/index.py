@@ -282,17 +282,21 @@ class VoxelIndex:
         lo = np.floor(pts.min(axis=0) / v).astype(np.int64)
         hi = np.floor(pts.max(axis=0) / v).astype(np.int64)
         n_box = int(np.prod(hi - lo + 1))
-        if n_box <= len(self._ids):
-            axes = [np.arange(lo[i], hi[i] + 1) for i in range(3)]
-            ijk = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        if n_box <= len(self._ids):  # the box's voxels, first axis slowest (= meshgrid "ij", stacked), by broadcasts
+            ax0, ax1, ax2 = (np.arange(lo[i], hi[i] + 1) for i in range(3))
+            ijk = np.empty((ax0.size, ax1.size, ax2.size, 3), np.int64)
+            ijk[..., 0], ijk[..., 1], ijk[..., 2] = ax0[:, None, None], ax1[None, :, None], ax2
+            ijk = ijk.reshape(-1, 3)
         else:
             ijk = decode_voxel_codes(np.fromiter(self._ids.keys(), np.int64, len(self._ids)))
             ijk = ijk[np.all((ijk >= lo) & (ijk <= hi), axis=1)]
         centres_cam = ((ijk + 0.5) * v - t) @ R  # world -> camera
         # half-extent of the (rotated) voxel box along each plane normal: v/2 * sum_i |n . R^T e_i|
         reach = 0.5 * v * np.abs(normals @ R.T).sum(axis=1)
-        dist = centres_cam @ normals.T + offsets
-        keep = np.all(dist >= -reach, axis=1)
+        inside = (centres_cam @ normals.T + offsets) >= -reach  # [n, 6]: within reach of each plane
+        keep = inside[:, 0] & inside[:, 1]  # = inside.all(axis=1), column by column (a reduction over 6 is slow)
+        for j in range(2, 6):
+            keep &= inside[:, j]
         return voxel_codes(ijk)[keep]  # = voxel_codes(ijk[keep]): a 1-D mask is faster than one over [n,3] rows
 
     def gather(self, codes: np.ndarray) -> np.ndarray:
