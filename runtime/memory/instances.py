@@ -130,7 +130,9 @@ def point_codes(store: PatchStore, slots: np.ndarray, centres: np.ndarray, sizes
     network run)."""
     p = np.take(store.positions, slots, axis=0)  # = positions[slots] (take is faster on small rows)
     codes = np.empty((slots.size, 7), np.float32)
-    rel = np.subtract(p, np.repeat(centres, sizes, axis=0), out=codes[:, :3])
+    rel = codes[:, :3]
+    for j in range(3):  # = p - repeat(centres): column by column (one pass over [n, 3] into [n, 7] rows is slower)
+        np.subtract(p[:, j], np.repeat(centres[:, j], sizes), out=rel[:, j])
     codes[:, 3] = row_norms(p if norm_of_world_position else rel)
     th = store.theta[slots]
     np.sin(th, out=codes[:, 4])
