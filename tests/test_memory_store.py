@@ -57,3 +57,22 @@ def test_age_fifo_drops_dead_slots_and_oldest_answers_the_same():
     assert a._batch_entries <= 2 * a.n_alive + 65536
     assert sum(x.size for _, x in b.batches) == b.n_alive
     np.testing.assert_array_equal(a.oldest(1500), b.oldest(1500))
+
+
+def test_the_row_past_the_slots_stays_zero_through_growth_reuse_and_reload() -> None:
+    """The padded encoder batches read their pads from `features_and_zero_row`'s extra row: it must stay zero
+    whatever is written to the slots, and the rows before it must be the store's features."""
+    rng = np.random.default_rng(1)
+    store = PatchStore(8, capacity=16)
+    for seq in range(6):  # fills the store to its last slot, grows it twice, reuses freed slots
+        slots, _ = _insert(store, int(rng.integers(5, 20)), seq, rng)
+        store.features[slots] = np.float16(7.0)  # every written slot non-zero, up to the last one
+        store.release(slots[::3])
+        rows, zero = store.features_and_zero_row()
+        assert zero == store.capacity and rows.shape == (store.capacity + 1, 8)
+        assert not rows[zero].any()
+        np.testing.assert_array_equal(rows[:zero], store.features)
+    loaded = PatchStore.from_state(8, store.state())
+    rows, zero = loaded.features_and_zero_row()
+    assert not rows[zero].any()
+    np.testing.assert_array_equal(rows[:zero], loaded.features)
