@@ -58,9 +58,27 @@ def _pairs_exact(n: int, offset: int, iters: int) -> tuple[np.ndarray, int]:
 
 def hypothesis_pairs(sizes: np.ndarray, offsets: np.ndarray, iters: int) -> tuple[np.ndarray, np.ndarray]:
     """Per set s (of `sizes[s]` >= 2 points, its stream at `offsets[s]`): the [S, iters, 2] local index pairs that
-    `iters` calls of `choice(n, 2, replace=False)` give, and the stream position after them."""
+    `iters` calls of `choice(n, 2, replace=False)` give, and the stream position after them. Every set's first wall
+    round starts at the stream's start, where the pairs depend on the size alone: those are made once per size."""
     sizes = np.asarray(sizes, np.int64)
     offsets = np.asarray(offsets, np.int64)
+    if sizes.size and not offsets.any():
+        made = [_pairs_from_start(n, iters) for n in sizes.tolist()]
+        return np.stack([m[0] for m in made]), np.array([m[1] for m in made], np.int64)
+    return _pairs_vectorised(sizes, offsets, iters)
+
+
+@functools.lru_cache(maxsize=4096)
+def _pairs_from_start(n: int, iters: int) -> tuple[np.ndarray, int]:
+    """`hypothesis_pairs` of one set of n points from stream position 0: ([iters, 2] read-only, position after)."""
+    out, after = _pairs_vectorised(np.array([n], np.int64), np.zeros(1, np.int64), iters)
+    pairs = out[0]
+    pairs.setflags(write=False)
+    return pairs, int(after[0])
+
+
+def _pairs_vectorised(sizes: np.ndarray, offsets: np.ndarray, iters: int) -> tuple[np.ndarray, np.ndarray]:
+    """`hypothesis_pairs` for every set in one array pass (sets whose draws may be rejected redone exactly)."""
     out = np.empty((sizes.size, iters, 2), np.int64)
     after = offsets + 3 * iters
     if sizes.size == 0:
