@@ -76,3 +76,16 @@ def test_the_row_past_the_slots_stays_zero_through_growth_reuse_and_reload() -> 
     rows, zero = loaded.features_and_zero_row()
     assert not rows[zero].any()
     np.testing.assert_array_equal(rows[:zero], loaded.features)
+
+
+def test_features_assigned_from_outside_are_what_the_zero_row_buffer_holds() -> None:
+    rng = np.random.default_rng(2)
+    store = PatchStore(8, capacity=16)
+    slots, data = _insert(store, 10, 0, rng)
+    store.features = store.features.copy()  # no longer a view of the buffer with the zero row
+    store.features[slots[0]] = np.float16(3.0)
+    rows, zero = store.features_and_zero_row()
+    np.testing.assert_array_equal(rows[:zero], store.features)
+    assert (rows[slots[0]] == 3.0).all() and not rows[zero].any()
+    store.features[slots[1]] = np.float16(5.0)  # paired again: later writes land in the same buffer
+    assert (store.features_and_zero_row()[0][slots[1]] == 5.0).all()

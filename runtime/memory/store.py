@@ -71,8 +71,14 @@ class PatchStore:
 
     def features_and_zero_row(self) -> tuple[np.ndarray, int]:
         """(the feature rows and one more, that row's index): the extra row is all zeros, so one gather from this
-        array lays out slots' rows and zero pads together (the instance encoder's padded batches)."""
-        return self._features_and_zero, self.capacity
+        array lays out slots' rows and zero pads together (the instance encoder's padded batches). `features` is a
+        view of the first capacity rows; one assigned from outside is copied into a fresh pair first."""
+        buf = self._features_and_zero
+        if self.features.base is not buf:
+            buf = np.zeros((self.capacity + 1, self.feature_dim), np.float16)
+            buf[: self.capacity] = self.features
+            self._features_and_zero, self.features = buf, buf[: self.capacity]
+        return buf, self.capacity
 
     def allocate(self, n: int) -> np.ndarray:
         """n free slots (lowest first), growing the buffers when the free list is short."""
