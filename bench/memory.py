@@ -39,8 +39,8 @@ alone (each one's updates evict the other's data from the caches): the pair give
 Rounds and the paired baseline (`map_<n>`, `public_cull_append`, `rounds_<n>`): this VM's throughput drifts by up to
 1.5-2x between phases seconds to minutes apart (CPU time alike: noisy neighbours, not steal), so one map timed once
 landed wherever the phase was, and its like-for-like ratio divided two figures taken a second apart. The 1e5 map and
-the public baseline now run in `ROUNDS` rounds spread over the profile's part of the run (one before the outside
-pair, one between it and the 1e6 map, one after); each round is a fresh prefilled map (the same points, frames and
+the public baseline now run in `ROUNDS` (5) rounds spread over the profile's part of the run (the outside pair after
+the first, the 1e6 map after the third); each round is a fresh prefilled map (the same points, frames and
 seed every round) and a fresh public state, updated in blocks of `BLOCK` frames that alternate between the two sides
 (which side goes first alternating from block to block), so both sides of the ratio share the same seconds. The first
 update of every block is left out on both sides (it follows the other side's block, whose data evicted the caches:
@@ -84,7 +84,7 @@ CODE_PATHS = ("bench/memory.py", "runtime/memory", "runtime/geometry", "runtime/
 PROFILES = ("paper", "reference")
 STAGES = ("cull", "insert", "density", "evict", "background", "grouping", "proposals", "merges", "reencode", "zones")
 LOSS_STAGES = ("cull", "insert", "density", "evict")  # what the public code's cull + append does
-ROUNDS = 3  # rounds of the 1e5 map + public baseline per profile (module docstring: rounds and the paired baseline)
+ROUNDS = 5  # rounds of the 1e5 map + public baseline per profile (module docstring: rounds and the paired baseline)
 BLOCK = 10  # frames per block of one side before the other side's block
 WARM_UPDATES = 3  # a map's first updates, left out of every statistic
 
@@ -354,8 +354,8 @@ def median_round(rounds: list[tuple[dict, dict]]) -> tuple[dict, dict]:
 
 def profile_runs(profile: str, small: int, large: int, frames) -> tuple[dict, list[tuple[dict, dict]]]:
     """One profile's maps: `ROUNDS` paired rounds of the small map with the public baseline, spread over the
-    profile's part of the run (before the outside pair, between it and the large map, after it), the outside pair and
-    the large map. Returns the maps' figures (the median round as `map_<small>` and `public_cull_append`, every
+    profile's part of the run (the outside pair and the large map run between them), the outside pair and the large
+    map. Returns the maps' figures (the median round as `map_<small>` and `public_cull_append`, every
     round in `rounds_<small>`) and the rounds."""
     runs: dict = {}
 
@@ -369,13 +369,14 @@ def profile_runs(profile: str, small: int, large: int, frames) -> tuple[dict, li
         runs[f"map_{large}"], _ = run_ours(profile, large, 0, frames, area=large / small)
 
     between = (outside_pair, large_map)
+    # each of them after the round that spreads them evenly among the rounds (5 rounds: after the 1st and the 3rd)
+    after = [max(0, (j + 1) * ROUNDS // (len(between) + 1) - 1) for j in range(len(between))]
     rounds = []
     for i in range(ROUNDS):
         rounds.append(run_paired(profile, small, frames))
-        if i < len(between):
-            between[i]()
-    for job in between[ROUNDS:]:
-        job()
+        for job, a in zip(between, after):
+            if a == i:
+                job()
     runs[f"map_{small}"], runs["public_cull_append"] = median_round(rounds)
     runs[f"rounds_{small}"] = [
         {"update_ms_p50": o["update_ms_p50"], "update_ms_p95": o["update_ms_p95"],
