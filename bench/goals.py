@@ -86,7 +86,7 @@ GOALS: tuple[Goal, ...] = (
          "offload: bytes up per real D435 640x480 frame"),
     Goal("offload_server_lost_to_halt", "offload", "faults.server_lost_to_halt_ms", "<=", 1100.0, "ms",
          "offload: server killed -> robot halted"),
-    # the web view must not slow the step (bench/loop.py viz_web row: the same loop without and with --viz web)
+    # the web view must not slow the step (bench/loop.py viz_web row: the steps with and without --viz web, paired)
     Goal("loop_viz_web_p95_delta", "loop", "builds.tiny.viz_web.viz_overhead_p95_delta_ms", "<=", 3.0, "ms",
          "step overhead p95 with --viz web minus without, tiny"),
     # ROS 2 bags (bench/sources.py): reading a bag against the project's own MCAP, same frames, 640x480

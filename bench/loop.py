@@ -130,8 +130,9 @@ class ForwardPolicy:
 
 
 def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path | None = None,
-                viz: Any = None) -> dict:
-    """Run `steps` dry-run steps (plus one warm-up) of the real loop over the static fixture in one variant."""
+                viz: Any = None, keep_steps: bool = False) -> dict:
+    """Run `steps` dry-run steps (plus one warm-up) of the real loop over the static fixture in one variant.
+    `keep_steps`: the result also holds each step's overhead (`overhead_ms_each`, the warm-up left out)."""
     import contextlib
     import tempfile
 
@@ -260,6 +261,7 @@ def bench_build(preset: str, steps: int, variant: str = "plain", workdir: Path |
         "gate_ahead_cpu_ms_p95": _pct([c["gate_ahead"] for c in nav.cpu_ms[1:] if "gate_ahead" in c], 95),
         **({"recorder_thread_cpu_ms_per_step": recorder.write_cpu_s * 1e3 / (steps + 1),
             "recorder_dropped": sum(recorder.dropped.values())} if recorder is not None else {}),
+        **({"overhead_ms_each": overhead.tolist()} if keep_steps else {}),
     }
 
 
