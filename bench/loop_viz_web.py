@@ -36,6 +36,17 @@ class _BlockedViz:
         return ok
 
 
+def _elsewhere() -> None:
+    """In the stand-in browser's process before it starts: otherwise idle CPU only (Linux SCHED_IDLE), nice 19 where
+    that is refused."""
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):
+        os.nice(19)
+
+
 def _process_cpu_s(pid: int) -> float:
     """User + system CPU seconds of a running process (its threads, not its children), from /proc."""
     import os
@@ -97,11 +108,12 @@ def bench_viz_web(preset: str, steps: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         viz = RerunViz(Path(tmp) / "viz.rrd", web=WebSpec(web_port=free_port()))
         # the client stands in for the browser, which runs on the engineer's laptop, not on the robot: here it
-        # shares the robot's two cores, so it runs at the lowest priority, as the viewer's server does
+        # shares the robot's two cores, so it runs on otherwise idle CPU only (SCHED_IDLE, every thread it starts
+        # inherits it), as the viewer's server does
         client = subprocess.Popen([str(rerun_executable()), viz.viewer.grpc_url, "--save", str(Path(tmp) / "seen.rrd"),
                                    "--bind", "127.0.0.1", "--port", str(free_port())], stdout=subprocess.DEVNULL,
                                   stderr=subprocess.DEVNULL, env=dict(os.environ, RERUN_APP_ONLY="true"),
-                                  preexec_fn=lambda: os.nice(19))
+                                  preexec_fn=_elsewhere)
         pids = {"client": client.pid, "viewer": viz.viewer.proc.pid, "drawing": viz.proc.pid}
         cpu0 = {k: _process_cpu_s(p) for k, p in pids.items()}
         drawn_steps = 0
