@@ -121,30 +121,6 @@ GOALS: tuple[Goal, ...] = (
 
 # goal id -> (why it is not met, what would close it). Only goals a committed JSON misses may be listed.
 NOT_MET: dict[str, tuple[str, str]] = {
-    "memory.update_ms_p50_at_1e5_paper": (
-        "the VM's speed drifts between runs minutes apart by more than the distance to the goal: every stage of "
-        "this run is slower alike, the public code's cull + append included, and the same commit's two idle reruns "
-        "right after gave 4.28 and 3.99 ms (docs/history/memory-4a71cd1-rerun1.json, -rerun2.json); the commit "
-        "before the last memory change gave 3.90 ms (docs/history/memory-32ea319.json) and, rerun, 6.26 and 4.0 ms "
-        "(memory-32ea319-rerun1.json, -rerun2.json)",
-        "a bench whose figure holds against the drift: the timed maps run in several interleaved rounds and the "
-        "median round reported; then the re-encode's float16 gather (its largest stage) cut further"),
-    "memory.like_for_like_ratio_at_1e5_paper": (
-        "our paper-profile cull + insert + density bound and the public code's cull + append both drift with the VM, "
-        "not alike: this run gives 8.19x, the reruns of the same commit 8.62x and 8.98x "
-        "(docs/history/memory-4a71cd1-rerun1.json, -rerun2.json), the commit before the last memory change 9.57x; "
-        "the paper profile does more of this work than the reference, whose ratio is met (it culls more points and "
-        "stores each cell at its median depth, so the density bound supersedes more points: "
-        "`profiles.paper.map_100000.stages_ms_p50` cull, insert, density)",
-        "the two sides timed interleaved frame by frame in one loop, as the outside-scaling pair is, so the ratio "
-        "compares the same seconds; the cull's and the density bound's overlapping bucket gathers made one"),
-    "soak_update_p99_ratio": (
-        "the committed figure is the in-time ratio from before the paired measurement: the last 1k frames' p99 came "
-        "in a slower phase of the VM than the first 1k, minutes apart; the memory is bounded (`rss_mb.ratio` met) "
-        "and the same bench at the commit before the last memory change gave 1.025 (docs/history/soak-32ea319.json)",
-        "rerun `make bench-soak`: bench/soak.py now times the two windows paired in the same seconds (a fresh memory "
-        "replays frames 0..999 beside the lived memory's next 1,000, interleaved; docs/robustness.md, Soak); two "
-        "runs under load gave 1.13 and 1.17 paired beside 0.60 and 0.95 in time"),
 }
 
 
